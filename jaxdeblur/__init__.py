@@ -10,6 +10,7 @@ from ._events import Events as Events, UnsortedEventsWarning as UnsortedEventsWa
 
 # --- io (io.py) ---
 # --- simulator (_simulate.py) ---
+from ._simulate import Simulation as Simulation, simulate as simulate, write_simulation as write_simulation
 # --- metrics (_metrics.py) ---
 # --- kernel estimation (_estimate.py, _contrast.py, _trajectory.py, _kernel.py) ---
 # --- deconvolution (_deconv/) ---

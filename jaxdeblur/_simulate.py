@@ -1,0 +1,714 @@
+"""Synthetic blurred frames, sharp references and events (ESIM-style), with exact ground truth.
+
+A sensor-sized crop window moves over a larger source image (the paper's section 4.1.1). The
+window centre follows a path `c(s)`, `s = (t - t_begin) / exposure` the normalised exposure
+time; the scene content on the sensor therefore moves by `d(t) = -(c(t) - c(t_mid))` px
+(CONTRACT.md displacement trajectory, `d(t_mid) = 0`).
+
+Rendering is exact bilinear translation written in numpy (not `cv2.remap`/`warpAffine`, whose
+bilinear weights are quantised to 1/32 px). The crop is pixel-aligned at mid-exposure, so the
+sharp frame is an exact crop of the source and every sub-frame is the bilinear shift of the
+sharp frame by `d(t_k)`. The blurred frame (trapezoid rule over the sub-frames of the
+exposure) and the ground-truth kernel (the same `d(t_k)` and weights, splatted bilinearly) then
+satisfy the CONTRACT blur model `blurred = convolve2d(sharp, kernel, "same")` to float
+rounding, away from the border.
+
+Events follow ESIM (Rebecq et al. 2018): per pixel `L = log(I + eps)` with `eps = 1e-3` on
+`[0, 1]` intensities, a reference level per pixel initialised at the first sub-frame, and, for
+the linearly interpolated `L` between consecutive sub-frames, every crossing of the levels
+`ref + j C+` (rising) or `ref - j C-` (falling), at its linearly interpolated time; the
+reference moves by one threshold per crossing.
+"""
+
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import tempfile
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ._errors import InputError
+from ._events import Events
+
+#: Offset inside the log, on `[0, 1]` intensities (ESIM's default `log_eps`).
+LOG_EPS = 1e-3
+#: Firing rate of each hot pixel, Hz (a DAVIS hot pixel fires continuously, of the order of kHz).
+HOT_PIXEL_RATE = 1000.0
+#: Smallest contrast threshold after mismatch (ESIM's `minimum_contrast_threshold`).
+MIN_THRESHOLD = 0.01
+
+_SAMPLE_NAMES = (
+    "camera", "astronaut", "coffee", "chelsea", "rocket", "brick", "grass", "gravel", "moon",
+    "text", "page", "cat", "immunohistochemistry", "hubble_deep_field", "retina", "colorwheel",
+    "logo", "horse", "checkerboard",
+)
+_BUILTIN_PATTERNS = ("circle", "wave", "spiral", "line")
+# Line direction: 30 degrees below the x axis (image coordinates), so both components move.
+_LINE_ANGLE = math.radians(30.0)
+# Wave: unit drift along x plus a sinusoid across (along y) of this relative amplitude, one period.
+_WAVE_AMPLITUDE = 0.15
+
+
+# ----------------------------------------------------------------------------------- paths
+
+
+def _unit_shape(pattern: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Built-in path shape and its derivative, before scaling.
+
+    Args:
+        pattern: one of `_BUILTIN_PATTERNS`.
+        s: `[...]` normalised exposure time (0 at `t_begin`, 1 at `t_end`; outside is margin).
+
+    Returns:
+        `(pos, dpos)`: `[..., 2]` window centre (x, y) in arbitrary units and `d pos / d s`.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    if pattern == "circle":
+        # Three quarters of a turn: the kernel is a curved, open path.
+        w = 1.5 * np.pi
+        th = w * s
+        pos = np.stack([np.cos(th), np.sin(th)], -1)
+        dpos = np.stack([-w * np.sin(th), w * np.cos(th)], -1)
+    elif pattern == "wave":
+        w = 2.0 * np.pi
+        pos = np.stack([s, _WAVE_AMPLITUDE * np.sin(w * s)], -1)
+        dpos = np.stack([np.ones_like(s), _WAVE_AMPLITUDE * w * np.cos(w * s)], -1)
+    elif pattern == "spiral":
+        # One turn while the radius grows 0.5 -> 1.5 (linear in s, smooth into the margins).
+        w = 2.0 * np.pi
+        r = 0.5 + s
+        th = w * s
+        c, sn = np.cos(th), np.sin(th)
+        pos = np.stack([r * c, r * sn], -1)
+        dpos = np.stack([c - w * r * sn, sn + w * r * c], -1)
+    elif pattern == "line":
+        u = np.array([math.cos(_LINE_ANGLE), math.sin(_LINE_ANGLE)])
+        pos = s[..., None] * u
+        dpos = np.broadcast_to(u, pos.shape).copy()
+    else:  # pragma: no cover - validated by the caller
+        raise AssertionError(pattern)
+    return pos, dpos
+
+
+class _Path:
+    """Window-centre path `c(s)` in source px, with `dc/ds`; built-in or user callable."""
+
+    def __init__(self, pattern, blur_length: float):
+        if callable(pattern):
+            self.fn = pattern
+            self.name = getattr(pattern, "__name__", "callable")
+            self.scale = 1.0
+            self.builtin = False
+        else:
+            if pattern not in _BUILTIN_PATTERNS:
+                raise InputError(
+                    f"simulate: unknown pattern {pattern!r}; use one of "
+                    f"{', '.join(_BUILTIN_PATTERNS)} or a callable f(s) -> (cx, cy)"
+                )
+            self.fn = None
+            self.name = pattern
+            self.builtin = True
+            # Path length over the exposure, numerically (smooth curves: error ~1e-9).
+            s = np.linspace(0.0, 1.0, 20001)
+            pos, _ = _unit_shape(pattern, s)
+            length = float(np.sum(np.hypot(*np.diff(pos, axis=0).T)))
+            self.scale = blur_length / length
+        self.offset = np.zeros(2)  # placement in the source (built-ins), px
+
+    def pos(self, s) -> np.ndarray:
+        """`[..., 2]` window centre (x, y) in source px at normalised times `s`."""
+        s = np.asarray(s, dtype=np.float64)
+        if self.builtin:
+            return self.scale * _unit_shape(self.name, s)[0] + self.offset
+        cx, cy = self.fn(s)
+        out = np.stack(np.broadcast_arrays(np.asarray(cx, np.float64), np.asarray(cy, np.float64)), -1)
+        if out.shape != s.shape + (2,) or not np.all(np.isfinite(out)):
+            raise InputError(
+                "simulate: the pattern callable must map s of shape S to finite (cx, cy) "
+                f"arrays of shape S; got {out.shape} for S = {s.shape}"
+            )
+        return out
+
+    def dpos(self, s) -> np.ndarray:
+        """`[..., 2]` derivative `dc/ds`, px per unit `s` (analytic, or central difference)."""
+        s = np.asarray(s, dtype=np.float64)
+        if self.builtin:
+            return self.scale * _unit_shape(self.name, s)[1]
+        h = 1e-4  # truncation ~h^2 f'''/6: below 1e-6 relative for smooth px-scale paths
+        return (self.pos(s + h) - self.pos(s - h)) / (2.0 * h)
+
+
+# ---------------------------------------------------------------------------------- source
+
+
+def _load_source(image) -> tuple[np.ndarray, str]:
+    """The source as float64 in [0, 1], `[H, W]` or `[H, W, 3]`, and a description."""
+    if isinstance(image, str):
+        if image not in _SAMPLE_NAMES:
+            raise InputError(
+                f"simulate: unknown sample image {image!r}; use an array or one of "
+                f"{', '.join(_SAMPLE_NAMES)}"
+            )
+        import skimage.data
+
+        arr = np.asarray(getattr(skimage.data, image)())
+        desc = image
+    else:
+        arr = np.asarray(image)
+        desc = f"array{list(arr.shape)}"
+    if arr.ndim == 3 and arr.shape[2] == 4:
+        arr = arr[..., :3]  # drop alpha
+    if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)):
+        raise InputError(f"simulate: source image must be [H, W] or [H, W, 3], got {arr.shape}")
+    if arr.dtype == np.bool_:
+        out = arr.astype(np.float64)
+    elif arr.dtype == np.uint8:
+        out = arr / 255.0
+    elif arr.dtype == np.uint16:
+        out = arr / 65535.0
+    elif arr.dtype.kind == "f":
+        out = arr.astype(np.float64)
+        if not np.all(np.isfinite(out)) or out.min() < 0.0 or out.max() > 1.0:
+            raise InputError("simulate: float source image must be finite and in [0, 1]")
+    else:
+        raise InputError(f"simulate: source image dtype {arr.dtype} is not supported")
+    return np.ascontiguousarray(out), desc
+
+
+def _grey(src: np.ndarray) -> np.ndarray:
+    """Luminance (scikit-image's rgb2gray weights, Rec. 709) of a `[H, W, 3]` image."""
+    if src.ndim == 2:
+        return src
+    return src @ np.array([0.2125, 0.7154, 0.0721])
+
+
+def _render(src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Exact bilinear crop: `out[y, x] = src(tl_y + y, tl_x + x)` for a float top-left `tl`.
+
+    Args:
+        src: `[H, W]` or `[H, W, C]` source.
+        tl: `(x, y)` top-left of the crop in source px (float; pixel centres at integers).
+
+    Returns:
+        `[h, w]` (or `[h, w, C]`) float64.
+    """
+    ix, iy = int(math.floor(tl[0])), int(math.floor(tl[1]))
+    fx, fy = float(tl[0] - ix), float(tl[1] - iy)
+    a = src[iy : iy + h + 1, ix : ix + w + 1]
+    top = (1.0 - fx) * a[:h, :w] + fx * a[:h, 1:]
+    bottom = (1.0 - fx) * a[1:, :w] + fx * a[1:, 1:]
+    return (1.0 - fy) * top + fy * bottom
+
+
+def _rasterise_kernel(d: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Kernel (CONTRACT convention) from displacements, bilinear weights.
+
+    Args:
+        d: `[M, 2]` content displacements `(dx, dy)` px relative to mid-exposure.
+        weights: `[M]` time weights (default equal mass per sample); normalised to sum 1.
+
+    Returns:
+        `[k, k]` float32, odd `k` just large enough, sums to 1; displacement `(dx, dy)` lands
+        at `K[k//2 + dy, k//2 + dx]`.
+    """
+    d = np.asarray(d, dtype=np.float64)
+    wts = np.ones(len(d)) if weights is None else np.asarray(weights, dtype=np.float64)
+    half = int(math.ceil(float(np.max(np.abs(d))) - 1e-9)) if len(d) else 0
+    half = max(half, 0)
+    k = 2 * half + 1
+    ix = np.floor(d[:, 0])
+    iy = np.floor(d[:, 1])
+    fx = d[:, 0] - ix
+    fy = d[:, 1] - iy
+    ix = ix.astype(np.int64) + half
+    iy = iy.astype(np.int64) + half
+    # One spare row/column for the +1 neighbour; it only gets weight when |d| exceeds `half`
+    # by the 1e-9 slack above.
+    n = k + 1
+    acc = np.zeros(n * n)
+    for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        for dx, wx in ((0, 1.0 - fx), (1, fx)):
+            acc += np.bincount((iy + dy) * n + (ix + dx), weights=wts * wy * wx, minlength=n * n)
+    kern = acc.reshape(n, n)[:k, :k]
+    return (kern / kern.sum()).astype(np.float32)
+
+
+# ------------------------------------------------------------------------------------ ESIM
+
+
+class _Esim:
+    """ESIM event generation, streamed over sub-frames, vectorised over pixels.
+
+    Invariant (as in ESIM): `ref - C- < L < ref + C+` after every step, so within one interval
+    the crossings are exactly the levels `ref + j C+` in `(L0, L1]` (rising) or `ref - j C-` in
+    `[L1, L0)` (falling), `j = 1, 2, ...`.
+    """
+
+    def __init__(self, log0: np.ndarray, t0: float, c_pos, c_neg, refractory: float):
+        self.shape = log0.shape
+        self.log = log0.ravel().astype(np.float64)
+        self.ref = self.log.copy()
+        self.t = float(t0)
+        n = self.log.size
+        self.c_pos = np.broadcast_to(np.asarray(c_pos, np.float64).ravel(), (n,)) if np.ndim(c_pos) else np.full(n, float(c_pos))
+        self.c_neg = np.broadcast_to(np.asarray(c_neg, np.float64).ravel(), (n,)) if np.ndim(c_neg) else np.full(n, float(c_neg))
+        self.refractory = float(refractory)
+        self.last = np.full(n, -np.inf)  # last emitted event per pixel, s
+
+    def step(self, log1: np.ndarray, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance to the next sub-frame; returns `(pixel index, t, polarity)` of its events."""
+        log0, log1 = self.log, log1.ravel().astype(np.float64)
+        t0, dt = self.t, float(t1) - self.t
+        ref = self.ref
+        dlog = log1 - log0
+        up = dlog > 0
+        down = dlog < 0
+        c = np.where(up, self.c_pos, self.c_neg)
+        # Signed distance from the reference to the end value, in thresholds.
+        excess = np.where(up, log1 - ref, ref - log1)
+        n = np.floor(excess / c)
+        n[~(up | down)] = 0.0
+        n = np.maximum(n, 0.0)
+        # Guard the floor against rounding: the last level must satisfy ESIM's `<= L1`.
+        n -= (n > 0) & (n * c > excess)
+        n += (up | down) & ((n + 1) * c <= excess)
+        n = n.astype(np.int64)
+
+        act = np.flatnonzero(n)
+        cnt = n[act]
+        tot = int(cnt.sum())
+        pix = np.repeat(act, cnt)
+        rank = np.arange(1, tot + 1) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        sign = np.where(up[act], 1.0, -1.0)
+        sgn_e = np.repeat(sign, cnt)
+        level = ref[pix] + sgn_e * rank * c[pix]
+        t = t0 + (level - log0[pix]) / dlog[pix] * dt
+        pol = sgn_e.astype(np.int8)
+
+        ref[act] += sign * cnt * c[act]
+        self.log = log1
+        self.t = float(t1)
+
+        if self.refractory > 0.0 and tot:
+            # ESIM: an event within `refractory` of the pixel's last *emitted* event is dropped,
+            # the reference still moves. Crossings of one pixel are ranked 1..n in time order,
+            # so a loop over the rank (not over pixels) is sequential where it must be.
+            keep = np.ones(tot, bool)
+            for j in range(1, int(cnt.max()) + 1):
+                m = np.flatnonzero(rank == j)
+                pj = pix[m]
+                ok = t[m] - self.last[pj] >= self.refractory
+                keep[m] = ok
+                self.last[pj[ok]] = t[m][ok]
+            pix, t, pol = pix[keep], t[keep], pol[keep]
+        return pix, t, pol
+
+
+def _esim(log_frames: np.ndarray, times: np.ndarray, c_pos=0.2, c_neg=0.2, refractory: float = 0.0):
+    """ESIM on a stack of log frames (tests and small cases).
+
+    Args:
+        log_frames: `[K, h, w]` log intensity at `times`.
+        times: `[K]` s, increasing.
+
+    Returns:
+        `(x, y, t, p)` in generation order (interval, then pixel, then crossing rank).
+    """
+    sim = _Esim(log_frames[0], times[0], c_pos, c_neg, refractory)
+    w = log_frames.shape[2]
+    out = [sim.step(log_frames[k], times[k]) for k in range(1, len(times))]
+    pix = np.concatenate([o[0] for o in out]) if out else np.zeros(0, np.int64)
+    t = np.concatenate([o[1] for o in out]) if out else np.zeros(0)
+    p = np.concatenate([o[2] for o in out]) if out else np.zeros(0, np.int8)
+    return pix % w, pix // w, t, p
+
+
+# ------------------------------------------------------------------------------ simulation
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Simulation:
+    """A simulated exposure: events, blurred and sharp frames, and the true motion.
+
+    Attributes:
+        events: `Events`, t in s, over `[t_begin - margin T, t_end + margin T]` (roughly: the
+            span is whole sub-frames, see `params["t_sim_begin"]`, `params["t_sim_end"]`).
+        blurred: `[h, w]` or `[h, w, 3]` float32 in [0, 1], the exposure integral
+            (trapezoid rule over the sub-frames), plus `frame_noise` if asked.
+        sharp: `[h, w]` or `[h, w, 3]` float32, the sub-frame at `t_mid`.
+        t_begin, t_end: the exposure, s.
+        trajectory_times: `[M]` s, the sub-frame times (margins included).
+        trajectory: `[M, 2]` px, content displacement `(dx, dy)` at those times, relative to
+            `t_mid` (CONTRACT: `d(t_mid) = 0`).
+        kernel: `[k, k]` float32, ground-truth PSF (CONTRACT convention).
+        params: JSON-serialisable description (all arguments plus derived quantities).
+    """
+
+    events: Events
+    blurred: np.ndarray
+    sharp: np.ndarray
+    t_begin: float
+    t_end: float
+    trajectory_times: np.ndarray
+    trajectory: np.ndarray
+    kernel: np.ndarray
+    params: dict
+    _path: _Path = dataclasses.field(repr=False)
+    _source: np.ndarray = dataclasses.field(repr=False)
+    _tl_mid: np.ndarray = dataclasses.field(repr=False)
+
+    @property
+    def t_mid(self) -> float:
+        return 0.5 * (self.t_begin + self.t_end)
+
+    def _s(self, t) -> np.ndarray:
+        return (np.asarray(t, np.float64) - self.t_begin) / (self.t_end - self.t_begin)
+
+    def displacement(self, t) -> np.ndarray:
+        """`[..., 2]` px, true content displacement `d(t)` at times `t` (s, any shape)."""
+        return -(self._path.pos(self._s(t)) - self._path.pos(self._s(self.t_mid)))
+
+    def velocity(self, t) -> np.ndarray:
+        """`[..., 2]` px/s, true content velocity `d'(t)` at times `t` (s, any shape)."""
+        return -self._path.dpos(self._s(t)) / (self.t_end - self.t_begin)
+
+    def frame_at(self, t: float) -> np.ndarray:
+        """The noise-free sub-frame at time `t` (s, inside the simulated span), float32.
+
+        Same rendering as the sub-frames: `frame_at(t_mid)` is `sharp`, and the content of
+        `frame_at(t)` sits at `x + d(t)` for content at `x` in `sharp`.
+        """
+        lo, hi = self.params["t_sim_begin"], self.params["t_sim_end"]
+        if not lo <= t <= hi:
+            raise ValueError(f"frame_at: t = {t} s is outside the simulated span [{lo}, {hi}] s")
+        h, w = self.sharp.shape[:2]
+        tl = self._tl_mid - self.displacement(t)
+        return _render(self._source, tl, h, w).astype(np.float32)
+
+
+def simulate(
+    image,
+    pattern: str | Callable = "circle",
+    *,
+    sensor_size: tuple[int, int] = (320, 240),
+    t_begin: float = 0.0,
+    exposure: float = 0.04,
+    blur_length: float = 40.0,
+    margin: float = 0.25,
+    subframe_step: float = 0.25,
+    contrast_threshold: float | tuple[float, float] = (0.2, 0.2),
+    threshold_sigma: float = 0.0,
+    refractory: float = 0.0,
+    background_rate: float = 0.0,
+    hot_pixels: int = 0,
+    frame_noise: float = 0.0,
+    seed: int = 0,
+) -> Simulation:
+    """Simulate one blurred exposure with its events and ground truth.
+
+    Args:
+        image: source `[H, W]` or `[H, W, 3]` (float in [0, 1], uint8, uint16, bool), or the name
+            of a scikit-image sample ("camera", "astronaut", "coffee", "chelsea", "rocket",
+            "brick", "grass", "gravel", ...). For built-in patterns, a source too small for the
+            window and its path is upscaled (`cv2.resize`, bicubic; `params["source_scale"]`).
+            Events come from its luminance; frames keep its colour.
+        pattern: "circle" (3/4 of a turn), "wave" (drift along x plus one period of a sinusoid
+            along y), "spiral" (one turn, radius growing 0.5 -> 1.5 of its mean), "line"
+            (constant velocity, 30 degrees below the x axis), all scaled so the path length over
+            the exposure is `blur_length` and centred in the source; or a callable
+            `f(s) -> (cx, cy)`, the window centre in source px (x = column, y = row), vectorised
+            over `s = (t - t_begin) / exposure` and defined on `[-margin, 1 + margin]`, used as
+            given (no scaling, no upscaling).
+        sensor_size: `(width, height)` px.
+        t_begin: exposure start, s.
+        exposure: exposure duration `T`, s.
+        blur_length: path length over the exposure, px (built-in patterns).
+        margin: events are simulated over the exposure extended by `margin * T` each side.
+        subframe_step: largest content motion between sub-frames, px (ESIM: <= ~0.5 px).
+        contrast_threshold: `C` or `(C+, C-)`, log-intensity units.
+        threshold_sigma: per-pixel threshold mismatch, `C (1 + N(0, sigma))`, clipped at
+            `MIN_THRESHOLD`; fixed per pixel for the whole simulation.
+        refractory: s; an event closer than this to its pixel's previous emitted event is
+            dropped (the reference level still moves, as in ESIM).
+        background_rate: background activity, Hz per pixel (Poisson, uniform times over the
+            simulated span, random polarity); not subject to the refractory period.
+        hot_pixels: number of hot pixels (distinct, random), each firing a Poisson train at
+            `HOT_PIXEL_RATE` (1 kHz) with its own fixed random polarity.
+        frame_noise: sigma of Gaussian noise added to the blurred frame (then clipped to [0, 1]).
+        seed: seeds every random choice; each noise source draws from its own stream, so
+            turning one on does not change another's draws.
+
+    Returns:
+        A `Simulation`. The mid-exposure crop is pixel-aligned (the path is shifted by under
+        half a pixel to make it so), which makes `sharp` an exact crop of the source and the
+        blur model `convolve2d(sharp, kernel, "same") == blurred` exact up to float rounding
+        away from a `k // 2` border (without `frame_noise`).
+    """
+    src, src_desc = _load_source(image)
+    try:
+        w, h = (int(v) for v in sensor_size)
+    except (TypeError, ValueError):
+        raise InputError(f"simulate: sensor_size must be (width, height), got {sensor_size!r}") from None
+    if w < 1 or h < 1:
+        raise InputError(f"simulate: sensor_size must be positive, got {sensor_size!r}")
+    if np.ndim(contrast_threshold) == 0:
+        c_pos = c_neg = float(contrast_threshold)
+    else:
+        c_pos, c_neg = (float(c) for c in contrast_threshold)
+    checks = (
+        (exposure > 0, "exposure must be > 0 s"),
+        (blur_length >= 0, "blur_length must be >= 0 px"),
+        (margin >= 0, "margin must be >= 0"),
+        (subframe_step > 0, "subframe_step must be > 0 px"),
+        (c_pos > 0 and c_neg > 0, "contrast thresholds must be > 0"),
+        (threshold_sigma >= 0, "threshold_sigma must be >= 0"),
+        (refractory >= 0, "refractory must be >= 0 s"),
+        (background_rate >= 0, "background_rate must be >= 0 Hz"),
+        (int(hot_pixels) >= 0 and int(hot_pixels) <= w * h, "hot_pixels must be in [0, width*height]"),
+        (frame_noise >= 0, "frame_noise must be >= 0"),
+    )
+    for ok, msg in checks:
+        if not ok:
+            raise InputError(f"simulate: {msg}")
+    t_begin, exposure = float(t_begin), float(exposure)
+    hot_pixels = int(hot_pixels)
+
+    path = _Path(pattern, float(blur_length))
+    rng_mismatch, rng_bg, rng_hot, rng_frame = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)
+    )
+
+    # Sub-frame times: n_exp steps over the exposure (even, so t_mid is a sub-frame), n_m more
+    # on each side; grow n_exp until no step moves the content more than `subframe_step`.
+    s_dense = np.linspace(-margin, 1.0 + margin, 4001)
+    speed = float(np.max(np.hypot(*path.dpos(s_dense).T)))  # px per unit s
+    n_exp = max(2, 2 * math.ceil(speed / subframe_step / 2.0))
+    while True:
+        n_m = math.ceil(margin * n_exp - 1e-9)
+        k = np.arange(-n_m, n_exp + n_m + 1)
+        s_k = k / n_exp
+        c_k = path.pos(s_k)
+        step = float(np.max(np.hypot(*np.diff(c_k, axis=0).T))) if len(c_k) > 1 else 0.0
+        if step <= subframe_step:
+            break
+        n_exp += 2
+    i_mid = n_m + n_exp // 2
+    times = t_begin + s_k * exposure
+    d_k = -(c_k - c_k[i_mid])  # content displacement, px
+
+    # Place built-in paths in the middle of the source, upscaling a source that is too small.
+    half = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    lo, hi = c_k.min(0), c_k.max(0)
+    src_scale = 1.0
+    if path.builtin:
+        need = np.array([w, h]) + np.ceil(hi - lo) + 4  # 1 px for bilinear, slack for rounding
+        have = np.array([src.shape[1], src.shape[0]])
+        if np.any(need > have):
+            import cv2
+
+            src_scale = float(np.max(need / have))
+            size = tuple(int(math.ceil(v * src_scale)) for v in have)
+            src = np.clip(cv2.resize(src, size, interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
+            have = np.array([src.shape[1], src.shape[0]])
+        path.offset = (have - 1) / 2.0 - (lo + hi) / 2.0
+        c_k = c_k + path.offset
+    tl_mid = np.round(c_k[i_mid] - half)  # pixel-aligned crop at mid-exposure
+    tl_k = tl_mid - d_k
+    if (
+        np.floor(tl_k.min(0)).min() < 0
+        or np.floor(tl_k[:, 0].max()) + w + 1 > src.shape[1]
+        or np.floor(tl_k[:, 1].max()) + h + 1 > src.shape[0]
+    ):
+        raise InputError(
+            f"simulate: the {w}x{h} window leaves the {src.shape[1]}x{src.shape[0]} source "
+            "along the path (including the margins)"
+        )
+
+    # Frames: trapezoid rule over the exposure's sub-frames (ends get half weight).
+    colour = src.ndim == 3
+    grey = _grey(src)
+    exp_idx = np.arange(n_m, n_m + n_exp + 1)
+    wts = np.full(n_exp + 1, 1.0 / n_exp)
+    wts[[0, -1]] *= 0.5
+    sharp = src[int(tl_mid[1]) : int(tl_mid[1]) + h, int(tl_mid[0]) : int(tl_mid[0]) + w]
+    blurred = np.zeros(sharp.shape)
+    for i, wt in zip(exp_idx, wts):
+        blurred += wt * _render(src, tl_k[i], h, w)
+    if frame_noise > 0:
+        blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
+    blurred = np.clip(blurred, 0.0, 1.0)
+    kernel = _rasterise_kernel(d_k[exp_idx], wts)
+
+    # Events.
+    if threshold_sigma > 0:
+        mism = rng_mismatch.normal(0.0, threshold_sigma, (2, h * w))
+        cp = np.maximum(c_pos * (1.0 + mism[0]), MIN_THRESHOLD)
+        cn = np.maximum(c_neg * (1.0 + mism[1]), MIN_THRESHOLD)
+    else:
+        cp, cn = c_pos, c_neg
+    log_first = np.log(_render(grey, tl_k[0], h, w) + LOG_EPS)
+    esim = _Esim(log_first, times[0], cp, cn, refractory)
+    parts = []
+    for i in range(1, len(times)):
+        parts.append(esim.step(np.log(_render(grey, tl_k[i], h, w) + LOG_EPS), times[i]))
+    pix = np.concatenate([q[0] for q in parts]) if parts else np.zeros(0, np.int64)
+    ev_t = np.concatenate([q[1] for q in parts]) if parts else np.zeros(0)
+    ev_p = np.concatenate([q[2] for q in parts]) if parts else np.zeros(0, np.int8)
+    n_signal = len(ev_t)
+
+    t_lo, t_hi = float(times[0]), float(times[-1])
+    span = t_hi - t_lo
+    extra_pix, extra_t, extra_p = [], [], []
+    if background_rate > 0:
+        nb = int(rng_bg.poisson(background_rate * w * h * span))
+        extra_pix.append(rng_bg.integers(0, w * h, nb))
+        extra_t.append(rng_bg.uniform(t_lo, t_hi, nb))
+        extra_p.append(rng_bg.choice(np.array([-1, 1], np.int8), nb))
+    if hot_pixels > 0:
+        hot = rng_hot.choice(w * h, hot_pixels, replace=False)
+        hot_pol = rng_hot.choice(np.array([-1, 1], np.int8), hot_pixels)
+        counts = rng_hot.poisson(HOT_PIXEL_RATE * span, hot_pixels)
+        extra_pix.append(np.repeat(hot, counts))
+        extra_t.append(rng_hot.uniform(t_lo, t_hi, int(counts.sum())))
+        extra_p.append(np.repeat(hot_pol, counts))
+    if extra_pix:
+        pix = np.concatenate([pix, *extra_pix])
+        ev_t = np.concatenate([ev_t, *extra_t])
+        ev_p = np.concatenate([ev_p, *extra_p])
+    order = np.argsort(ev_t, kind="stable")
+    pix, ev_t, ev_p = pix[order], ev_t[order], ev_p[order]
+    events = Events(
+        (pix % w).astype(np.int32), (pix // w).astype(np.int32), ev_t, ev_p, (w, h),
+        source="simulate",
+    )
+
+    params: dict[str, Any] = {
+        "source": src_desc,
+        "source_scale": src_scale,
+        "colour": colour,
+        "pattern": path.name,
+        "sensor_size": [w, h],
+        "t_begin": t_begin,
+        "t_end": t_begin + exposure,
+        "exposure": exposure,
+        "blur_length": float(blur_length),
+        "margin": float(margin),
+        "subframe_step": float(subframe_step),
+        "contrast_threshold": [c_pos, c_neg],
+        "threshold_sigma": float(threshold_sigma),
+        "refractory": float(refractory),
+        "background_rate": float(background_rate),
+        "hot_pixels": hot_pixels,
+        "hot_pixel_rate": HOT_PIXEL_RATE,
+        "frame_noise": float(frame_noise),
+        "seed": int(seed),
+        "log_eps": LOG_EPS,
+        "n_subframes": int(len(times)),
+        "n_subframes_exposure": int(n_exp + 1),
+        "subframe_dt": exposure / n_exp,
+        "max_subframe_displacement": step,
+        "t_sim_begin": t_lo,
+        "t_sim_end": t_hi,
+        "crop_top_left_mid": [float(v) for v in tl_mid],
+        "n_events": int(len(ev_t)),
+        "n_signal_events": int(n_signal),
+        "kernel_size": int(kernel.shape[0]),
+        "units": {"t": "s", "trajectory": "px", "velocity": "px/s", "contrast_threshold": "log"},
+    }
+    return Simulation(
+        events=events,
+        blurred=blurred.astype(np.float32),
+        sharp=sharp.astype(np.float32),
+        t_begin=t_begin,
+        t_end=t_begin + exposure,
+        trajectory_times=times,
+        trajectory=d_k,
+        kernel=kernel,
+        params=params,
+        _path=path,
+        _source=src,
+        _tl_mid=tl_mid,
+    )
+
+
+# ------------------------------------------------------------------------------- writing
+
+
+def _atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _png16(img: np.ndarray) -> bytes:
+    import cv2
+
+    arr = np.round(np.clip(img, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    if arr.ndim == 3:
+        arr = arr[..., ::-1]  # OpenCV writes BGR
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
+    if not ok:  # pragma: no cover
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def write_simulation(sim: Simulation, out_dir, *, events_format: str = "npz") -> dict[str, str]:
+    """Write a simulation to `out_dir` (created if needed), each file atomically.
+
+    Files: `events.<events_format>`, `blurred.png` and `sharp.png` (16-bit, grey or RGB),
+    `kernel_gt.npy` (float32), `meta.json` (exposure in s, units, parameters, event count,
+    sensor size).
+
+    Returns:
+        `{role: path}` of the files written.
+    """
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ev_path = out / f"events.{events_format}"
+    try:
+        from .io import write_events
+    except ImportError:
+        write_events = None
+    if write_events is not None:
+        write_events(ev_path, sim.events)
+    elif events_format == "npz":
+        import io as _io
+
+        buf = _io.BytesIO()
+        ev = sim.events
+        np.savez(buf, x=ev.x, y=ev.y, t=ev.t, p=ev.p, sensor_size=np.array(ev.sensor_size), time_unit="s")
+        _atomic_write_bytes(ev_path, buf.getvalue())
+    else:
+        raise InputError(f"write_simulation: events format {events_format!r} needs jaxdeblur.io")
+
+    import io as _io
+
+    files = {"events": ev_path}
+    _atomic_write_bytes(out / "blurred.png", _png16(sim.blurred))
+    _atomic_write_bytes(out / "sharp.png", _png16(sim.sharp))
+    buf = _io.BytesIO()
+    np.save(buf, sim.kernel.astype(np.float32))
+    _atomic_write_bytes(out / "kernel_gt.npy", buf.getvalue())
+    files.update(blurred=out / "blurred.png", sharp=out / "sharp.png", kernel=out / "kernel_gt.npy")
+    meta = {
+        "t_begin": sim.t_begin,
+        "t_end": sim.t_end,
+        "units": {"time": "s", "kernel": "CONTRACT.md convention", "images": "16-bit PNG, [0, 1] scaled by 65535"},
+        "sensor_size": list(sim.events.sensor_size),
+        "n_events": len(sim.events),
+        "events_file": ev_path.name,
+        "params": sim.params,
+    }
+    _atomic_write_bytes(out / "meta.json", (json.dumps(meta, indent=2) + "\n").encode())
+    files["meta"] = out / "meta.json"
+    return {k: str(v) for k, v in files.items()}

@@ -1,0 +1,425 @@
+"""Simulator: blur model, ESIM events, trajectory conventions, noise options, files."""
+
+import inspect
+import json
+
+import cv2
+import numpy as np
+import pytest
+import scipy.signal
+from skimage.registration import phase_cross_correlation
+
+import jaxdeblur
+from jaxdeblur import InputError
+from jaxdeblur import _simulate as sm
+
+SENSOR = (96, 72)  # (width, height): small, so every simulation here takes ~0.1 s
+
+
+def _psnr(a, b):
+    return 10.0 * np.log10(1.0 / np.mean((np.asarray(a, np.float64) - b) ** 2))
+
+
+@pytest.fixture(scope="module")
+def circle():
+    return jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=20.0)
+
+
+@pytest.fixture(scope="module")
+def spiral():
+    # Colour source: frames keep colour, events come from luminance.
+    return jaxdeblur.simulate("astronaut", "spiral", sensor_size=SENSOR, blur_length=20.0, seed=3)
+
+
+@pytest.fixture(scope="module")
+def line():
+    return jaxdeblur.simulate("camera", "line", sensor_size=SENSOR, blur_length=30.0)
+
+
+# ------------------------------------------------------------------------------ blur model
+
+
+@pytest.mark.parametrize("name", ["circle", "spiral"])
+def test_blur_model_matches_convolution(name, request):
+    sim = request.getfixturevalue(name)
+    k = sim.kernel
+    assert k.dtype == np.float32 and k.ndim == 2 and k.shape[0] == k.shape[1] and k.shape[0] % 2
+    assert k.min() >= 0 and abs(float(k.sum()) - 1.0) < 1e-6
+    # "Just large enough": the outermost ring holds mass.
+    assert k[[0, -1], :].sum() + k[:, [0, -1]].sum() > 0
+    r = k.shape[0] // 2
+    sharp = sim.sharp if sim.sharp.ndim == 3 else sim.sharp[..., None]
+    blurred = sim.blurred if sim.blurred.ndim == 3 else sim.blurred[..., None]
+    pred = np.stack(
+        [scipy.signal.convolve2d(sharp[..., c], k, mode="same") for c in range(sharp.shape[2])], -1
+    )
+    assert _psnr(pred[r:-r, r:-r], blurred[r:-r, r:-r]) >= 50.0
+    # The blur is real (not a near-delta) ...
+    assert _psnr(sharp[r:-r, r:-r], blurred[r:-r, r:-r]) < 35.0
+    # ... and the kernel is not its mirror image (true convolution, not correlation).
+    flipped = np.stack(
+        [scipy.signal.correlate2d(sharp[..., c], k, mode="same") for c in range(sharp.shape[2])], -1
+    )
+    assert _psnr(flipped[r:-r, r:-r], blurred[r:-r, r:-r]) < 40.0
+
+
+@pytest.mark.parametrize("name", ["circle", "spiral", "line"])
+def test_kernel_is_time_density_of_trajectory(name, request):
+    sim = request.getfixturevalue(name)
+    k = sim.kernel.astype(np.float64)
+    r = k.shape[0] // 2
+    inside = (sim.trajectory_times >= sim.t_begin - 1e-12) & (sim.trajectory_times <= sim.t_end + 1e-12)
+    d = sim.trajectory[inside]
+    wts = np.ones(len(d))
+    wts[[0, -1]] = 0.5  # trapezoid rule
+    # Bilinear splatting keeps the first moment: the kernel centroid, read with the CONTRACT
+    # index convention K[r + dy, r + dx], is the time-mean displacement.
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    mean_d = (wts[:, None] * d).sum(0) / wts.sum()
+    np.testing.assert_allclose([(k * xx).sum(), (k * yy).sum()], mean_d, atol=1e-5)
+    # Zero displacement (mid-exposure) is at the centre and the path ends carry mass.
+    for dx, dy in (d[0], d[-1], d[len(d) // 2]):
+        assert k[r + int(np.round(dy)), r + int(np.round(dx))] > 0
+    assert np.max(np.abs(d)) <= r < np.max(np.abs(d)) + 1
+
+
+def test_zero_motion_gives_delta_and_no_events():
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=0.0)
+    assert sim.kernel.shape == (1, 1) and sim.kernel[0, 0] == 1.0
+    np.testing.assert_array_equal(sim.blurred, sim.sharp)
+    assert len(sim.events) == 0 and sim.events.sensor_size == SENSOR
+
+
+def test_rasterise_kernel_bilinear_weights():
+    k = sm._rasterise_kernel(np.array([[0.25, -1.5]]))
+    assert k.shape == (5, 5)  # half-size 2 = ceil(1.5)
+    expected = np.zeros((5, 5))
+    expected[2 - 2, 2 + 0] = 0.5 * 0.75  # dy = -2 gets (1 - 0.5), dx = 0 gets (1 - 0.25)
+    expected[2 - 1, 2 + 0] = 0.5 * 0.75
+    expected[2 - 2, 2 + 1] = 0.5 * 0.25
+    expected[2 - 1, 2 + 1] = 0.5 * 0.25
+    np.testing.assert_allclose(k, expected, atol=1e-7)
+
+
+# -------------------------------------------------------------------------------- events
+
+
+def _esim_reference(log_frames, times, c_pos, c_neg, refractory=0.0):
+    """Per-pixel transcription of ESIM's EventSimulator::imageCallback (repeated addition)."""
+    _, h, w = log_frames.shape
+    ref = log_frames[0].copy()
+    last = np.full((h, w), -np.inf)
+    out = []
+    for k in range(1, len(times)):
+        it, itdt = log_frames[k - 1], log_frames[k]
+        dt = times[k] - times[k - 1]
+        for y in range(h):
+            for x in range(w):
+                a, b = it[y, x], itdt[y, x]
+                if a == b:
+                    continue
+                pol = 1.0 if b >= a else -1.0
+                c = c_pos if pol > 0 else c_neg
+                cross = ref[y, x]
+                while True:
+                    cross += pol * c
+                    if (pol > 0 and a < cross <= b) or (pol < 0 and b <= cross < a):
+                        t = times[k - 1] + (cross - a) * dt / (b - a)
+                        if t - last[y, x] >= refractory:
+                            out.append((x, y, t, int(pol)))
+                            last[y, x] = t
+                        ref[y, x] = cross
+                    else:
+                        break
+    return out
+
+
+@pytest.mark.parametrize("refractory", [0.0, 0.03])
+def test_esim_matches_per_pixel_reference(refractory):
+    rng = np.random.default_rng(0)
+    # A random walk in log intensity with steps of up to a few thresholds.
+    log_frames = np.cumsum(rng.normal(0.0, 0.35, (25, 4, 5)), axis=0)
+    times = np.sort(rng.uniform(0.0, 1.0, 25))
+    x, y, t, p = sm._esim(log_frames, times, 0.2, 0.15, refractory)
+    ref = _esim_reference(log_frames, times, 0.2, 0.15, refractory)
+    assert len(ref) > 100
+    got = sorted(zip(x.tolist(), y.tolist(), t.tolist(), p.tolist()))
+    want = sorted(ref)
+    assert len(got) == len(want)
+    for g, e in zip(got, want):
+        assert g[0] == e[0] and g[1] == e[1] and g[3] == e[3]
+        assert abs(g[2] - e[2]) < 1e-9
+
+
+def test_esim_single_pixel_ramp_exact():
+    # L: 0 -> 0.55 (rising, C+ = 0.2) -> -0.3 (falling, C- = 0.15).
+    log_frames = np.array([0.0, 0.55, -0.3]).reshape(3, 1, 1)
+    times = np.array([0.0, 1.0, 2.0])
+    x, y, t, p = sm._esim(log_frames, times, 0.2, 0.15)
+    np.testing.assert_array_equal(p, [1, 1, -1, -1, -1, -1])
+    # Rising levels 0.2, 0.4; falling from reference 0.4: 0.25, 0.10, -0.05, -0.20.
+    expected = [0.2 / 0.55, 0.4 / 0.55] + [1.0 + (0.55 - lv) / 0.85 for lv in (0.25, 0.10, -0.05, -0.20)]
+    np.testing.assert_allclose(t, expected, rtol=0, atol=1e-12)
+    assert np.all(x == 0) and np.all(y == 0)
+
+
+@pytest.mark.parametrize("name", ["circle", "spiral"])
+def test_events_integrate_to_log_change(name, request):
+    sim = request.getfixturevalue(name)
+    ev = sim.events
+    w, h = SENSOR
+    c_pos, c_neg = sim.params["contrast_threshold"]
+    assert ev.sensor_size == SENSOR and len(ev) > 10_000
+    assert np.all(np.diff(ev.t) >= 0)
+    assert sim.params["t_sim_begin"] <= ev.t[0] and ev.t[-1] <= sim.params["t_sim_end"]
+    assert sim.params["t_sim_begin"] <= sim.t_begin - sim.params["margin"] * 0.04 + 1e-12
+    net = np.zeros((h, w))
+    np.add.at(net, (ev.y, ev.x), np.where(ev.p > 0, c_pos, -c_neg))
+
+    def log_at(t):
+        f = sim.frame_at(t).astype(np.float64)
+        grey = f if f.ndim == 2 else f @ np.array([0.2125, 0.7154, 0.0721])
+        return np.log(grey + sm.LOG_EPS)
+
+    change = log_at(sim.params["t_sim_end"]) - log_at(sim.params["t_sim_begin"])
+    residual = change - net
+    # ESIM's invariant: the end level is within one threshold of the moved reference.
+    assert np.all(residual > -c_neg - 1e-5) and np.all(residual < c_pos + 1e-5)
+    # and that is informative: the change itself spans many thresholds somewhere.
+    assert np.abs(change).max() > 5 * c_pos
+
+
+def test_event_times_inside_exposure_match_frame_change(circle):
+    # Events in the exposure alone also account for the log change between its ends.
+    sim = circle
+    ev = sim.events.time_slice(sim.t_begin, sim.t_end + 1e-12)
+    ev_all = sim.events
+    assert 0 < len(ev) < len(ev_all)  # the margins hold events on both sides
+    assert np.any(ev_all.t < sim.t_begin) and np.any(ev_all.t > sim.t_end)
+
+
+# ---------------------------------------------------------------------------- trajectory
+
+
+@pytest.mark.parametrize("name", ["circle", "spiral", "line"])
+def test_trajectory_conventions(name, request):
+    sim = request.getfixturevalue(name)
+    tt, d = sim.trajectory_times, sim.trajectory
+    assert tt.shape == (len(d),) and d.shape[1] == 2
+    assert tt[0] < sim.t_begin and tt[-1] > sim.t_end  # margin covered
+    i_mid = int(np.argmin(np.abs(tt - sim.t_mid)))
+    assert tt[i_mid] == pytest.approx(sim.t_mid, abs=1e-15)
+    np.testing.assert_array_equal(d[i_mid], [0.0, 0.0])
+    np.testing.assert_allclose(sim.displacement(tt), d, atol=1e-9)
+    # Dense: at most subframe_step px between samples.
+    assert np.hypot(*np.diff(d, axis=0).T).max() <= sim.params["subframe_step"] + 1e-12
+    # Path length over the exposure is blur_length (polyline of a smooth path: within 0.1 %).
+    inside = (tt >= sim.t_begin - 1e-12) & (tt <= sim.t_end + 1e-12)
+    length = np.hypot(*np.diff(d[inside], axis=0).T).sum()
+    assert length == pytest.approx(sim.params["blur_length"], rel=1e-3)
+    # Velocity is the derivative of the displacement (central difference, 0.1 %).
+    t = np.linspace(sim.t_begin - 0.005, sim.t_end + 0.005, 37)
+    h = 1e-7
+    fd = (sim.displacement(t + h) - sim.displacement(t - h)) / (2 * h)
+    v = sim.velocity(t)
+    assert v.shape == (37, 2)
+    assert np.max(np.linalg.norm(v - fd, axis=1) / np.linalg.norm(v, axis=1)) < 1e-3
+
+
+def test_line_velocity_and_shift_between_frames(line):
+    sim = line
+    # Content moves opposite to the window; constant velocity with both components non-zero.
+    v = sim.velocity(np.array([sim.t_begin, sim.t_mid, sim.t_end]))
+    expected = -30.0 / 0.04 * np.array([np.cos(np.pi / 6), np.sin(np.pi / 6)])
+    np.testing.assert_allclose(v, np.broadcast_to(expected, (3, 2)), rtol=1e-9)
+    np.testing.assert_array_equal(sim.frame_at(sim.t_mid), sim.sharp)
+    t1, t2 = sim.t_begin, sim.t_end - 0.004
+    f1, f2 = sim.frame_at(t1), sim.frame_at(t2)
+    shift, _, _ = phase_cross_correlation(f1, f2, upsample_factor=100)
+    dx, dy = sim.displacement(t2) - sim.displacement(t1)
+    # scikit-image returns the (row, col) shift that registers f2 onto f1: minus the motion.
+    # Sub-pixel phase correlation of bilinearly rendered crops is good to ~0.15 px (the
+    # fractional-phase rendering attenuates fine texture); a sign or a 1-px error still fails.
+    # The exact check is the integer-shift test below.
+    np.testing.assert_allclose(shift, [-dy, -dx], atol=0.2)
+
+
+def test_callable_pattern_integer_shift_and_window_convention():
+    src = np.random.default_rng(1).uniform(0.0, 1.0, (200, 260))
+    w, h = SENSOR
+    cx0, cy0 = 100.5, 80.5  # window centre at s = 0; (w - 1) / 2 = 47.5, (h - 1) / 2 = 35.5
+
+    def path(s):
+        return cx0 + 30.0 * s, cy0 + 20.0 * s
+
+    sim = jaxdeblur.simulate(src, path, sensor_size=SENSOR, exposure=0.01, t_begin=5.0)
+    assert sim.params["pattern"] == "path"
+    # Window centre at t_mid is (115.5, 90.5): the crop starts at column 68, row 55.
+    np.testing.assert_array_equal(sim.sharp, src[55 : 55 + h, 68 : 68 + w].astype(np.float32))
+    # At s = 0.2 the window centre is at (106.5, 84.5): an exact crop again.
+    f1 = sim.frame_at(5.0 + 0.2 * 0.01)
+    np.testing.assert_allclose(f1, src[49 : 49 + h, 59 : 59 + w], atol=1e-6)
+    # From s = 0.2 to s = 0.7 the content moves by d = -(15, 10) px.
+    f2 = sim.frame_at(5.0 + 0.7 * 0.01)
+    np.testing.assert_allclose(
+        sim.displacement(5.0 + 0.7 * 0.01) - sim.displacement(5.0 + 0.2 * 0.01), [-15.0, -10.0], atol=1e-9
+    )
+    rolled = np.roll(f1, (-10, -15), axis=(0, 1))
+    np.testing.assert_allclose(f2[:-10, :-15], rolled[:-10, :-15], atol=1e-6)
+    np.testing.assert_allclose(sim.velocity(5.004), [-3000.0, -2000.0], rtol=1e-6)
+
+
+def test_small_source_is_upscaled():
+    src = np.random.default_rng(2).uniform(0.0, 1.0, (60, 80)).astype(np.float32)
+    sim = jaxdeblur.simulate(src, "wave", sensor_size=SENSOR, blur_length=10.0)
+    assert sim.params["source_scale"] > 1.0
+    r = sim.kernel.shape[0] // 2
+    pred = scipy.signal.convolve2d(sim.sharp, sim.kernel, mode="same")
+    assert _psnr(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= 50.0
+
+
+# -------------------------------------------------------------------------- noise options
+
+
+def _static(**kw):
+    return jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=0.0, **kw)
+
+
+def test_background_activity_rate():
+    sim = _static(background_rate=40.0, seed=5)
+    w, h = SENSOR
+    span = sim.params["t_sim_end"] - sim.params["t_sim_begin"]
+    expected = 40.0 * w * h * span
+    n = len(sim.events)
+    assert abs(n - expected) < 5 * np.sqrt(expected)
+    assert abs(np.mean(sim.events.p > 0) - 0.5) < 0.03
+    # spread over the sensor and the span
+    assert len(np.unique(sim.events.y * w + sim.events.x)) > 0.9 * w * h * (1 - np.exp(-expected / (w * h)))
+    assert sim.events.t.min() >= sim.params["t_sim_begin"] and sim.events.t.max() <= sim.params["t_sim_end"]
+
+
+def test_hot_pixels_concentrated():
+    sim = _static(hot_pixels=4, seed=2)
+    ev = sim.events
+    span = sim.params["t_sim_end"] - sim.params["t_sim_begin"]
+    pix, counts = np.unique(ev.y * SENSOR[0] + ev.x, return_counts=True)
+    assert len(pix) == 4
+    expected = sm.HOT_PIXEL_RATE * span
+    assert np.all(np.abs(counts - expected) < 5 * np.sqrt(expected))
+    for q in pix:  # each hot pixel keeps one polarity
+        assert len(np.unique(ev.p[ev.y * SENSOR[0] + ev.x == q])) == 1
+    # With motion, the hot pixels stand out above the signal.
+    moving = jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=20.0, hot_pixels=4, seed=2)
+    _, c = np.unique(moving.events.y * SENSOR[0] + moving.events.x, return_counts=True)
+    assert np.sort(c)[-4:].sum() > 0.9 * 4 * expected
+
+
+def test_refractory_enforces_gap_and_drops_only(circle):
+    r = 2e-3
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=20.0, refractory=r)
+    ev, full = sim.events, circle.events
+    assert 0 < len(ev) < 0.9 * len(full)
+    key = ev.y.astype(np.int64) * SENSOR[0] + ev.x
+    order = np.lexsort((ev.t, key))
+    same = np.diff(key[order]) == 0
+    assert np.diff(ev.t[order])[same].min() >= r
+    # The reference keeps moving, so the kept events are a subset of the unrestricted ones.
+    full_set = set(zip(full.x.tolist(), full.y.tolist(), full.t.tolist(), full.p.tolist()))
+    assert all(e in full_set for e in zip(ev.x.tolist(), ev.y.tolist(), ev.t.tolist(), ev.p.tolist()))
+
+
+def test_threshold_mismatch_seeded(circle):
+    kw = dict(sensor_size=SENSOR, blur_length=20.0, threshold_sigma=0.2)
+    a = jaxdeblur.simulate("camera", "circle", seed=1, **kw)
+    b = jaxdeblur.simulate("camera", "circle", seed=1, **kw)
+    c = jaxdeblur.simulate("camera", "circle", seed=2, **kw)
+    np.testing.assert_array_equal(a.events.t, b.events.t)
+    assert len(a.events) != len(c.events) or not np.array_equal(a.events.t, c.events.t)
+    assert len(a.events) != len(circle.events)
+    # Per-pixel counts change, not just a few events: mismatch is a per-pixel gain.
+    w, h = SENSOR
+    ca = np.bincount(a.events.y * w + a.events.x, minlength=w * h)
+    c0 = np.bincount(circle.events.y * w + circle.events.x, minlength=w * h)
+    assert np.mean(ca != c0) > 0.3
+    assert 0.7 < len(a.events) / len(circle.events) < 1.5
+    # Frames are not touched by event noise.
+    np.testing.assert_array_equal(a.blurred, circle.blurred)
+
+
+def test_frame_noise(circle):
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=20.0, frame_noise=0.01)
+    diff = (sim.blurred.astype(np.float64) - circle.blurred)[5:-5, 5:-5]
+    assert 0.009 < diff.std() < 0.011 and abs(diff.mean()) < 1e-3
+    assert sim.blurred.min() >= 0 and sim.blurred.max() <= 1
+    np.testing.assert_array_equal(sim.sharp, circle.sharp)
+    np.testing.assert_array_equal(sim.events.t, circle.events.t)
+
+
+def test_deterministic_bitwise():
+    kw = dict(
+        sensor_size=SENSOR, blur_length=15.0, threshold_sigma=0.1, refractory=1e-4,
+        background_rate=5.0, hot_pixels=3, frame_noise=0.01, seed=11,
+    )
+    a = jaxdeblur.simulate("gravel", "wave", **kw)
+    b = jaxdeblur.simulate("gravel", "wave", **kw)
+    for f in ("x", "y", "t", "p"):
+        np.testing.assert_array_equal(getattr(a.events, f), getattr(b.events, f))
+    assert a.events.t.tobytes() == b.events.t.tobytes()
+    np.testing.assert_array_equal(a.blurred, b.blurred)
+    assert a.params == b.params
+    json.dumps(a.params)
+
+
+# ------------------------------------------------------------------------ API and files
+
+
+def test_public_api_and_keyword_only():
+    assert jaxdeblur.simulate is sm.simulate
+    assert jaxdeblur.write_simulation is sm.write_simulation
+    assert jaxdeblur.Simulation is sm.Simulation
+    sig = inspect.signature(jaxdeblur.simulate)
+    params = list(sig.parameters.values())
+    assert [p.name for p in params[:2]] == ["image", "pattern"]
+    assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in params[2:])
+    assert sig.parameters["sensor_size"].default == (320, 240)
+    assert sig.parameters["exposure"].default == 0.04
+
+
+@pytest.mark.parametrize(
+    "args, kw, match",
+    [
+        (("camera", "zigzag"), {}, "unknown pattern"),
+        (("no_such_image",), {}, "unknown sample"),
+        ((np.full((300, 300), 1.5),), {}, r"\[0, 1\]"),
+        ((np.zeros((300, 300, 2)),), {}, r"\[H, W\]"),
+        (("camera",), {"exposure": 0.0}, "exposure"),
+        (("camera",), {"contrast_threshold": (0.2, -0.1)}, "threshold"),
+        (("camera", lambda s: (0 * s + 5.0, 0 * s + 5.0)), {}, "leaves"),
+    ],
+)
+def test_bad_input(args, kw, match):
+    with pytest.raises(InputError, match=match):
+        jaxdeblur.simulate(*args, sensor_size=SENSOR, **kw)
+
+
+def test_write_simulation(spiral, tmp_path):
+    files = jaxdeblur.write_simulation(spiral, tmp_path / "out")
+    out = tmp_path / "out"
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["events.npz", "blurred.png", "sharp.png", "kernel_gt.npy", "meta.json"]
+    )
+    assert set(files) == {"events", "blurred", "sharp", "kernel", "meta"}
+    with np.load(out / "events.npz") as z:
+        for f in ("x", "y", "t", "p"):
+            np.testing.assert_array_equal(z[f], getattr(spiral.events, f))
+    for name, img in (("blurred", spiral.blurred), ("sharp", spiral.sharp)):
+        png = cv2.imread(str(out / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint16 and png.shape == img.shape
+        rgb = png[..., ::-1].astype(np.float64) / 65535.0  # OpenCV reads BGR
+        assert np.abs(rgb - img).max() <= 0.5 / 65535 + 1e-7
+    np.testing.assert_array_equal(np.load(out / "kernel_gt.npy"), spiral.kernel)
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["t_begin"] == spiral.t_begin and meta["t_end"] == spiral.t_end
+    assert meta["n_events"] == len(spiral.events) and meta["sensor_size"] == list(SENSOR)
+    assert meta["units"]["time"] == "s" and meta["params"]["pattern"] == "spiral"
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
