@@ -9,6 +9,18 @@ from ._errors import InputError as InputError, NotAvailableError as NotAvailable
 from ._events import Events as Events, UnsortedEventsWarning as UnsortedEventsWarning
 
 # --- io (io.py) ---
+from .io import (
+    Frames as Frames,
+    ImageInfo as ImageInfo,
+    atomic_write as atomic_write,
+    read_events as read_events,
+    read_frames as read_frames,
+    read_image as read_image,
+    read_recording as read_recording,
+    stored_time_unit as stored_time_unit,
+    write_events as write_events,
+    write_image as write_image,
+)
 # --- simulator (_simulate.py) ---
 from ._simulate import Simulation as Simulation, simulate as simulate, write_simulation as write_simulation
 # --- metrics (_metrics.py) ---
