@@ -26,6 +26,7 @@ import math
 import os
 import pathlib
 import tempfile
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -249,63 +250,78 @@ class _Esim:
     """
 
     def __init__(self, log0: np.ndarray, t0: float, c_pos, c_neg, refractory: float):
-        self.shape = log0.shape
         self.log = log0.ravel().astype(np.float64)
         self.ref = self.log.copy()
         self.t = float(t0)
         n = self.log.size
-        self.c_pos = np.broadcast_to(np.asarray(c_pos, np.float64).ravel(), (n,)) if np.ndim(c_pos) else np.full(n, float(c_pos))
-        self.c_neg = np.broadcast_to(np.asarray(c_neg, np.float64).ravel(), (n,)) if np.ndim(c_neg) else np.full(n, float(c_neg))
+        # Scalars stay scalars (cheaper full-frame comparisons); per-pixel arrays are `[n]`.
+        self.c_pos = float(c_pos) if np.ndim(c_pos) == 0 else np.asarray(c_pos, np.float64).reshape(n)
+        self.c_neg = float(c_neg) if np.ndim(c_neg) == 0 else np.asarray(c_neg, np.float64).reshape(n)
         self.refractory = float(refractory)
         self.last = np.full(n, -np.inf)  # last emitted event per pixel, s
 
+    @staticmethod
+    def _at(c, idx):
+        return c if isinstance(c, float) else c[idx]
+
     def step(self, log1: np.ndarray, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Advance to the next sub-frame; returns `(pixel index, t, polarity)` of its events."""
+        """Advance to the next sub-frame; returns `(pixel index, t, polarity)` of its events.
+
+        Events come sorted by time (stable: ties keep pixel order, then crossing rank).
+        """
         log0, log1 = self.log, log1.ravel().astype(np.float64)
         t0, dt = self.t, float(t1) - self.t
         ref = self.ref
-        dlog = log1 - log0
-        up = dlog > 0
-        down = dlog < 0
-        c = np.where(up, self.c_pos, self.c_neg)
-        # Signed distance from the reference to the end value, in thresholds.
-        excess = np.where(up, log1 - ref, ref - log1)
-        n = np.floor(excess / c)
-        n[~(up | down)] = 0.0
-        n = np.maximum(n, 0.0)
-        # Guard the floor against rounding: the last level must satisfy ESIM's `<= L1`.
-        n -= (n > 0) & (n * c > excess)
-        n += (up | down) & ((n + 1) * c <= excess)
-        n = n.astype(np.int64)
-
-        act = np.flatnonzero(n)
-        cnt = n[act]
-        tot = int(cnt.sum())
-        pix = np.repeat(act, cnt)
-        rank = np.arange(1, tot + 1) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        sign = np.where(up[act], 1.0, -1.0)
-        sgn_e = np.repeat(sign, cnt)
-        level = ref[pix] + sgn_e * rank * c[pix]
-        t = t0 + (level - log0[pix]) / dlog[pix] * dt
-        pol = sgn_e.astype(np.int8)
-
-        ref[act] += sign * cnt * c[act]
+        # By the invariant, a pixel fires iff its end value reaches ref + C+ or ref - C-, and
+        # then it moved that way in this interval: only the (few) firing pixels need more work.
+        diff = log1 - ref
+        act = np.flatnonzero((diff >= self.c_pos) | (diff <= -self.c_neg))
+        da = diff[act]
+        up = da > 0
+        # Rounding in `ref` can leave a pixel an ulp past a level with no change in L; ESIM
+        # needs the crossing inside (L0, L1], i.e. a move in the crossing's direction.
+        moved = np.where(up, log1[act] > log0[act], log1[act] < log0[act])
+        act, da, up = act[moved], da[moved], up[moved]
         self.log = log1
         self.t = float(t1)
+        if act.size == 0:
+            return act, np.zeros(0), np.zeros(0, np.int8)
+        c = np.where(up, self._at(self.c_pos, act), self._at(self.c_neg, act))
+        excess = np.abs(da)  # distance from the reference to the end value
+        cnt = np.floor(excess / c)
+        # Guard the floor against rounding: the last level must satisfy ESIM's `<= L1`.
+        cnt -= cnt * c > excess
+        cnt += (cnt + 1) * c <= excess
+        cnt = np.maximum(cnt, 1).astype(np.int64)
 
-        if self.refractory > 0.0 and tot:
+        tot = int(cnt.sum())
+        sign = np.where(up, 1.0, -1.0)
+        first = np.cumsum(cnt) - cnt
+        rank = np.arange(1, tot + 1) - np.repeat(first, cnt)  # crossing number 1..n per pixel
+        sgn_e = np.repeat(sign, cnt)
+        level = np.repeat(ref[act], cnt) + sgn_e * rank * np.repeat(c, cnt)
+        l0 = np.repeat(log0[act], cnt)
+        dl = np.repeat(log1[act], cnt) - l0
+        # Crossing time by linear interpolation; clip keeps rounding inside the interval.
+        t = t0 + np.clip((level - l0) / dl, 0.0, 1.0) * dt
+        pix = np.repeat(act, cnt)
+        pol = sgn_e.astype(np.int8)
+        ref[act] += sign * cnt * c
+
+        if self.refractory > 0.0:
             # ESIM: an event within `refractory` of the pixel's last *emitted* event is dropped,
             # the reference still moves. Crossings of one pixel are ranked 1..n in time order,
             # so a loop over the rank (not over pixels) is sequential where it must be.
             keep = np.ones(tot, bool)
             for j in range(1, int(cnt.max()) + 1):
-                m = np.flatnonzero(rank == j)
+                m = first[cnt >= j] + (j - 1)
                 pj = pix[m]
                 ok = t[m] - self.last[pj] >= self.refractory
                 keep[m] = ok
                 self.last[pj[ok]] = t[m][ok]
             pix, t, pol = pix[keep], t[keep], pol[keep]
-        return pix, t, pol
+        order = np.argsort(t, kind="stable")
+        return pix[order], t[order], pol[order]
 
 
 def _esim(log_frames: np.ndarray, times: np.ndarray, c_pos=0.2, c_neg=0.2, refractory: float = 0.0):
@@ -316,7 +332,7 @@ def _esim(log_frames: np.ndarray, times: np.ndarray, c_pos=0.2, c_neg=0.2, refra
         times: `[K]` s, increasing.
 
     Returns:
-        `(x, y, t, p)` in generation order (interval, then pixel, then crossing rank).
+        `(x, y, t, p)`, sorted by time (stable).
     """
     sim = _Esim(log_frames[0], times[0], c_pos, c_neg, refractory)
     w = log_frames.shape[2]
@@ -346,6 +362,10 @@ class Simulation:
             `t_mid` (CONTRACT: `d(t_mid) = 0`).
         kernel: `[k, k]` float32, ground-truth PSF (CONTRACT convention).
         params: JSON-serialisable description (all arguments plus derived quantities).
+        timings: wall time per stage, s (`setup`: source and plan; `frames`: blurred and
+            sharp; `render`: grey
+            sub-frames and their log; `events`: ESIM; `noise`; `sort`: merge, sort, packet;
+            `total`). Not part of `params`, so `params` is deterministic.
     """
 
     events: Events
@@ -357,6 +377,7 @@ class Simulation:
     trajectory: np.ndarray
     kernel: np.ndarray
     params: dict
+    timings: dict
     _path: _Path = dataclasses.field(repr=False)
     _source: np.ndarray = dataclasses.field(repr=False)
     _tl_mid: np.ndarray = dataclasses.field(repr=False)
@@ -448,6 +469,8 @@ def simulate(
         blur model `convolve2d(sharp, kernel, "same") == blurred` exact up to float rounding
         away from a `k // 2` border (without `frame_noise`).
     """
+    clock = time.perf_counter
+    t_start = clock()
     src, src_desc = _load_source(image)
     try:
         w, h = (int(v) for v in sensor_size)
@@ -528,6 +551,8 @@ def simulate(
             "along the path (including the margins)"
         )
 
+    timings = {"setup": clock() - t_start}
+    t0 = clock()
     # Frames: trapezoid rule over the exposure's sub-frames (ends get half weight).
     colour = src.ndim == 3
     grey = _grey(src)
@@ -542,6 +567,7 @@ def simulate(
         blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
     blurred = np.clip(blurred, 0.0, 1.0)
     kernel = _rasterise_kernel(d_k[exp_idx], wts)
+    timings["frames"] = clock() - t0
 
     # Events.
     if threshold_sigma > 0:
@@ -550,15 +576,26 @@ def simulate(
         cn = np.maximum(c_neg * (1.0 + mism[1]), MIN_THRESHOLD)
     else:
         cp, cn = c_pos, c_neg
+    t0 = clock()
     log_first = np.log(_render(grey, tl_k[0], h, w) + LOG_EPS)
+    t_render, t_events = clock() - t0, 0.0
     esim = _Esim(log_first, times[0], cp, cn, refractory)
     parts = []
     for i in range(1, len(times)):
-        parts.append(esim.step(np.log(_render(grey, tl_k[i], h, w) + LOG_EPS), times[i]))
+        t1 = clock()
+        log_i = np.log(_render(grey, tl_k[i], h, w) + LOG_EPS)
+        t2 = clock()
+        parts.append(esim.step(log_i, times[i]))
+        t_render += t2 - t1
+        t_events += clock() - t2
+    timings["render"] = t_render
+    t0 = clock()
     pix = np.concatenate([q[0] for q in parts]) if parts else np.zeros(0, np.int64)
     ev_t = np.concatenate([q[1] for q in parts]) if parts else np.zeros(0)
     ev_p = np.concatenate([q[2] for q in parts]) if parts else np.zeros(0, np.int8)
     n_signal = len(ev_t)
+    timings["events"] = t_events + clock() - t0
+    t0 = clock()
 
     t_lo, t_hi = float(times[0]), float(times[-1])
     span = t_hi - t_lo
@@ -575,16 +612,21 @@ def simulate(
         extra_pix.append(np.repeat(hot, counts))
         extra_t.append(rng_hot.uniform(t_lo, t_hi, int(counts.sum())))
         extra_p.append(np.repeat(hot_pol, counts))
+    timings["noise"] = clock() - t0
+    t0 = clock()
     if extra_pix:
         pix = np.concatenate([pix, *extra_pix])
         ev_t = np.concatenate([ev_t, *extra_t])
         ev_p = np.concatenate([ev_p, *extra_p])
-    order = np.argsort(ev_t, kind="stable")
-    pix, ev_t, ev_p = pix[order], ev_t[order], ev_p[order]
+        # Each sub-frame interval's events are sorted and the intervals are in order, so only
+        # merging in the noise needs a sort.
+        order = np.argsort(ev_t, kind="stable")
+        pix, ev_t, ev_p = pix[order], ev_t[order], ev_p[order]
     events = Events(
         (pix % w).astype(np.int32), (pix // w).astype(np.int32), ev_t, ev_p, (w, h),
         source="simulate",
     )
+    timings["sort"] = clock() - t0
 
     params: dict[str, Any] = {
         "source": src_desc,
@@ -619,6 +661,7 @@ def simulate(
         "kernel_size": int(kernel.shape[0]),
         "units": {"t": "s", "trajectory": "px", "velocity": "px/s", "contrast_threshold": "log"},
     }
+    timings["total"] = clock() - t_start
     return Simulation(
         events=events,
         blurred=blurred.astype(np.float32),
@@ -629,6 +672,7 @@ def simulate(
         trajectory=d_k,
         kernel=kernel,
         params=params,
+        timings=timings,
         _path=path,
         _source=src,
         _tl_mid=tl_mid,

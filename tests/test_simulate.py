@@ -163,6 +163,23 @@ def test_esim_single_pixel_ramp_exact():
     assert np.all(x == 0) and np.all(y == 0)
 
 
+def test_esim_no_spurious_events_when_landing_on_a_level():
+    # Falls of k thresholds that end on a level up to rounding, then L stays constant: the
+    # rounded reference may sit an ulp past the next level, which must not fire without motion
+    # (it did once, with 0/0 crossing times).
+    rng = np.random.default_rng(0)
+    n, c = 4000, 0.15
+    a = rng.uniform(-7.0, 0.0, n)
+    k = rng.integers(1, 30, n)
+    b = np.log(np.exp(a) * np.exp(-k * c))
+    frames = np.stack([a, b, b, b]).reshape(4, 1, n)
+    x, y, t, p = sm._esim(frames, np.array([0.0, 1.0, 2.0, 3.0]), c, c)
+    assert np.all(np.isfinite(t)) and t.min() >= 0.0 and t.max() <= 1.0
+    assert np.all(p == -1) and np.all(y == 0)
+    counts = np.bincount(x, minlength=n)
+    assert np.all((counts == k) | (counts == k - 1)) and np.mean(counts == k) > 0.3
+
+
 @pytest.mark.parametrize("name", ["circle", "spiral"])
 def test_events_integrate_to_log_change(name, request):
     sim = request.getfixturevalue(name)
