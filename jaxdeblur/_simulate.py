@@ -23,9 +23,7 @@ reference moves by one threshold per crossing.
 import dataclasses
 import json
 import math
-import os
 import pathlib
-import tempfile
 import time
 from collections.abc import Callable
 from typing import Any
@@ -126,7 +124,8 @@ class _Path:
         if self.builtin:
             return self.scale * _unit_shape(self.name, s)[0] + self.offset
         cx, cy = self.fn(s)
-        out = np.stack(np.broadcast_arrays(np.asarray(cx, np.float64), np.asarray(cy, np.float64)), -1)
+        cx, cy = np.broadcast_arrays(np.asarray(cx, np.float64), np.asarray(cy, np.float64))
+        out = np.stack([cx, cy], -1)
         if out.shape != s.shape + (2,) or not np.all(np.isfinite(out)):
             raise InputError(
                 "simulate: the pattern callable must map s of shape S to finite (cx, cy) "
@@ -255,8 +254,10 @@ class _Esim:
         self.t = float(t0)
         n = self.log.size
         # Scalars stay scalars (cheaper full-frame comparisons); per-pixel arrays are `[n]`.
-        self.c_pos = float(c_pos) if np.ndim(c_pos) == 0 else np.asarray(c_pos, np.float64).reshape(n)
-        self.c_neg = float(c_neg) if np.ndim(c_neg) == 0 else np.asarray(c_neg, np.float64).reshape(n)
+        def per_pixel(c):
+            return float(c) if np.ndim(c) == 0 else np.asarray(c, np.float64).reshape(n)
+
+        self.c_pos, self.c_neg = per_pixel(c_pos), per_pixel(c_neg)
         self.refractory = float(refractory)
         self.last = np.full(n, -np.inf)  # last emitted event per pixel, s
 
@@ -475,7 +476,8 @@ def simulate(
     try:
         w, h = (int(v) for v in sensor_size)
     except (TypeError, ValueError):
-        raise InputError(f"simulate: sensor_size must be (width, height), got {sensor_size!r}") from None
+        msg = f"simulate: sensor_size must be (width, height), got {sensor_size!r}"
+        raise InputError(msg) from None
     if w < 1 or h < 1:
         raise InputError(f"simulate: sensor_size must be positive, got {sensor_size!r}")
     if np.ndim(contrast_threshold) == 0:
@@ -491,7 +493,7 @@ def simulate(
         (threshold_sigma >= 0, "threshold_sigma must be >= 0"),
         (refractory >= 0, "refractory must be >= 0 s"),
         (background_rate >= 0, "background_rate must be >= 0 Hz"),
-        (int(hot_pixels) >= 0 and int(hot_pixels) <= w * h, "hot_pixels must be in [0, width*height]"),
+        (0 <= int(hot_pixels) <= w * h, "hot_pixels must be in [0, width * height]"),
         (frame_noise >= 0, "frame_noise must be >= 0"),
     )
     for ok, msg in checks:
@@ -682,77 +684,48 @@ def simulate(
 # ------------------------------------------------------------------------------- writing
 
 
-def _atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _png16(img: np.ndarray) -> bytes:
-    import cv2
-
-    arr = np.round(np.clip(img, 0.0, 1.0) * 65535.0).astype(np.uint16)
-    if arr.ndim == 3:
-        arr = arr[..., ::-1]  # OpenCV writes BGR
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
-    if not ok:  # pragma: no cover
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
-
-
 def write_simulation(sim: Simulation, out_dir, *, events_format: str = "npz") -> dict[str, str]:
     """Write a simulation to `out_dir` (created if needed), each file atomically.
 
-    Files: `events.<events_format>`, `blurred.png` and `sharp.png` (16-bit, grey or RGB),
-    `kernel_gt.npy` (float32), `meta.json` (exposure in s, units, parameters, event count,
-    sensor size).
+    Files: `events.<events_format>` (any format `jaxdeblur.io.write_events` writes: "npz",
+    "txt", "csv", "h5"), `blurred.png` and `sharp.png` (16-bit, grey or RGB), `kernel_gt.npy`
+    (float32), `meta.json` (exposure in s, units, parameters, event count, sensor size). An
+    empty event set is refused by `write_events` (`InputError`).
 
     Returns:
         `{role: path}` of the files written.
     """
+    # File formats live in io.py; imported here so `import jaxdeblur._simulate` stays light.
+    from .io import ImageInfo, atomic_write, write_events, write_image
+
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ev_path = out / f"events.{events_format}"
-    try:
-        from .io import write_events
-    except ImportError:
-        write_events = None
-    if write_events is not None:
-        write_events(ev_path, sim.events)
-    elif events_format == "npz":
-        import io as _io
-
-        buf = _io.BytesIO()
-        ev = sim.events
-        np.savez(buf, x=ev.x, y=ev.y, t=ev.t, p=ev.p, sensor_size=np.array(ev.sensor_size), time_unit="s")
-        _atomic_write_bytes(ev_path, buf.getvalue())
-    else:
-        raise InputError(f"write_simulation: events format {events_format!r} needs jaxdeblur.io")
-
-    import io as _io
-
-    files = {"events": ev_path}
-    _atomic_write_bytes(out / "blurred.png", _png16(sim.blurred))
-    _atomic_write_bytes(out / "sharp.png", _png16(sim.sharp))
-    buf = _io.BytesIO()
-    np.save(buf, sim.kernel.astype(np.float32))
-    _atomic_write_bytes(out / "kernel_gt.npy", buf.getvalue())
-    files.update(blurred=out / "blurred.png", sharp=out / "sharp.png", kernel=out / "kernel_gt.npy")
+    files = {
+        "events": out / f"events.{events_format}",
+        "blurred": out / "blurred.png",
+        "sharp": out / "sharp.png",
+        "kernel": out / "kernel_gt.npy",
+        "meta": out / "meta.json",
+    }
+    write_events(files["events"], sim.events)
+    like = ImageInfo(16, 3 if sim.sharp.ndim == 3 else 1)
+    write_image(files["blurred"], sim.blurred, like=like)
+    write_image(files["sharp"], sim.sharp, like=like)
+    with atomic_write(files["kernel"]) as tmp:
+        np.save(tmp, sim.kernel.astype(np.float32))
     meta = {
         "t_begin": sim.t_begin,
         "t_end": sim.t_end,
-        "units": {"time": "s", "kernel": "CONTRACT.md convention", "images": "16-bit PNG, [0, 1] scaled by 65535"},
+        "units": {
+            "time": "s",
+            "kernel": "CONTRACT.md convention",
+            "images": "16-bit PNG, [0, 1] scaled by 65535",
+        },
         "sensor_size": list(sim.events.sensor_size),
         "n_events": len(sim.events),
-        "events_file": ev_path.name,
+        "events_file": files["events"].name,
         "params": sim.params,
     }
-    _atomic_write_bytes(out / "meta.json", (json.dumps(meta, indent=2) + "\n").encode())
-    files["meta"] = out / "meta.json"
+    with atomic_write(files["meta"]) as tmp:
+        tmp.write_text(json.dumps(meta, indent=2) + "\n")
     return {k: str(v) for k, v in files.items()}
