@@ -7,6 +7,7 @@ that `--help` is instant.
 
 import argparse
 import os
+import pathlib
 import sys
 from collections.abc import Callable, Sequence
 
@@ -118,8 +119,20 @@ def _not_available(what: str) -> NotAvailableError:
     return NotAvailableError(f"{what} is not available yet in this version of jaxdeblur")
 
 
+DEMO_IMAGE = "astronaut"  # a scikit-image sample: faces, fabric and flat areas
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
-    raise _not_available("jaxdeblur demo")
+    from ._simulate import simulate, write_simulation
+
+    print(f"simulating the built-in scene: scikit-image '{DEMO_IMAGE}', {args.pattern} path, 320x240")
+    sim = simulate(DEMO_IMAGE, args.pattern, seed=0)
+    files = write_simulation(sim, args.out_dir)
+    print(f"  {len(sim.events):,} events in {sim.timings['total']:.2f} s; wrote {args.out_dir}/ "
+          f"({', '.join(pathlib.Path(f).name for f in files.values())})")
+    print("not available yet: kernel estimation from events, deconvolution; "
+          "the demo stops after simulating")
+    return 0
 
 
 def _cmd_deblur(args: argparse.Namespace) -> int:
@@ -135,7 +148,19 @@ def _cmd_deconvolve(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    raise _not_available("jaxdeblur simulate")
+    from ._simulate import simulate, write_simulation
+    from .io import read_image
+
+    # a file if there is one, else a scikit-image sample name (simulate() checks the name)
+    source = read_image(args.image)[0] if pathlib.Path(args.image).exists() else args.image
+    noise = dict(threshold_sigma=0.03, background_rate=20.0, hot_pixels=5) if args.noise else {}
+    sim = simulate(source, args.pattern, sensor_size=tuple(args.sensor_size), exposure=args.exposure,
+                   blur_length=args.blur_length, contrast_threshold=args.threshold,
+                   frame_noise=args.frame_noise, seed=args.seed, **noise)
+    files = write_simulation(sim, args.out_dir, events_format=args.events_format)
+    print(f"{len(sim.events):,} events, exposure [{sim.t_begin}, {sim.t_end}] s; wrote "
+          + ", ".join(files.values()))
+    return 0
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
