@@ -207,9 +207,11 @@ def _is_number(field: bytes) -> bool:
 
 def _parse_text_lines(path: pathlib.Path, lines: list[bytes], line_no: int, comma: bool) -> np.ndarray:
     """`[m, 4]` float64 rows `t x y p` of a block of lines (comments and blank lines skipped)."""
-    # np.loadtxt's C parser (numpy >= 1.23) measured fastest here: ~0.35 s per million lines,
-    # against ~0.45 s for np.fromstring and ~0.9 s for float(split()); it also checks that every
-    # line has the same number of columns. Per block, so its [m, 4] float64 stays small.
+    # np.loadtxt has had a C parser since numpy 1.23. Measured per million lines (2 shared
+    # cores, noisy): loadtxt on a whole path ~0.3-0.4 s but it holds an [n, 4] float64 (1.9x
+    # the final arrays); loadtxt on blocks of lines ~0.5-0.9 s; np.fromstring ~0.45 s with no
+    # per-line column check; float(split()) ~0.9 s. Blocks keep memory flat, and loadtxt
+    # refuses a line whose column count differs, so a short line cannot borrow from the next.
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "loadtxt: input contained no data")
         try:

@@ -2,7 +2,6 @@
 
 import inspect
 import os
-import pathlib
 import re
 
 import aedat
@@ -205,6 +204,8 @@ def test_text_layout_variants(tmp_path):
     (tmp_path / "plain.txt").write_text("0.5 1 2 1\n0.6 9 7 0\n")
     assert jio.read_events(tmp_path / "plain.txt").sensor_size == (10, 8)
     assert jio.read_events(tmp_path / "plain.txt", sensor_size=(20, 30)).sensor_size == (20, 30)
+    assert jio.stored_time_unit(tmp_path / "plain.txt") == "s"
+    np.testing.assert_array_equal(jio.read_events(tmp_path / "plain.txt", time_unit="ms").t, [5e-4, 6e-4])
 
 
 def test_text_blocks_match_loadtxt(tmp_path, monkeypatch):
@@ -427,10 +428,17 @@ def test_permission_denied_for_real(tmp_path):
         path.chmod(0o644)
 
 
-def test_corrupt_files(tmp_path, shared_data):
+def test_truncated_aedat4(tmp_path, shared_data):
     data = (shared_data / LAB).read_bytes()
     (tmp_path / "cut.aedat4").write_bytes(data[: len(data) // 2])
     _raises(tmp_path / "cut.aedat4", r"cannot read as AEDAT4 \(failed to fill whole buffer\); truncated or corrupt\?$")
+    with pytest.raises(InputError, match=r"cut\.aedat4: cannot read as AEDAT4"):
+        jio.read_frames(tmp_path / "cut.aedat4")
+    with pytest.raises(InputError, match=r"cut\.aedat4: cannot read as AEDAT4"):
+        jio.read_recording(tmp_path / "cut.aedat4")
+
+
+def test_corrupt_files(tmp_path):
     (tmp_path / "junk.aedat4").write_bytes(b"not an aedat file" * 10)
     _raises(tmp_path / "junk.aedat4", r"cannot read as AEDAT4 \(.*wrong magic number.*\)")
     (tmp_path / "junk.h5").write_bytes(b"\x00garbage" * 100)
@@ -440,10 +448,10 @@ def test_corrupt_files(tmp_path, shared_data):
     with h5py.File(tmp_path / "other.h5", "w") as f:
         f["images"] = np.zeros(3)
     _raises(tmp_path / "other.h5", r"no event datasets: expected events/\{x,y,t,p\} \(DSEC\) or xs, ys, ts, ps; found images$")
-    with pytest.raises(InputError, match=r"cut\.aedat4: cannot read as AEDAT4"):
-        jio.read_frames(tmp_path / "cut.aedat4")
-    with pytest.raises(InputError, match=r"cut\.aedat4: cannot read as AEDAT4"):
-        jio.read_recording(tmp_path / "cut.aedat4")
+    with pytest.raises(InputError, match=r"junk\.aedat4: cannot read as AEDAT4 \(.*wrong magic number"):
+        jio.read_frames(tmp_path / "junk.aedat4")
+    with pytest.raises(InputError, match=r"other\.h5: unknown frame file extension '\.h5'; known: \.aedat4$"):
+        jio.read_frames(tmp_path / "other.h5")
 
 
 def test_empty_event_sets(tmp_path):
