@@ -8,7 +8,8 @@ another's): the whole file, and for HDF5 a 1 % time slice. Each child checks its
 the known events (count, checksums) before its time counts, and reports the wall time and the
 peak RSS increase (the high-water mark VmHWM, reset just before the read through
 /proc/self/clear_refs, minus the RSS then). `np.loadtxt` on
-the same text file is the peer for the text reader. Results go to
+the same text file is the peer for the text reader, and `Events(x, y, t, p)` on arrays already
+in their final dtypes shows what the packet's own validation costs. Results go to
 benchmarks/results/io_memory.{json,md}.
 """
 
@@ -51,6 +52,10 @@ def _child(mode: str, path: str, expect: dict) -> None:
     import jaxdeblur  # keep their import cost out of the read's peak)
 
     t_range = tuple(expect["t_range"]) if mode == "slice" else None
+    if mode == "events":  # the Events constructor alone, on arrays already in their final dtypes
+        src = jaxdeblur.read_events(path, sensor_size=SENSOR)
+        arrays = (src.x.copy(), src.y.copy(), src.t.copy(), ((src.p + 1) // 2).astype(np.int8))
+        del src
     # The imports' own peak (jax, h5py) would hide the read's: reset the high-water mark first.
     reset = _reset_peak()
     rss0 = _status_bytes("VmRSS")
@@ -61,7 +66,10 @@ def _child(mode: str, path: str, expect: dict) -> None:
         n, x_sum, t_first, t_last = len(rows), int(rows[:, 1].sum()), rows[0, 0], rows[-1, 0]
         nbytes = rows.nbytes
     else:
-        ev = jaxdeblur.read_events(path, sensor_size=SENSOR, t_range=t_range)
+        if mode == "events":
+            ev = jaxdeblur.Events(*arrays, SENSOR)
+        else:
+            ev = jaxdeblur.read_events(path, sensor_size=SENSOR, t_range=t_range)
         seconds = time.perf_counter() - start
         n, x_sum, t_first, t_last = len(ev), int(ev.x.sum(dtype=np.int64)), ev.t[0], ev.t[-1]
         nbytes = ev.x.nbytes + ev.y.nbytes + ev.t.nbytes + ev.p.nbytes
@@ -115,7 +123,7 @@ def main() -> None:
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        formats = [("hdf5", ".h5", ["whole", "slice"]), ("npz", ".npz", ["whole"])]
+        formats = [("hdf5", ".h5", ["whole", "slice", "events"]), ("npz", ".npz", ["whole"])]
         if not args.no_text:
             formats.append(("text", ".txt", ["whole", "loadtxt"]))
         for fmt, ext, modes in formats:
@@ -134,7 +142,8 @@ def main() -> None:
                 secs = np.array([r["seconds"] for r in runs])
                 peak = np.array([r["peak_rss_increase"] for r in runs])
                 label = {"whole": "read_events, whole file", "slice": "read_events, t_range 1 %",
-                         "loadtxt": "np.loadtxt (peer), whole file"}[mode]
+                         "loadtxt": "np.loadtxt (peer), whole file",
+                         "events": "Events(x, y, t, p) alone (reference)"}[mode]
                 rows.append(dict(
                     format=fmt, read=label, events=runs[0]["n"], file_mb=size / 1e6,
                     write_s=write_s if mode == modes[0] else None,
