@@ -31,11 +31,11 @@ def test_edi_with_the_true_threshold_recovers_the_sharp_frame(scene):
     psnr_in = peak_signal_noise_ratio(scene.sharp, scene.blurred, data_range=1)
     out, c = edi(scene.events, scene.blurred, scene.t_begin, scene.t_end, thresholds=np.array([0.2]))
     assert c == pytest.approx(0.2)
-    assert peak_signal_noise_ratio(scene.sharp, out, data_range=1) > psnr_in + 6.0
+    assert peak_signal_noise_ratio(scene.sharp, out, data_range=1) > psnr_in + 10.0
 
 
 def test_edi_threshold_search_improves_on_the_input(scene):
     psnr_in = peak_signal_noise_ratio(scene.sharp, scene.blurred, data_range=1)
     out, c = edi(scene.events, scene.blurred, scene.t_begin, scene.t_end)
     assert 0.1 <= c <= 0.5
-    assert peak_signal_noise_ratio(scene.sharp, out, data_range=1) > psnr_in + 2.0
+    assert peak_signal_noise_ratio(scene.sharp, out, data_range=1) > psnr_in + 6.0
