@@ -28,16 +28,16 @@ def normalise_polarity(p: np.ndarray, *, source: str = "events") -> np.ndarray:
     """
     p = np.asarray(p)
     if p.dtype == np.bool_:
-        return np.where(p, 1, -1).astype(np.int8)
+        return np.where(p, np.int8(1), np.int8(-1))
     if p.size == 0:
         return p.astype(np.int8)
     if np.issubdtype(p.dtype, np.floating) and not np.all(np.isfinite(p)):
         raise InputError(f"{source}: polarity contains NaN or inf")
     values = np.unique(p)
     if np.all(np.isin(values, (0, 1))):
-        return np.where(p > 0, 1, -1).astype(np.int8)
+        return np.where(p > 0, np.int8(1), np.int8(-1))
     if np.all(np.isin(values, (-1, 1))):
-        return p.astype(np.int8)
+        return p.astype(np.int8, copy=False)
     shown = ", ".join(str(v) for v in values[:5])
     raise InputError(
         f"{source}: polarity values must be 0/1, -1/+1 or booleans, found {{{shown}}}"
@@ -84,8 +84,8 @@ class Events(eqx.Module):
             if arr.dtype.kind == "f" and np.any(arr != np.round(arr)):
                 raise InputError(f"{source}: {name} must hold whole pixel coordinates")
         p = normalise_polarity(p, source=source)
-        x = x.astype(np.int32)
-        y = y.astype(np.int32)
+        x = x.astype(np.int32, copy=False)
+        y = y.astype(np.int32, copy=False)
 
         if sensor_size is None:
             if n == 0:
@@ -101,7 +101,7 @@ class Events(eqx.Module):
                 f"(x in [{x.min()}, {x.max()}], y in [{y.min()}, {y.max()}])"
             )
 
-        if n > 1 and np.any(np.diff(t) < 0):
+        if n > 1 and np.any(t[1:] < t[:-1]):
             if not sort:
                 raise InputError(f"{source}: timestamps are not sorted")
             warnings.warn(
