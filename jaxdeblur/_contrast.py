@@ -1,0 +1,424 @@
+"""Contrast maximisation for one window: warp, image of warped events (IWE), objectives.
+
+Paper section 3.1.1. Coordinates are px (x = column, y = row, pixel centres at integers); time
+inside a window is normalised, `s = (t - t_ref) / T` in `[-1/2, 1/2]`, and the unknown is the
+displacement of the content over the window, `u = v T` px (ALGORITHMS.md section 2: a unit step
+is then one pixel, whatever the speed). The warp of eq. 1, `x' = x + (t_ref - t) v`, becomes
+`x' = x - s u`.
+
+The IWE lives on a canvas: the sensor, scaled by `1 / scale` (a coarse canvas for the grid
+search), with a border of `pad` px on every side so that events warped over the sensor edge
+still vote (dropping them would make the objective jump as they leave). Canvas pixel `(r, c)`
+holds sensor position `(x, y) = ((c - pad) * scale, (r - pad) * scale)`.
+
+Bilinear voting has a hand-written reverse-mode derivative (`jax.custom_vjp`): the adjoint of
+bilinear voting is bilinear sampling, so the gradient with respect to the event positions is
+one gather of the cotangent image (ALGORITHMS.md section 2 measured autodiff through the
+scatter at about twice the cost). Everything else (smoothing, objectives) is plain JAX and
+differentiates by autodiff, so gradients with respect to the smoothing sigma are exact too.
+"""
+
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._custom_types import Array, ArrayLike, Float
+
+OBJECTIVES = ("variance", "gradient")
+
+# XLA:CPU compile options for the jitted entry points. jaxlib 0.10's CPU backend hands reductions
+# to YNNPACK fusions that materialise every fused operand (each shifted slice of the smoothing,
+# each broadcast tap) as a full array; under `vmap` over windows that made the objective 10 to 30
+# times slower (measured: 8 windows of 278x358, smoothed-IWE contrast, 24 ms against 2.7 ms).
+# An empty list of YNN fusion types turns them off for our programs only (a per-compile option,
+# not a process-wide flag). Callers composing these functions under their own `jax.jit` can pass
+# the same `compiler_options`.
+COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+class Canvas(eqx.Module):
+    """Geometry of an IWE canvas (all static: it decides shapes).
+
+    Attributes:
+        height, width: canvas size in canvas px, border included.
+        pad: border in canvas px on each side.
+        scale: sensor px per canvas px (1 = full resolution).
+    """
+
+    height: int = eqx.field(static=True)
+    width: int = eqx.field(static=True)
+    pad: int = eqx.field(static=True)
+    scale: int = eqx.field(static=True)
+
+
+def make_canvas(sensor_size: tuple[int, int], *, margin: float, scale: int = 1) -> Canvas:
+    """Canvas for a `(width, height)` sensor with room for `margin` sensor px of warp.
+
+    The border also holds the smoothing kernel's support, so a blurred event never wraps.
+    """
+    w, h = sensor_size
+    pad = int(-(-float(margin) // scale)) + 4
+    return Canvas(
+        height=-(-h // scale) + 2 * pad, width=-(-w // scale) + 2 * pad, pad=pad, scale=int(scale)
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Bilinear voting with a hand-written adjoint.
+
+
+def _corners(xc, yc, height, width):
+    """Flat index of the top-left corner, fractional parts and in-canvas mask (canvas px)."""
+    x0 = jnp.floor(xc)
+    y0 = jnp.floor(yc)
+    fx = xc - x0
+    fy = yc - y0
+    i = x0.astype(jnp.int32)
+    j = y0.astype(jnp.int32)
+    inside = (i >= 0) & (i <= width - 2) & (j >= 0) & (j <= height - 2)
+    # Clamp so the (masked) gathers and scatters stay in bounds.
+    idx = jnp.clip(j, 0, height - 2) * width + jnp.clip(i, 0, width - 2)
+    return idx, fx, fy, inside
+
+
+def _bilinear_weights(fx, fy):
+    return jnp.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=-1)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def splat_bilinear(
+    xc: Float[Array, " n"], yc: Float[Array, " n"], w: Float[Array, " n"], height: int, width: int
+) -> Float[Array, "height width"]:
+    """Bilinear voting: event `k` adds `w[k]` to the 4 pixels around `(xc[k], yc[k])`.
+
+    Arguments:
+        xc, yc: `[n]` positions in canvas px (column, row).
+        w: `[n]` vote weights (polarity, 1, or 0 for padding).
+        height, width: canvas size (static).
+
+    Returns:
+        `[height, width]` image. Events whose 4 pixels are not all on the canvas are dropped.
+    """
+    return _splat_fwd(xc, yc, w, height, width)[0]
+
+
+def _splat_fwd(xc, yc, w, height, width):
+    idx, fx, fy, inside = _corners(xc, yc, height, width)
+    wv = jnp.where(inside, w, 0.0)
+    # One scatter of 4-wide rows into a [pixels, 4] array, then shift-and-add: measured faster
+    # on CPU than four scatters of single values (one index computation, contiguous updates).
+    votes = wv[:, None] * _bilinear_weights(fx, fy)
+    acc = jnp.zeros((height * width, 4), votes.dtype).at[idx].add(votes, mode="promise_in_bounds")
+    acc = acc.reshape(height, width, 4)
+    img = acc[..., 0]
+    img = img.at[:, 1:].add(acc[:, :-1, 1])
+    img = img.at[1:, :].add(acc[:-1, :, 2])
+    img = img.at[1:, 1:].add(acc[:-1, :-1, 3])
+    # Likewise keep consumers (e.g. shifted slices of a smoothing) from re-running it.
+    img = jax.lax.optimization_barrier(img)
+    return img, (idx, fx, fy, wv, inside)
+
+
+def _splat_bwd(height, width, res, g):
+    idx, fx, fy, wv, inside = res
+    # Adjoint of shift-and-add: the 4 corner values of the cotangent at every top-left pixel,
+    # gathered as one 4-wide row per event (measured faster under vmap than 4 separate gathers).
+    gp = jnp.pad(g, ((0, 1), (0, 1)))
+    corners = jnp.stack([gp[:-1, :-1], gp[:-1, 1:], gp[1:, :-1], gp[1:, 1:]], axis=-1)
+    c = corners.reshape(height * width, 4).at[idx].get(mode="promise_in_bounds")
+    g00, g10, g01, g11 = c[:, 0], c[:, 1], c[:, 2], c[:, 3]
+    # Bilinear sampling of the cotangent (d/dw) and its derivative along x and y (d/dx, d/dy).
+    dw = jnp.sum(_bilinear_weights(fx, fy) * c, axis=-1)
+    dx = wv * ((1 - fy) * (g10 - g00) + fy * (g11 - g01))
+    dy = wv * ((1 - fx) * (g01 - g00) + fx * (g11 - g10))
+    return dx, dy, jnp.where(inside, dw, 0.0)
+
+
+splat_bilinear.defvjp(_splat_fwd, _splat_bwd)
+
+
+def splat_bilinear_reference(xc, yc, w, height, width):
+    """The same voting written for autodiff (no custom adjoint); used to check the adjoint."""
+    idx, fx, fy, inside = _corners(xc, yc, height, width)
+    wv = jnp.where(inside, w, 0.0)
+    b = _bilinear_weights(fx, fy) * wv[:, None]
+    img = jnp.zeros(height * width, b.dtype)
+    for k, off in enumerate((0, 1, width, width + 1)):
+        img = img.at[idx + off].add(b[:, k])
+    return img.reshape(height, width)
+
+
+# --------------------------------------------------------------------------------------------
+# Smoothing and objectives.
+
+
+def gaussian_taps(sigma: Float[ArrayLike, ""], radius: int) -> Float[Array, " 2*radius+1"]:
+    """Normalised 1-D Gaussian taps on `[-radius, radius]` px (sigma in px, an array)."""
+    sigma = jnp.asarray(sigma)
+    if not jnp.issubdtype(sigma.dtype, jnp.floating):
+        sigma = sigma.astype(jnp.float32)
+    sigma = jnp.maximum(sigma, 1e-3)
+    r = jnp.arange(-radius, radius + 1, dtype=sigma.dtype)
+    taps = jnp.exp(-0.5 * (r / sigma) ** 2)
+    return taps / jnp.sum(taps)
+
+
+def smooth(img: Float[Array, "h w"], taps: Float[Array, " k"]) -> Float[Array, "h w"]:
+    """Separable convolution with symmetric `taps`, zero outside (shifted slices: XLA fuses
+    them; measured about 18x faster than `lax.conv` for 7 taps at 320x240 on CPU)."""
+    r = (taps.shape[0] - 1) // 2
+    if r == 0:
+        return img * taps[0]
+    h, w = img.shape
+    p = jnp.pad(img, ((0, 0), (r, r)))
+    img = sum(taps[j] * p[:, j : j + w] for j in range(2 * r + 1))
+    # Materialise the first pass: fused into the second, XLA would recompute it per tap.
+    img = jax.lax.optimization_barrier(img)
+    p = jnp.pad(img, ((r, r), (0, 0)))
+    return sum(taps[j] * p[j : j + h, :] for j in range(2 * r + 1))
+
+
+def warp(
+    x: Float[Array, " n"], y: Float[Array, " n"], s: Float[Array, " n"], u: Float[Array, "2"]
+) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    """Eq. 1 in window units: `x' = x - s u` (x, y px; s normalised time; u px per window)."""
+    return x - s * u[0], y - s * u[1]
+
+
+def iwe(
+    u: Float[Array, "2"],
+    x: Float[Array, " n"],
+    y: Float[Array, " n"],
+    s: Float[Array, " n"],
+    w: Float[Array, " n"],
+    canvas: Canvas,
+) -> Float[Array, "h w"]:
+    """Image of warped events (eq. 2) with bilinear voting, on `canvas` (not smoothed).
+
+    Arguments:
+        u: `[2]` displacement over the window, sensor px.
+        x, y: `[n]` event positions, sensor px (jittered or not).
+        s: `[n]` normalised time `(t - t_ref) / T`.
+        w: `[n]` weights: polarity for the paper's IWE, 1 for a count image, 0 for padding.
+        canvas: the canvas geometry.
+    """
+    xw, yw = warp(x, y, s, u)
+    inv = 1.0 / canvas.scale
+    return splat_bilinear(
+        xw * inv + canvas.pad, yw * inv + canvas.pad, w, canvas.height, canvas.width
+    )
+
+
+def contrast(img: Float[Array, "h w"], objective: str) -> Float[Array, ""]:
+    """Unnormalised contrast of a smoothed IWE, computed directly (the reference form):
+    sum of squared deviations from the mean (`"variance"`, the paper's) or sum of squared
+    forward differences (`"gradient"`)."""
+    if objective == "variance":
+        d = img - jnp.mean(img)
+        return jnp.sum(d * d)
+    if objective == "gradient":
+        gx = img[:, 1:] - img[:, :-1]
+        gy = img[1:, :] - img[:-1, :]
+        return jnp.sum(gx * gx) + jnp.sum(gy * gy)
+    raise ValueError(f"unknown objective {objective!r}; expected one of {OBJECTIVES}")
+
+
+# --------------------------------------------------------------------------------------------
+# The objective as a quadratic form in the IWE, with a fused hand-written adjoint.
+#
+# Both objectives are quadratic in the unsmoothed IWE H: with G the smoothing (a symmetric
+# matrix: symmetric taps, zero outside),
+#     variance:  sum (G H - mean)^2 = H' G'G H - (sum H)^2 / P,   G'G = convolution by taps*taps
+#     gradient:  sum |D G H|^2      = H' G D'D G H
+# (exact while the smoothed IWE's support stays on the canvas, which the border ensures). So
+# value = H' M H - c (sum H)^2 / P and its gradient image is 2 (M H - c sum H / P): one
+# application of M serves the value and the gradient, and bilinear sampling of that image at
+# the warped events gives the gradient with respect to their positions. Autodiff of the same
+# computation transposes every shifted slice of the smoothing; measured on CPU at 8 windows of
+# 25k events, vmapped: about 13 ms per value-and-gradient this way, 30 to 40 ms by autodiff.
+
+
+def _apply_operator(img, taps, objective):
+    """`M H` for the objective's quadratic form (see above); `taps` are the smoothing's."""
+    if objective == "variance":
+        return smooth(img, jnp.convolve(taps, taps))
+    if objective == "gradient":
+        b = smooth(img, taps)
+        dx = b[:, 1:] - b[:, :-1]
+        dy = b[1:, :] - b[:-1, :]
+        # D'D b: the transposes of the forward differences (zero beyond the ends).
+        lap = jnp.pad(dx, ((0, 0), (1, 0))) - jnp.pad(dx, ((0, 0), (0, 1)))
+        lap = lap + jnp.pad(dy, ((1, 0), (0, 0))) - jnp.pad(dy, ((0, 1), (0, 0)))
+        return smooth(lap, taps)
+    raise ValueError(f"unknown objective {objective!r}; expected one of {OBJECTIVES}")
+
+
+def _quadratic_value(img, mimg, objective):
+    q = jnp.vdot(img, mimg)
+    if objective == "variance":
+        q = q - jnp.sum(img) ** 2 / img.size
+    return q
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5, 6))
+def quadratic_contrast(
+    xc: Float[Array, " n"],
+    yc: Float[Array, " n"],
+    w: Float[Array, " n"],
+    taps: Float[Array, " k"],
+    height: int,
+    width: int,
+    objective: str,
+) -> Float[Array, ""]:
+    """Unnormalised contrast of the smoothed bilinear IWE of events at canvas positions
+    `(xc, yc)` with weights `w`, smoothing `taps` (symmetric), canvas `height x width`.
+
+    Equals `contrast(smooth(splat_bilinear(...), taps), objective)` while the smoothed image
+    stays on the canvas. Differentiable in `xc, yc, w` (hand-written adjoint) and `taps`.
+    """
+    return _qc_fwd(xc, yc, w, taps, height, width, objective)[0]
+
+
+def _qc_fwd(xc, yc, w, taps, height, width, objective):
+    img, splat_res = _splat_fwd(xc, yc, w, height, width)
+    mimg = _apply_operator(img, taps, objective)
+    return _quadratic_value(img, mimg, objective), (splat_res, img, mimg, taps)
+
+
+def _qc_bwd(height, width, objective, res, g):
+    splat_res, img, mimg, taps = res
+    grad_img = mimg
+    if objective == "variance":
+        grad_img = grad_img - jnp.sum(img) / img.size
+    dx, dy, dw = _splat_bwd(height, width, splat_res, (2.0 * g) * grad_img)
+    # Cotangent of the taps by autodiff of the image-only part (XLA drops it when unused).
+    _, taps_vjp = jax.vjp(
+        lambda t: _quadratic_value(img, _apply_operator(img, t, objective), objective), taps
+    )
+    (dtaps,) = taps_vjp(g)
+    return dx, dy, dw, dtaps
+
+
+quadratic_contrast.defvjp(_qc_fwd, _qc_bwd)
+
+
+def loss(
+    u: Float[Array, "2"],
+    x: Float[Array, " n"],
+    y: Float[Array, " n"],
+    s: Float[Array, " n"],
+    w: Float[Array, " n"],
+    sigma: Float[ArrayLike, ""],
+    canvas: Canvas,
+    *,
+    radius: int,
+    objective: str = "variance",
+) -> Float[Array, ""]:
+    """Negative contrast of the smoothed IWE, normalised by the summed squared weights.
+
+    Minimising it maximises contrast. The normalisation (the number of valid events for
+    polarity or count images) keeps values near 1 across event counts and canvas scales.
+    `sigma` is the smoothing in sensor px (an array: sweeping it does not recompile); on a
+    coarse canvas it is divided by the scale.
+
+    Arguments:
+        u: `[2]` displacement over the window, px.
+        x, y, s, w: `[n]` as in `iwe`.
+        sigma: Gaussian smoothing of the IWE, sensor px.
+        canvas: the canvas geometry (static).
+        radius: half-width of the smoothing kernel, canvas px (static).
+        objective: `"variance"` or `"gradient"` (static).
+    """
+    xw, yw = warp(x, y, s, u)
+    inv = 1.0 / canvas.scale
+    taps = gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius)
+    q = quadratic_contrast(
+        xw * inv + canvas.pad, yw * inv + canvas.pad, w, taps, canvas.height, canvas.width,
+        objective,
+    )
+    norm = jnp.maximum(jnp.sum(w * w), 1.0)
+    return -q / norm
+
+
+def loss_reference(u, x, y, s, w, sigma, canvas, *, radius, objective="variance"):
+    """`loss` computed directly (IWE, smoothing, `contrast`) with autodiff through a plain
+    scatter: the reference the fused form is tested against."""
+    xw, yw = warp(x, y, s, u)
+    inv = 1.0 / canvas.scale
+    img = splat_bilinear_reference(
+        xw * inv + canvas.pad, yw * inv + canvas.pad, w, canvas.height, canvas.width
+    )
+    img = smooth(img, gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius))
+    return -contrast(img, objective) / jnp.maximum(jnp.sum(w * w), 1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Initialisation by cross-correlation of the two half-windows.
+
+
+def half_window_correlation(
+    x: Float[Array, " n"],
+    y: Float[Array, " n"],
+    s: Float[Array, " n"],
+    w: Float[Array, " n"],
+    sigma: Float[ArrayLike, ""],
+    canvas: Canvas,
+    *,
+    radius: int,
+    max_displacement: float,
+) -> tuple[Float[Array, "2"], Float[Array, ""]]:
+    """Displacement maximising a two-time-bin contrast, for every candidate at once.
+
+    Collapse the events of each half of the window onto its centre time (`s = -1/4` and
+    `+1/4`): warped by `u`, the two half-images move by `+-u/4`, so the contrast of their sum is
+    `|A|^2 + |B|^2 + 2 R(u/2)` with `R(delta) = sum_p A(p) B(p + delta)` their cross-correlation.
+    One FFT correlation therefore scores every displacement on the canvas grid (a grid search
+    over `u` with step `2 * canvas.scale` px, exhaustive within `max_displacement`), and a
+    parabola through the peak and its neighbours refines it below the grid step.
+
+    Arguments:
+        x, y, s, w: `[n]` as in `iwe`.
+        sigma: smoothing of the half-images, sensor px.
+        canvas: canvas geometry (its border must hold `max_displacement / 2` px of shift).
+        radius: smoothing half-width, canvas px (static).
+        max_displacement: largest `|u|` per axis searched, px (static).
+
+    Returns:
+        `(u, gain)`: `[2]` px displacement over the window, and the relative contrast gain of the
+        two-bin image at `u` over `u = 0` (near 0: no measurable motion).
+    """
+    early = jnp.where(s < 0, w, 0.0)
+    late = jnp.where(s < 0, 0.0, w)
+    inv = 1.0 / canvas.scale
+    xc = x * inv + canvas.pad
+    yc = y * inv + canvas.pad
+    taps = gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius)
+    a = smooth(splat_bilinear(xc, yc, early, canvas.height, canvas.width), taps)
+    b = smooth(splat_bilinear(xc, yc, late, canvas.height, canvas.width), taps)
+    a = a - jnp.mean(a)
+    b = b - jnp.mean(b)
+    # R(delta) at delta = (dy, dx) via FFT; the canvas border keeps circular wrap out of the
+    # searched range |delta| <= max_displacement / 2.
+    r = jnp.fft.irfft2(jnp.conj(jnp.fft.rfft2(a)) * jnp.fft.rfft2(b), s=a.shape)
+    m = int(math.ceil(0.5 * max_displacement * inv))
+    r = jnp.roll(r, (m + 1, m + 1), axis=(0, 1))[: 2 * m + 3, : 2 * m + 3]  # delta in [-m-1, m+1]
+    inner = r[1:-1, 1:-1]
+    k = jnp.argmax(inner)
+    i, j = jnp.unravel_index(k, inner.shape)
+    i = i + 1
+    j = j + 1
+
+    def vertex(lo, mid, hi):
+        den = lo - 2 * mid + hi
+        off = jnp.where(den < 0, 0.5 * (lo - hi) / jnp.where(den < 0, den, -1.0), 0.0)
+        return jnp.clip(off, -0.5, 0.5)
+
+    dy = (i - (m + 1)) + vertex(r[i - 1, j], r[i, j], r[i + 1, j])
+    dx = (j - (m + 1)) + vertex(r[i, j - 1], r[i, j], r[i, j + 1])
+    u = 2.0 * canvas.scale * jnp.stack([dx, dy]).astype(jnp.float32)
+    base = jnp.sum(a * a) + jnp.sum(b * b)
+    gain = 2.0 * (r[i, j] - r[m + 1, m + 1]) / jnp.maximum(base + 2.0 * r[m + 1, m + 1], 1e-12)
+    return u, gain

@@ -1,0 +1,623 @@
+"""Blur kernel estimation from events: per-window contrast maximisation, vmapped and jitted.
+
+Paper sections 3.1.1 to 3.1.3. For one frame:
+
+1. host: slice the exposure into `N` windows, pad them to a bucket length (`_windows.py`);
+2. jitted core (`estimate_windows`, pure, composable with `jit`, `vmap`, `grad`):
+   a. seeded sub-pixel jitter of the integer event coordinates (ALGORITHMS.md section 2:
+      without it the variance has a cusp at zero displacement along either axis);
+   b. per window, a coarse grid search over the displacement `u = v T` px on a coarse canvas
+      (robust initialisation: from zero a local solver lands in the wrong basin);
+   c. per window, `optx.minimise` (BFGS by default) of the negative contrast at full
+      resolution, started at the grid optimum; the loss is divided by a curvature probe at the
+      start so that the solver's unit initial Hessian is about right (a unit step is then about
+      a Newton step in px, and the tolerances are in px);
+   d. a consistency pass: a window far from the interpolation of its neighbours is re-solved
+      from that interpolation, and the re-solve is kept only where it reaches a better
+      contrast;
+   e. per-window result codes; windows with too few events, or whose solve failed, are filled
+      by linear interpolation from the good ones;
+3. host: velocities `u / T`, the quadratic fit and integration of eq. 5 (`_trajectory.py`),
+   the dense position curve and the kernel (`_kernel.py`).
+
+All `N` windows go through one `vmap`; `optx.minimise` runs with `throw=False` so one bad
+window never aborts the frame.
+"""
+
+import dataclasses
+import math
+import time
+import typing
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import optimistix as optx
+
+from . import _contrast
+from ._custom_types import Array, Float, Int
+from ._errors import InputError
+from ._events import Events
+from ._kernel import rasterise_kernel
+from ._trajectory import (
+    TAPERS,
+    dense_trajectory,
+    interval_displacements,
+    point_velocities,
+    samples_for,
+    taper_weights,
+)
+from ._windows import WindowInfo, Windows, make_windows
+
+SOLVERS = ("bfgs", "nonlinear_cg", "least_squares")
+IMAGES = ("polarity", "count")
+INITS = ("correlation", "grid")
+
+
+class WindowResult(eqx.Enumeration):
+    """Outcome of one window's solve."""
+
+    successful = "successful"
+    max_steps_reached = "the solver ran out of steps; the best point found is kept"
+    re_solved = "far from its neighbours; re-solved from their interpolation (better contrast)"
+    too_few_events = "too few events; displacement interpolated from the neighbouring windows"
+    solver_failed = "the solver failed; displacement interpolated from the neighbouring windows"
+    nonfinite = "non-finite objective; displacement interpolated from the neighbouring windows"
+
+
+# Codes whose displacement is the window's own solve (the others are interpolated).
+_OWN = ("successful", "max_steps_reached", "re_solved")
+
+
+def _f32(v):
+    return jnp.asarray(v, jnp.float32)
+
+
+@typing.final
+class KernelConfig(eqx.Module):
+    """Settings of the kernel estimator (a final module: do not subclass).
+
+    Shape-setting and discrete fields are static (a change recompiles); continuous ones are
+    float32 arrays (they can be swept under `vmap` or differentiated without recompiling).
+
+    Attributes:
+        n_windows: `N`, number of windows per exposure (static).
+        window_length: `T / D` (1 = windows tile the exposure; > 1 overlap).
+        max_events: cap on events per window, seeded uniform subsample; `None` = no cap
+            (static: it bounds the padded length).
+        seed: seed of the subsample and of the sub-pixel jitter (static).
+        image: `"polarity"` (the paper's eq. 2) or `"count"` (static).
+        objective: `"variance"` (the paper's) or `"gradient"` (gradient magnitude) (static).
+        solver: `"bfgs"`, `"nonlinear_cg"` or `"least_squares"` (Levenberg-Marquardt on the
+            residual `1 / sqrt(contrast)`) (static).
+        sigma: Gaussian smoothing of the IWE, px.
+        smoothing_radius: half-width of the smoothing kernel, px (static).
+        jitter: seeded uniform sub-pixel jitter of +-0.5 px on event coordinates (static).
+        max_displacement: largest displacement per window the initialisation covers, px per
+            axis (static: it sets the search range and the canvas border).
+        init: `"correlation"` (FFT cross-correlation of the two half-windows: every candidate
+            on the grid-search canvas at once) or `"grid"` (the contrast evaluated on a grid
+            of `grid_step` px) (static).
+        solve_scale: sensor px per px of the canvas of the local solve (static; 1 = full
+            resolution).
+        grid_scale: sensor px per px of the grid-search canvas (static).
+        grid_step: spacing of the grid of candidate displacements, px (static).
+        grid_events: events per window used by the grid search (static).
+        grid_sigma: smoothing of the grid-search IWE, sensor px.
+        grid_smoothing_radius: half-width of that smoothing kernel, grid px (static).
+        max_steps: solver step budget per window (static).
+        rtol, atol: solver tolerances (static); `atol` is in px and in px^2 of loss.
+        consistency: run the consistency pass (static).
+        taper: time weighting of the events in a window, `"none"`, `"triangle"` or `"hann"`
+            (static); with `window_length` above 1 it keeps windows long (more events, more of
+            the motion) while weighting the centre.
+        midpoint_correction: turn each window's linear-warp estimate into the velocity at its
+            centre before the quadratic fit (`_trajectory.point_velocities`) (static).
+        consistency_tolerance: a window is re-solved when it is further than
+            `consistency_tolerance + consistency_relative * |prediction|` px from the
+            interpolation of its neighbours.
+        consistency_relative: see `consistency_tolerance`.
+        min_events: windows with fewer valid events are `too_few_events`.
+        min_improvement: relative contrast gain of the best displacement over zero motion
+            below which a window is taken as showing no measurable motion.
+    """
+
+    n_windows: int = eqx.field(static=True, default=8)
+    window_length: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
+    max_events: int | None = eqx.field(static=True, default=None)
+    seed: int = eqx.field(static=True, default=0)
+    image: str = eqx.field(static=True, default="polarity")
+    objective: str = eqx.field(static=True, default="variance")
+    solver: str = eqx.field(static=True, default="bfgs")
+    sigma: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
+    smoothing_radius: int = eqx.field(static=True, default=3)
+    jitter: bool = eqx.field(static=True, default=True)
+    max_displacement: float = eqx.field(static=True, default=24.0)
+    grid_scale: int = eqx.field(static=True, default=4)
+    grid_step: float = eqx.field(static=True, default=2.0)
+    grid_events: int = eqx.field(static=True, default=4096)
+    init: str = eqx.field(static=True, default="correlation")
+    solve_scale: int = eqx.field(static=True, default=1)
+    grid_sigma: Float[Array, ""] = eqx.field(default=4.0, converter=_f32)
+    grid_smoothing_radius: int = eqx.field(static=True, default=3)
+    max_steps: int = eqx.field(static=True, default=32)
+    rtol: float = eqx.field(static=True, default=1e-4)
+    atol: float = eqx.field(static=True, default=1e-3)
+    consistency: bool = eqx.field(static=True, default=True)
+    midpoint_correction: bool = eqx.field(static=True, default=True)
+    taper: str = eqx.field(static=True, default="none")
+    consistency_tolerance: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
+    consistency_relative: Float[Array, ""] = eqx.field(default=0.25, converter=_f32)
+    min_events: Float[Array, ""] = eqx.field(default=64.0, converter=_f32)
+    min_improvement: Float[Array, ""] = eqx.field(default=0.05, converter=_f32)
+
+    def __check_init__(self):
+        if self.n_windows < 1:
+            raise ValueError(f"n_windows must be at least 1, got {self.n_windows}")
+        if self.image not in IMAGES:
+            raise ValueError(f"image must be one of {IMAGES}, got {self.image!r}")
+        if self.objective not in _contrast.OBJECTIVES:
+            raise ValueError(
+                f"objective must be one of {_contrast.OBJECTIVES}, got {self.objective!r}"
+            )
+        if self.taper not in TAPERS:
+            raise ValueError(f"taper must be one of {TAPERS}, got {self.taper!r}")
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.grid_scale < 1 or self.grid_step <= 0 or self.max_displacement <= 0:
+            raise ValueError("grid_scale, grid_step and max_displacement must be positive")
+        if self.max_events is not None and self.max_events < 1:
+            raise ValueError(f"max_events must be None or at least 1, got {self.max_events}")
+
+
+class WindowSolution(eqx.Module):
+    """What the jitted core returns, per window (arrays only, so it vmaps).
+
+    Attributes:
+        displacement: `[N, 2]` displacement of the content over each window, px
+            (`v = displacement / T`).
+        loss: `[N]` objective at the solution (negative normalised contrast, full resolution).
+        improvement: `[N]` relative contrast gain of the grid optimum over zero motion.
+        result: `[N]` `WindowResult`.
+        steps: `[N]` solver steps (both passes).
+    """
+
+    displacement: Float[Array, "n 2"]
+    loss: Float[Array, " n"]
+    improvement: Float[Array, " n"]
+    result: WindowResult
+    steps: Int[Array, " n"]
+
+
+def _grid(config: KernelConfig) -> np.ndarray:
+    g = int(math.ceil(config.max_displacement / config.grid_step))
+    offs = config.grid_step * np.arange(-g, g + 1, dtype=np.float32)
+    gx, gy = np.meshgrid(offs, offs, indexing="xy")
+    return np.stack([gx.ravel(), gy.ravel()], axis=-1)
+
+
+def _make_solver(config: KernelConfig):
+    if config.solver == "bfgs":
+        return optx.BFGS(rtol=config.rtol, atol=config.atol)
+    if config.solver == "nonlinear_cg":
+        return optx.NonlinearCG(rtol=config.rtol, atol=config.atol)
+    return optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
+
+
+def _solve(loss_fn, u0, args, config: KernelConfig):
+    """One window's local solve; returns arrays only (value, ok flag, steps)."""
+    solver = _make_solver(config)
+    if config.solver == "least_squares":
+        # optx.least_squares minimises 1/2 |r|^2; r = 1/sqrt(contrast) makes that maximise
+        # contrast. The custom adjoint supports reverse mode only, hence jac="bwd".
+        def residual(u, a):
+            return jax.lax.rsqrt(jnp.maximum(-loss_fn(u, a), 1e-12))[None]
+
+        sol = optx.least_squares(
+            residual, solver, u0, args, options={"jac": "bwd"}, max_steps=config.max_steps,
+            throw=False,
+        )
+    else:
+        sol = optx.minimise(loss_fn, solver, u0, args, max_steps=config.max_steps, throw=False)
+    ok = sol.result == optx.RESULTS.successful
+    out_of_steps = sol.result == optx.RESULTS.nonlinear_max_steps_reached
+    return sol.value, ok, out_of_steps, sol.stats["num_steps"]
+
+
+def _interpolate(values: Float[Array, "n 2"], good: Float[Array, " n"]) -> Float[Array, "n 2"]:
+    """Linear interpolation (in window index) of `values` at the windows where `good` is
+    False from the nearest good windows on each side; ends copy the nearest good window.
+    All windows bad: zeros."""
+    n = values.shape[0]
+    idx = jnp.arange(n)
+    left = jax.lax.cummax(jnp.where(good, idx, -1))
+    right = jax.lax.cummin(jnp.where(good, idx, n), reverse=True)
+    has_l = left >= 0
+    has_r = right < n
+    lv = values[jnp.clip(left, 0, n - 1)]
+    rv = values[jnp.clip(right, 0, n - 1)]
+    span = jnp.maximum(right - left, 1)
+    frac = ((idx - left) / span)[:, None]
+    both = lv + frac * (rv - lv)
+    out = jnp.where(
+        (has_l & has_r)[:, None], both,
+        jnp.where(has_l[:, None], lv, jnp.where(has_r[:, None], rv, 0.0)),
+    )
+    return jnp.where(good[:, None], values, out)
+
+
+def _neighbour_prediction(u: Float[Array, "n 2"]) -> Float[Array, "n 2"]:
+    """What the neighbours say window `i` should be: the mean of `i-1` and `i+1` inside,
+    linear extrapolation from the two nearest at the ends (velocity is smooth in time)."""
+    n = u.shape[0]
+    if n == 1:
+        return u
+    if n == 2:
+        return u[::-1]
+    inner = 0.5 * (u[:-2] + u[2:])
+    first = 2 * u[1] - u[2]
+    last = 2 * u[-2] - u[-3]
+    return jnp.concatenate([first[None], inner, last[None]])
+
+
+def _result_code(out_of_steps, re_solved, converged, finite, enough) -> WindowResult:
+    """One window's code from scalar flags (later checks take precedence)."""
+    R = WindowResult
+    result = R.where(out_of_steps, R.max_steps_reached, R.successful)
+    result = R.where(re_solved, R.re_solved, result)
+    result = R.where(converged, result, R.solver_failed)
+    result = R.where(finite, result, R.nonfinite)
+    return R.where(enough, result, R.too_few_events)
+
+
+def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
+    """Per-window displacement by contrast maximisation, all windows in one `vmap`.
+
+    Pure function of arrays: works under the caller's `jax.jit`, `jax.vmap` (e.g. over a
+    config whose `sigma` is batched) and `jax.grad` (of the returned loss with respect to
+    continuous config fields). Use `estimate_windows_jit` for the compiled entry point.
+
+    Arguments:
+        windows: padded windows (`make_windows`): `[N, L]` positions px, normalised times,
+            polarities (0 = padding), `[N]` counts.
+        config: estimator settings.
+        key: PRNG key of the sub-pixel jitter.
+
+    Returns:
+        A `WindowSolution` (displacement per window in px; divide by `T` for px/s).
+    """
+    x = jnp.asarray(windows.x, jnp.float32)
+    y = jnp.asarray(windows.y, jnp.float32)
+    s = jnp.asarray(windows.s, jnp.float32)
+    p = jnp.asarray(windows.p, jnp.float32)
+    count = jnp.asarray(windows.count)
+    n, L = x.shape
+    if config.jitter:
+        kx, ky = jr.split(key)
+        x = x + jr.uniform(kx, x.shape, jnp.float32, -0.5, 0.5)
+        y = y + jr.uniform(ky, y.shape, jnp.float32, -0.5, 0.5)
+    w = p if config.image == "polarity" else jnp.abs(p)
+    if config.taper != "none":
+        w = w * taper_weights(s, config.taper)
+
+    margin = 0.5 * config.max_displacement
+    canvas = _contrast.make_canvas(
+        windows.sensor_size, margin=margin + config.smoothing_radius * config.solve_scale,
+        scale=config.solve_scale,
+    )
+    g_radius = config.grid_smoothing_radius
+    g_canvas = _contrast.make_canvas(
+        windows.sensor_size, margin=margin + g_radius * config.grid_scale,
+        scale=config.grid_scale,
+    )
+    cands = jnp.asarray(_grid(config))
+    zero_index = cands.shape[0] // 2  # the grid is symmetric, so its centre is u = 0
+    stride = max(1, L // config.grid_events)
+
+    def fine_loss(u, a):
+        xa, ya, sa, wa, sigma, scale = a
+        return _contrast.loss(
+            u, xa, ya, sa, wa, sigma, canvas, radius=config.smoothing_radius,
+            objective=config.objective,
+        ) / scale
+
+    def grid_loss(u, xa, ya, sa, wa):
+        return _contrast.loss(
+            u, xa, ya, sa, wa, config.grid_sigma, g_canvas, radius=g_radius,
+            objective=config.objective,
+        )
+
+    def initialise(xw, yw, sw, ww):
+        # (b) Robust start. The strided subset (not the first events: it must span the window
+        # in time) is enough for a start.
+        xg, yg, sg, wg = xw[::stride], yw[::stride], sw[::stride], ww[::stride]
+        if config.init == "correlation":
+            return _contrast.half_window_correlation(
+                xg, yg, sg, wg, config.grid_sigma, g_canvas, radius=g_radius,
+                max_displacement=config.max_displacement,
+            )
+        losses = jax.lax.map(lambda u: grid_loss(u, xg, yg, sg, wg), cands, batch_size=64)
+        best = jnp.argmin(losses)
+        gain = losses[best] / jnp.minimum(losses[zero_index], -1e-12) - 1.0
+        return cands[best], gain
+
+    def one_window(xw, yw, sw, ww):
+        u0, _ = initialise(xw, yw, sw, ww)
+        u0 = jax.lax.stop_gradient(u0)
+        # (c) Curvature probe on the fine loss, to scale it (a strided subset is enough).
+        xg, yg, sg, wg = xw[::stride], yw[::stride], sw[::stride], ww[::stride]
+        h = 1.0
+        probes = u0 + jnp.array([[0, 0], [h, 0], [-h, 0], [0, h], [0, -h]], jnp.float32)
+        pv = jax.vmap(lambda u: fine_loss(u, (xg, yg, sg, wg, config.sigma, 1.0)))(probes)
+        curv = 0.5 * (pv[1] + pv[2] + pv[3] + pv[4] - 4 * pv[0]) / h**2
+        scale = jnp.maximum(jnp.abs(curv), 1e-3 * jnp.abs(pv[0]) + 1e-12)
+        scale = jax.lax.stop_gradient(scale)
+        args = (xw, yw, sw, ww, config.sigma, scale)
+        u, ok, out_of_steps, steps = _solve(fine_loss, u0, args, config)
+        # Motion evidence: contrast gain of the solution over zero motion (subset, full res).
+        sub = (xg, yg, sg, wg, config.sigma, 1.0)
+        at_zero = fine_loss(jnp.zeros(2, jnp.float32), sub)
+        improvement = fine_loss(jax.lax.stop_gradient(u), sub) / jnp.minimum(at_zero, -1e-12) - 1
+        return u, ok, out_of_steps, steps, improvement, scale
+
+    u, ok, out_of_steps, steps, improvement, scale = jax.vmap(one_window)(x, y, s, w)
+
+    def loss_at(uu):
+        return jax.vmap(lambda ui, xw, yw, sw, ww: fine_loss(ui, (xw, yw, sw, ww, config.sigma, 1.0)))(
+            uu, x, y, s, w
+        )
+
+    f = loss_at(u)
+    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(u), axis=-1)
+    enough = count >= config.min_events
+    own = enough & finite & (ok | out_of_steps)
+    re_solved = jnp.zeros(n, bool)
+
+    if config.consistency and n >= 3:
+        # (d) Consistency: re-solve windows far from what their (good) neighbours predict.
+        filled = _interpolate(u, own)
+        pred = _neighbour_prediction(filled)
+        dist = jnp.linalg.norm(u - pred, axis=-1)
+        tol = config.consistency_tolerance + config.consistency_relative * jnp.linalg.norm(
+            pred, axis=-1
+        )
+        flag = enough & ((dist > tol) | ~own)
+
+        def resolve(_):
+            def again(u0, xw, yw, sw, ww, sc):
+                return _solve(fine_loss, u0, (xw, yw, sw, ww, config.sigma, sc), config)
+
+            u2, ok2, oos2, steps2 = jax.vmap(again)(pred, x, y, s, w, scale)
+            return u2, ok2, oos2, steps2, loss_at(u2)
+
+        def keep(_):
+            return u, ok, out_of_steps, jnp.zeros_like(steps), f
+
+        u2, ok2, oos2, steps2, f2 = jax.lax.cond(jnp.any(flag), resolve, keep, None)
+        finite2 = jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1)
+        better = flag & finite2 & (ok2 | oos2) & ((f2 < f) | ~own)
+        u = jnp.where(better[:, None], u2, u)
+        f = jnp.where(better, f2, f)
+        ok = jnp.where(better, ok2, ok)
+        out_of_steps = jnp.where(better, oos2, out_of_steps)
+        steps = steps + jnp.where(flag, steps2, 0)
+        finite = jnp.where(better, finite2, finite)
+        own = own | better
+        re_solved = better
+
+    # (e) Result codes; fill the windows without a usable solve of their own.
+    result = jax.vmap(_result_code)(out_of_steps, re_solved, ok | out_of_steps, finite, enough)
+    u = _interpolate(jnp.where(own[:, None], u, 0.0), own)
+    f = jnp.where(own, f, jnp.nan)
+    return WindowSolution(
+        displacement=u, loss=f, improvement=improvement, result=result, steps=steps
+    )
+
+
+estimate_windows_jit = eqx.filter_jit(estimate_windows, compiler_options=_contrast.COMPILER_OPTIONS)
+
+
+# --------------------------------------------------------------------------------------------
+# Host API.
+
+
+class Trajectory(typing.NamedTuple):
+    """Dense displacement curve: `times` `[M]` s (absolute, float64) and `displacements`
+    `[M, 2]` px of the content relative to mid-exposure."""
+
+    times: np.ndarray
+    displacements: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelEstimate:
+    """Result of `estimate_kernel` for one exposure (host-side numpy arrays).
+
+    Attributes:
+        kernel: `[k, k]` float32 PSF (CONTRACT conventions), a delta when `motion` is False.
+        velocities: `[N, 2]` content velocity px/s at the window centres (zero when
+            `motion` is False).
+        window_velocities: `[N, 2]` px/s, each window's linear-warp estimate (displacement over
+            the window / T) before the midpoint correction.
+        window_times: `[N]` window centres `t_i`, s.
+        window_length: `T`, s.
+        trajectory: dense displacement curve over the exposure.
+        displacements: `[N, 2]` px, eq. 5 displacement over each interval.
+        result: `[N]` int codes (`WindowResult` order), `result_names` their names.
+        objective: `[N]` objective at the solution (negative normalised contrast; NaN where
+            the displacement was interpolated).
+        improvement: `[N]` contrast gain of the grid optimum over zero motion.
+        event_counts: `[N]` events in each window (before the cap); `events_used` after it.
+        steps: `[N]` solver steps.
+        motion: False when no window shows measurable motion (the kernel is then a delta).
+        timings: seconds per stage (`windows`, `solve` (includes any compile), `kernel`).
+    """
+
+    kernel: np.ndarray
+    velocities: np.ndarray
+    window_velocities: np.ndarray
+    window_times: np.ndarray
+    window_length: float
+    trajectory: Trajectory
+    displacements: np.ndarray
+    result: np.ndarray
+    result_names: tuple[str, ...]
+    objective: np.ndarray
+    improvement: np.ndarray
+    event_counts: np.ndarray
+    events_used: np.ndarray
+    steps: np.ndarray
+    motion: bool
+    t_begin: float
+    t_end: float
+    timings: dict[str, float]
+
+    @property
+    def messages(self) -> tuple[str, ...]:
+        """Human-readable meaning of each window's result code."""
+        return tuple(WindowResult[getattr(WindowResult, n)] for n in self.result_names)
+
+    def to_report(self) -> dict[str, Any]:
+        """A JSON-able summary (lists and floats only)."""
+
+        def fl(a):
+            return [None if not np.isfinite(v) else float(v) for v in np.ravel(a)]
+
+        return {
+            "t_begin": self.t_begin,
+            "t_end": self.t_end,
+            "n_windows": int(self.velocities.shape[0]),
+            "window_length_s": float(self.window_length),
+            "window_times_s": fl(self.window_times),
+            "velocities_px_per_s": [fl(v) for v in self.velocities],
+            "window_velocities_px_per_s": [fl(v) for v in self.window_velocities],
+            "displacements_px": [fl(d) for d in self.displacements],
+            "result": list(self.result_names),
+            "result_messages": list(self.messages),
+            "objective": fl(self.objective),
+            "improvement": fl(self.improvement),
+            "event_counts": [int(c) for c in self.event_counts],
+            "events_used": [int(c) for c in self.events_used],
+            "solver_steps": [int(c) for c in self.steps],
+            "motion": bool(self.motion),
+            "kernel_size": int(self.kernel.shape[0]),
+            "kernel_centre_of_mass_px": fl(kernel_centre(self.kernel)),
+            "timings_s": {k: float(v) for k, v in self.timings.items()},
+        }
+
+
+def kernel_centre(kernel: np.ndarray) -> np.ndarray:
+    """Centre of mass `(dx, dy)` px of a kernel relative to its centre pixel."""
+    k = np.asarray(kernel, np.float64)
+    c = k.shape[0] // 2
+    r, q = np.mgrid[: k.shape[0], : k.shape[1]]
+    m = k.sum()
+    return np.array([(k * q).sum() / m - c, (k * r).sum() / m - c])
+
+
+def _result_names(codes: np.ndarray) -> tuple[str, ...]:
+    names = list(WindowResult._name_to_item.keys())
+    by_value = {int(WindowResult._name_to_item[nm]._value): nm for nm in names}
+    return tuple(by_value[int(c)] for c in np.ravel(codes))
+
+
+def estimate_kernel(
+    events: Events, t_begin: float, t_end: float, *, config: KernelConfig = KernelConfig()
+) -> KernelEstimate:
+    """Estimate the blur kernel of the exposure `[t_begin, t_end]` (s) from `events`.
+
+    Arguments:
+        events: the event packet (`t` in s). It may extend beyond the exposure.
+        t_begin, t_end: exposure, s (float64 host times).
+        config: estimator settings.
+
+    Returns:
+        A `KernelEstimate`. Windows with too few events are interpolated from their
+        neighbours (see `result`); a still scene gives `motion=False` and a delta kernel.
+
+    Raises:
+        InputError: `t_end <= t_begin`, an exposure outside the events' time range, or no
+            events inside the exposure.
+    """
+    if not isinstance(events, Events):
+        raise InputError(f"events must be an Events packet, got {type(events).__name__}")
+    t_begin = float(t_begin)
+    t_end = float(t_end)
+    if not (np.isfinite(t_begin) and np.isfinite(t_end)) or t_end <= t_begin:
+        raise InputError(f"exposure must have t_end > t_begin, got [{t_begin}, {t_end}] s")
+    if len(events) == 0:
+        raise InputError("the event set is empty")
+    if t_end <= events.t[0] or t_begin > events.t[-1]:
+        raise InputError(
+            f"exposure [{t_begin}, {t_end}] s lies outside the events' time range "
+            f"[{events.t[0]}, {events.t[-1]}] s"
+        )
+    timings = {}
+    t0 = time.perf_counter()
+    windows, info = make_windows(
+        events, t_begin, t_end, n_windows=config.n_windows,
+        window_length=float(config.window_length), max_events=config.max_events,
+        seed=config.seed,
+    )
+    inside = np.searchsorted(events.t, [t_begin, t_end])
+    if inside[1] - inside[0] == 0:
+        raise InputError(f"no events inside the exposure [{t_begin}, {t_end}] s")
+    t1 = time.perf_counter()
+    timings["windows"] = t1 - t0
+    sol = estimate_windows_jit(windows, config, jr.PRNGKey(config.seed))
+    sol = jax.block_until_ready(sol)
+    t2 = time.perf_counter()
+    timings["solve"] = t2 - t1
+    return _finish(sol, info, windows, config, t_begin, t_end, timings)
+
+
+def _finish(
+    sol: WindowSolution, info: WindowInfo, windows: Windows, config: KernelConfig,
+    t_begin: float, t_end: float, timings: dict[str, float],
+) -> KernelEstimate:
+    t2 = time.perf_counter()
+    u = np.asarray(sol.displacement, np.float64)
+    codes = np.asarray(sol.result._value)
+    names = _result_names(codes)
+    improvement = np.asarray(sol.improvement, np.float64)
+    own = np.array([nm in _OWN for nm in names])
+    motion = bool(np.any(own & (improvement > float(config.min_improvement))))
+    window_velocities = u / info.length
+    v = window_velocities
+    if config.midpoint_correction:
+        v = np.asarray(
+            point_velocities(v, info.length / info.spacing, taper=config.taper), np.float64
+        )
+    if not motion:
+        v = np.zeros_like(v)
+    S = samples_for(v, info.spacing)
+    times, disp = dense_trajectory(v, info.spacing, samples_per_interval=S)
+    disp = np.asarray(disp, np.float64)
+    kernel = rasterise_kernel(disp)
+    d = np.asarray(interval_displacements(v, info.spacing), np.float64)
+    timings["kernel"] = time.perf_counter() - t2
+    return KernelEstimate(
+        kernel=kernel,
+        velocities=v,
+        window_velocities=window_velocities,
+        window_times=info.times,
+        window_length=float(info.length),
+        trajectory=Trajectory(times=t_begin + np.asarray(times, np.float64), displacements=disp),
+        displacements=d,
+        result=codes,
+        result_names=names,
+        objective=np.asarray(sol.loss, np.float64),
+        improvement=improvement,
+        event_counts=np.asarray(info.available),
+        events_used=np.asarray(windows.count),
+        steps=np.asarray(sol.steps),
+        motion=motion,
+        t_begin=t_begin,
+        t_end=t_end,
+        timings=timings,
+    )
