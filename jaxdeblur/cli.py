@@ -123,28 +123,172 @@ DEMO_IMAGE = "astronaut"  # a scikit-image sample: faces, fabric and flat areas
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from ._simulate import simulate, write_simulation
+    import time
 
-    print(f"simulating the built-in scene: scikit-image '{DEMO_IMAGE}', {args.pattern} path, 320x240")
+    from ._metrics import psnr, ssim
+    from ._simulate import simulate, write_simulation
+    from .figures import deblur_figure
+    from .io import ImageInfo, write_image
+    from .pipeline import DeblurConfig, deblur, report, write_json
+
+    out = pathlib.Path(args.out_dir)
+    start = time.perf_counter()
+    print(f"simulating the built-in scene: scikit-image '{DEMO_IMAGE}', {args.pattern} path, 320x240, "
+          "40 px of blur in a 40 ms exposure")
     sim = simulate(DEMO_IMAGE, args.pattern, seed=0)
-    files = write_simulation(sim, args.out_dir)
-    print(f"  {len(sim.events):,} events in {sim.timings['total']:.2f} s; wrote {args.out_dir}/ "
-          f"({', '.join(pathlib.Path(f).name for f in files.values())})")
-    print("not available yet: kernel estimation from events, deconvolution; "
-          "the demo stops after simulating")
+    files = write_simulation(sim, out)
+    t_sim = time.perf_counter() - start
+    print(f"  {len(sim.events):,} events in {t_sim:.1f} s")
+    result = deblur(sim.events, sim.blurred, sim.t_begin, sim.t_end)
+    write_image(out / "deblurred.png", result.image, like=ImageInfo(16, 3 if result.image.ndim == 3 else 1))
+    _write_npy(out / "kernel.npy", result.kernel)
+    write_json(out / "report.json", report(result, t_begin=sim.t_begin, t_end=sim.t_end, config=DeblurConfig(),
+                                           inputs={"demo": DEMO_IMAGE, "pattern": args.pattern}))
+    deblur_figure(out / "figure.png", sim.blurred, result, sim.events)
+    print(f"  PSNR / SSIM against the sharp frame: input {psnr(sim.sharp, sim.blurred):.2f} dB / "
+          f"{ssim(sim.sharp, sim.blurred):.3f}, deblurred {psnr(sim.sharp, result.image):.2f} dB / "
+          f"{ssim(sim.sharp, result.image):.3f}")
+    stages = {"simulate": t_sim} | result.timings
+    print("  time per stage (first call includes compilation): "
+          + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()))
+    print(f"  wrote {out}/: deblurred.png, kernel.npy, report.json, figure.png, and the scene ("
+          + ", ".join(pathlib.Path(f).name for f in files.values()) + ")")
     return 0
 
 
+_UNIT_SECONDS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+
+
+def _events_and_exposure(args: argparse.Namespace):
+    """Read `--events` and convert `--exposure` (the file's time unit) to seconds."""
+    from .io import read_events, stored_time_unit
+
+    unit = args.time_unit or stored_time_unit(args.events, format=args.format)
+    t0, t1 = (v * _UNIT_SECONDS[unit] for v in args.exposure)
+    if not t1 > t0:
+        raise InputError(f"--exposure: T1 = {args.exposure[1]} must be after T0 = {args.exposure[0]} ({unit})")
+    t_range = None
+    if pathlib.Path(args.events).suffix.lower() in (".h5", ".hdf5") or args.format in ("h5", "hdf5"):
+        # read only the exposure (and a margin for windows that reach past its ends)
+        t_range = (t0 - (t1 - t0), t1 + (t1 - t0))
+    events = read_events(args.events, time_unit=args.time_unit, format=args.format, t_range=t_range)
+    return events, t0, t1, unit
+
+
+def _kernel_config(args: argparse.Namespace):
+    from ._estimate import KernelConfig
+
+    if args.windows is None:
+        return KernelConfig()
+    if args.windows < 1:
+        raise InputError(f"--windows must be at least 1, got {args.windows}")
+    return KernelConfig(n_windows=args.windows)
+
+
 def _cmd_deblur(args: argparse.Namespace) -> int:
-    raise _not_available("jaxdeblur deblur")
+    from .pipeline import DeblurConfig, check_frame, deblur, deblur_recording, report, write_json
+
+    if args.recordings is not None:
+        raise _not_available("jaxdeblur deblur --recordings (Dask clusters)")
+    if args.fuse:
+        raise _not_available("jaxdeblur deblur --fuse (frame fusion)")
+    if args.recording is not None:
+        _require(args, "out_dir")
+        config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method)
+        entries = deblur_recording(args.recording, args.out_dir, config=config)
+        counts: dict[str, int] = {}
+        for e in entries:
+            counts[e["status"]] = counts.get(e["status"], 0) + 1
+        print(f"{len(entries)} frames written to {args.out_dir}/: "
+              + ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in sorted(counts.items())))
+        if counts.get("no_motion", 0) + counts.get("too_few_events", 0) == len(entries):
+            print("no measurable motion was found in any frame: outputs equal the inputs")
+        return 0
+
+    from .io import read_image, write_image
+
+    _require(args, "events", "frame", "exposure", "out")
+    events, t0, t1, unit = _events_and_exposure(args)
+    frame, info = read_image(args.frame)
+    offset = args.time_offset * _UNIT_SECONDS[unit]
+    config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method,
+                          frame_scale=args.frame_scale, time_offset=offset)
+    try:
+        check_frame(frame, events, args.frame_scale)
+    except InputError as err:
+        raise InputError(f"{args.frame}: {err}") from err
+    try:
+        result = deblur(events, frame, t0, t1, config=config)
+    except InputError as err:
+        raise InputError(f"{args.events}: {err}") from err
+    write_image(args.out, result.image, like=info)
+    if args.kernel_out is not None and result.kernel is not None:
+        _write_npy(args.kernel_out, result.kernel)
+    if args.report is not None:
+        inputs = {"events": args.events, "frame": args.frame, "exposure": list(args.exposure), "time_unit": unit}
+        write_json(args.report, report(result, t_begin=t0, t_end=t1, config=config, inputs=inputs))
+    if args.figure is not None:
+        from .figures import deblur_figure
+
+        deblur_figure(args.figure, frame, result, events)
+    if result.status == "no_motion":
+        print("no measurable motion in the exposure: the frame was written unchanged")
+    print(f"wrote {args.out} ({result.status}; " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings.items()) + ")")
+    return 0
+
+
+def _write_npy(path: str, array) -> None:
+    import numpy as np
+
+    from .io import atomic_write
+
+    with atomic_write(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, np.asarray(array, np.float32))
 
 
 def _cmd_kernel(args: argparse.Namespace) -> int:
-    raise _not_available("jaxdeblur kernel (kernel estimation)")
+    from ._estimate import estimate_kernel
+    from .pipeline import versions, write_json
+
+    _require(args, "events", "exposure", "out")
+    events, t0, t1, unit = _events_and_exposure(args)
+    try:
+        est = estimate_kernel(events, t0, t1, config=_kernel_config(args))
+    except InputError as err:
+        raise InputError(f"{args.events}: {err}") from err
+    _write_npy(args.out, est.kernel)
+    if args.report is not None:
+        rep = est.to_report() | {"inputs": {"events": args.events, "exposure": list(args.exposure),
+                                            "time_unit": unit}, "versions": versions()}
+        write_json(args.report, rep)
+    if not est.motion:
+        print("no measurable motion in the exposure: the kernel is a delta")
+    print(f"wrote {args.out} ({est.kernel.shape[0]}x{est.kernel.shape[1]} kernel, "
+          f"{sum(n == 'successful' for n in est.result_names)}/{len(est.result_names)} windows solved)")
+    return 0
 
 
 def _cmd_deconvolve(args: argparse.Namespace) -> int:
-    raise _not_available("jaxdeblur deconvolve")
+    import numpy as np
+
+    from ._deconv import deconvolve
+    from .io import read_image, write_image
+
+    frame, info = read_image(args.frame)
+    try:
+        kernel = np.load(args.kernel, allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(f"{args.kernel}: no such file") from None
+    except (OSError, ValueError) as err:
+        raise InputError(f"{args.kernel}: cannot read as a .npy kernel ({_one_line(err)})") from None
+    try:
+        image = deconvolve(frame, kernel, method=args.deconv)
+    except InputError as err:
+        raise InputError(f"{args.kernel}: {err}") from err
+    write_image(args.out, np.asarray(image), like=info)
+    print(f"wrote {args.out}")
+    return 0
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:

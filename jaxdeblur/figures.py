@@ -1,0 +1,85 @@
+"""Diagnostic figures (matplotlib, Agg backend): what a person would rather look at than read."""
+
+import pathlib
+
+import numpy as np
+
+from ._events import Events
+
+
+def warped_event_image(events: Events, t_ref: float, velocity: np.ndarray) -> np.ndarray:
+    """Polarity image of events warped to `t_ref` (s) at `velocity` (px/s), nearest pixel.
+
+    `[height, width]` float: each event moves to `x_k + (t_ref - t_k) v` (eq. 1).
+    """
+    w, h = events.sensor_size
+    dt = t_ref - events.t
+    x = np.rint(events.x + dt * velocity[0]).astype(np.int64)
+    y = np.rint(events.y + dt * velocity[1]).astype(np.int64)
+    ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    img = np.zeros((h, w), np.float32)
+    np.add.at(img, (y[ok], x[ok]), events.p[ok].astype(np.float32))
+    return img
+
+
+def deblur_figure(path, frame: np.ndarray, result, events: Events) -> None:
+    """Blurred, deblurred, kernel, velocities with the fitted curve, and one window's
+    image of warped events at zero and at the estimated velocity. Written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_write
+
+    est = result.kernel_estimate
+    grey = dict(cmap="gray", vmin=0, vmax=1)
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), layout="constrained")
+    axes[0, 0].imshow(frame, **grey)
+    axes[0, 0].set_title("blurred input")
+    axes[0, 1].imshow(np.clip(result.image, 0, 1), **grey)
+    axes[0, 1].set_title("deblurred" if result.status == "deblurred" else "passed through: no measurable motion")
+    if result.kernel is not None:
+        k = result.kernel
+        r = k.shape[0] // 2
+        axes[0, 2].imshow(k, cmap="magma", extent=(-r - 0.5, r + 0.5, r + 0.5, -r - 0.5))
+        axes[0, 2].set_title(f"kernel {k.shape[0]}x{k.shape[1]} (px from centre)")
+    for ax in axes[0]:
+        if ax is not axes[0, 2]:
+            ax.set_axis_off()
+    if est is not None:
+        t_mid = 0.5 * (est.t_begin + est.t_end)
+        ms = lambda t: (np.asarray(t) - t_mid) * 1e3  # noqa: E731
+        tt, dd = est.trajectory.times, est.trajectory.displacements
+        fitted = np.gradient(dd, tt, axis=0) if len(tt) > 1 else np.zeros_like(dd)
+        ax = axes[1, 0]
+        for c, (name, colour) in enumerate((("vx", "tab:blue"), ("vy", "tab:orange"))):
+            ax.plot(ms(tt), fitted[:, c], color=colour, label=f"{name} fitted")
+            ax.plot(ms(est.window_times), est.velocities[:, c], "o", color=colour, label=f"{name} windows")
+        bad = np.array([n != "successful" for n in est.result_names])
+        if bad.any():
+            for c in range(2):
+                ax.plot(ms(est.window_times[bad]), est.velocities[bad, c], "x", color="red",
+                        label="not solved by its own fit" if c == 0 else None)
+        ax.set_xlabel("time from mid-exposure (ms)")
+        ax.set_ylabel("content velocity (px/s)")
+        ax.legend(fontsize=7)
+        ax.set_title("velocity per window and the quadratic fit")
+        i = len(est.window_times) // 2
+        ti, half = est.window_times[i], 0.5 * est.window_length
+        window = events.time_slice(ti - half, ti + half)
+        for ax, v, title in (
+            (axes[1, 1], np.zeros(2), "window %d: events at zero velocity" % i),
+            (axes[1, 2], est.velocities[i], "warped at (%.0f, %.0f) px/s" % tuple(est.velocities[i])),
+        ):
+            img = warped_event_image(window, ti, v)
+            lim = max(np.percentile(np.abs(img), 99.5), 1e-6)
+            ax.imshow(img, cmap="bwr", vmin=-lim, vmax=lim)
+            ax.set_title(title)
+            ax.set_axis_off()
+    else:
+        for ax in axes[1]:
+            ax.set_axis_off()
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, format=pathlib.Path(path).suffix.lstrip(".") or "png", dpi=90)
+    plt.close(fig)
