@@ -24,8 +24,30 @@ from .io import (
 # --- simulator (_simulate.py) ---
 from ._simulate import Simulation as Simulation, simulate as simulate, write_simulation as write_simulation
 # --- metrics (_metrics.py) ---
+from ._metrics import kernel_ncc as kernel_ncc, psnr as psnr, ssim as ssim
 # --- kernel estimation (_estimate.py, _contrast.py, _trajectory.py, _kernel.py) ---
+from ._estimate import (
+    KernelConfig as KernelConfig,
+    KernelEstimate as KernelEstimate,
+    WindowResult as WindowResult,
+    estimate_kernel as estimate_kernel,
+)
+from ._kernel import rasterise_kernel as rasterise_kernel
 # --- deconvolution (_deconv/) ---
+from ._deconv import (
+    ChoConfig as ChoConfig,
+    HyperLaplacianConfig as HyperLaplacianConfig,
+    RichardsonLucyConfig as RichardsonLucyConfig,
+    WienerConfig as WienerConfig,
+    deconvolve as deconvolve,
+    estimate_noise as estimate_noise,
+)
 # --- pipeline (pipeline.py) ---
+from .pipeline import (
+    DeblurConfig as DeblurConfig,
+    DeblurResult as DeblurResult,
+    deblur as deblur,
+    deblur_recording as deblur_recording,
+)
 
 __version__ = "0.1.0"

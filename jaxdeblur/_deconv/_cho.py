@@ -1,0 +1,168 @@
+"""Cho, Wang and Lee (ICCV 2011), "Handling outliers in non-blind image deconvolution".
+
+Re-implemented from the algorithm as the paper and ALGORITHMS.md section 4 describe it:
+
+- Data model: an observed pixel `b` is an inlier, `b ~ N((k * l), sigma^2)`, with prior
+  probability `1 - outlier_prob`, or an outlier with uniform density on `[0, 1]`. A pixel whose
+  predicted blurred value `k * l` lies outside `[0, 1]` cannot be an inlier (the sensor clips
+  there): saturated highlights drop out of the data term instead of ringing.
+- Prior: hyper-Laplacian `|D l|^alpha` on the first (dx, dy) and second (dxx, dyy, dxy)
+  derivatives, the second with relative weight `second_order_weight`, minimised by iteratively
+  reweighted least squares with weights `w0 * max(|D l|, irls_floor)^(alpha - 2)`.
+- EM: one Gaussian-prior solve, then `outer_iterations` rounds of E-step (per-pixel inlier
+  probability from the residual), IRLS weights, and an M-step: the weighted least-squares problem
+  `sum_x w_x (b - k * l)_x^2 + lam sum_d rho_d sum_x W_d,x (D_d l)_x^2`, solved by
+  `cg_iterations` warm-started conjugate-gradient steps with FFT convolutions. As in the
+  paper's implementation, the data term carries no `1 / sigma^2`: `lam` sets the balance.
+- Boundary: the latent image is the enlarged grid of `_fft.py`; pixels outside the frame have
+  data weight 0.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import _fft, _linalg
+from ._config import as_optional_scalar, as_scalar
+
+
+class ChoConfig(eqx.Module):
+    """Parameters of `deconvolve(..., method="cho")`.
+
+    Attributes:
+        lam: prior weight (data weight 1); `None` sets it from the frame's noise level by the
+            measured rule in `_noise.py`. The paper uses 0.003 to 0.01.
+        sigma: inlier noise standard deviation, intensity units (`[0, 1]` scale); `None` sets
+            it from the noise level (never below the paper's 5/255).
+        outlier_prob: prior probability of an outlier pixel (paper: 0.1).
+        alpha: hyper-Laplacian exponent (paper: 0.8).
+        second_order_weight: weight of the dxx, dyy, dxy terms relative to dx, dy (0.25).
+        w0: IRLS weight scale (0.1).
+        irls_floor: `|D l|` floor in the IRLS weights, intensity units (0.01).
+        outer_iterations: EM rounds after the Gaussian-prior solve (static; paper: 15).
+        cg_iterations: preconditioned CG steps per M-step (static; paper: 25 plain CG).
+        init_cg_iterations: steps of the initial Gaussian-prior solve (static).
+
+    The default iteration counts (10 x 15 + 10 preconditioned CG steps) are a measured trade:
+    on 320x240 frames with the true kernel they came within 0.4 dB of the paper's 15 x 25
+    (clean frames; 0.06 dB with noise 0.01) at 40 % of the cost. `ChoConfig.paper()` gives
+    the paper's settings.
+        outliers: `False` turns the inlier/outlier model off (every frame pixel weight 1): the
+            same solver without outlier handling, for comparison (static).
+    """
+
+    lam: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
+    sigma: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
+    outlier_prob: Float[Array, ""] = eqx.field(default=0.1, converter=as_scalar)
+    alpha: Float[Array, ""] = eqx.field(default=0.8, converter=as_scalar)
+    second_order_weight: Float[Array, ""] = eqx.field(default=0.25, converter=as_scalar)
+    w0: Float[Array, ""] = eqx.field(default=0.1, converter=as_scalar)
+    irls_floor: Float[Array, ""] = eqx.field(default=0.01, converter=as_scalar)
+    outer_iterations: int = eqx.field(default=10, static=True)
+    cg_iterations: int = eqx.field(default=15, static=True)
+    init_cg_iterations: int = eqx.field(default=10, static=True)
+    outliers: bool = eqx.field(default=True, static=True)
+
+    @classmethod
+    def paper(cls, lam: float = 0.003) -> "ChoConfig":
+        """The paper's settings: sigma 5/255, `lam` (0.003 to 0.01), 15 x 25 CG iterations."""
+        return cls(lam=lam, sigma=5.0 / 255.0, outer_iterations=15, cg_iterations=25,
+                   init_cg_iterations=25)
+
+
+def inlier_weights(
+    y: Float[Array, "H W"],
+    predicted: Float[Array, "H W"],
+    mask: Float[Array, "H W"],
+    sigma: Float[Array, ""],
+    outlier_prob: Float[Array, ""],
+) -> Float[Array, "H W"]:
+    """E-step: posterior inlier probability of each frame pixel (0 off the frame).
+
+    `P(inlier | b) = (1 - p) N(b; k*l, sigma) / ((1 - p) N(b; k*l, sigma) + p * 1)`, the outlier
+    density being uniform on `[0, 1]`; and 0 where `k*l` is outside `[0, 1]` (saturation).
+    """
+    r = y - predicted
+    gauss = jnp.exp(-0.5 * (r / sigma) ** 2) / (jnp.sqrt(2.0 * jnp.pi) * sigma)
+    inl = (1.0 - outlier_prob) * gauss
+    w = inl / (inl + outlier_prob)
+    in_range = (predicted >= 0.0) & (predicted <= 1.0)
+    return jnp.where(in_range, w, 0.0) * mask
+
+
+def _prior_terms(x, cfg: ChoConfig, gaussian: bool):
+    """(filter, adjoint, weight map) for each derivative filter at the current latent `x`."""
+    terms = []
+    for order, filters in ((0, _linalg.FIRST), (1, _linalg.SECOND)):
+        rho = 1.0 if order == 0 else cfg.second_order_weight
+        for d, d_t in filters:
+            if gaussian:
+                wmap = cfg.w0 * rho
+            else:
+                # exp/log rather than `**`: measured 4x faster on the CPU, same values.
+                log_mag = jnp.log(jnp.maximum(jnp.abs(d(x)), cfg.irls_floor))
+                wmap = rho * cfg.w0 * jnp.exp((cfg.alpha - 2.0) * log_mag)
+            terms.append((d, d_t, wmap))
+    return terms
+
+
+def _m_step(b, data_w, otf, xf0, lam, terms, powers, weights, iterations, shape):
+    """Weighted least squares for the latent grid: warm-started preconditioned CG.
+
+    `b`: spectrum of `k^T (data_w * y)`; `xf0`: spectrum of the previous latent. The
+    preconditioner is the circulant approximation with every weight map replaced by its mean,
+    `1 / (mean(W) |H|^2 + lam sum_d mean(W_d) |D_d|^2)`; exact for the Gaussian-prior solve up
+    to the frame mask, and held in the Fourier domain it costs no FFT.
+    """
+    h2 = jnp.abs(otf) ** 2
+    approx = jnp.mean(data_w) * h2
+    for (_, _, wmap), power in zip(terms, powers):
+        approx = approx + lam * jnp.mean(wmap) * power
+    inv_precond = 1.0 / jnp.maximum(approx, 1e-12)
+    stencil = _linalg.weighted_stencil([lam * wmap for _, _, wmap in terms])
+
+    def apply_a(pf):
+        p = jnp.fft.irfft2(pf, s=shape)
+        blurred = jnp.fft.irfft2(otf * pf, s=shape)
+        prior = _linalg.apply_stencil(p, stencil)
+        return jnp.conj(otf) * jnp.fft.rfft2(data_w * blurred) + jnp.fft.rfft2(prior)
+
+    return _linalg.pcg_fourier(apply_a, b, xf0, inv_precond, weights, iterations)
+
+
+def cho_latent(
+    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: ChoConfig
+) -> Float[Array, "H W"]:
+    """The enlarged latent grid (unclipped) for one channel; `cfg.lam`, `cfg.sigma` resolved."""
+    geom = _fft.geometry(y.shape, kernel.shape[0])
+    shape = geom.latent
+    otf = _fft.psf_to_otf(kernel, shape)
+    mask = _fft.frame_mask(geom)
+    y_lat = _fft.embed(y, geom)
+    powers = _fft.filter_power(shape)
+    weights = _linalg.rfft_weights(shape)
+    lam = cfg.lam
+
+    def solve(x, data_w, terms, iterations):
+        b = jnp.conj(otf) * jnp.fft.rfft2(data_w * y_lat)
+        xf = _m_step(b, data_w, otf, jnp.fft.rfft2(x), lam, terms, powers, weights, iterations, shape)
+        return jnp.fft.irfft2(xf, s=shape)
+
+    x = _fft.periodic_fill(y, geom)
+    x = solve(x, mask, _prior_terms(x, cfg, True), cfg.init_cg_iterations)
+
+    def outer(_, x):
+        if cfg.outliers:
+            w = inlier_weights(y_lat, _fft.blur(x, otf), mask, cfg.sigma, cfg.outlier_prob)
+        else:
+            w = mask
+        return solve(x, w, _prior_terms(x, cfg, False), cfg.cg_iterations)
+
+    return jax.lax.fori_loop(0, cfg.outer_iterations, outer, x)
+
+
+def cho(y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: ChoConfig) -> Float[Array, "h w"]:
+    """Deconvolved frame of one channel, clipped to `[0, 1]`."""
+    geom = _fft.geometry(y.shape, kernel.shape[0])
+    return jnp.clip(_fft.crop(cho_latent(y, kernel, cfg), geom), 0.0, 1.0)

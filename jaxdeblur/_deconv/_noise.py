@@ -1,0 +1,118 @@
+"""Frame noise level (host-side numpy) and the noise-adaptive parameter rules.
+
+The rules map the estimated noise standard deviation of the BLURRED frame (read with the
+kernel's help, see `estimate_noise`) to the regularisation weight of each method. Their constants come from the sweep that
+`python benchmarks/deconvolution.py` runs and writes to `benchmarks/results/deconvolution.md`
+(section "Noise-adaptive defaults"): see there for the measurement behind each number.
+"""
+
+import dataclasses
+
+import numpy as np
+
+
+def estimate_noise(image, kernel=None) -> float:
+    """Standard deviation of additive white noise in a blurred frame, intensity units.
+
+    Args:
+        image: `[h, w]` or `[h, w, c]` float in `[0, 1]`. Colour: the mean over channels.
+        kernel: the frame's blur kernel (CONTRACT.md convention), optional. With it, the noise
+            is read where the kernel has removed the signal: the median periodogram of the
+            (Hann-windowed) frame over the frequencies where `|H| < 0.02`, which for white noise
+            is `sigma^2 ln 2` times the window's energy. Measured on 320x240 frames blurred along
+            30-60 px paths: within 10 % of the true std from 8-bit quantisation alone (0.0011)
+            up to 0.01, while the wavelet estimate below read texture as noise (0.0035-0.0052 on
+            clean gravel and grass frames). Without a kernel, or when fewer than 256
+            frequencies qualify (a nearly sharp frame), the wavelet estimate is used.
+
+    The wavelet estimate: robust spread of the finest diagonal Haar coefficients (the band
+    `skimage.restoration.estimate_sigma` reads), Donoho's MAD (median / 0.6745) refined by a
+    3-sigma clipped RMS, because 8-bit data make the coefficients take only multiples of 1/510
+    and the median alone jumps between those.
+    """
+    a = np.asarray(image, np.float64)
+    if a.ndim == 2:
+        a = a[..., None]
+    if kernel is not None:
+        spectral = _spectral_noise(a, np.asarray(kernel, np.float64))
+        if spectral is not None:
+            return spectral
+    return _wavelet_noise(a)
+
+
+def _spectral_noise(a: np.ndarray, kernel: np.ndarray, threshold: float = 0.02):
+    h, w = a.shape[:2]
+    if kernel.shape[0] > h or kernel.shape[1] > w:
+        return None
+    otf = np.fft.rfft2(np.pad(kernel / kernel.sum(), ((0, h - kernel.shape[0]), (0, w - kernel.shape[1]))))
+    select = np.abs(otf) < threshold
+    select[0, 0] = False
+    if select.sum() < 256:
+        return None
+    win = np.outer(np.hanning(h), np.hanning(w))
+    energy = np.sum(win**2)
+    sigmas = []
+    for ch in np.moveaxis(a, -1, 0):
+        power = np.abs(np.fft.rfft2((ch - ch.mean()) * win)[select]) ** 2
+        sigmas.append(np.sqrt(np.median(power) / np.log(2.0) / energy))
+    return float(np.mean(sigmas))
+
+
+def _wavelet_noise(a: np.ndarray) -> float:
+    h, w = (a.shape[0] // 2) * 2, (a.shape[1] // 2) * 2
+    a = a[:h, :w]
+    # Orthonormal 2-D Haar HH band: (a - b - c + d) / 2 keeps white noise's std unchanged.
+    hh = (a[0::2, 0::2] - a[0::2, 1::2] - a[1::2, 0::2] + a[1::2, 1::2]) / 2.0
+    sigmas = []
+    for ch in np.moveaxis(hh, -1, 0):
+        v = np.abs(ch.ravel())
+        s = np.median(v) / 0.6745
+        # A Gaussian clipped at +-3 sigma keeps 97.33 % of its variance.
+        for _ in range(4):
+            if s <= 0:
+                s = np.sqrt(np.mean(v**2))
+                continue
+            s = np.sqrt(np.mean(v[v < 3.0 * s] ** 2) / 0.9733)
+        sigmas.append(s)
+    return float(np.mean(sigmas))
+
+
+# Measured rules: (estimated noise std, best lam) at 0 (16- and 8-bit), 0.0025, 0.005, 0.01 and
+# 0.02 added noise, from the calibration sweep of benchmarks/deconvolution.py (scenes gravel,
+# coffee, rocket, grass, not the test scenes; circle 45 px and spiral 50 px paths; mean PSNR
+# gain over a lam grid per noise level). Interpolated log-log, clamped at the ends. Using the
+# rule instead of the per-level best cost at most 0.9 dB (Cho, clean 16-bit, before the
+# tables were set from the sweep; see the results file for the current figures).
+_PAPER_SIGMA = 5.0 / 255.0
+
+CHO_LAM = ((0.0014, 1e-4), (0.0019, 2e-4), (0.0032, 5e-4), (0.0054, 1e-3), (0.0103, 2e-3),
+           (0.0202, 5e-3))
+HL_LAM = ((0.0015, 3e-5), (0.0032, 1e-4), (0.0054, 2e-4), (0.0103, 3.5e-4), (0.0202, 1e-3))
+WIENER_LAM = ((0.0014, 5e-4), (0.0032, 1.5e-3), (0.0054, 3e-3), (0.0103, 1e-2), (0.0202, 3e-2))
+LAM_TABLES = {"cho": CHO_LAM, "hyperlaplacian": HL_LAM, "wiener": WIENER_LAM}
+
+
+def _loglinear(noise: float, table: tuple[tuple[float, float], ...]) -> float:
+    """Piecewise log-log interpolation of `table` ((noise, value), ...), clamped at the ends."""
+    xs = np.log([max(n, 1e-12) for n, _ in table])
+    ys = np.log([v for _, v in table])
+    return float(np.exp(np.interp(np.log(max(noise, 1e-12)), xs, ys)))
+
+
+def cho_sigma(noise: float) -> float:
+    """Inlier std: the paper's 5/255, widened for frames noisier than that allows."""
+    return max(_PAPER_SIGMA, 2.0 * noise)
+
+
+def resolve(method: str, config, noise_fn):
+    """`config` with its `None` fields (`lam`, `sigma`) set from `noise_fn()` (called once)."""
+    names = [n for n in ("lam", "sigma") if hasattr(config, n) and getattr(config, n) is None]
+    if not names:
+        return config
+    noise = noise_fn()
+    values = {}
+    if "lam" in names:
+        values["lam"] = _loglinear(noise, LAM_TABLES[method])
+    if "sigma" in names:
+        values["sigma"] = cho_sigma(noise)
+    return dataclasses.replace(config, **values)

@@ -1,0 +1,48 @@
+"""Richardson-Lucy deconvolution with an unknown boundary (Bertero and Boccacci, 2005).
+
+The multiplicative update of the Poisson likelihood restricted to the frame:
+`l <- l / (k^T M 1) * k^T (M b / (k * l))`, on the enlarged latent grid (`_fft.py`). The
+normaliser `k^T M 1` is 1 deep inside the frame and falls off in the band outside it, which is
+what lets the band's unknowns absorb the blur that crosses the frame's edge; grid pixels that no
+frame pixel sees keep their starting value.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import _fft
+
+
+class RichardsonLucyConfig(eqx.Module):
+    """Parameters of `deconvolve(..., method="rl")`.
+
+    Attributes:
+        iterations: multiplicative updates (static); the iteration count is the regulariser.
+    """
+
+    iterations: int = eqx.field(default=30, static=True)
+
+
+def richardson_lucy(
+    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: RichardsonLucyConfig
+) -> Float[Array, "h w"]:
+    """Deconvolved frame of one channel, clipped to `[0, 1]`."""
+    geom = _fft.geometry(y.shape, kernel.shape[0])
+    otf = _fft.psf_to_otf(kernel, geom.latent)
+    mask = _fft.frame_mask(geom)
+    y_lat = _fft.embed(jnp.maximum(y, 0.0), geom)
+    eps = 1e-6
+    norm = _fft.blur_adjoint(mask, otf)
+    seen = norm > 1e-3
+    inv_norm = jnp.where(seen, 1.0 / jnp.where(seen, norm, 1.0), 0.0)
+    x0 = jnp.maximum(_fft.periodic_fill(y, geom), eps)
+
+    def step(_, x):
+        ratio = mask * y_lat / jnp.maximum(_fft.blur(x, otf), eps)
+        update = _fft.blur_adjoint(ratio, otf) * inv_norm
+        return jnp.where(seen, jnp.maximum(x * update, 0.0), x)
+
+    x = jax.lax.fori_loop(0, cfg.iterations, step, x0)
+    return jnp.clip(_fft.crop(x, geom), 0.0, 1.0)

@@ -1,0 +1,83 @@
+"""Image and kernel quality metrics (host-side, numpy and scikit-image).
+
+`psnr` and `ssim` wrap scikit-image's implementations with `data_range=1` (images are float
+in `[0, 1]`, CONTRACT.md) and an optional border crop; `kernel_ncc` scores a blur kernel
+against the true one at zero shift, so that a kernel of the right shape but the wrong centring
+(e.g. not aligned with mid-exposure) scores low.
+"""
+
+import numpy as np
+import skimage.metrics
+
+from ._errors import InputError
+
+
+def _pair(image, reference, border: int, name: str):
+    a = np.asarray(image, np.float64)
+    b = np.asarray(reference, np.float64)
+    if a.shape != b.shape:
+        raise InputError(f"{name}: image shape {a.shape} differs from reference shape {b.shape}")
+    if a.ndim not in (2, 3):
+        raise InputError(f"{name}: expected [h, w] or [h, w, c] images, got shape {a.shape}")
+    if border < 0 or 2 * border >= min(a.shape[:2]):
+        raise InputError(f"{name}: border {border} px leaves nothing of a {a.shape[:2]} image")
+    if border:
+        a = a[border:-border, border:-border]
+        b = b[border:-border, border:-border]
+    return a, b
+
+
+def psnr(image, reference, *, border: int = 0) -> float:
+    """Peak signal-to-noise ratio in dB, peak 1.
+
+    Args:
+        image, reference: `[h, w]` or `[h, w, c]` float in `[0, 1]`, same shape.
+        border: px cropped from every side before scoring (0: the full frame).
+    """
+    a, b = _pair(image, reference, border, "psnr")
+    return float(skimage.metrics.peak_signal_noise_ratio(b, a, data_range=1.0))
+
+
+def ssim(image, reference, *, border: int = 0) -> float:
+    """Structural similarity (scikit-image defaults: 7x7 uniform window), data range 1.
+
+    Args:
+        image, reference: `[h, w]` or `[h, w, c]` float in `[0, 1]`, same shape (colour:
+            the mean over channels).
+        border: px cropped from every side before scoring.
+    """
+    a, b = _pair(image, reference, border, "ssim")
+    channel_axis = -1 if a.ndim == 3 else None
+    return float(
+        skimage.metrics.structural_similarity(b, a, data_range=1.0, channel_axis=channel_axis)
+    )
+
+
+def _centre_pad(k: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    pr, pc = (rows - k.shape[0]) // 2, (cols - k.shape[1]) // 2
+    return np.pad(k, ((pr, rows - k.shape[0] - pr), (pc, cols - k.shape[1] - pc)))
+
+
+def kernel_ncc(k_est, k_true) -> float:
+    """Normalised cross-correlation of two blur kernels at zero shift, in `[0, 1]` for non-negative kernels.
+
+    Both are zero-padded, centred (their centre pixels `K[k//2, k//2]`, zero displacement,
+    coincide), to a common odd size; then `sum(a b) / (||a|| ||b||)`. No mean removal: the
+    score then does not depend on how much zero padding either kernel carries (a kernel's mean
+    is about `1 / k^2`, so the two forms differ little). No search over shifts: a kernel that is
+    right in shape but displaced scores low on purpose.
+
+    Args:
+        k_est, k_true: 2-D non-negative arrays with odd sides (CONTRACT.md kernels).
+    """
+    a = np.asarray(k_est, np.float64)
+    b = np.asarray(k_true, np.float64)
+    for name, k in (("k_est", a), ("k_true", b)):
+        if k.ndim != 2 or k.shape[0] % 2 == 0 or k.shape[1] % 2 == 0:
+            raise InputError(f"kernel_ncc: {name} must be 2-D with odd sides, got {k.shape}")
+    rows = max(a.shape[0], b.shape[0])
+    cols = max(a.shape[1], b.shape[1])
+    a = _centre_pad(a, rows, cols)
+    b = _centre_pad(b, rows, cols)
+    den = np.linalg.norm(a) * np.linalg.norm(b)
+    return float(np.sum(a * b) / den) if den > 0 else 0.0

@@ -1,0 +1,230 @@
+"""The imperative wrapper: one frame end to end, and whole recordings.
+
+`deblur` joins the kernel estimator (`estimate_kernel`) and the non-blind deconvolution
+(`deconvolve`); `deblur_recording` runs it over every APS frame of an AEDAT4 recording. Both
+are host-side orchestration around the jitted core; frames of one recording share one compiled
+program because their shapes (and padded window buckets) repeat.
+"""
+
+import dataclasses
+import json
+import pathlib
+import platform
+import time
+from typing import Any
+
+import equinox as eqx
+import numpy as np
+
+from ._deconv import METHODS as DECONV_METHODS, deconvolve
+from ._errors import InputError
+from ._estimate import KernelConfig, KernelEstimate, estimate_kernel
+from ._events import Events
+from ._kernel import rasterise_kernel
+
+
+class DeblurConfig(eqx.Module):
+    """Settings of `deblur`.
+
+    Attributes:
+        kernel: kernel estimator settings (`KernelConfig`).
+        deconv: non-blind method, "cho" (default), "wiener", "hyperlaplacian" or "rl".
+        deconv_config: that method's config; None for its noise-adaptive defaults.
+        method: "ours" (kernel from events + deconvolution) or "edi" (the EDI baseline).
+        frame_scale: frame pixels per event pixel (hybrid rigs); the kernel is resampled by it.
+        time_offset: frame clock minus event clock, s (added to the event clock to get the
+            frame's).
+    """
+
+    kernel: KernelConfig = KernelConfig()
+    deconv: str = eqx.field(static=True, default="cho")
+    deconv_config: Any = None
+    method: str = eqx.field(static=True, default="ours")
+    frame_scale: float = eqx.field(static=True, default=1.0)
+    time_offset: float = eqx.field(static=True, default=0.0)
+
+    def __check_init__(self):
+        if self.deconv not in DECONV_METHODS:
+            raise InputError(f"unknown deconvolution method {self.deconv!r}; choose one of {sorted(DECONV_METHODS)}")
+        if self.method not in ("ours", "edi"):
+            raise InputError(f"unknown method {self.method!r}; choose 'ours' or 'edi'")
+        if not (np.isfinite(self.frame_scale) and self.frame_scale > 0):
+            raise InputError(f"frame scale must be positive, got {self.frame_scale}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DeblurResult:
+    """Result of `deblur`.
+
+    Attributes:
+        image: the restored frame, float32 in [0, 1], the input frame's shape.
+        kernel_estimate: the estimator's output (event-pixel units); None for EDI.
+        kernel: the PSF that was deconvolved with (resampled by `frame_scale`).
+        status: "deblurred", or "no_motion" (no window showed measurable motion, or too few
+            events: the frame is passed through unchanged).
+        timings: seconds per stage.
+        edi_threshold: the contrast threshold EDI chose (EDI only).
+    """
+
+    image: np.ndarray
+    kernel_estimate: KernelEstimate | None
+    kernel: np.ndarray | None
+    status: str
+    timings: dict[str, float]
+    edi_threshold: float | None = None
+
+
+def check_frame(frame, events: Events, scale: float) -> np.ndarray:
+    frame = np.asarray(frame)
+    if frame.dtype == np.uint8 or frame.dtype == np.uint16:
+        frame = frame.astype(np.float32) / np.iinfo(frame.dtype).max
+    if frame.dtype.kind != "f" or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
+        raise InputError(f"frame must be [h, w] or [h, w, 3] float, uint8 or uint16, got {frame.dtype} {frame.shape}")
+    if not np.all(np.isfinite(frame)):
+        raise InputError("frame contains NaN or inf")
+    expected = (round(events.height * scale), round(events.width * scale))
+    if frame.shape[:2] != expected:
+        hint = "" if scale != 1.0 else " (pass --frame-scale / frame_scale for a separate frame camera)"
+        raise InputError(
+            f"frame is {frame.shape[1]}x{frame.shape[0]} but the event sensor is "
+            f"{events.width}x{events.height} at frame scale {scale:g}{hint}"
+        )
+    return frame.astype(np.float32)
+
+
+def deblur(
+    events: Events, frame, t_begin: float, t_end: float, *, config: DeblurConfig = DeblurConfig()
+) -> DeblurResult:
+    """Deblur one frame from the events of its exposure.
+
+    Args:
+        events: the event packet (t in s on the event clock); may extend beyond the exposure.
+        frame: `[h, w]` or `[h, w, 3]`, float in [0, 1] (uint8/uint16 are scaled), the event
+            sensor's size times `config.frame_scale`.
+        t_begin, t_end: the exposure on the frame's clock, s.
+        config: `DeblurConfig`.
+
+    Returns:
+        A `DeblurResult`. With no measurable motion the frame is returned unchanged.
+    """
+    frame = check_frame(frame, events, config.frame_scale)
+    t0, t1 = float(t_begin) - config.time_offset, float(t_end) - config.time_offset
+    timings: dict[str, float] = {}
+    if config.method == "edi":
+        from ._baselines.edi import edi
+
+        if config.frame_scale != 1.0:
+            raise InputError("EDI needs the frame on the event sensor's pixel grid (frame scale 1)")
+        start = time.perf_counter()
+        image, c = edi(events, frame, t0, t1)
+        timings["edi"] = time.perf_counter() - start
+        return DeblurResult(image, None, None, "deblurred", timings, edi_threshold=c)
+
+    estimate = estimate_kernel(events, t0, t1, config=config.kernel)
+    timings.update({f"kernel_{k}": v for k, v in estimate.timings.items()})
+    if not estimate.motion:
+        return DeblurResult(frame, estimate, estimate.kernel, "no_motion", timings)
+    kernel = estimate.kernel
+    if config.frame_scale != 1.0:
+        kernel = rasterise_kernel(estimate.trajectory.displacements * config.frame_scale)
+    start = time.perf_counter()
+    image = np.asarray(deconvolve(frame, kernel, method=config.deconv, config=config.deconv_config))
+    timings["deconvolve"] = time.perf_counter() - start
+    return DeblurResult(image, estimate, kernel, "deblurred", timings)
+
+
+def versions() -> dict[str, str]:
+    """Versions of the pieces that decide the numbers (for reports)."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("jaxdeblur", "jax", "jaxlib", "optimistix", "equinox", "numpy", "scikit-image"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def report(result: DeblurResult, *, t_begin: float, t_end: float, config: DeblurConfig, inputs: dict) -> dict:
+    """The JSON report of one deblurred frame."""
+    out: dict[str, Any] = {
+        "inputs": inputs,
+        "exposure_s": [float(t_begin), float(t_end)],
+        "parameters": {
+            "method": config.method,
+            "deconv": config.deconv,
+            "n_windows": config.kernel.n_windows,
+            "window_length_fraction": float(config.kernel.window_length),
+            "frame_scale": config.frame_scale,
+            "time_offset_s": config.time_offset,
+        },
+        "status": result.status,
+        "timings_s": {k: float(v) for k, v in result.timings.items()},
+        "versions": versions(),
+    }
+    if result.kernel_estimate is not None:
+        est = result.kernel_estimate
+        out["kernel"] = est.to_report()
+        out["trajectory"] = {
+            "times_s": est.trajectory.times.tolist(),
+            "displacements_px": est.trajectory.displacements.tolist(),
+        }
+    if result.edi_threshold is not None:
+        out["edi_threshold"] = result.edi_threshold
+    if result.status == "no_motion":
+        out["message"] = "no measurable motion in the exposure: the frame is passed through unchanged"
+    return out
+
+
+def write_json(path, data: dict) -> None:
+    from .io import atomic_write
+
+    with atomic_write(path) as tmp:
+        pathlib.Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def deblur_recording(
+    path, out_dir, *, config: DeblurConfig = DeblurConfig(), progress: bool = True
+) -> list[dict]:
+    """Deblur every APS frame of an AEDAT4 recording with the exposure times it carries.
+
+    Writes `out_dir/frame_NNNNN.png` (the recording's 8-bit grey), and `out_dir/report.json`
+    with one entry per frame. Frames whose exposure holds no events, or whose windows show no
+    measurable motion, are written unchanged and flagged ("too_few_events", "no_motion").
+
+    Returns:
+        The per-frame report entries.
+    """
+    from tqdm import tqdm
+
+    from .io import ImageInfo, read_recording, write_image
+
+    path = pathlib.Path(path)
+    events, frames = read_recording(path)
+    if len(frames) == 0:
+        raise InputError(f"{path}: the recording holds no APS frames")
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    entries = []
+    like = ImageInfo(8, 1) if frames.images.ndim == 3 else ImageInfo(8, 3)
+    for i in tqdm(range(len(frames)), desc=f"deblurring {path.name}", unit="frame", disable=not progress):
+        t0, t1 = float(frames.exposure_begin[i]), float(frames.exposure_end[i])
+        n_inside = int(np.diff(np.searchsorted(events.t, [t0 - config.time_offset, t1 - config.time_offset]))[0])
+        entry: dict[str, Any] = {"frame": i, "exposure_s": [t0, t1], "events_in_exposure": n_inside}
+        if n_inside == 0:
+            image, entry["status"] = frames.images[i], "too_few_events"
+        else:
+            result = deblur(events, frames.images[i], t0, t1, config=config)
+            image, entry["status"] = result.image, result.status
+            entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
+            if result.kernel_estimate is not None:
+                est = result.kernel_estimate
+                entry["velocities_px_per_s"] = est.velocities.tolist()
+                entry["window_results"] = list(est.result_names)
+        name = f"frame_{i:05d}.png"
+        write_image(out / name, image, like=like)
+        entry["output"] = name
+        entries.append(entry)
+    write_json(out / "report.json", {"recording": str(path), "frames": entries, "versions": versions()})
+    return entries

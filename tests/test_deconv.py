@@ -1,0 +1,389 @@
+"""Non-blind deconvolution: FFT machinery, the four methods, accuracy on simulated frames.
+
+References: scipy.signal.convolve2d (the CONTRACT.md blur model), scikit-image's `wiener` (same
+PSF centring), dense linear algebra for the masked least-squares solve, scipy's scalar
+minimiser for the hyper-Laplacian shrinkage, and simulated ground truth. Frames are 320x240
+blurred by valid-mode convolution of a larger sharp image (the border carries real content);
+PSNR on the full frame. The accuracy frames' kernels are padded to one size, so each method
+compiles once for them.
+"""
+
+import numpy as np
+import pytest
+import scipy.optimize
+import scipy.signal
+import skimage.color
+import skimage.data
+import skimage.restoration
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+import jaxdeblur
+from jaxdeblur import (
+    ChoConfig,
+    HyperLaplacianConfig,
+    InputError,
+    RichardsonLucyConfig,
+    WienerConfig,
+    deconvolve,
+    estimate_noise,
+    psnr,
+)
+from jaxdeblur import _deconv
+from jaxdeblur._deconv import _fft, _hyperlaplacian, _linalg, _noise, _wiener
+from jaxdeblur._deconv import _synthetic as syn
+
+# (scene, path, path length px): the three path shapes of `jaxdeblur.simulate`, 45-60 px long.
+SCENES = (("astronaut", "circle", 60.0), ("camera", "wave", 45.0), ("brick", "spiral", 60.0))
+COMMON_K = 65  # side every accuracy kernel is padded to
+
+
+def _grey(name):
+    a = getattr(skimage.data, name)()
+    if a.ndim == 3:
+        a = skimage.color.rgb2gray(a)
+    return skimage.util.img_as_float(a)
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """{(scene, noise): (blurred, sharp, kernel)}, noise 0 (16-bit) and 0.01 (8-bit)."""
+    out = {}
+    for i, (scene, pattern, extent) in enumerate(SCENES):
+        k = syn.path_kernel(pattern, extent)
+        b, s = syn.blurred_frame(_grey(scene), k, offset=(100, 80))
+        k = np.pad(k, (COMMON_K - k.shape[0]) // 2)  # zero padding, centred: same kernel
+        out[scene, 0.0] = (syn.degrade(b, 0.0, bits=16, seed=i), s, k)
+        out[scene, 0.01] = (syn.degrade(b, 0.01, bits=8, seed=i), s, k)
+    return out
+
+
+# --------------------------------------------------------------------------- FFT machinery
+def test_fft_size_is_smallest_even_5_smooth():
+    def smooth(n):
+        for p in (2, 3, 5):
+            while n % p == 0:
+                n //= p
+        return n == 1
+
+    for n in range(1, 700):
+        m = _fft.fft_size(n)
+        assert m >= n and m % 2 == 0 and smooth(m)
+        assert not any(smooth(j) and j % 2 == 0 for j in range(max(n, 2), m))
+
+
+def test_kernel_bucket():
+    assert [_fft.kernel_bucket(k) for k in (1, 15, 17, 19, 53, 65, 67)] == [17, 17, 17, 33, 65, 65, 81]
+
+
+def test_geometry_has_room_for_the_kernel():
+    g = _fft.geometry((240, 320), 65)
+    assert g.offset == 32
+    assert g.latent[0] >= 240 + 64 and g.latent[1] >= 320 + 64
+    with pytest.raises(ValueError):
+        _fft.geometry((10, 10), 4)
+
+
+def test_blur_matches_convolve2d_on_the_frame():
+    """Circular blur of the latent grid = convolve2d "same" of the latent at the frame's pixels,
+    so no wrap reaches the data term. One-sided kernel: a flipped convention would fail."""
+    rng = np.random.default_rng(1)
+    k = syn.path_kernel("line", 8)
+    geom = _fft.geometry((20, 30), k.shape[0])
+    x = rng.random(geom.latent).astype(np.float32)
+    got = np.asarray(_fft.crop(_fft.blur(jnp.asarray(x), _fft.psf_to_otf(k, geom.latent)), geom))
+    ref = scipy.signal.convolve2d(x, k, mode="same")
+    c = geom.offset
+    np.testing.assert_allclose(got, ref[c : c + 20, c : c + 30], atol=2e-5)
+
+
+def test_blur_adjoint_and_derivative_adjoints():
+    rng = np.random.default_rng(2)
+    shape = (18, 24)
+    otf = _fft.psf_to_otf(syn.path_kernel("circle", 6), shape)
+    x = jnp.asarray(rng.standard_normal(shape), jnp.float32)
+    y = jnp.asarray(rng.standard_normal(shape), jnp.float32)
+    lhs = float(jnp.sum(_fft.blur(x, otf) * y))
+    assert lhs == pytest.approx(float(jnp.sum(x * _fft.blur_adjoint(y, otf))), rel=1e-4)
+    powers = _fft.filter_power(shape)
+    for (d, d_t), power in zip(_linalg.FIRST + _linalg.SECOND, powers):
+        assert float(jnp.sum(d(x) * y)) == pytest.approx(float(jnp.sum(x * d_t(y))), rel=1e-4)
+        # |F(D)|^2 from the filter's impulse response.
+        delta = jnp.zeros(shape).at[0, 0].set(1.0)
+        np.testing.assert_allclose(np.abs(np.fft.rfft2(np.asarray(d(delta)))) ** 2, power, atol=1e-4)
+
+
+def test_periodic_fill_keeps_frame_and_is_continuous_across_wrap():
+    """A smooth frame whose opposite edges differ: the fill has no jump at the circular wrap,
+    only the linear blend's steps (|last - first| / (band + 1))."""
+    rr, cc = np.mgrid[0:20, 0:30]
+    y = (0.2 + 0.6 * (rr / 19.0) * (cc / 29.0)).astype(np.float32)
+    geom = _fft.geometry(y.shape, 17)
+    filled = np.asarray(_fft.periodic_fill(jnp.asarray(y), geom))
+    np.testing.assert_array_equal(_fft.crop(filled, geom), y)
+    for axis in (0, 1):
+        band = geom.latent[axis] - y.shape[axis]
+        steps = np.abs(filled - np.roll(filled, 1, axis=axis))
+        allowed = max(np.abs(np.diff(y, axis=axis)).max(), 0.6 / (band + 1))
+        assert steps.max() <= allowed + 1e-6
+
+
+def test_wiener_core_matches_skimage_wiener():
+    """The closed form with psf_to_otf equals scikit-image's `wiener` (same PSF centring) when
+    given the same regulariser, on a one-sided kernel."""
+    rng = np.random.default_rng(4)
+    k = syn.path_kernel("line", 12)
+    y = rng.random((40, 60))
+    otf = _fft.psf_to_otf(k, y.shape)
+    ours = np.asarray(_wiener.wiener_periodic(jnp.asarray(y, jnp.float32), otf, 0.01))
+    reg = np.sqrt(np.asarray(_fft.derivative_otf(y.shape))).astype(complex)
+    ref = skimage.restoration.wiener(y, k.astype(np.float64), 0.01, reg=reg, clip=False)
+    np.testing.assert_allclose(ours, ref, atol=1e-4)
+
+
+def test_pcg_reaches_the_dense_masked_solution():
+    """Masked Wiener normal equations on a tiny grid: PCG in the Fourier domain vs numpy."""
+    k = syn.path_kernel("circle", 4)
+    y = np.random.default_rng(5).random((6, 8)).astype(np.float32)
+    geom = _fft.geometry(y.shape, k.shape[0])
+    otf = _fft.psf_to_otf(k, geom.latent)
+    mask = np.asarray(_fft.frame_mask(geom)).ravel()
+    lam = 0.05
+    n = geom.latent[0] * geom.latent[1]
+    basis = np.eye(n, dtype=np.float32).reshape(n, *geom.latent)
+    basis = jnp.asarray(basis)
+    kmat = np.asarray(jax.vmap(lambda e: _fft.blur(e, otf))(basis)).reshape(n, n).T
+    dmat = [np.asarray(jax.vmap(d)(basis)).reshape(n, n).T for d, _ in _linalg.FIRST]
+    a = kmat.T @ (mask[:, None] * kmat) + lam * sum(dm.T @ dm for dm in dmat)
+    rhs = kmat.T @ (mask * np.asarray(_fft.embed(jnp.asarray(y), geom)).ravel())
+    dense = np.linalg.solve(a.astype(np.float64), rhs.astype(np.float64))
+    solve = eqx.filter_jit(_deconv.wiener)  # this exact grid (deconvolve would bucket the kernel)
+    got = np.asarray(solve(jnp.asarray(y), jnp.asarray(k), WienerConfig(lam=lam, iterations=200)))
+    np.testing.assert_allclose(got, np.clip(_fft.crop(dense.reshape(geom.latent), geom), 0, 1), atol=2e-4)
+
+
+def test_shrink_matches_scalar_minimiser():
+    v = np.linspace(-2.0, 2.0, 41)
+    for beta in (1.0, 8.0, 181.0):
+        w = np.asarray(_hyperlaplacian.shrink(jnp.asarray(v, jnp.float32), beta, 0.8))
+
+        def cost(t, vv):
+            return np.abs(t) ** 0.8 + 0.5 * beta * (t - vv) ** 2
+
+        for vv, ww in zip(v, w):
+            ref = scipy.optimize.minimize_scalar(
+                cost, bounds=(min(vv, 0) - 1e-9, max(vv, 0) + 1e-9), args=(vv,), method="bounded",
+                options={"xatol": 1e-9},
+            ).x
+            assert cost(ww, vv) <= min(cost(ref, vv), cost(0.0, vv)) + 1e-5
+
+
+# ------------------------------------------------------------------------------- the API
+METHOD_CONFIGS = {
+    "cho": ChoConfig(lam=1e-5, sigma=0.02),
+    "hyperlaplacian": HyperLaplacianConfig(lam=1e-6),
+    "wiener": WienerConfig(lam=1e-6, iterations=30),
+    "rl": RichardsonLucyConfig(iterations=5),
+}
+
+
+@pytest.mark.parametrize("method", sorted(METHOD_CONFIGS))
+def test_delta_kernel_is_identity(method):
+    rng = np.random.default_rng(6)
+    y = rng.uniform(0.1, 0.9, (24, 32)).astype(np.float32)
+    out = np.asarray(deconvolve(y, np.ones((1, 1)), method=method, config=METHOD_CONFIGS[method]))
+    assert out.shape == y.shape and out.dtype == np.float32
+    np.testing.assert_allclose(out, y, atol=2e-3)
+
+
+def test_public_names_and_signature():
+    import inspect
+
+    for name in ("deconvolve", "ChoConfig", "HyperLaplacianConfig", "WienerConfig",
+                 "RichardsonLucyConfig", "estimate_noise"):
+        assert hasattr(jaxdeblur, name)
+    params = inspect.signature(deconvolve).parameters
+    assert [p for p in params if params[p].kind is inspect.Parameter.KEYWORD_ONLY] == ["method", "config"]
+
+
+def test_bad_inputs():
+    y = np.full((20, 20), 0.5, np.float32)
+    k = np.ones((3, 3), np.float32)
+    with pytest.raises(InputError, match="odd"):
+        deconvolve(y, np.ones((4, 4)))
+    with pytest.raises(InputError, match="non-negative"):
+        deconvolve(y, -k)
+    with pytest.raises(InputError, match="2-D"):
+        deconvolve(y, np.ones(3))
+    with pytest.raises(InputError, match="empty"):
+        deconvolve(y, np.ones((0, 0)))
+    with pytest.raises(InputError, match="NaN"):
+        deconvolve(np.where(np.eye(20) > 0, np.nan, y), k)
+    with pytest.raises(InputError, match="shape"):
+        deconvolve(np.ones((4, 20, 20), np.float32), k)
+    with pytest.raises(InputError, match=r"\[0, 1\]"):
+        deconvolve(y * 255, k)
+    with pytest.raises(InputError, match="unknown method"):
+        deconvolve(y, k, method="magic")
+    with pytest.raises(InputError, match="WienerConfig"):
+        deconvolve(y, k, method="wiener", config=ChoConfig())
+
+
+def test_uint8_input_is_scaled():
+    y8 = np.full((24, 24), 128, np.uint8)
+    out = np.asarray(deconvolve(y8, np.ones((1, 1)), method="wiener", config=WienerConfig(lam=1e-6)))
+    np.testing.assert_allclose(out, 128 / 255, atol=1e-3)
+
+
+def test_estimate_noise_on_blurred_frames(frames):
+    """With the kernel (spectral estimate) the noise std is read to within 10 %, 8-bit
+    quantisation alone (1/255/sqrt(12)) included; without it, the wavelet estimate within 12 %
+    once the noise dominates the texture."""
+    b, _, k = frames["camera", 0.0]
+    quant = 1 / 255 / np.sqrt(12)
+    assert estimate_noise(syn.degrade(b, 0.0, bits=8), k) == pytest.approx(quant, rel=0.15)
+    for sigma in (0.005, 0.01, 0.02):
+        noisy = syn.degrade(b, sigma, bits=8, seed=7)
+        true = np.hypot(sigma, quant)
+        assert estimate_noise(noisy, k) == pytest.approx(true, rel=0.10)
+        assert estimate_noise(noisy) == pytest.approx(true, rel=0.12)
+    # A delta kernel leaves no frequency to read the noise at: the wavelet estimate is used.
+    assert estimate_noise(b, np.ones((1, 1))) == estimate_noise(b)
+
+
+def test_rules_grow_with_noise():
+    for m, table in _noise.LAM_TABLES.items():
+        lams = [_noise._loglinear(n, table) for n in (0.0005, 0.002, 0.005, 0.01, 0.03)]
+        assert all(a <= b for a, b in zip(lams, lams[1:])), m
+    assert _noise.cho_sigma(0.001) == pytest.approx(5 / 255)
+    assert _noise.cho_sigma(0.03) == pytest.approx(0.06)
+
+
+# ------------------------------------------------------------------------------ accuracy
+@pytest.fixture(scope="module")
+def results(frames):
+    """PSNR of each method (defaults, noise-adaptive) and of scikit-image's on every frame."""
+    out = {}
+    for key, (b, s, k) in frames.items():
+        row = {"input": psnr(b, s)}
+        for m in ("cho", "hyperlaplacian"):
+            row[m] = psnr(np.asarray(deconvolve(b, k, method=m)), s)
+        # scikit-image at its best over a small grid, chosen against the truth (flattering it).
+        row["skimage_wiener"] = max(
+            psnr(np.clip(skimage.restoration.wiener(b.astype(np.float64), k, bal), 0, 1), s)
+            for bal in (1e-3, 1e-2, 1e-1)
+        )
+        row["skimage_rl"] = max(
+            psnr(skimage.restoration.richardson_lucy(b.astype(np.float64), k, num_iter=it), s)
+            for it in (10, 30)
+        )
+        out[key] = row
+    return out
+
+
+@pytest.mark.parametrize("scene", [s for s, _, _ in SCENES])
+@pytest.mark.parametrize("method", ["cho", "hyperlaplacian"])
+def test_accuracy_clean_and_noisy(results, scene, method):
+    clean, noisy = results[scene, 0.0], results[scene, 0.01]
+    assert clean[method] >= clean["input"] + 10.0, clean
+    assert noisy[method] >= noisy["input"] + 7.0, noisy
+    for row in (clean, noisy):
+        assert row[method] >= max(row["skimage_wiener"], row["skimage_rl"]) + 2.0, row
+
+
+def test_border_far_better_than_zero_padded(frames):
+    """Noise-free frame: the 16-px band along the edges, where scikit-image's zero-padded
+    methods ring, is restored far better by the enlarged-latent solve."""
+    b, s, k = frames["camera", 0.0]
+    band = np.ones(s.shape, bool)
+    band[16:-16, 16:-16] = False
+
+    def band_psnr(x):
+        return 10 * np.log10(1 / np.mean((np.asarray(x, np.float64)[band] - s[band]) ** 2))
+
+    ours = band_psnr(deconvolve(b, k, method="wiener", config=WienerConfig(lam=1e-3)))
+    sk_w = max(band_psnr(np.clip(skimage.restoration.wiener(b.astype(np.float64), k, bal), 0, 1))
+               for bal in (1e-3, 1e-2, 1e-1))
+    sk_rl = band_psnr(skimage.restoration.richardson_lucy(b.astype(np.float64), k, num_iter=30))
+    ours_rl = band_psnr(deconvolve(b, k, method="rl"))
+    assert ours >= max(sk_w, sk_rl) + 5.0
+    assert ours_rl >= sk_rl + 5.0
+
+
+def test_one_sided_kernel_no_shift():
+    """A one-sided line kernel: the right kernel restores the frame; its mirror (a flipped
+    convention) leaves a shifted, ghosted result several dB worse."""
+    k = syn.path_kernel("line", 20)
+    b, s = syn.blurred_frame(_grey("astronaut"), k, offset=(100, 80))
+    cfg = WienerConfig(lam=1e-3)
+    right = psnr(np.asarray(deconvolve(b, k, method="wiener", config=cfg)), s)
+    mirrored = psnr(np.asarray(deconvolve(b, k[::-1, ::-1], method="wiener", config=cfg)), s)
+    assert right >= psnr(b, s) + 8.0
+    assert right >= mirrored + 8.0
+
+
+def test_saturation_outlier_handling():
+    """Clipped highlights: the inlier/outlier model beats the same solver without it by >= 1 dB,
+    in total and in the halo around the clipped pixels."""
+    import scipy.ndimage as ndi
+
+    rng = np.random.default_rng(3)
+    big = _grey("astronaut") * 0.6
+    yy, xx = np.mgrid[0 : big.shape[0], 0 : big.shape[1]]
+    for _ in range(25):
+        cy, cx = rng.uniform(60, big.shape[0] - 60), rng.uniform(60, big.shape[1] - 60)
+        amp, rad = rng.uniform(4, 8), rng.uniform(2, 3.5)
+        big = big + amp * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * rad**2))
+    k = syn.path_kernel("spiral", 60)
+    b, s = syn.blurred_frame(big, k, offset=(100, 80))
+    b = syn.degrade(np.clip(b, 0, 1), 0.0, bits=8)
+    s = np.clip(s, 0, 1)
+    assert (b >= 1).mean() > 0.002
+    with_o = np.asarray(deconvolve(b, k, config=ChoConfig()))
+    without = np.asarray(deconvolve(b, k, config=ChoConfig(outliers=False)))
+    assert psnr(with_o, s) >= psnr(without, s) + 1.0
+    sat = b >= 1
+    near = ndi.binary_dilation(sat, iterations=15) & ~ndi.binary_dilation(sat, iterations=3)
+
+    def err(x):
+        return np.mean((x[near] - s[near]) ** 2)
+
+    assert 10 * np.log10(err(without) / err(with_o)) >= 1.0
+
+
+def test_rgb_matches_per_channel_and_compiles_once(frames):
+    """Colour frames: one kernel for all channels, equal to deconvolving each channel alone;
+    a second same-shape frame with another kernel size (same bucket) and another lam reuses the
+    compiled program."""
+    rgb = skimage.util.img_as_float(skimage.data.astronaut())[100:180, 80:200]
+    k = syn.path_kernel("circle", 20)
+    b = np.stack([scipy.signal.convolve2d(rgb[..., i], k, "same") for i in range(3)], -1)
+    b = b.astype(np.float32)
+    cfg = HyperLaplacianConfig(lam=1e-4)
+    out = np.asarray(deconvolve(b, k, method="hyperlaplacian", config=cfg))
+    assert out.shape == b.shape
+    for i in range(3):
+        alone = np.asarray(deconvolve(b[..., i], k, method="hyperlaplacian", config=cfg))
+        np.testing.assert_allclose(out[..., i], alone, atol=1e-5)
+    before = _deconv.num_traces()
+    k2 = syn.path_kernel("spiral", 30)
+    assert k2.shape != k.shape and _fft.kernel_bucket(k2.shape[0]) == _fft.kernel_bucket(k.shape[0])
+    deconvolve(b[::-1].copy(), k2, method="hyperlaplacian", config=HyperLaplacianConfig(lam=3e-4))
+    assert _deconv.num_traces() == before
+
+
+def test_weighted_stencil_equals_filters():
+    rng = np.random.default_rng(9)
+    shape = (14, 18)
+    p = jnp.asarray(rng.standard_normal(shape), jnp.float32)
+    maps = [jnp.asarray(rng.random(shape), jnp.float32) for _ in range(5)]
+    ref = sum(d_t(w * d(p)) for (d, d_t), w in zip(_linalg.FIRST + _linalg.SECOND, maps))
+    got = _linalg.apply_stencil(p, _linalg.weighted_stencil(maps))
+    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=1e-5)
+    assert len(_linalg.weighted_stencil(maps)) == 13
+    # TAPS are the same filters as FIRST + SECOND.
+    for (d, _), taps in zip(_linalg.FIRST + _linalg.SECOND, _linalg.TAPS):
+        direct = sum(c * jnp.roll(p, (-o[0], -o[1]), axis=(0, 1)) for o, c in taps.items())
+        np.testing.assert_allclose(np.asarray(d(p)), np.asarray(direct), atol=1e-6)

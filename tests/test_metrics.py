@@ -1,0 +1,88 @@
+"""psnr / ssim wrappers and kernel_ncc, against numpy and scikit-image references."""
+
+import numpy as np
+import pytest
+import skimage.metrics
+
+import jaxdeblur
+from jaxdeblur import InputError, kernel_ncc, psnr, ssim
+
+
+@pytest.fixture(scope="module")
+def pair():
+    rng = np.random.default_rng(0)
+    ref = rng.random((40, 50))
+    img = np.clip(ref + 0.05 * rng.standard_normal(ref.shape), 0, 1)
+    return img, ref
+
+
+def test_public_names():
+    for name in ("psnr", "ssim", "kernel_ncc"):
+        assert callable(getattr(jaxdeblur, name))
+
+
+def test_psnr_matches_formula(pair):
+    img, ref = pair
+    mse = np.mean((img - ref) ** 2)
+    assert psnr(img, ref) == pytest.approx(10 * np.log10(1 / mse), rel=1e-12)
+    b = 5
+    mse_b = np.mean((img[b:-b, b:-b] - ref[b:-b, b:-b]) ** 2)
+    assert psnr(img, ref, border=b) == pytest.approx(10 * np.log10(1 / mse_b), rel=1e-12)
+
+
+def test_psnr_data_range_is_one():
+    # A float image whose values happen to span [0.2, 0.4] is still scored with peak 1.
+    ref = np.full((10, 10), 0.3)
+    img = ref + 0.1
+    assert psnr(img, ref) == pytest.approx(20.0, abs=1e-9)
+
+
+def test_ssim_matches_skimage(pair):
+    img, ref = pair
+    assert ssim(img, ref) == pytest.approx(
+        skimage.metrics.structural_similarity(ref, img, data_range=1.0), rel=1e-12
+    )
+    assert ssim(ref, ref) == pytest.approx(1.0)
+    rgb_ref = np.stack([ref, ref[::-1], ref[:, ::-1]], -1)
+    rgb_img = np.stack([img, img[::-1], img[:, ::-1]], -1)
+    assert ssim(rgb_img, rgb_ref) == pytest.approx(
+        skimage.metrics.structural_similarity(rgb_ref, rgb_img, data_range=1.0, channel_axis=-1)
+    )
+    assert ssim(img, ref, border=4) == pytest.approx(
+        skimage.metrics.structural_similarity(ref[4:-4, 4:-4], img[4:-4, 4:-4], data_range=1.0)
+    )
+
+
+def test_metric_errors(pair):
+    img, ref = pair
+    with pytest.raises(InputError, match="shape"):
+        psnr(img[:-1], ref)
+    with pytest.raises(InputError, match="border"):
+        ssim(img, ref, border=30)
+
+
+def _line_kernel(k=9):
+    K = np.zeros((k, k))
+    c = k // 2
+    K[c, c:] = 1.0  # one-sided: content moving right from the centre
+    return K / K.sum()
+
+
+def test_kernel_ncc_identity_padding_and_shift():
+    K = _line_kernel()
+    assert kernel_ncc(K, K) == pytest.approx(1.0)
+    # Zero padding (centred) changes nothing: the centre pixel keeps meaning zero displacement.
+    assert kernel_ncc(np.pad(K, 6), K) == pytest.approx(1.0)
+    # The mirrored kernel (a flipped convention) shares only the centre pixel.
+    flipped = K[::-1, ::-1]
+    expected = np.sum(K * flipped) / (np.linalg.norm(K) ** 2)
+    assert kernel_ncc(flipped, K) == pytest.approx(expected)
+    assert kernel_ncc(flipped, K) < 0.25
+    # A one-pixel displacement of the same shape loses score (no search over shifts).
+    shifted = np.roll(K, 1, axis=0)
+    assert kernel_ncc(shifted, K) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_kernel_ncc_rejects_even():
+    with pytest.raises(InputError, match="odd"):
+        kernel_ncc(np.ones((4, 4)), np.ones((3, 3)))
