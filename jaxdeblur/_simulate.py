@@ -55,12 +55,16 @@ _WAVE_AMPLITUDE = 0.15
 # ----------------------------------------------------------------------------------- paths
 
 
-def _unit_shape(pattern: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _unit_shape(pattern: str, s: np.ndarray, span: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Built-in path shape and its derivative, before scaling.
 
     Args:
         pattern: one of `_BUILTIN_PATTERNS`.
         s: `[...]` normalised exposure time (0 at `t_begin`, 1 at `t_end`; outside is margin).
+        span: length in `s` of the simulated exposures (1 for one frame; a sequence's first
+            exposure start to last exposure end). Only the spiral uses it: its radius grows
+            0.5 -> 1.5 over `span` while it keeps one turn per exposure, so a long sequence
+            does not spiral out (circle, wave and line repeat per exposure unchanged).
 
     Returns:
         `(pos, dpos)`: `[..., 2]` window centre (x, y) in arbitrary units and `d pos / d s`.
@@ -79,11 +83,11 @@ def _unit_shape(pattern: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     elif pattern == "spiral":
         # One turn while the radius grows 0.5 -> 1.5 (linear in s, smooth into the margins).
         w = 2.0 * np.pi
-        r = 0.5 + s
+        r = 0.5 + s / span
         th = w * s
         c, sn = np.cos(th), np.sin(th)
         pos = np.stack([r * c, r * sn], -1)
-        dpos = np.stack([c - w * r * sn, sn + w * r * c], -1)
+        dpos = np.stack([c / span - w * r * sn, sn / span + w * r * c], -1)
     elif pattern == "line":
         u = np.array([math.cos(_LINE_ANGLE), math.sin(_LINE_ANGLE)])
         pos = s[..., None] * u
@@ -96,7 +100,10 @@ def _unit_shape(pattern: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Path:
     """Window-centre path `c(s)` in source px, with `dc/ds`; built-in or user callable."""
 
-    def __init__(self, pattern, blur_length: float):
+    def __init__(self, pattern, blur_length: float, starts=(0.0,), span: float = 1.0):
+        # `starts`: exposure starts in `s` (one exposure per unit of `s`); the built-ins are
+        # scaled so that the mean path length per exposure is `blur_length`.
+        self.span = float(span)
         if callable(pattern):
             self.fn = pattern
             self.name = getattr(pattern, "__name__", "callable")
@@ -112,17 +119,19 @@ class _Path:
             self.name = pattern
             self.builtin = True
             # Path length over the exposure, numerically (smooth curves: error ~1e-9).
-            s = np.linspace(0.0, 1.0, 20001)
-            pos, _ = _unit_shape(pattern, s)
-            length = float(np.sum(np.hypot(*np.diff(pos, axis=0).T)))
-            self.scale = blur_length / length
+            lengths = []
+            for a in starts:
+                s = a + np.linspace(0.0, 1.0, 20001)
+                pos, _ = _unit_shape(pattern, s, self.span)
+                lengths.append(float(np.sum(np.hypot(*np.diff(pos, axis=0).T))))
+            self.scale = blur_length / float(np.mean(lengths))
         self.offset = np.zeros(2)  # placement in the source (built-ins), px
 
     def pos(self, s) -> np.ndarray:
         """`[..., 2]` window centre (x, y) in source px at normalised times `s`."""
         s = np.asarray(s, dtype=np.float64)
         if self.builtin:
-            return self.scale * _unit_shape(self.name, s)[0] + self.offset
+            return self.scale * _unit_shape(self.name, s, self.span)[0] + self.offset
         cx, cy = self.fn(s)
         cx, cy = np.broadcast_arrays(np.asarray(cx, np.float64), np.asarray(cy, np.float64))
         out = np.stack([cx, cy], -1)
@@ -137,7 +146,7 @@ class _Path:
         """`[..., 2]` derivative `dc/ds`, px per unit `s` (analytic, or central difference)."""
         s = np.asarray(s, dtype=np.float64)
         if self.builtin:
-            return self.scale * _unit_shape(self.name, s)[1]
+            return self.scale * _unit_shape(self.name, s, self.span)[1]
         h = 1e-4  # truncation ~h^2 f'''/6: below 1e-6 relative for smooth px-scale paths
         return (self.pos(s + h) - self.pos(s - h)) / (2.0 * h)
 
@@ -473,32 +482,12 @@ def simulate(
     clock = time.perf_counter
     t_start = clock()
     src, src_desc = _load_source(image)
-    try:
-        w, h = (int(v) for v in sensor_size)
-    except (TypeError, ValueError):
-        msg = f"simulate: sensor_size must be (width, height), got {sensor_size!r}"
-        raise InputError(msg) from None
-    if w < 1 or h < 1:
-        raise InputError(f"simulate: sensor_size must be positive, got {sensor_size!r}")
-    if np.ndim(contrast_threshold) == 0:
-        c_pos = c_neg = float(contrast_threshold)
-    else:
-        c_pos, c_neg = (float(c) for c in contrast_threshold)
-    checks = (
-        (exposure > 0, "exposure must be > 0 s"),
-        (blur_length >= 0, "blur_length must be >= 0 px"),
-        (margin >= 0, "margin must be >= 0"),
-        (subframe_step > 0, "subframe_step must be > 0 px"),
-        (c_pos > 0 and c_neg > 0, "contrast thresholds must be > 0"),
-        (threshold_sigma >= 0, "threshold_sigma must be >= 0"),
-        (refractory >= 0, "refractory must be >= 0 s"),
-        (background_rate >= 0, "background_rate must be >= 0 Hz"),
-        (0 <= int(hot_pixels) <= w * h, "hot_pixels must be in [0, width * height]"),
-        (frame_noise >= 0, "frame_noise must be >= 0"),
+    w, h, c_pos, c_neg = _check_options(
+        "simulate", sensor_size, contrast_threshold, exposure=exposure, blur_length=blur_length,
+        margin=margin, subframe_step=subframe_step, threshold_sigma=threshold_sigma,
+        refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
+        frame_noise=frame_noise,
     )
-    for ok, msg in checks:
-        if not ok:
-            raise InputError(f"simulate: {msg}")
     t_begin, exposure = float(t_begin), float(exposure)
     hot_pixels = int(hot_pixels)
 
@@ -517,7 +506,7 @@ def simulate(
         k = np.arange(-n_m, n_exp + n_m + 1)
         s_k = k / n_exp
         c_k = path.pos(s_k)
-        step = float(np.max(np.hypot(*np.diff(c_k, axis=0).T))) if len(c_k) > 1 else 0.0
+        step = _max_step(c_k)
         if step <= subframe_step:
             break
         n_exp += 2
@@ -525,8 +514,131 @@ def simulate(
     times = t_begin + s_k * exposure
     d_k = -(c_k - c_k[i_mid])  # content displacement, px
 
-    # Place built-in paths in the middle of the source, upscaling a source that is too small.
     half = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    src, src_scale, c_k = _place(path, c_k, src, w, h)
+    tl_mid = np.round(c_k[i_mid] - half)  # pixel-aligned crop at mid-exposure
+    tl_k = tl_mid - d_k
+    _check_inside("simulate", tl_k, src, w, h)
+
+    timings = {"setup": clock() - t_start}
+    t0 = clock()
+    colour = src.ndim == 3
+    grey = _grey(src)
+    exp_idx = np.arange(n_m, n_m + n_exp + 1)
+    wts = _trapezoid_weights(n_exp)
+    sharp = _crop(src, tl_mid, h, w)
+    blurred = _integrate(src, tl_k[exp_idx], wts, h, w)
+    if frame_noise > 0:
+        blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
+    blurred = np.clip(blurred, 0.0, 1.0)
+    kernel = _rasterise_kernel(d_k[exp_idx], wts)
+    timings["frames"] = clock() - t0
+
+    cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, c_pos, c_neg, w * h)
+    events, n_signal = _events(
+        grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg,
+        rng_hot, timings,
+    )
+    t_lo, t_hi = float(times[0]), float(times[-1])
+
+    params: dict[str, Any] = {
+        "source": src_desc,
+        "source_scale": src_scale,
+        "colour": colour,
+        "pattern": path.name,
+        "sensor_size": [w, h],
+        "t_begin": t_begin,
+        "t_end": t_begin + exposure,
+        "exposure": exposure,
+        "blur_length": float(blur_length),
+        "margin": float(margin),
+        "subframe_step": float(subframe_step),
+        "contrast_threshold": [c_pos, c_neg],
+        "threshold_sigma": float(threshold_sigma),
+        "refractory": float(refractory),
+        "background_rate": float(background_rate),
+        "hot_pixels": hot_pixels,
+        "hot_pixel_rate": HOT_PIXEL_RATE,
+        "frame_noise": float(frame_noise),
+        "seed": int(seed),
+        "log_eps": LOG_EPS,
+        "n_subframes": int(len(times)),
+        "n_subframes_exposure": int(n_exp + 1),
+        "subframe_dt": exposure / n_exp,
+        "max_subframe_displacement": step,
+        "t_sim_begin": t_lo,
+        "t_sim_end": t_hi,
+        "crop_top_left_mid": [float(v) for v in tl_mid],
+        "n_events": int(len(events)),
+        "n_signal_events": int(n_signal),
+        "kernel_size": int(kernel.shape[0]),
+        "units": {"t": "s", "trajectory": "px", "velocity": "px/s", "contrast_threshold": "log"},
+    }
+    timings["total"] = clock() - t_start
+    return Simulation(
+        events=events,
+        blurred=blurred.astype(np.float32),
+        sharp=sharp.astype(np.float32),
+        t_begin=t_begin,
+        t_end=t_begin + exposure,
+        trajectory_times=times,
+        trajectory=d_k,
+        kernel=kernel,
+        params=params,
+        timings=timings,
+        _path=path,
+        _source=src,
+        _tl_mid=tl_mid,
+    )
+
+
+# ------------------------------------------------------------------- shared simulation steps
+
+
+def _check_options(
+    name: str, sensor_size, contrast_threshold, *, exposure, blur_length, margin, subframe_step,
+    threshold_sigma, refractory, background_rate, hot_pixels, frame_noise,
+) -> tuple[int, int, float, float]:
+    """Validate the options `simulate` and `simulate_sequence` share; `(w, h, C+, C-)`."""
+    try:
+        w, h = (int(v) for v in sensor_size)
+    except (TypeError, ValueError):
+        msg = f"{name}: sensor_size must be (width, height), got {sensor_size!r}"
+        raise InputError(msg) from None
+    if w < 1 or h < 1:
+        raise InputError(f"{name}: sensor_size must be positive, got {sensor_size!r}")
+    if np.ndim(contrast_threshold) == 0:
+        c_pos = c_neg = float(contrast_threshold)
+    else:
+        c_pos, c_neg = (float(c) for c in contrast_threshold)
+    checks = (
+        (exposure > 0, "exposure must be > 0 s"),
+        (blur_length >= 0, "blur_length must be >= 0 px"),
+        (margin >= 0, "margin must be >= 0"),
+        (subframe_step > 0, "subframe_step must be > 0 px"),
+        (c_pos > 0 and c_neg > 0, "contrast thresholds must be > 0"),
+        (threshold_sigma >= 0, "threshold_sigma must be >= 0"),
+        (refractory >= 0, "refractory must be >= 0 s"),
+        (background_rate >= 0, "background_rate must be >= 0 Hz"),
+        (0 <= int(hot_pixels) <= w * h, "hot_pixels must be in [0, width * height]"),
+        (frame_noise >= 0, "frame_noise must be >= 0"),
+    )
+    for ok, msg in checks:
+        if not ok:
+            raise InputError(f"{name}: {msg}")
+    return w, h, c_pos, c_neg
+
+
+def _max_step(c_k: np.ndarray) -> float:
+    """Largest distance between consecutive rows of `[K, 2]` positions, px."""
+    return float(np.max(np.hypot(*np.diff(c_k, axis=0).T))) if len(c_k) > 1 else 0.0
+
+
+def _place(path: _Path, c_k: np.ndarray, src: np.ndarray, w: int, h: int):
+    """Place a built-in path in the middle of the source, upscaling a source that is too small.
+
+    Sets `path.offset`. Returns `(src, source_scale, c_k + offset)`; callables are used as given.
+    """
     lo, hi = c_k.min(0), c_k.max(0)
     src_scale = 1.0
     if path.builtin:
@@ -541,43 +653,62 @@ def simulate(
             have = np.array([src.shape[1], src.shape[0]])
         path.offset = (have - 1) / 2.0 - (lo + hi) / 2.0
         c_k = c_k + path.offset
-    tl_mid = np.round(c_k[i_mid] - half)  # pixel-aligned crop at mid-exposure
-    tl_k = tl_mid - d_k
+    return src, src_scale, c_k
+
+
+def _check_inside(name: str, tl_k: np.ndarray, src: np.ndarray, w: int, h: int) -> None:
     if (
         np.floor(tl_k.min(0)).min() < 0
         or np.floor(tl_k[:, 0].max()) + w + 1 > src.shape[1]
         or np.floor(tl_k[:, 1].max()) + h + 1 > src.shape[0]
     ):
         raise InputError(
-            f"simulate: the {w}x{h} window leaves the {src.shape[1]}x{src.shape[0]} source "
+            f"{name}: the {w}x{h} window leaves the {src.shape[1]}x{src.shape[0]} source "
             "along the path (including the margins)"
         )
 
-    timings = {"setup": clock() - t_start}
-    t0 = clock()
-    # Frames: trapezoid rule over the exposure's sub-frames (ends get half weight).
-    colour = src.ndim == 3
-    grey = _grey(src)
-    exp_idx = np.arange(n_m, n_m + n_exp + 1)
+
+def _trapezoid_weights(n_exp: int) -> np.ndarray:
+    """`[n_exp + 1]` trapezoid-rule weights of the sub-frames of one exposure (sum 1)."""
     wts = np.full(n_exp + 1, 1.0 / n_exp)
     wts[[0, -1]] *= 0.5
-    sharp = src[int(tl_mid[1]) : int(tl_mid[1]) + h, int(tl_mid[0]) : int(tl_mid[0]) + w]
-    blurred = np.zeros(sharp.shape)
-    for i, wt in zip(exp_idx, wts):
-        blurred += wt * _render(src, tl_k[i], h, w)
-    if frame_noise > 0:
-        blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
-    blurred = np.clip(blurred, 0.0, 1.0)
-    kernel = _rasterise_kernel(d_k[exp_idx], wts)
-    timings["frames"] = clock() - t0
+    return wts
 
-    # Events.
+
+def _crop(src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Exact crop at an integer top-left `(x, y)`."""
+    return src[int(tl[1]) : int(tl[1]) + h, int(tl[0]) : int(tl[0]) + w]
+
+
+def _integrate(src: np.ndarray, tl: np.ndarray, wts: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Blurred frame: weighted sum of the sub-frames rendered at top-lefts `tl` `[K, 2]`."""
+    blurred = np.zeros((h, w) + src.shape[2:])
+    for tl_i, wt in zip(tl, wts):
+        blurred += wt * _render(src, tl_i, h, w)
+    return blurred
+
+
+def _mismatched_thresholds(rng, threshold_sigma: float, c_pos: float, c_neg: float, n: int):
+    """Per-pixel thresholds `C (1 + N(0, sigma))` (clipped), or the scalars without mismatch."""
     if threshold_sigma > 0:
-        mism = rng_mismatch.normal(0.0, threshold_sigma, (2, h * w))
+        mism = rng.normal(0.0, threshold_sigma, (2, n))
         cp = np.maximum(c_pos * (1.0 + mism[0]), MIN_THRESHOLD)
         cn = np.maximum(c_neg * (1.0 + mism[1]), MIN_THRESHOLD)
-    else:
-        cp, cn = c_pos, c_neg
+        return cp, cn
+    return c_pos, c_neg
+
+
+def _events(
+    grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg, rng_hot,
+    timings,
+) -> tuple[Events, int]:
+    """One continuous ESIM run over the sub-frames at `tl_k` `[K, 2]`, `times` `[K]` s, then
+    background activity and hot pixels over `[times[0], times[-1]]`.
+
+    Adds the `render`, `events`, `noise` and `sort` stages to `timings`. Returns the packet and
+    the number of signal (ESIM) events.
+    """
+    clock = time.perf_counter
     t0 = clock()
     log_first = np.log(_render(grey, tl_k[0], h, w) + LOG_EPS)
     t_render, t_events = clock() - t0, 0.0
@@ -629,17 +760,319 @@ def simulate(
         source="simulate",
     )
     timings["sort"] = clock() - t0
+    return events, n_signal
 
+
+# --------------------------------------------------------------------------------- sequences
+
+
+class _SequenceMotion:
+    """The window's top-left `tl(s)` over a sequence, px, `s = (t - t0) / exposure`.
+
+    Inside each exposure (and the margins before the first and after the last) the path is
+    `c(s) + delta_i`, with the constant `delta_i` (under half a pixel per axis) that makes
+    frame `i`'s mid-exposure crop pixel-aligned, exactly as `simulate` does for one frame. In
+    the gap between exposures `i` and `i + 1`, `delta` moves from `delta_i` to `delta_{i+1}`
+    along a smoothstep (zero slope at both ends, so the velocity stays continuous).
+    """
+
+    def __init__(self, path: _Path, starts, ends, c_mid, tl_mid, half):
+        self.path = path
+        self.starts = np.asarray(starts, np.float64)  # [n] exposure starts, s units
+        self.ends = np.asarray(ends, np.float64)  # [n]
+        self.c_mid = np.asarray(c_mid, np.float64)  # [n, 2] path at each mid-exposure
+        self.tl_mid = np.asarray(tl_mid, np.float64)  # [n, 2] integer crops
+        self.half = np.asarray(half, np.float64)
+        self.delta = self.tl_mid - (self.c_mid - self.half)  # [n, 2]
+
+    def _segments(self, s):
+        n = len(self.starts)
+        j = np.clip(np.searchsorted(self.starts, s, side="right") - 1, 0, n - 1)
+        # Tolerance: an exposure's last sub-frame time may round a hair past its end.
+        in_exp = (s <= self.ends[j] + 1e-9) | (j == n - 1)
+        jn = np.minimum(j + 1, n - 1)
+        gap = np.where(in_exp, 1.0, self.starts[jn] - self.ends[j])
+        u = np.where(in_exp, 0.0, np.clip((s - self.ends[j]) / gap, 0.0, 1.0))
+        return j, jn, in_exp, gap, u
+
+    def tl(self, s) -> np.ndarray:
+        """`[..., 2]` window top-left, px, at `s` (any shape)."""
+        s = np.asarray(s, np.float64)
+        c = self.path.pos(s)
+        j, jn, in_exp, _, u = self._segments(s)
+        inside = self.tl_mid[j] + (c - self.c_mid[j])
+        sm = (u * u * (3.0 - 2.0 * u))[..., None]
+        between = c - self.half + self.delta[j] + sm * (self.delta[jn] - self.delta[j])
+        return np.where(in_exp[..., None], inside, between)
+
+    def dtl(self, s) -> np.ndarray:
+        """`[..., 2]` derivative of `tl` in px per unit `s`."""
+        s = np.asarray(s, np.float64)
+        j, jn, in_exp, gap, u = self._segments(s)
+        dsm = (6.0 * u * (1.0 - u) / gap)[..., None]
+        extra = np.where(in_exp[..., None], 0.0, dsm * (self.delta[jn] - self.delta[j]))
+        return self.path.dpos(s) + extra
+
+
+def _sequence_times(n_frames: int, frame_interval: float, exposure: float, margin: float, n_exp: int):
+    """Sub-frame times of a sequence, s relative to the first exposure start.
+
+    Each exposure gets `n_exp` equal steps (its ends and its middle are sub-frames); each gap
+    the fewest equal steps no longer than an exposure step; the margins `ceil(margin n_exp)`
+    exposure steps before the first and after the last exposure.
+
+    Returns:
+        `(tau, exp_idx)`: `[K]` times, s, increasing; `[n_frames, n_exp + 1]` indices of each
+        exposure's sub-frames.
+    """
+    n_m = math.ceil(margin * n_exp - 1e-9)
+    k = np.arange(n_exp + 1)
+    gap = frame_interval - exposure
+    n_g = max(1, math.ceil(gap / exposure * n_exp - 1e-9))
+    parts = [-(np.arange(n_m, 0, -1) / n_exp) * exposure]
+    exp_idx = []
+    count = n_m
+    for i in range(n_frames):
+        start = i * frame_interval
+        parts.append(start + (k / n_exp) * exposure)
+        exp_idx.append(count + k)
+        count += n_exp + 1
+        if i + 1 < n_frames:
+            parts.append(start + exposure + gap * (np.arange(1, n_g) / n_g))
+            count += n_g - 1
+    last_end = (n_frames - 1) * frame_interval + exposure
+    parts.append(last_end + (np.arange(1, n_m + 1) / n_exp) * exposure)
+    return np.concatenate(parts), np.array(exp_idx)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SequenceFrame:
+    """One frame of a `SimulatedSequence`.
+
+    Attributes:
+        blurred: `[h, w]` or `[h, w, 3]` float32 in [0, 1], the exposure integral (plus
+            `frame_noise`).
+        sharp: `[h, w]` or `[h, w, 3]` float32, the sub-frame at this frame's mid-exposure.
+        t_begin, t_end: the exposure, s.
+        trajectory_times: `[M]` s, the exposure's sub-frame times.
+        trajectory: `[M, 2]` px, content displacement at those times relative to this frame's
+            mid-exposure (CONTRACT: `d(t_mid) = 0`).
+        kernel: `[k, k]` float32 ground-truth PSF (CONTRACT convention):
+            `convolve2d(sharp, kernel, "same") == blurred` away from the border.
+    """
+
+    blurred: np.ndarray
+    sharp: np.ndarray
+    t_begin: float
+    t_end: float
+    trajectory_times: np.ndarray
+    trajectory: np.ndarray
+    kernel: np.ndarray
+
+    @property
+    def t_mid(self) -> float:
+        return 0.5 * (self.t_begin + self.t_end)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SimulatedSequence:
+    """Consecutive exposures with gaps, one continuous event stream, and the true motion.
+
+    Attributes:
+        events: `Events`, t in s, from one ESIM run over the whole span (the first exposure
+            start minus `margin * exposure` to the last exposure end plus as much).
+        frames: the `SequenceFrame`s, in time order.
+        params: JSON-serialisable description (arguments plus derived quantities).
+        timings: wall time per stage, s (as `Simulation.timings`).
+    """
+
+    events: Events
+    frames: tuple[SequenceFrame, ...]
+    params: dict
+    timings: dict
+    _motion: _SequenceMotion = dataclasses.field(repr=False)
+    _source: np.ndarray = dataclasses.field(repr=False)
+    _t0: float = dataclasses.field(repr=False)
+    _exposure: float = dataclasses.field(repr=False)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def _s(self, t) -> np.ndarray:
+        return (np.asarray(t, np.float64) - self._t0) / self._exposure
+
+    def displacement(self, t, t_ref: float) -> np.ndarray:
+        """`[..., 2]` px, true content displacement from time `t_ref` to times `t` (s): content
+        at `x` at `t_ref` is at `x + displacement(t, t_ref)` at `t`."""
+        return -(self._motion.tl(self._s(t)) - self._motion.tl(self._s(t_ref)))
+
+    def velocity(self, t) -> np.ndarray:
+        """`[..., 2]` px/s, true content velocity at times `t` (s, any shape)."""
+        return -self._motion.dtl(self._s(t)) / self._exposure
+
+    def shift(self, i: int, j: int) -> np.ndarray:
+        """`(dx, dy)` px, content displacement from frame `i`'s mid-exposure to frame `j`'s:
+        `frames[j].sharp[y + dy, x + dx] == frames[i].sharp[y, x]` (an integer shift: every
+        mid-exposure crop is pixel-aligned)."""
+        return self.displacement(self.frames[j].t_mid, self.frames[i].t_mid)
+
+    def frame_at(self, t: float) -> np.ndarray:
+        """The noise-free sub-frame at time `t` (s, inside the simulated span), float32;
+        `frame_at(frames[i].t_mid)` is `frames[i].sharp`."""
+        lo, hi = self.params["t_sim_begin"], self.params["t_sim_end"]
+        if not lo <= t <= hi:
+            raise ValueError(f"frame_at: t = {t} s is outside the simulated span [{lo}, {hi}] s")
+        h, w = self.frames[0].sharp.shape[:2]
+        return _render(self._source, self._motion.tl(self._s(t)), h, w).astype(np.float32)
+
+
+def simulate_sequence(
+    image,
+    pattern: str | Callable = "circle",
+    *,
+    n_frames: int = 5,
+    sensor_size: tuple[int, int] = (320, 240),
+    t_begin: float = 0.0,
+    exposure: float = 0.04,
+    frame_interval: float = 0.05,
+    blur_length: float = 40.0,
+    margin: float = 0.25,
+    subframe_step: float = 0.25,
+    contrast_threshold: float | tuple[float, float] = (0.2, 0.2),
+    threshold_sigma: float = 0.0,
+    refractory: float = 0.0,
+    background_rate: float = 0.0,
+    hot_pixels: int = 0,
+    frame_noise: float = 0.0,
+    seed: int = 0,
+) -> SimulatedSequence:
+    """Simulate consecutive blurred exposures with gaps, events throughout, and ground truth.
+
+    Frame `i` is exposed over `[t_begin + i * frame_interval, ... + exposure]`. The crop window
+    follows one continuous path over the whole sequence, and one ESIM run covers the span (the
+    gaps included), so the events between two frames carry their relative motion. Each frame
+    obeys the same conventions as `simulate`: `sharp` is its pixel-aligned mid-exposure crop and
+    `convolve2d(sharp, kernel, "same") == blurred` exactly (float rounding) away from the border.
+
+    Args:
+        image, sensor_size, margin, subframe_step, contrast_threshold, threshold_sigma,
+            refractory, background_rate, hot_pixels, frame_noise, seed: as `simulate`
+            (`frame_noise` is drawn independently per frame).
+        pattern: as `simulate`, with `s = (t - t_begin) / exposure` counted from the first
+            exposure start (frame `i` spans `s` in `[i r, i r + 1]`, `r = frame_interval /
+            exposure`). Circle (3/4 turn per exposure), wave (one period per exposure) and line
+            repeat per exposure; the spiral keeps one turn per exposure while its radius grows
+            0.5 -> 1.5 over the whole sequence. A callable `f(s) -> (cx, cy)` is used as given.
+        n_frames: number of exposures (>= 1).
+        t_begin: first exposure start, s.
+        exposure: each exposure's duration, s.
+        frame_interval: exposure start to start, s; must exceed `exposure` (the gaps carry the
+            sub-pixel re-alignment of consecutive mid-exposure crops, under half a pixel per
+            axis, smoothly: see `_SequenceMotion`).
+        blur_length: mean path length per exposure, px (built-in patterns; exact for every
+            exposure of circle, wave and line; `params["blur_lengths"]` has each frame's).
+
+    Returns:
+        A `SimulatedSequence`; `shift(i, j)` is the true content displacement between the
+        mid-exposures of frames `i` and `j`, `displacement(t, t_ref)` the true motion anywhere.
+    """
+    clock = time.perf_counter
+    t_start = clock()
+    name = "simulate_sequence"
+    src0, src_desc = _load_source(image)
+    w, h, c_pos, c_neg = _check_options(
+        name, sensor_size, contrast_threshold, exposure=exposure, blur_length=blur_length,
+        margin=margin, subframe_step=subframe_step, threshold_sigma=threshold_sigma,
+        refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
+        frame_noise=frame_noise,
+    )
+    if int(n_frames) != n_frames or n_frames < 1:
+        raise InputError(f"{name}: n_frames must be a positive integer, got {n_frames!r}")
+    if not frame_interval > exposure:
+        raise InputError(
+            f"{name}: frame_interval ({frame_interval} s) must exceed exposure ({exposure} s): "
+            "consecutive exposures need a gap"
+        )
+    n_frames = int(n_frames)
+    t_begin, exposure, frame_interval = float(t_begin), float(exposure), float(frame_interval)
+    hot_pixels = int(hot_pixels)
+    ratio = frame_interval / exposure
+    starts = np.arange(n_frames) * ratio  # exposure starts in s units
+    span = float(starts[-1] + 1.0)
+    path = _Path(pattern, float(blur_length), starts=tuple(starts), span=span)
+    rng_mismatch, rng_bg, rng_hot, rng_frame = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)
+    )
+    half = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+
+    s_dense = np.linspace(-margin, span + margin, 4001 * math.ceil(span + 2 * margin))
+    speed = float(np.max(np.hypot(*path.dpos(s_dense).T)))  # px per unit s
+    n_exp = max(2, 2 * math.ceil(speed / subframe_step / 2.0))
+    while True:
+        tau, exp_idx = _sequence_times(n_frames, frame_interval, exposure, margin, n_exp)
+        s_k = tau / exposure
+        i_mid = exp_idx[:, n_exp // 2]
+        path.offset = np.zeros(2)
+        src, src_scale, c_k = _place(path, path.pos(s_k), src0, w, h)
+        c_mid = c_k[i_mid]
+        tl_mid = np.round(c_mid - half)  # pixel-aligned crop at each mid-exposure
+        # Exposure ends in s from the sub-frame times themselves (no rounding mismatch).
+        s_starts, s_ends = s_k[exp_idx[:, 0]], s_k[exp_idx[:, -1]]
+        motion = _SequenceMotion(path, s_starts, s_ends, c_mid, tl_mid, half)
+        tl_k = motion.tl(s_k)
+        step = _max_step(tl_k)
+        if step <= subframe_step:
+            break
+        n_exp += 2
+    _check_inside(name, tl_k, src, w, h)
+    times = t_begin + tau
+
+    timings = {"setup": clock() - t_start}
+    t0 = clock()
+    colour = src.ndim == 3
+    grey = _grey(src)
+    wts = _trapezoid_weights(n_exp)
+    frames = []
+    for i in range(n_frames):
+        idx = exp_idx[i]
+        blurred = _integrate(src, tl_k[idx], wts, h, w)
+        if frame_noise > 0:
+            blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
+        d_k = -(tl_k[idx] - tl_mid[i])
+        frames.append(
+            SequenceFrame(
+                blurred=np.clip(blurred, 0.0, 1.0).astype(np.float32),
+                sharp=_crop(src, tl_mid[i], h, w).astype(np.float32),
+                t_begin=t_begin + i * frame_interval,
+                t_end=t_begin + i * frame_interval + exposure,
+                trajectory_times=times[idx],
+                trajectory=d_k,
+                kernel=_rasterise_kernel(d_k, wts),
+            )
+        )
+    timings["frames"] = clock() - t0
+
+    cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, c_pos, c_neg, w * h)
+    events, n_signal = _events(
+        grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg,
+        rng_hot, timings,
+    )
+    blur_lengths = [float(np.sum(np.hypot(*np.diff(tl_k[idx], axis=0).T))) for idx in exp_idx]
     params: dict[str, Any] = {
         "source": src_desc,
         "source_scale": src_scale,
         "colour": colour,
         "pattern": path.name,
         "sensor_size": [w, h],
+        "n_frames": n_frames,
         "t_begin": t_begin,
-        "t_end": t_begin + exposure,
         "exposure": exposure,
+        "frame_interval": frame_interval,
+        "gap": frame_interval - exposure,
+        "frame_t_begin": [f.t_begin for f in frames],
+        "frame_t_end": [f.t_end for f in frames],
         "blur_length": float(blur_length),
+        "blur_lengths": blur_lengths,
         "margin": float(margin),
         "subframe_step": float(subframe_step),
         "contrast_threshold": [c_pos, c_neg],
@@ -655,29 +1088,21 @@ def simulate(
         "n_subframes_exposure": int(n_exp + 1),
         "subframe_dt": exposure / n_exp,
         "max_subframe_displacement": step,
-        "t_sim_begin": t_lo,
-        "t_sim_end": t_hi,
-        "crop_top_left_mid": [float(v) for v in tl_mid],
-        "n_events": int(len(ev_t)),
+        "t_sim_begin": float(times[0]),
+        "t_sim_end": float(times[-1]),
+        "crop_top_left_mid": [[float(v) for v in tl] for tl in tl_mid],
+        "shifts_between_consecutive_mids": [
+            [float(v) for v in -(tl_mid[i + 1] - tl_mid[i])] for i in range(n_frames - 1)
+        ],
+        "n_events": int(len(events)),
         "n_signal_events": int(n_signal),
-        "kernel_size": int(kernel.shape[0]),
+        "kernel_sizes": [int(f.kernel.shape[0]) for f in frames],
         "units": {"t": "s", "trajectory": "px", "velocity": "px/s", "contrast_threshold": "log"},
     }
     timings["total"] = clock() - t_start
-    return Simulation(
-        events=events,
-        blurred=blurred.astype(np.float32),
-        sharp=sharp.astype(np.float32),
-        t_begin=t_begin,
-        t_end=t_begin + exposure,
-        trajectory_times=times,
-        trajectory=d_k,
-        kernel=kernel,
-        params=params,
-        timings=timings,
-        _path=path,
-        _source=src,
-        _tl_mid=tl_mid,
+    return SimulatedSequence(
+        events=events, frames=tuple(frames), params=params, timings=timings, _motion=motion,
+        _source=src, _t0=t_begin, _exposure=exposure,
     )
 
 

@@ -1,0 +1,681 @@
+"""Frame fusion (paper section 3.3): align restored neighbouring frames to a reference, average.
+
+For a reference frame `J` and a restored neighbour `I`:
+
+1. **Event prediction.** The content displacement from `I`'s mid-exposure to `J`'s comes from
+   contrast maximisation over the events between the two mid-exposure times
+   (`interframe_shift`: the kernel estimator's vmapped per-window solve, with as many windows
+   as the span needs, integrated by eq. 5).
+2. **SIFT, matched around the prediction.** OpenCV SIFT keypoints in 8-bit conversions of both
+   images; each keypoint of `I`, moved by the prediction, is matched only to keypoints of `J`
+   within `radius` px (best descriptor distance, Lowe's ratio test among those candidates,
+   one-to-one).
+3. **Homography by RANSAC** (`cv2.findHomography`, seeded with `cv2.setRNGSeed`).
+4. **Refinement** (not in the paper; measured): the SIFT homography is refined by OpenCV's ECC
+   image alignment (`cv2.findTransformECC`, homography model, started at the SIFT estimate).
+   SIFT localisation alone left 0.5 to 1.5 px of error at the image corners on simulated
+   160x120 restorations, and averaging images misaligned by that much LOST 0.2 to 4.5 dB; the
+   refined homography was within 0.03 to 0.2 px of the truth and fusion gained 0.7 to 1.3 dB,
+   near the 0.8 to 1.3 dB of fusing with the true shift.
+5. **Warp** (`cv2.warpPerspective`, bicubic) with a validity mask (pixels whose bilinear
+   footprint lies inside the neighbour), then the per-pixel **average** of the reference and
+   the accepted neighbours that cover the pixel.
+
+**Quality gate.** The paper reports that fusion makes results worse when ringing is severe. A
+neighbour is used only if every check passes, in this order (the first failure is the
+reason reported): enough SIFT matches within the radius; a RANSAC homography with at least
+`min_inliers` inliers and an inlier RMS reprojection error of at most
+`max_reprojection_error`; ECC refinement converges and moves no image corner by more than
+`max_refinement` px; the homography's translation at the image centre agrees with the event
+prediction within `max_prediction_error` px; the warped neighbour covers at least
+`min_overlap` of the frame; and the warped neighbour agrees with the reference where both are
+valid:
+
+- *total variation ratio* `TV(neighbour) / TV(reference)` on the overlap within `tv_range`.
+  Both images show the same aligned content, so a clearly higher TV means ringing or
+  amplified noise that the reference does not have, and a clearly lower one a blurrier
+  neighbour. Measured on 8 simulated sequences (restorations with true and deliberately wrong
+  kernels): every neighbour whose fusion lost more than 0.5 dB had a ratio above 1.08 or was
+  caught by the geometric checks; good neighbours were at 0.98 to 1.07.
+- *difference ratio* `rms(neighbour - reference) / rms(one-pixel differences of the
+  reference)` on the overlap at most `max_difference`: a neighbour further from the reference
+  than the reference is from itself moved by one pixel is misaligned or shows other content.
+
+This is the imperative layer (OpenCV, host-side numpy); the event part calls the jitted
+kernel-estimation core.
+"""
+
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import jax
+import jax.random as jr
+import numpy as np
+
+from ._errors import InputError
+from ._estimate import KernelConfig, _result_names, estimate_windows_jit
+from ._events import Events
+from ._trajectory import interval_displacements
+from ._windows import make_windows
+
+#: Default window length of the inter-frame motion estimate, s: the kernel estimator's 8
+#: windows on the simulator's default 40 ms exposure.
+DEFAULT_WINDOW_DURATION = 5e-3
+
+
+# ------------------------------------------------------------------------ inter-frame motion
+
+
+@dataclasses.dataclass(frozen=True)
+class InterframeMotion:
+    """Content motion between two times from the events between them (host-side numpy).
+
+    Attributes:
+        shift: `(dx, dy)` px, displacement of the content from `t_a` to `t_b`: content at `x`
+            at `t_a` is at `x + shift` at `t_b`.
+        t_a, t_b: s.
+        velocities: `[N, 2]` px/s at the window centres (of `[min(t_a, t_b), max(...)]`).
+        window_times: `[N]` s.
+        displacements: `[N, 2]` px over each window's interval (eq. 5); they sum to the
+            shift from the earlier to the later time.
+        result_names: `[N]` per-window solver outcome (`WindowResult` names).
+        event_counts: `[N]` events per window before any cap.
+        timings: s per stage (`windows`, `solve` (includes any compile)).
+    """
+
+    shift: tuple[float, float]
+    t_a: float
+    t_b: float
+    velocities: np.ndarray
+    window_times: np.ndarray
+    displacements: np.ndarray
+    result_names: tuple[str, ...]
+    event_counts: np.ndarray
+    timings: dict[str, float]
+
+    def to_report(self) -> dict[str, Any]:
+        return {
+            "shift_px": [float(v) for v in self.shift],
+            "t_a_s": self.t_a,
+            "t_b_s": self.t_b,
+            "n_windows": int(len(self.window_times)),
+            "window_results": list(self.result_names),
+            "event_counts": [int(c) for c in self.event_counts],
+        }
+
+
+def interframe_motion(
+    events: Events,
+    t_a: float,
+    t_b: float,
+    *,
+    config: KernelConfig | None = None,
+    window_duration: float | None = None,
+) -> InterframeMotion:
+    """Content displacement from time `t_a` to `t_b` by contrast maximisation over the events.
+
+    The span `[min(t_a, t_b), max(t_a, t_b)]` is cut into `N = max(1, ceil(span /
+    window_duration))` windows; each gets the kernel estimator's solve (grid search, local
+    solver, consistency pass, interpolation of windows with too few events), and the
+    per-window velocities are integrated by eq. 5. Unlike `estimate_kernel` there is no
+    "no motion" decision: the shift is whatever the windows measure (it only centres the SIFT
+    search in `fuse`, whose gate checks it).
+
+    Args:
+        events: the packet, t in s; must cover the span.
+        t_a, t_b: s, e.g. the mid-exposure times of two frames.
+        config: per-window settings (`KernelConfig`); its `n_windows` is replaced by `N`.
+            Default `KernelConfig()`.
+        window_duration: target window length, s (default `DEFAULT_WINDOW_DURATION`; for a
+            recording, `exposure / config.n_windows` keeps the windows of the kernel estimate).
+
+    Returns:
+        An `InterframeMotion`.
+
+    Raises:
+        InputError: non-finite or equal times, a span outside the events, no events in it.
+    """
+    if not isinstance(events, Events):
+        raise InputError(f"events must be an Events packet, got {type(events).__name__}")
+    t_a, t_b = float(t_a), float(t_b)
+    if not (np.isfinite(t_a) and np.isfinite(t_b)) or t_a == t_b:
+        raise InputError(f"inter-frame motion needs two distinct finite times, got {t_a}, {t_b} s")
+    config = KernelConfig() if config is None else config
+    window_duration = DEFAULT_WINDOW_DURATION if window_duration is None else float(window_duration)
+    if not window_duration > 0:
+        raise InputError(f"window_duration must be > 0 s, got {window_duration}")
+    lo, hi = min(t_a, t_b), max(t_a, t_b)
+    if len(events) == 0:
+        raise InputError("the event set is empty")
+    if lo < events.t[0] or hi > events.t[-1]:
+        raise InputError(
+            f"inter-frame span [{lo}, {hi}] s is not inside the events' time range "
+            f"[{events.t[0]}, {events.t[-1]}] s"
+        )
+    n = max(1, math.ceil((hi - lo) / window_duration - 1e-9))
+    config = dataclasses.replace(config, n_windows=n)
+    t0 = time.perf_counter()
+    windows, info = make_windows(
+        events, lo, hi, n_windows=n, window_length=float(config.window_length),
+        max_events=config.max_events, seed=config.seed,
+    )
+    if int(np.sum(info.available)) == 0:
+        raise InputError(f"no events between {lo} and {hi} s")
+    t1 = time.perf_counter()
+    sol = jax.block_until_ready(estimate_windows_jit(windows, config, jr.PRNGKey(config.seed)))
+    t2 = time.perf_counter()
+    v = np.asarray(sol.displacement, np.float64) / info.length
+    d = np.asarray(interval_displacements(v, info.spacing), np.float64)
+    total = d.sum(axis=0) * (1.0 if t_b > t_a else -1.0)
+    return InterframeMotion(
+        shift=(float(total[0]), float(total[1])),
+        t_a=t_a,
+        t_b=t_b,
+        velocities=v,
+        window_times=np.asarray(info.times),
+        displacements=d,
+        result_names=_result_names(np.asarray(sol.result._value)),
+        event_counts=np.asarray(info.available),
+        timings={"windows": t1 - t0, "solve": t2 - t1},
+    )
+
+
+def interframe_shift(
+    events: Events,
+    t_a: float,
+    t_b: float,
+    *,
+    config: KernelConfig | None = None,
+    window_duration: float | None = None,
+) -> tuple[float, float]:
+    """`(dx, dy)` px, content displacement from `t_a` to `t_b` (s); see `interframe_motion`."""
+    return interframe_motion(
+        events, t_a, t_b, config=config, window_duration=window_duration
+    ).shift
+
+
+# ------------------------------------------------------------------------------------ fusion
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighbourReport:
+    """What `fuse` did with one neighbour.
+
+    Attributes:
+        index: position in the `neighbours` argument.
+        used: whether it entered the average.
+        reason: "used", or the first check it failed, in words.
+        predicted_shift: `(dx, dy)` px, the event prediction (neighbour -> reference).
+        keypoints: SIFT keypoints in the neighbour (the reference's are in `FusionResult`).
+        matches: matches within `radius` of the prediction.
+        inliers: RANSAC inliers (0 without a homography).
+        reprojection_error: RMS over the inliers of the SIFT homography, px (NaN without one).
+        homography: `[3, 3]` SIFT + RANSAC homography, neighbour -> reference px (None if none).
+        refined_homography: `[3, 3]` after ECC refinement (None if not refined).
+        refinement: largest corner movement of the refinement, px (NaN if not refined).
+        ecc: ECC correlation coefficient at convergence (NaN if not refined).
+        measured_shift: `(dx, dy)` px, translation of the final homography at the image centre.
+        prediction_error: `|measured_shift - predicted_shift|`, px.
+        overlap: fraction of the frame the warped neighbour covers.
+        tv_ratio: total variation of the warped neighbour over the reference's, on the overlap.
+        difference_ratio: `rms(neighbour - reference)` over the rms one-pixel difference of the
+            reference, on the overlap.
+    """
+
+    index: int
+    used: bool
+    reason: str
+    predicted_shift: tuple[float, float]
+    keypoints: int = 0
+    matches: int = 0
+    inliers: int = 0
+    reprojection_error: float = math.nan
+    homography: np.ndarray | None = None
+    refined_homography: np.ndarray | None = None
+    refinement: float = math.nan
+    ecc: float = math.nan
+    measured_shift: tuple[float, float] = (math.nan, math.nan)
+    prediction_error: float = math.nan
+    overlap: float = math.nan
+    tv_ratio: float = math.nan
+    difference_ratio: float = math.nan
+
+    def to_report(self) -> dict[str, Any]:
+        """JSON-able (NaN becomes None)."""
+
+        def fl(v):
+            return None if v is None or not np.isfinite(v) else float(v)
+
+        def mat(h):
+            return None if h is None else [[float(v) for v in row] for row in h]
+
+        return {
+            "index": self.index,
+            "used": self.used,
+            "reason": self.reason,
+            "predicted_shift_px": [float(v) for v in self.predicted_shift],
+            "keypoints": self.keypoints,
+            "matches": self.matches,
+            "inliers": self.inliers,
+            "reprojection_error_px": fl(self.reprojection_error),
+            "homography": mat(self.homography),
+            "refined_homography": mat(self.refined_homography),
+            "refinement_px": fl(self.refinement),
+            "ecc": fl(self.ecc),
+            "measured_shift_px": [fl(v) for v in self.measured_shift],
+            "prediction_error_px": fl(self.prediction_error),
+            "overlap": fl(self.overlap),
+            "tv_ratio": fl(self.tv_ratio),
+            "difference_ratio": fl(self.difference_ratio),
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionResult:
+    """Result of `fuse`.
+
+    Attributes:
+        image: `[h, w]` or `[h, w, 3]` float32 in [0, 1], the fused frame (equal to the
+            reference, as float32, when no neighbour is used).
+        count: `[h, w]` int32, frames averaged at each pixel (1 = the reference alone).
+        neighbours: one `NeighbourReport` per neighbour, in input order.
+        reference_keypoints: SIFT keypoints found in the reference.
+        timings: s per stage (`sift`, `match`, `homography`, `refine`, `warp`, `gate`, `total`).
+        neighbour_frames: frame numbers of the neighbours (`fuse_sequence`), else None.
+    """
+
+    image: np.ndarray
+    count: np.ndarray
+    neighbours: tuple[NeighbourReport, ...]
+    reference_keypoints: int
+    timings: dict[str, float]
+    neighbour_frames: tuple[int, ...] | None = None
+
+    @property
+    def used(self) -> tuple[int, ...]:
+        """Indices of the neighbours that entered the average."""
+        return tuple(r.index for r in self.neighbours if r.used)
+
+    def to_report(self) -> dict[str, Any]:
+        frames = self.neighbour_frames
+        return {
+            "used": list(self.used),
+            "neighbour_frames": None if frames is None else list(frames),
+            "used_frames": None if frames is None else [frames[i] for i in self.used],
+            "reference_keypoints": self.reference_keypoints,
+            "neighbours": [r.to_report() for r in self.neighbours],
+            "mean_frames_per_pixel": float(self.count.mean()),
+            "timings_s": {k: float(v) for k, v in self.timings.items()},
+        }
+
+
+def _as_image(img, what: str) -> np.ndarray:
+    a = np.asarray(img)
+    if a.dtype == np.uint8 or a.dtype == np.uint16:
+        a = a.astype(np.float32) / np.iinfo(a.dtype).max
+    elif a.dtype.kind != "f":
+        raise InputError(f"fuse: {what} must be a float image in [0, 1] (or uint8/uint16), got {a.dtype}")
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
+        raise InputError(f"fuse: {what} must be [h, w] or [h, w, 3], got shape {a.shape}")
+    if min(a.shape[:2]) < 8:
+        raise InputError(f"fuse: {what} is too small ({a.shape})")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"fuse: {what} contains NaN or inf")
+    return a.astype(np.float32)
+
+
+def _grey(img: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
+
+
+def _to_8bit(grey: np.ndarray) -> np.ndarray:
+    return np.round(np.clip(grey, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def _sift(img8: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`[n, 2]` keypoint positions (x, y) px and `[n, 128]` float32 descriptors."""
+    kp, des = cv2.SIFT_create().detectAndCompute(img8, None)
+    pts = np.array([k.pt for k in kp], np.float64).reshape(-1, 2)
+    des = np.zeros((0, 128), np.float32) if des is None else des.astype(np.float32)
+    return pts, des
+
+
+def _match(pn, dn, pr, dr, shift, radius: float, ratio: float) -> np.ndarray:
+    """`[m, 2]` index pairs (neighbour, reference): for each neighbour keypoint moved by
+    `shift`, the reference keypoint within `radius` px with the nearest descriptor, kept if
+    it passes the ratio test against the second nearest within the radius (or is the only
+    candidate) and no other neighbour keypoint claims it with a nearer descriptor."""
+    if len(pn) == 0 or len(pr) == 0:
+        return np.zeros((0, 2), np.int64)
+    q = pn + np.asarray(shift, np.float64)[None]
+    near = np.sum((q[:, None, :] - pr[None, :, :]) ** 2, axis=-1) <= radius**2
+    d2 = np.sum(dn**2, 1)[:, None] + np.sum(dr**2, 1)[None] - 2.0 * (dn @ dr.T)
+    dist = np.where(near, np.sqrt(np.maximum(d2, 0.0)), np.inf)
+    order = np.argsort(dist, axis=1, kind="stable")
+    rows = np.arange(len(pn))
+    best = order[:, 0]
+    d1 = dist[rows, best]
+    second = dist[rows, order[:, 1]] if dist.shape[1] > 1 else np.full(len(pn), np.inf)
+    ok = np.isfinite(d1) & ((d1 < ratio * second) | ~np.isfinite(second))
+    cand = np.flatnonzero(ok)
+    # One-to-one: a reference keypoint goes to the neighbour keypoint nearest in descriptor.
+    cand = cand[np.lexsort((cand, d1[cand]))]
+    _, first = np.unique(best[cand], return_index=True)
+    keep = np.sort(cand[first])
+    return np.stack([keep, best[keep]], axis=1)
+
+
+def _apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    p = np.concatenate([pts, np.ones((len(pts), 1))], axis=1) @ h.T
+    return p[:, :2] / p[:, 2:3]
+
+
+def _corners(w: int, h: int) -> np.ndarray:
+    return np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
+
+
+def _tv(g: np.ndarray, mask: np.ndarray) -> float:
+    gx = np.diff(g, axis=1)[:-1, :]
+    gy = np.diff(g, axis=0)[:, :-1]
+    return float(np.sum(np.sqrt(gx**2 + gy**2)[mask[:-1, :-1]]))
+
+
+def fuse(
+    reference,
+    neighbours: Sequence,
+    predicted_shifts: Sequence,
+    *,
+    radius: float = 10.0,
+    min_inliers: int = 10,
+    max_reprojection_error: float = 1.5,
+    max_prediction_error: float | None = None,
+    max_refinement: float = 3.0,
+    min_overlap: float = 0.25,
+    tv_range: tuple[float, float] = (0.95, 1.05),
+    max_difference: float = 1.0,
+    consensus: float = 1.6,
+    ratio: float = 0.8,
+    ransac_threshold: float = 2.0,
+    refine: bool = True,
+    gate: bool = True,
+    seed: int = 0,
+) -> FusionResult:
+    """Fuse restored neighbouring frames onto a restored reference frame.
+
+    Args:
+        reference: `[h, w]` or `[h, w, 3]` float in [0, 1] (uint8/uint16 are scaled).
+        neighbours: images of the reference's shape (restored neighbouring frames).
+        predicted_shifts: per neighbour, `(dx, dy)` px, the event-predicted displacement of the
+            content from the neighbour to the reference (content at `x` in the neighbour is at
+            `x + shift` in the reference): `interframe_shift(events, t_mid_neighbour,
+            t_mid_reference)`.
+        radius: SIFT matches are searched within this many px of the predicted position.
+        min_inliers: fewest matches and RANSAC inliers.
+        max_reprojection_error: largest RMS inlier reprojection error of the SIFT homography, px.
+        max_prediction_error: largest distance between the final homography's translation at
+            the image centre and the prediction, px (default `radius`).
+        max_refinement: largest corner movement the ECC refinement may make, px.
+        min_overlap: smallest fraction of the frame the warped neighbour must cover.
+        tv_range: accepted range of the total-variation ratio (neighbour / reference).
+        max_difference: largest rms difference from the reference, in units of the
+            reference's rms one-pixel difference.
+        consensus: with several neighbours passing every other check, one whose difference
+            ratio exceeds `consensus` times the smallest is not used.
+        ratio: Lowe's ratio test among the candidates within the radius.
+        ransac_threshold: RANSAC inlier threshold, px.
+        refine: refine the SIFT homography by ECC (False: the paper's SIFT-only alignment).
+        gate: apply the quality gate (False: use every neighbour that has a homography, as in
+            the paper; for comparison).
+        seed: RANSAC seed (`cv2.setRNGSeed`), so results are reproducible.
+
+    Returns:
+        A `FusionResult` (image, per-pixel frame count, one report per neighbour).
+
+    Raises:
+        InputError: images of the wrong type or shape, or a shift count that does not match.
+    """
+    clock = time.perf_counter
+    t_start = clock()
+    ref = _as_image(reference, "reference")
+    nbs = [_as_image(n, f"neighbour {i}") for i, n in enumerate(neighbours)]
+    shifts = np.asarray(predicted_shifts, np.float64).reshape(-1, 2) if len(nbs) else np.zeros((0, 2))
+    if len(shifts) != len(nbs):
+        raise InputError(f"fuse: {len(nbs)} neighbours but {len(shifts)} predicted shifts")
+    if not np.all(np.isfinite(shifts)):
+        raise InputError("fuse: predicted shifts must be finite")
+    for i, n in enumerate(nbs):
+        if n.shape != ref.shape:
+            raise InputError(f"fuse: neighbour {i} has shape {n.shape}, the reference {ref.shape}")
+    if max_prediction_error is None:
+        max_prediction_error = radius
+    h, w = ref.shape[:2]
+    timings = dict.fromkeys(("sift", "match", "homography", "refine", "warp", "gate"), 0.0)
+
+    t0 = clock()
+    g_ref = _grey(ref)
+    p_ref, d_ref = _sift(_to_8bit(g_ref))
+    timings["sift"] += clock() - t0
+    ones = np.ones((h, w), np.float32)
+    centre = np.array([[(w - 1) / 2.0, (h - 1) / 2.0]])
+    # Reference one-pixel differences (the scale of the difference check).
+    dx_ref = np.diff(g_ref, axis=1)[:-1, :]
+    dy_ref = np.diff(g_ref, axis=0)[:, :-1]
+    acc = ref.astype(np.float64).copy()
+    count = np.ones((h, w), np.int32)
+    reports: list[NeighbourReport] = []
+    candidates = []  # (report position, warped image, valid mask, difference ratio)
+    for i, (nb, shift) in enumerate(zip(nbs, shifts)):
+        pred = (float(shift[0]), float(shift[1]))
+        info: dict[str, Any] = {"index": i, "predicted_shift": pred}
+
+        def done(reason, used=False, **kw):
+            reports.append(NeighbourReport(used=used, reason=reason, **{**info, **kw}))
+
+        t0 = clock()
+        g_nb = _grey(nb)
+        p_nb, d_nb = _sift(_to_8bit(g_nb))
+        t1 = clock()
+        m = _match(p_nb, d_nb, p_ref, d_ref, shift, radius, ratio)
+        t2 = clock()
+        timings["sift"] += t1 - t0
+        timings["match"] += t2 - t1
+        info.update(keypoints=len(p_nb), matches=len(m))
+        if len(m) < max(4, min_inliers if gate else 4):
+            done(f"too few SIFT matches within {radius:g} px of the event prediction "
+                 f"({len(m)} < {max(4, min_inliers if gate else 4)})")
+            continue
+        src, dst = p_nb[m[:, 0]], p_ref[m[:, 1]]
+        cv2.setRNGSeed(int(seed))
+        H, inl = cv2.findHomography(
+            src.astype(np.float32), dst.astype(np.float32), cv2.RANSAC, ransac_threshold,
+            maxIters=2000, confidence=0.999,
+        )
+        timings["homography"] += clock() - t2
+        if H is None or not np.all(np.isfinite(H)):
+            done("RANSAC found no homography")
+            continue
+        inl = inl.ravel().astype(bool)
+        rep = float(np.sqrt(np.mean(np.sum((_apply(H, src[inl]) - dst[inl]) ** 2, axis=1))))
+        info.update(inliers=int(inl.sum()), reprojection_error=rep, homography=H)
+        if gate and inl.sum() < min_inliers:
+            done(f"too few RANSAC inliers ({int(inl.sum())} < {min_inliers})")
+            continue
+        if gate and rep > max_reprojection_error:
+            done(f"reprojection error {rep:.2f} px > {max_reprojection_error:g} px")
+            continue
+        final = H
+        if refine:
+            t3 = clock()
+            try:
+                # ECC estimates the map from reference to neighbour coordinates.
+                cc, W = cv2.findTransformECC(
+                    g_ref.astype(np.float32), g_nb.astype(np.float32),
+                    np.linalg.inv(H).astype(np.float32), cv2.MOTION_HOMOGRAPHY,
+                    (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-6), None, 3,
+                )
+                refined = np.linalg.inv(W.astype(np.float64))
+                refined /= refined[2, 2]
+                ok = bool(np.all(np.isfinite(refined)))
+            except cv2.error:
+                ok, cc = False, math.nan
+            timings["refine"] += clock() - t3
+            if not ok:
+                if gate:
+                    done("ECC refinement did not converge")
+                    continue
+            else:
+                move = float(np.max(np.linalg.norm(
+                    _apply(refined, _corners(w, h)) - _apply(H, _corners(w, h)), axis=1)))
+                info.update(refined_homography=refined, refinement=move, ecc=float(cc))
+                if gate and move > max_refinement:
+                    done(f"ECC refinement moved a corner {move:.2f} px > {max_refinement:g} px")
+                    continue
+                final = refined
+        measured = _apply(final, centre)[0] - centre[0]
+        err = float(np.hypot(*(measured - np.asarray(pred))))
+        info.update(measured_shift=(float(measured[0]), float(measured[1])), prediction_error=err)
+        if gate and err > max_prediction_error:
+            done(f"homography translation is {err:.2f} px from the event prediction "
+                 f"(> {max_prediction_error:g} px)")
+            continue
+        t4 = clock()
+        warped = cv2.warpPerspective(nb, final, (w, h), flags=cv2.INTER_CUBIC,
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        support = cv2.warpPerspective(ones, final, (w, h), flags=cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        # Bicubic reaches one pixel further than bilinear: keep pixels whose whole footprint
+        # lies inside the neighbour.
+        valid = cv2.erode((support > 0.999).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        timings["warp"] += clock() - t4
+        t5 = clock()
+        overlap = float(valid.mean())
+        info.update(overlap=overlap)
+        if gate and overlap < min_overlap:
+            done(f"the warped neighbour covers {overlap:.0%} of the frame (< {min_overlap:.0%})")
+            continue
+        g_w = _grey(warped)
+        inner = valid[:-1, :-1] & valid[1:, :-1] & valid[:-1, 1:]
+        tv_ref = _tv(g_ref, valid)
+        tv_r = _tv(g_w, valid) / tv_ref if tv_ref > 0 else math.inf
+        scale = float(np.sqrt(0.5 * np.mean((dx_ref**2 + dy_ref**2)[inner]))) if inner.any() else 0.0
+        diff = float(np.sqrt(np.mean((g_w - g_ref)[valid] ** 2))) if valid.any() else math.inf
+        diff_r = diff / scale if scale > 0 else math.inf
+        info.update(tv_ratio=tv_r, difference_ratio=diff_r)
+        timings["gate"] += clock() - t5
+        if gate and not (tv_range[0] <= tv_r <= tv_range[1]):
+            what = "ringing or noise" if tv_r > tv_range[1] else "blur"
+            done(f"total variation {tv_r:.3f}x the reference's, outside [{tv_range[0]:g}, "
+                 f"{tv_range[1]:g}] (the neighbour shows {what} the reference does not)")
+            continue
+        if gate and diff_r > max_difference:
+            done(f"differs from the reference by {diff_r:.2f}x its one-pixel difference "
+                 f"(> {max_difference:g}): misaligned or other content")
+            continue
+        candidates.append((len(reports), warped, valid, diff_r))
+        done("used", used=True)
+
+    if gate and len(candidates) > 1:
+        # Consensus: good neighbours differ from the reference by similar amounts (measured:
+        # within 1.5x of each other); one much further off than the closest is worse.
+        d_min = min(c[3] for c in candidates)
+        closest = next(reports[c[0]].index for c in candidates if c[3] == d_min)
+        for c in candidates:
+            if c[3] > consensus * d_min:
+                reports[c[0]] = dataclasses.replace(
+                    reports[c[0]], used=False,
+                    reason=f"differs from the reference {c[3] / d_min:.2f}x as much as neighbour "
+                    f"{closest} does (> {consensus:g}x)",
+                )
+        candidates = [c for c in candidates if reports[c[0]].used]
+    for _, warped, valid, _ in candidates:
+        vm = valid if warped.ndim == 2 else valid[..., None]
+        acc += np.where(vm, warped, 0.0)
+        count += valid
+
+    cnt = count if ref.ndim == 2 else count[..., None]
+    image = np.clip(acc / cnt, 0.0, 1.0).astype(np.float32)
+    timings["total"] = clock() - t_start
+    return FusionResult(
+        image=image, count=count, neighbours=tuple(reports), reference_keypoints=len(p_ref),
+        timings=timings,
+    )
+
+
+# ---------------------------------------------------------------------------- sequences
+
+
+def sequence_shifts(
+    events: Events,
+    mid_times: Sequence[float],
+    *,
+    config: KernelConfig | None = None,
+    window_duration: float | None = None,
+) -> list[InterframeMotion]:
+    """Inter-frame motion between consecutive mid-exposure times (`len(mid_times) - 1`
+    estimates); `neighbour_shift` composes them."""
+    t = [float(v) for v in mid_times]
+    return [
+        interframe_motion(events, a, b, config=config, window_duration=window_duration)
+        for a, b in zip(t[:-1], t[1:])
+    ]
+
+
+def neighbour_shift(consecutive: Sequence[InterframeMotion], j: int, i: int) -> tuple[float, float]:
+    """Content displacement from frame `j`'s mid-exposure to frame `i`'s, summed from the
+    consecutive estimates of `sequence_shifts` (`consecutive[m]`: frame `m` -> `m + 1`)."""
+    total = np.zeros(2)
+    lo, hi = min(i, j), max(i, j)
+    for m in range(lo, hi):
+        total += np.asarray(consecutive[m].shift)
+    total = total if j < i else -total
+    return (float(total[0]), float(total[1]))
+
+
+def fuse_sequence(
+    images: Sequence,
+    mid_times: Sequence[float],
+    events: Events,
+    *,
+    k: int = 1,
+    config: KernelConfig | None = None,
+    window_duration: float | None = None,
+    skip: Sequence[bool] | None = None,
+    **fuse_options,
+) -> list[FusionResult]:
+    """Fuse the `k` neighbours on each side onto every frame of a restored sequence.
+
+    Args:
+        images: restored frames, in time order, one shape.
+        mid_times: `[n]` mid-exposure times, s (event clock).
+        events: the packet covering `mid_times[0]` to `mid_times[-1]`.
+        k: neighbours per side (`--fuse K`).
+        config, window_duration: of the inter-frame motion estimate (`interframe_motion`).
+        skip: per frame, True to keep it out of every fusion as a neighbour (e.g. frames
+            passed through undeblurred); it is still fused onto as a reference.
+        fuse_options: passed to `fuse` (radius, gate settings, seed, ...).
+
+    Returns:
+        One `FusionResult` per frame; its `neighbour_frames` are the frames passed as
+        neighbours, in order `i - k .. i - 1, i + 1 .. i + k` (those that exist and are not
+        skipped), and `neighbours[m]` reports on `neighbour_frames[m]`.
+    """
+    n = len(images)
+    if len(mid_times) != n:
+        raise InputError(f"fuse_sequence: {n} images but {len(mid_times)} mid-exposure times")
+    if k < 0:
+        raise InputError(f"fuse_sequence: k must be >= 0, got {k}")
+    skip = [False] * n if skip is None else [bool(s) for s in skip]
+    steps = sequence_shifts(events, mid_times, config=config, window_duration=window_duration) if n > 1 and k > 0 else []
+    out = []
+    for i in range(n):
+        js = [j for j in range(i - k, i + k + 1) if 0 <= j < n and j != i and not skip[j]]
+        res = fuse(
+            images[i], [images[j] for j in js], [neighbour_shift(steps, j, i) for j in js],
+            **fuse_options,
+        )
+        out.append(dataclasses.replace(res, neighbour_frames=tuple(js)))
+    return out

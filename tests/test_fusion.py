@@ -1,0 +1,354 @@
+"""Frame fusion: sequence simulator, inter-frame motion from events, SIFT/ECC fusion and its gate."""
+
+import dataclasses
+import inspect
+
+import numpy as np
+import pytest
+import scipy.ndimage as ndi
+import scipy.signal
+
+import jaxdeblur
+from jaxdeblur import InputError
+from jaxdeblur import _simulate as sm
+from jaxdeblur import fusion
+from jaxdeblur._deconv import deconvolve
+from jaxdeblur._estimate import KernelConfig
+
+SENSOR = (160, 120)  # (width, height)
+BLUR = 20.0  # px per exposure
+
+
+def _psnr(a, b):
+    return 10.0 * np.log10(1.0 / np.mean((np.asarray(a, np.float64) - b) ** 2))
+
+
+def _overlap(a, b, shift):
+    """Views of `a` and `b` where `b[y + dy, x + dx] = a[y, x]` for an integer `shift`."""
+    dx, dy = (int(v) for v in shift)
+    h, w = a.shape[:2]
+    src = a[max(0, -dy) : h - max(0, dy), max(0, -dx) : w - max(0, dx)]
+    dst = b[max(0, dy) : h - max(0, -dy), max(0, dx) : w - max(0, -dx)]
+    return src, dst
+
+
+def _stretched(kernel, s, angle=0.0):
+    """The kernel scaled by `s` (and rotated by `angle` rad) about its centre: a wrong kernel."""
+    r = kernel.shape[0] // 2
+    R = int(np.ceil(r * max(s, 1.0)))
+    yy, xx = np.mgrid[-R : R + 1, -R : R + 1].astype(np.float64)
+    c, sn = np.cos(angle), np.sin(angle)
+    xs, ys = (c * xx + sn * yy) / s + r, (-sn * xx + c * yy) / s + r
+    out = np.maximum(ndi.map_coordinates(kernel.astype(np.float64), [ys, xs], order=1), 0.0)
+    return (out / out.sum()).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def seq():
+    # 3 frames, 40 ms exposures every 50 ms (10 ms gaps), drift along x plus a wave along y.
+    return jaxdeblur.simulate_sequence("camera", "wave", n_frames=3, sensor_size=SENSOR,
+                                       blur_length=BLUR)
+
+
+@pytest.fixture(scope="module")
+def restored(seq):
+    # Restorations with the TRUE kernels (the fusion tests must not depend on the estimator).
+    return seq, [np.asarray(deconvolve(f.blurred, f.kernel)) for f in seq.frames]
+
+
+# ------------------------------------------------------------------- sequence simulator
+
+
+def test_sequence_frames_timing_and_blur_model(seq):
+    assert len(seq) == 3 and seq.params["gap"] == pytest.approx(0.01)
+    for i, f in enumerate(seq.frames):
+        assert f.t_begin == pytest.approx(0.05 * i) and f.t_end == pytest.approx(0.05 * i + 0.04)
+        k = f.kernel
+        assert k.dtype == np.float32 and k.shape[0] % 2 == 1 and abs(float(k.sum()) - 1) < 1e-6
+        r = k.shape[0] // 2
+        pred = scipy.signal.convolve2d(f.sharp, k, mode="same")
+        assert _psnr(pred[r:-r, r:-r], f.blurred[r:-r, r:-r]) >= 50.0  # exact up to rounding
+        assert _psnr(f.sharp[r:-r, r:-r], f.blurred[r:-r, r:-r]) < 35.0  # and a real blur
+        # The kernel is the time density of the frame's own trajectory, centred on its middle.
+        d = f.trajectory
+        wts = np.ones(len(d))
+        wts[[0, -1]] = 0.5
+        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+        np.testing.assert_allclose(
+            [(k * xx).sum(), (k * yy).sum()], (wts[:, None] * d).sum(0) / wts.sum(), atol=1e-5
+        )
+        np.testing.assert_allclose(f.trajectory_times[[0, -1]], [f.t_begin, f.t_end], atol=1e-12)
+        np.testing.assert_array_equal(seq.frame_at(f.t_mid), f.sharp)
+        np.testing.assert_allclose(seq.displacement(f.trajectory_times, f.t_mid), d, atol=1e-9)
+    # Wave: every exposure has the same path length.
+    np.testing.assert_allclose(seq.params["blur_lengths"], BLUR, rtol=1e-3)
+
+
+def test_sequence_sharp_frames_differ_by_true_shift(seq):
+    for i, j in ((0, 1), (1, 2), (0, 2), (2, 0)):
+        shift = seq.shift(i, j)
+        np.testing.assert_allclose(shift, np.round(shift), atol=1e-9)  # pixel-aligned crops
+        np.testing.assert_allclose(
+            shift, seq.displacement(seq.frames[j].t_mid, seq.frames[i].t_mid), atol=1e-12
+        )
+        src, dst = _overlap(seq.frames[i].sharp, seq.frames[j].sharp, np.round(shift))
+        np.testing.assert_array_equal(dst, src)
+    # The wave drifts 1 unit per exposure along x, scaled so an exposure's path is BLUR px long;
+    # the content moves against the window; each mid-exposure crop is rounded (<= 0.5 px).
+    pos, _ = sm._unit_shape("wave", np.linspace(0.0, 1.0, 20001))
+    drift = BLUR / np.sum(np.hypot(*np.diff(pos, axis=0).T))  # px per exposure
+    assert abs(seq.shift(0, 1)[0] - (-1.25 * drift)) <= 1.0
+    np.testing.assert_allclose(seq.shift(0, 2), seq.shift(0, 1) + seq.shift(1, 2), atol=1e-9)
+
+
+def test_sequence_events_span_the_gaps_and_integrate_the_log_change(seq):
+    ev = seq.events
+    assert ev.t[0] >= seq.params["t_sim_begin"] and ev.t[-1] <= seq.params["t_sim_end"]
+    for a, b in zip(seq.frames[:-1], seq.frames[1:]):
+        assert len(ev.time_slice(a.t_end, b.t_begin)) > 1000  # events in every gap
+    # One continuous ESIM run: from the first sub-frame (where every reference level is the
+    # pixel's log intensity) to frame 1's mid-exposure, across the first gap, the signed event
+    # count times C is the log-intensity change of every pixel to within one threshold.
+    t1, t2 = seq.params["t_sim_begin"], seq.frames[1].t_mid
+    keep = ev.t <= t2
+    w, h = SENSOR
+    net = np.zeros((h, w))
+    np.add.at(net, (ev.y[keep], ev.x[keep]), ev.p[keep].astype(np.float64))
+    dlog = np.log(seq.frame_at(t2).astype(np.float64) + sm.LOG_EPS) - np.log(
+        seq.frame_at(t1).astype(np.float64) + sm.LOG_EPS
+    )
+    assert np.max(np.abs(0.2 * net - dlog)) < 0.2 + 1e-4
+    assert np.max(np.abs(dlog)) > 5 * 0.2  # and the change spans many thresholds
+
+
+def test_sequence_velocity_is_continuous_derivative(seq):
+    lo, hi = seq.params["t_sim_begin"], seq.params["t_sim_end"]
+    t = np.linspace(lo + 1e-4, hi - 1e-4, 3001)
+    v = seq.velocity(t)
+    eps = 1e-7
+    fd = (seq.displacement(t + eps, 0.0) - seq.displacement(t - eps, 0.0)) / (2 * eps)
+    np.testing.assert_allclose(fd, v, atol=1e-4 * np.max(np.abs(v)))
+    # No jump at the exposure ends (the sub-pixel re-alignment in the gaps is a smoothstep).
+    for f in seq.frames:
+        for te in (f.t_begin, f.t_end):
+            if lo < te - 1e-6 and te + 1e-6 < hi:
+                np.testing.assert_allclose(seq.velocity(te - 1e-6), seq.velocity(te + 1e-6),
+                                           atol=0.01 * np.max(np.abs(v)))
+
+
+def test_one_frame_sequence_equals_simulate():
+    kw = dict(sensor_size=(64, 48), blur_length=12.0, exposure=0.02, seed=4)
+    one = jaxdeblur.simulate("camera", "circle", **kw)
+    q = jaxdeblur.simulate_sequence("camera", "circle", n_frames=1, frame_interval=0.03, **kw)
+    f = q.frames[0]
+    np.testing.assert_allclose(f.blurred, one.blurred, atol=1e-6)
+    np.testing.assert_array_equal(f.sharp, one.sharp)
+    np.testing.assert_allclose(f.kernel, one.kernel, atol=1e-7)
+    assert abs(len(q.events) - len(one.events)) <= 1e-3 * len(one.events)
+    np.testing.assert_allclose(q.events.t[:1000], one.events.t[:1000], atol=1e-9)
+
+
+def test_sequence_deterministic_noise_and_bad_input():
+    kw = dict(n_frames=2, sensor_size=(48, 36), blur_length=8.0, frame_noise=0.01,
+              background_rate=1.0, seed=7)
+    a = jaxdeblur.simulate_sequence("camera", "line", **kw)
+    b = jaxdeblur.simulate_sequence("camera", "line", **kw)
+    np.testing.assert_array_equal(a.events.t, b.events.t)
+    for fa, fb in zip(a.frames, b.frames):
+        np.testing.assert_array_equal(fa.blurred, fb.blurred)
+    # Noise is drawn per frame (two frames, two different noise fields).
+    n0 = a.frames[0].blurred - scipy.signal.convolve2d(a.frames[0].sharp, a.frames[0].kernel, "same")
+    n1 = a.frames[1].blurred - scipy.signal.convolve2d(a.frames[1].sharp, a.frames[1].kernel, "same")
+    assert 0.005 < np.std(n0[6:-6, 6:-6]) < 0.015
+    assert abs(np.corrcoef(n0[6:-6, 6:-6].ravel(), n1[6:-6, 6:-6].ravel())[0, 1]) < 0.1
+    with pytest.raises(InputError, match="frame_interval"):
+        jaxdeblur.simulate_sequence("camera", n_frames=2, exposure=0.04, frame_interval=0.04)
+    with pytest.raises(InputError, match="n_frames"):
+        jaxdeblur.simulate_sequence("camera", n_frames=0)
+    with pytest.raises(InputError, match="simulate_sequence: exposure"):
+        jaxdeblur.simulate_sequence("camera", exposure=-1.0)
+    sig = inspect.signature(jaxdeblur.simulate_sequence)
+    assert all(p.kind is p.KEYWORD_ONLY for n, p in sig.parameters.items() if n not in ("image", "pattern"))
+
+
+# -------------------------------------------------------------------- inter-frame motion
+
+
+@pytest.fixture(scope="module")
+def motion(seq):
+    cfg = KernelConfig(max_events=4096)  # one padded length: one compile for both spans
+    return [
+        fusion.interframe_motion(seq.events, seq.frames[i].t_mid, seq.frames[i + 1].t_mid, config=cfg)
+        for i in range(2)
+    ]
+
+
+def test_interframe_shift_matches_true_shift(seq, motion):
+    for i, m in enumerate(motion):
+        assert len(m.window_times) == 10  # 50 ms in 5 ms windows
+        assert all(r in ("successful", "max_steps_reached", "re_solved") for r in m.result_names)
+        true = seq.shift(i, i + 1)
+        assert np.hypot(*(np.asarray(m.shift) - true)) < 1.0, (m.shift, true)
+        # The windows' velocities follow the true velocity (px/s) at their centres.
+        v_true = seq.velocity(m.window_times)
+        assert np.median(np.linalg.norm(m.velocities - v_true, axis=1)) < 0.1 * np.median(
+            np.linalg.norm(v_true, axis=1)
+        )
+    # Composition across frames, and the reverse direction is the negative.
+    steps = motion
+    np.testing.assert_allclose(fusion.neighbour_shift(steps, 0, 2),
+                               np.add(steps[0].shift, steps[1].shift))
+    np.testing.assert_allclose(fusion.neighbour_shift(steps, 2, 0),
+                               -np.add(steps[0].shift, steps[1].shift))
+    back = fusion.interframe_shift(seq.events, seq.frames[1].t_mid, seq.frames[0].t_mid,
+                                   config=KernelConfig(max_events=4096))
+    np.testing.assert_allclose(back, -np.asarray(motion[0].shift), atol=1e-9)
+
+
+def test_interframe_bad_input(seq):
+    with pytest.raises(InputError, match="distinct"):
+        fusion.interframe_shift(seq.events, 0.02, 0.02)
+    with pytest.raises(InputError, match="not inside"):
+        fusion.interframe_shift(seq.events, 0.02, 5.0)
+
+
+# ---------------------------------------------------------------------------------- fuse
+
+
+def test_fusing_good_neighbours_improves_psnr(restored):
+    q, R = restored
+    ref, sharp = R[1], q.frames[1].sharp
+    # Event predictions are never exact: offset the true shifts by 2 px.
+    shifts = [np.add(q.shift(0, 1), (2.0, -1.0)), np.add(q.shift(2, 1), (-1.5, 1.5))]
+    res = fusion.fuse(ref, [R[0], R[2]], shifts)
+    assert res.used == (0, 1), [r.reason for r in res.neighbours]
+    gain = _psnr(res.image, sharp) - _psnr(ref, sharp)
+    assert gain > 0.5, gain  # measured +0.9 dB (the paper's fusion on these frames loses)
+    for r, j in zip(res.neighbours, (0, 2)):
+        assert r.reason == "used" and r.inliers >= 10
+        # The final homography's translation is the true shift (to 0.2 px), not the offset
+        # prediction: the alignment comes from the images, the events only centre the search.
+        np.testing.assert_allclose(r.measured_shift, q.shift(j, 1), atol=0.2)
+        assert r.homography.shape == (3, 3) and r.refinement < 3.0
+    # Pixels seen by all three frames are their average; the others average fewer.
+    assert res.count.max() == 3 and res.count.min() >= 1 and (res.count < 3).any()
+    # Determinism (RANSAC is seeded).
+    again = fusion.fuse(ref, [R[0], R[2]], shifts)
+    np.testing.assert_array_equal(again.image, res.image)
+
+
+def test_paper_alignment_alone_is_not_accurate_enough(restored):
+    # Documented in fusion.py: SIFT homographies without the ECC refinement misalign by
+    # about a pixel and the average is worse than the reference alone.
+    q, R = restored
+    ref, sharp = R[1], q.frames[1].sharp
+    shifts = [q.shift(0, 1), q.shift(2, 1)]
+    paper = fusion.fuse(ref, [R[0], R[2]], shifts, refine=False, gate=False)
+    ours = fusion.fuse(ref, [R[0], R[2]], shifts)
+    assert _psnr(paper.image, sharp) < _psnr(ours.image, sharp) - 0.5
+
+
+@pytest.fixture(scope="module")
+def bad_neighbours(restored):
+    q, R = restored
+    f = q.frames[2]
+    good = R[2]
+    return {
+        # Kernel 20 % too long: severe ringing (SIFT and ECC alignment break down).
+        "severe ringing": np.asarray(deconvolve(f.blurred, _stretched(f.kernel, 1.2))),
+        # Aligned fine, but with edge halos / amplified noise the reference does not have.
+        "ringing halos": np.clip(good + (good - ndi.gaussian_filter(good, 1.0)), 0, 1),
+        "amplified noise": np.clip(
+            good + np.random.default_rng(1).normal(0.0, 0.02, good.shape), 0, 1
+        ).astype(np.float32),
+        "wrong kernel": np.asarray(deconvolve(f.blurred, _stretched(f.kernel, 1.0, np.pi / 2))),
+        "not deblurred": f.blurred,
+        "garbage": np.random.default_rng(0).random(R[1].shape).astype(np.float32),
+    }
+
+
+@pytest.mark.parametrize(
+    "name, reason",
+    [("severe ringing", ""), ("ringing halos", "total variation"),
+     ("amplified noise", "total variation"), ("wrong kernel", ""), ("not deblurred", ""),
+     ("garbage", "too few SIFT matches")],
+)
+def test_gate_rejects_bad_neighbour_and_keeps_unfused(restored, bad_neighbours, name, reason):
+    q, R = restored
+    ref, sharp = R[1], q.frames[1].sharp
+    bad = bad_neighbours[name]
+    shift = q.shift(2, 1)
+    # Naive fusion (no gate, as in the paper) would make the frame worse ...
+    naive = fusion.fuse(ref, [bad], [shift], gate=False)
+    if naive.used:
+        assert _psnr(naive.image, sharp) < _psnr(ref, sharp) - 0.3
+    # ... the gate keeps the unfused frame, and says why.
+    res = fusion.fuse(ref, [bad], [shift])
+    assert res.used == () and not res.neighbours[0].used
+    assert res.neighbours[0].reason != "used" and reason in res.neighbours[0].reason
+    np.testing.assert_array_equal(res.image, ref)
+    assert (res.count == 1).all()
+    # Beside a good neighbour, only the bad one is dropped.
+    both = fusion.fuse(ref, [R[0], bad], [q.shift(0, 1), shift])
+    assert both.used == (0,)
+    assert _psnr(both.image, sharp) > _psnr(ref, sharp)
+
+
+def test_gate_rejects_a_wrong_prediction(restored):
+    q, R = restored
+    wrong = np.add(q.shift(2, 1), (30.0, 0.0))
+    res = fusion.fuse(R[1], [R[2]], [wrong])
+    assert res.used == ()
+    assert res.neighbours[0].reason.startswith(("too few", "homography translation"))
+
+
+def test_fuse_colour_and_report(restored):
+    q, R = restored
+    # Colour frames are aligned on their luminance and averaged per channel.
+    ref = np.repeat(R[1][..., None], 3, axis=2)
+    nb = np.repeat(R[2][..., None], 3, axis=2)
+    res = fusion.fuse(ref, [nb], [q.shift(2, 1)])
+    grey = fusion.fuse(R[1], [R[2]], [q.shift(2, 1)])
+    assert res.image.shape == ref.shape and res.used == (0,)
+    np.testing.assert_allclose(res.image[..., 1], grey.image, atol=2e-3)
+    rep = res.to_report()
+    assert rep["used"] == [0] and rep["neighbours"][0]["reason"] == "used"
+    assert len(rep["neighbours"][0]["refined_homography"]) == 3
+    assert set(res.timings) >= {"sift", "match", "homography", "refine", "warp", "gate", "total"}
+
+
+def test_fuse_bad_input(restored):
+    _, R = restored
+    with pytest.raises(InputError, match="predicted shifts"):
+        fusion.fuse(R[1], [R[0]], [])
+    with pytest.raises(InputError, match="shape"):
+        fusion.fuse(R[1], [R[0][:50]], [(0, 0)])
+    with pytest.raises(InputError, match="NaN"):
+        fusion.fuse(np.full_like(R[1], np.nan), [R[0]], [(0, 0)])
+    empty = fusion.fuse(R[1], [], [])
+    np.testing.assert_array_equal(empty.image, R[1])
+    sig = inspect.signature(fusion.fuse)
+    assert all(p.kind is p.KEYWORD_ONLY for n, p in sig.parameters.items()
+               if n not in ("reference", "neighbours", "predicted_shifts"))
+
+
+def test_fuse_sequence_end_to_end(restored, seq):
+    # Restored frames + events -> the k = 1 neighbours of every frame, shifts from the events.
+    q, R = restored
+    cfg = KernelConfig(max_events=4096)
+    out = fusion.fuse_sequence(R, [f.t_mid for f in q.frames], q.events, k=1, config=cfg)
+    assert [r.neighbour_frames for r in out] == [(1,), (0, 2), (1,)]
+    for i, r in enumerate(out):
+        sharp = q.frames[i].sharp
+        assert _psnr(r.image, sharp) >= _psnr(R[i], sharp) - 0.2
+    assert out[1].used == (0, 1)
+    assert _psnr(out[1].image, q.frames[1].sharp) > _psnr(R[1], q.frames[1].sharp) + 0.5
+    rep = out[1].to_report()
+    assert rep["neighbour_frames"] == [0, 2] and rep["used_frames"] == [0, 2]
+
+
+def test_public_names():
+    for name in ("simulate_sequence", "SimulatedSequence", "fuse", "FusionResult",
+                 "interframe_shift"):
+        assert hasattr(jaxdeblur, name), name
+    assert dataclasses.is_dataclass(fusion.NeighbourReport)
