@@ -56,11 +56,12 @@ def deblur_figure(path, frame: np.ndarray, result, events: Events) -> None:
         for c, (name, colour) in enumerate((("vx", "tab:blue"), ("vy", "tab:orange"))):
             ax.plot(ms(tt), fitted[:, c], color=colour, label=f"{name} fitted")
             ax.plot(ms(est.window_times), est.velocities[:, c], "o", color=colour, label=f"{name} windows")
-        bad = np.array([n != "successful" for n in est.result_names])
+        # windows whose velocity was interpolated from neighbours rather than solved
+        bad = np.array([n in ("too_few_events", "solver_failed", "nonfinite") for n in est.result_names])
         if bad.any():
             for c in range(2):
                 ax.plot(ms(est.window_times[bad]), est.velocities[bad, c], "x", color="red",
-                        label="not solved by its own fit" if c == 0 else None)
+                        label="interpolated" if c == 0 else None)
         ax.set_xlabel("time from mid-exposure (ms)")
         ax.set_ylabel("content velocity (px/s)")
         ax.legend(fontsize=7)
