@@ -77,18 +77,22 @@ def _wavelet_noise(a: np.ndarray) -> float:
     return float(np.mean(sigmas))
 
 
-# Measured rules: (estimated noise std, best lam) at 0 (16- and 8-bit), 0.0025, 0.005, 0.01 and
-# 0.02 added noise, from the calibration sweep of benchmarks/deconvolution.py (scenes gravel,
-# coffee, rocket, grass, not the test scenes; circle 45 px and spiral 50 px paths; mean PSNR
-# gain over a lam grid per noise level). Interpolated log-log, clamped at the ends. Using the
-# rule instead of the per-level best cost at most 0.9 dB (Cho, clean 16-bit, before the
-# tables were set from the sweep; see the results file for the current figures).
+# Measured rules: (estimated noise std, best lam) for frames with no added noise (16- and 8-bit)
+# and with 0.0025, 0.005, 0.01 and 0.02 added (8-bit), from the calibration sweep of
+# `benchmarks/deconvolution.py --only calibration` (scenes gravel, coffee, rocket, grass, NOT
+# the test scenes; circle, wave and spiral paths of 45 px; mean PSNR gain over a lam grid per
+# noise level; the noise read by `estimate_noise(frame, kernel)`). Interpolated log-log and
+# clamped at the ends. Where the rule falls between grid points it was checked to do at least
+# as well as the best grid point (within 0.3 dB; results file, "Noise-adaptive defaults").
+# For Cho, lam is close to 0.2 x noise from 0.003 up; a fixed lam right for a clean frame
+# (5e-5) loses 17 dB at noise 0.01, one right at 0.01 (2e-3) loses 4.9 dB on a clean frame.
 _PAPER_SIGMA = 5.0 / 255.0
 
-CHO_LAM = ((0.0014, 1e-4), (0.0019, 2e-4), (0.0032, 5e-4), (0.0054, 1e-3), (0.0103, 2e-3),
-           (0.0202, 5e-3))
-HL_LAM = ((0.0015, 3e-5), (0.0032, 1e-4), (0.0054, 2e-4), (0.0103, 3.5e-4), (0.0202, 1e-3))
-WIENER_LAM = ((0.0014, 5e-4), (0.0032, 1.5e-3), (0.0054, 3e-3), (0.0103, 1e-2), (0.0202, 3e-2))
+CHO_LAM = ((0.0003, 5e-5), (0.0012, 1e-4), (0.0028, 5e-4), (0.0052, 1e-3), (0.0101, 2e-3),
+           (0.0199, 5e-3))
+HL_LAM = ((0.0003, 1e-5), (0.0012, 3e-5), (0.0028, 1e-4), (0.0052, 2e-4), (0.0101, 3.5e-4),
+          (0.0199, 1e-3))
+WIENER_LAM = ((0.0012, 1e-3), (0.0028, 1.5e-3), (0.0052, 3e-3), (0.0101, 1e-2), (0.0199, 3e-2))
 LAM_TABLES = {"cho": CHO_LAM, "hyperlaplacian": HL_LAM, "wiener": WIENER_LAM}
 
 
@@ -100,7 +104,12 @@ def _loglinear(noise: float, table: tuple[tuple[float, float], ...]) -> float:
 
 
 def cho_sigma(noise: float) -> float:
-    """Inlier std: the paper's 5/255, widened for frames noisier than that allows."""
+    """Inlier std: the paper's 5/255, widened for frames noisier than that allows.
+
+    Measured insensitive on frames without outliers (noise 0.01 and 0.02: 5/255, this rule and
+    4 x noise all within 0.03 dB); the widening keeps pixels a few noise std off the fit from
+    being called outliers once the noise exceeds 5/255 / 2.
+    """
     return max(_PAPER_SIGMA, 2.0 * noise)
 
 
