@@ -1,0 +1,35 @@
+"""The public surface of CONTRACT.md: names exist, optional arguments are keyword-only."""
+
+import inspect
+
+import pytest
+
+import jaxdeblur
+
+PUBLIC = [
+    "Events", "read_events", "read_frames", "write_events", "read_image", "write_image",
+    "estimate_kernel", "KernelConfig", "KernelEstimate", "deconvolve", "deblur", "DeblurConfig",
+    "DeblurResult", "simulate", "psnr", "ssim", "InputError",
+]
+
+
+@pytest.mark.parametrize("name", PUBLIC)
+def test_public_name_exists(name):
+    assert hasattr(jaxdeblur, name), f"jaxdeblur.{name} disappeared from the public API"
+
+
+@pytest.mark.parametrize(
+    "func, positional",
+    [
+        ("read_events", ["path"]),
+        ("write_events", ["path", "events"]),
+        ("estimate_kernel", ["events", "t_begin", "t_end"]),
+        ("deconvolve", ["image", "kernel"]),
+        ("deblur", ["events", "frame", "t_begin", "t_end"]),
+        ("simulate", ["image", "pattern"]),
+    ],
+)
+def test_optional_arguments_are_keyword_only(func, positional):
+    params = inspect.signature(getattr(jaxdeblur, func)).parameters.values()
+    names = [p.name for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    assert names == positional

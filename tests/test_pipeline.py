@@ -1,0 +1,137 @@
+"""End to end: `deblur`, the `jaxdeblur deblur` / `kernel` / `deconvolve` commands, recordings."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxdeblur import DeblurConfig, Events, deblur, psnr, read_image, simulate, write_events
+from jaxdeblur.cli import main
+from jaxdeblur.io import ImageInfo, write_image
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return simulate("camera", "spiral", blur_length=40.0, seed=3)
+
+
+@pytest.fixture(scope="module")
+def result(scene):
+    return deblur(scene.events, scene.blurred, scene.t_begin, scene.t_end)
+
+
+def test_deblur_recovers_the_sharp_frame(scene, result):
+    assert result.status == "deblurred"
+    assert result.image.shape == scene.blurred.shape and result.image.dtype == np.float32
+    gain = psnr(scene.sharp, result.image) - psnr(scene.sharp, scene.blurred)
+    assert gain > 8.0, f"gain over the input {gain:.2f} dB"
+    assert result.kernel.sum() == pytest.approx(1.0, abs=1e-5) and result.kernel.min() >= 0
+    assert {"deconvolve", "kernel_solve"} <= set(result.timings)
+
+
+def test_time_offset_moves_the_exposure_onto_the_event_clock(scene, result):
+    shifted = Events(scene.events.x, scene.events.y, scene.events.t - 5.0, scene.events.p, scene.events.sensor_size)
+    again = deblur(shifted, scene.blurred, scene.t_begin, scene.t_end, config=DeblurConfig(time_offset=5.0))
+    np.testing.assert_allclose(again.kernel_estimate.window_times + 5.0, result.kernel_estimate.window_times, atol=1e-9)
+    # float64 rounding of the shifted times can move an event across a window boundary, so the
+    # solves agree to solver precision rather than bit for bit
+    np.testing.assert_allclose(again.kernel_estimate.velocities, result.kernel_estimate.velocities, rtol=2e-2, atol=5.0)
+
+
+def test_frame_scale_resamples_the_kernel(scene, result):
+    big = np.kron(scene.blurred, np.ones((2, 2), np.float32))
+    est = result.kernel_estimate
+    from jaxdeblur import rasterise_kernel
+
+    scaled = rasterise_kernel(est.trajectory.displacements * 2.0)
+    out = deblur(scene.events, big, scene.t_begin, scene.t_end,
+                 config=DeblurConfig(frame_scale=2.0, deconv="wiener"))
+    assert out.image.shape == big.shape
+    np.testing.assert_allclose(out.kernel, scaled, atol=1e-6)
+
+    def spread(k):
+        r, c = np.mgrid[: k.shape[0], : k.shape[1]]
+        return np.sqrt(np.sum(k * ((r - (k * r).sum()) ** 2 + (c - (k * c).sum()) ** 2)))
+
+    assert spread(out.kernel) == pytest.approx(2.0 * spread(result.kernel), rel=0.03)
+
+
+@pytest.fixture(scope="module")
+def scene_files(scene, tmp_path_factory):
+    d = tmp_path_factory.mktemp("e2e")
+    write_events(d / "events.h5", scene.events)  # DSEC layout: microseconds
+    write_image(d / "blurred.png", scene.blurred, like=ImageInfo(16, 1))
+    return d
+
+
+def test_cli_deblur_writes_image_kernel_report_and_figure(scene, scene_files, capsys):
+    d = scene_files
+    t0, t1 = scene.t_begin * 1e6, scene.t_end * 1e6
+    code = main(["deblur", "--events", str(d / "events.h5"), "--frame", str(d / "blurred.png"),
+                 "--exposure", str(t0), str(t1), "--out", str(d / "out.png"), "--kernel-out", str(d / "k.npy"),
+                 "--report", str(d / "r.json"), "--figure", str(d / "f.png"), "--deconv", "wiener"])
+    assert code == 0, capsys.readouterr().err
+    out, info = read_image(d / "out.png")
+    assert info.bit_depth == 16 and out.shape == scene.blurred.shape
+    assert psnr(scene.sharp, out) > psnr(scene.sharp, scene.blurred) + 5.0
+    k = np.load(d / "k.npy")
+    assert k.dtype == np.float32 and k.shape[0] % 2 == 1 and k.sum() == pytest.approx(1.0, abs=1e-5)
+    report = json.loads((d / "r.json").read_text())
+    assert report["status"] == "deblurred" and report["inputs"]["time_unit"] == "us"
+    assert len(report["kernel"]["velocities_px_per_s"]) == report["parameters"]["n_windows"]
+    assert len(report["kernel"]["result"]) == report["parameters"]["n_windows"]
+    assert {"times_s", "displacements_px"} <= set(report["trajectory"]) and "jax" in report["versions"]
+    assert (d / "f.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "exposure, message",
+    [((1e6, 2e6), "outside the events' time range"), ((40000.0, 40000.0), "must be after")],
+)
+def test_cli_refuses_a_bad_exposure(scene_files, capsys, exposure, message):
+    d = scene_files
+    code = main(["kernel", "--events", str(d / "events.h5"), "--exposure", *map(str, exposure),
+                 "--out", str(d / "bad_k.npy")])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and err.count("\n") == 1
+    assert not (d / "bad_k.npy").exists()
+
+
+def test_cli_refuses_a_frame_of_another_size(scene_files, capsys):
+    d = scene_files
+    write_image(d / "small.png", np.zeros((100, 100), np.float32), like=ImageInfo(8, 1))
+    code = main(["deblur", "--events", str(d / "events.h5"), "--frame", str(d / "small.png"),
+                 "--exposure", "0", "40000", "--out", str(d / "never.png")])
+    err = capsys.readouterr().err
+    assert code == 2 and "small.png" in err and "frame-scale" in err
+    assert not (d / "never.png").exists()
+
+
+@pytest.mark.parametrize(
+    "kernel, message",
+    [(np.zeros((3, 3)), "positive sum"), (-np.ones((3, 3)), "non-negative"), (np.ones(3), "2-d"),
+     (np.ones((0, 0)), "empty")],
+)
+def test_cli_deconvolve_refuses_a_bad_kernel(scene_files, capsys, kernel, message):
+    d = scene_files
+    np.save(d / "bad.npy", kernel)
+    code = main(["deconvolve", "--frame", str(d / "blurred.png"), "--kernel", str(d / "bad.npy"),
+                 "--out", str(d / "never.png")])
+    err = capsys.readouterr().err
+    assert code == 2 and "bad.npy" in err and message in err.lower()
+    assert not (d / "never.png").exists()
+
+
+def test_still_camera_recording_passes_frames_through(shared_data, tmp_path, capsys):
+    from jaxdeblur import read_frames
+
+    rec = shared_data / "davis346_lab_static.aedat4"
+    assert main(["deblur", "--recording", str(rec), "--out-dir", str(tmp_path)]) == 0
+    assert "no measurable motion" in capsys.readouterr().out
+    report = json.loads((tmp_path / "report.json").read_text())
+    frames = read_frames(rec)
+    assert len(report["frames"]) == len(frames)
+    for entry, original in zip(report["frames"], frames.images):
+        assert entry["status"] in ("no_motion", "too_few_events")
+        out, _ = read_image(tmp_path / entry["output"])
+        np.testing.assert_allclose(out, original, atol=1 / 255 / 2)
