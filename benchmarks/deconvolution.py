@@ -338,22 +338,28 @@ def robustness(fig_path):
 
 # --------------------------------------------------------------------------------------- speed
 def _time(fn, repeats):
-    t0 = time.perf_counter()
-    r = fn()
-    if hasattr(r, "block_until_ready"):
-        r.block_until_ready()
-    first = time.perf_counter() - t0
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+    """Wall and process CPU time. The jitted solves run on one thread (measured: CPU time equals
+    wall time on an idle core, and batching FFTs did not spread them), so on a shared machine
+    the process CPU time is the better estimate of the wall time on a quiet one."""
+
+    def once():
+        t0, c0 = time.perf_counter(), time.process_time()
         r = fn()
         if hasattr(r, "block_until_ready"):
             r.block_until_ready()
-        ts.append(time.perf_counter() - t0)
+        return r, time.perf_counter() - t0, time.process_time() - c0
+
+    r, first, _ = once()
+    ts, cs = [], []
+    for _ in range(repeats):
+        r, t, c = once()
+        ts.append(t)
+        cs.append(c)
     ts = np.asarray(ts)
     return r, {"first_call_s": first, "compile_s_approx": first - float(np.median(ts)),
                "median_s": float(np.median(ts)), "min_s": float(ts.min()),
-               "iqr_s": float(np.percentile(ts, 75) - np.percentile(ts, 25)), "repeats": repeats}
+               "iqr_s": float(np.percentile(ts, 75) - np.percentile(ts, 25)),
+               "cpu_median_s": float(np.median(cs)), "repeats": repeats}
 
 
 def speed(repeats, big):
@@ -382,6 +388,7 @@ def speed(repeats, big):
             row = {"frame": label, "method": name, "psnr": psnr(out, s), "input": psnr(b, s), **t}
             res.append(row)
             print(f"  {label:16s} {name:32s} median {t['median_s'] * 1e3:8.1f} ms "
+                  f"(cpu {t['cpu_median_s'] * 1e3:8.1f} ms) "
                   f"(first call {t['first_call_s']:.2f} s) PSNR {row['psnr']:.2f} "
                   f"(input {row['input']:.2f})", flush=True)
     return res
@@ -523,12 +530,16 @@ def markdown(res, cmd):
                  "state = median of repeats after a warm-up call; `first call` includes tracing "
                  "and XLA compilation. Targets: Cho 346x260 <= 0.5 s, Wiener <= 20 ms, "
                  "Cho 1 MP <= 5 s.\n")
-        L.append("| frame | method | median (ms) | min (ms) | IQR (ms) | first call (s) | PSNR | input |")
-        L.append("|---|---|---|---|---|---|---|---|")
+        L.append("`cpu` is the process CPU time per call (median): the solves are single-threaded, "
+                 "so on a busy machine it estimates the quiet-machine wall time better than the "
+                 "wall clock does. scikit-image's `wiener` is one zero-padded FFT filter (no "
+                 "boundary handling), so it is faster and much less accurate.\n")
+        L.append("| frame | method | median wall (ms) | min wall (ms) | IQR (ms) | median cpu (ms) | first call (s) | PSNR | input |")
+        L.append("|---|---|---|---|---|---|---|---|---|")
         for r in res["speed"]:
             L.append(f"| {r['frame']} | {r['method']} | {r['median_s'] * 1e3:.1f} | "
-                     f"{r['min_s'] * 1e3:.1f} | {r['iqr_s'] * 1e3:.1f} | {r['first_call_s']:.2f} | "
-                     f"{r['psnr']:.2f} | {r['input']:.2f} |")
+                     f"{r['min_s'] * 1e3:.1f} | {r['iqr_s'] * 1e3:.1f} | {r['cpu_median_s'] * 1e3:.1f} | "
+                     f"{r['first_call_s']:.2f} | {r['psnr']:.2f} | {r['input']:.2f} |")
         L.append("")
     return "\n".join(L)
 

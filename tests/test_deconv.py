@@ -74,8 +74,13 @@ def test_fft_size_is_smallest_even_5_smooth():
         assert not any(smooth(j) and j % 2 == 0 for j in range(max(n, 2), m))
 
 
-def test_kernel_bucket():
-    assert [_fft.kernel_bucket(k) for k in (1, 15, 17, 19, 53, 65, 67)] == [17, 17, 17, 33, 65, 65, 81]
+def test_padded_kernel_size_keeps_the_grid():
+    for shape in ((240, 320), (260, 346), (1000, 1000), (31, 17)):
+        for k in (1, 3, 15, 41, 47, 51, 65, 99):
+            side = _fft.padded_kernel_size(shape, k)
+            assert side % 2 == 1 and side >= k
+            assert _fft.geometry(shape, side).latent == _fft.geometry(shape, k).latent
+            assert _fft.geometry(shape, side + 2).latent != _fft.geometry(shape, k).latent
 
 
 def test_geometry_has_room_for_the_kernel():
@@ -368,8 +373,11 @@ def test_rgb_matches_per_channel_and_compiles_once(frames):
         alone = np.asarray(deconvolve(b[..., i], k, method="hyperlaplacian", config=cfg))
         np.testing.assert_allclose(out[..., i], alone, atol=1e-5)
     before = _deconv.num_traces()
-    k2 = syn.path_kernel("spiral", 30)
-    assert k2.shape != k.shape and _fft.kernel_bucket(k2.shape[0]) == _fft.kernel_bucket(k.shape[0])
+    k2 = syn.path_kernel("spiral", 22)
+    assert k2.shape != k.shape
+    assert _fft.padded_kernel_size(b.shape[:2], k2.shape[0]) == _fft.padded_kernel_size(
+        b.shape[:2], k.shape[0]
+    )
     deconvolve(b[::-1].copy(), k2, method="hyperlaplacian", config=HyperLaplacianConfig(lam=3e-4))
     assert _deconv.num_traces() == before
 

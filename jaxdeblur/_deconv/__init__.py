@@ -10,9 +10,9 @@ one kernel for all channels):
 - `"rl"`: Richardson-Lucy (`RichardsonLucyConfig`).
 
 Host-side steps (validation, the noise estimate that sets `lam`/`sigma` when the config leaves
-them `None`, kernel padding to a size bucket) happen in `deconvolve`; the solve itself is one
-jitted program per (method, frame shape, kernel bucket, static config fields), reused across
-the frames of a recording.
+them `None`, zero-padding the kernel to the largest size its FFT grid allows) happen in
+`deconvolve`; the solve itself is one jitted program per (method, frame shape, FFT grid, static
+config fields), reused across the frames of a recording.
 """
 
 
@@ -95,9 +95,12 @@ def _check_kernel(kernel) -> np.ndarray:
     total = k.sum()
     if k.min() < -1e-6 * max(k.max(), 0.0) or not total > 0:
         raise InputError(f"kernel: must be non-negative with a positive sum (min {k.min():.3g})")
-    k = np.maximum(k, 0.0) / total
-    # Square, odd, and padded (centred) to a size bucket: one compiled program per bucket.
-    side = _fft.kernel_bucket(max(k.shape))
+    return np.maximum(k, 0.0) / total
+
+
+def _pad_kernel(k: np.ndarray, frame_shape) -> np.ndarray:
+    """Square, odd, zero-padded (centred) to the largest size its FFT grid allows."""
+    side = _fft.padded_kernel_size(frame_shape, max(k.shape))
     pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
     return np.pad(k, ((pr, pr), (pc, pc))).astype(np.float32)
 
@@ -138,7 +141,7 @@ def deconvolve(
             f"deconvolve: method {method!r} takes a {cls.__name__}, got {type(config).__name__}"
         )
     img = _check_image(image)
-    k = _check_kernel(kernel)
+    k = _pad_kernel(_check_kernel(kernel), img.shape[:2])
     config = _resolve(method, config, lambda: estimate_noise(img, k))
     return _solve(method, jnp.asarray(img), jnp.asarray(k), config)
 

@@ -40,13 +40,19 @@ def fft_size(n: int) -> int:
         n += 1
 
 
-def kernel_bucket(k: int) -> int:
-    """Kernel size rounded up to `16 m + 1` (17, 33, 49, 65, ...).
+def padded_kernel_size(frame_shape: tuple[int, int], k: int) -> int:
+    """The largest odd kernel side whose latent grid is the one `k` needs.
 
-    Kernels estimated frame by frame change size; zero-padding them (centred, so `K[k//2, k//2]`
-    stays zero displacement) to a few sizes lets a recording reuse one compiled program.
+    Kernels estimated frame by frame change size. Zero-padding each (centred, so
+    `K[k//2, k//2]` stays zero displacement) to this size makes the solve's shapes depend only on
+    the FFT grid, which `fft_size` already rounds in steps of a few percent: frames of a
+    recording whose kernels round to the same grid reuse one compiled program, at no cost in
+    FFT size (a fixed 16-px kernel bucket enlarged the 346x260 grid by 9 %).
     """
-    return 16 * max(1, math.ceil((int(k) - 1) / 16)) + 1
+    h, w = (int(n) for n in frame_shape)
+    big_h, big_w = fft_size(h + k - 1), fft_size(w + k - 1)
+    side = min(big_h - h, big_w - w) + 1
+    return side if side % 2 == 1 else side - 1
 
 
 class Geometry(NamedTuple):
@@ -56,7 +62,7 @@ class Geometry(NamedTuple):
         frame: `(h, w)` px, the observed frame.
         latent: `(H, W)` px, the FFT grid, `H >= h + k - 1`, `W >= w + k - 1`.
         offset: `c = k // 2` px, row and column of the frame's top-left pixel in the latent grid.
-        ksize: `k`, the (bucketed) kernel size.
+        ksize: `k`, the (padded) kernel size.
     """
 
     frame: tuple[int, int]

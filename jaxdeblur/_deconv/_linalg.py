@@ -111,13 +111,18 @@ def pcg_fourier(apply_a, b, x0, inv_precond, weights, iterations: int):
     makes that preconditioner free (no extra FFT per iteration), and an operator that is itself
     a Fourier multiplier plus one masked blur costs one FFT pair per step.
     A fixed iteration count, not a tolerance: the cost is then the same on every frame, and
-    warm-started solves need only improve on the previous one. Divisions are guarded so that
-    an exactly solved system stays put instead of producing NaN.
+    warm-started solves need only improve on the previous one. A solved system stays put
+    (divisions guarded, and no step once the residual is at round-off).
     """
 
     def vdot(u, v):
         return jnp.sum(weights * (u.real * v.real + u.imag * v.imag))
 
+    # Stop (freeze) once the preconditioned residual is at float32 round-off relative to b:
+    # past that point the residual is dominated by components `A` cannot see (the half
+    # spectrum's redundant, anti-Hermitian parts), `p^T A p` collapses and a further step
+    # would blow up (seen with a delta kernel, where one step solves the system).
+    floor = 1e-12 * vdot(b, inv_precond * b)
     r = b - apply_a(x0)
     z = inv_precond * r
     state = (x0, r, z, vdot(r, z))
@@ -126,12 +131,13 @@ def pcg_fourier(apply_a, b, x0, inv_precond, weights, iterations: int):
         x, r, p, rz = state
         ap = apply_a(p)
         pap = vdot(p, ap)
-        a = jnp.where(pap > 0, rz / jnp.where(pap > 0, pap, 1.0), 0.0)
+        go = (pap > 0) & (rz > floor)
+        a = jnp.where(go, rz / jnp.where(go, pap, 1.0), 0.0)
         x = x + a * p
         r = r - a * ap
         z = inv_precond * r
         rz_new = vdot(r, z)
-        beta = jnp.where(rz > 0, rz_new / jnp.where(rz > 0, rz, 1.0), 0.0)
+        beta = jnp.where(go, rz_new / jnp.where(go, rz, 1.0), 0.0)
         return x, r, z + beta * p, rz_new
 
     return jax.lax.fori_loop(0, iterations, body, state)[0]

@@ -9,6 +9,7 @@ kernel's help, see `estimate_noise`) to the regularisation weight of each method
 import dataclasses
 
 import numpy as np
+import scipy.fft
 
 
 def estimate_noise(image, kernel=None) -> float:
@@ -44,16 +45,19 @@ def _spectral_noise(a: np.ndarray, kernel: np.ndarray, threshold: float = 0.02):
     h, w = a.shape[:2]
     if kernel.shape[0] > h or kernel.shape[1] > w:
         return None
-    otf = np.fft.rfft2(np.pad(kernel / kernel.sum(), ((0, h - kernel.shape[0]), (0, w - kernel.shape[1]))))
-    select = np.abs(otf) < threshold
+    # float32 scipy.fft: a few ms on a 346x260 frame (numpy's float64 path took twice that).
+    padded = np.zeros((h, w), np.float32)
+    padded[: kernel.shape[0], : kernel.shape[1]] = kernel / kernel.sum()
+    select = np.abs(scipy.fft.rfft2(padded)) < threshold
     select[0, 0] = False
     if select.sum() < 256:
         return None
-    win = np.outer(np.hanning(h), np.hanning(w))
-    energy = np.sum(win**2)
+    win = np.outer(np.hanning(h), np.hanning(w)).astype(np.float32)
+    energy = float(np.sum(win.astype(np.float64) ** 2))
     sigmas = []
     for ch in np.moveaxis(a, -1, 0):
-        power = np.abs(np.fft.rfft2((ch - ch.mean()) * win)[select]) ** 2
+        ch = ch.astype(np.float32)
+        power = np.abs(scipy.fft.rfft2((ch - ch.mean()) * win)[select]).astype(np.float64) ** 2
         sigmas.append(np.sqrt(np.median(power) / np.log(2.0) / energy))
     return float(np.mean(sigmas))
 
