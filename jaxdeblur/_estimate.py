@@ -2,26 +2,31 @@
 
 Paper sections 3.1.1 to 3.1.3. For one frame:
 
-1. host: slice the exposure into `N` windows, pad them to a bucket length (`_windows.py`);
+1. host: slice the exposure into `N` windows (length `T = window_length * D`, overlapping when
+   above 1), pad them to a bucket length (`_windows.py`);
 2. jitted core (`estimate_windows`, pure, composable with `jit`, `vmap`, `grad`):
    a. seeded sub-pixel jitter of the integer event coordinates (ALGORITHMS.md section 2:
-      without it the variance has a cusp at zero displacement along either axis);
-   b. per window, a coarse grid search over the displacement `u = v T` px on a coarse canvas
-      (robust initialisation: from zero a local solver lands in the wrong basin);
-   c. per window, `optx.minimise` (BFGS by default) of the negative contrast at full
-      resolution, started at the grid optimum; the loss is divided by a curvature probe at the
-      start so that the solver's unit initial Hessian is about right (a unit step is then about
-      a Newton step in px, and the tolerances are in px);
-   d. a consistency pass: a window far from the interpolation of its neighbours is re-solved
-      from that interpolation, and the re-solve is kept only where it reaches a better
-      contrast;
+      without it the variance has a cusp at zero displacement along either axis), and a time
+      taper of the votes (Hann by default: long windows, centre-weighted);
+   b. per window, a robust start: the FFT cross-correlation of the window's two halves on a
+      coarse canvas scores every displacement `u = v T` px on the grid at once (from zero a
+      local solver lands in the wrong basin); `init="grid"` evaluates the contrast on a grid;
+   c. per window, `optx.minimise` (BFGS by default) of the negative contrast: on a 1/2
+      resolution canvas with a strided subset of the events, then a short refinement at full
+      resolution with all of them. The loss is divided by a curvature probe at the start so
+      that the solver's unit initial Hessian is about right (steps and tolerances in px);
+   d. a consistency pass: the windows furthest from what their neighbours predict (a cubic
+      through the two on each side) are re-solved from that prediction, and the re-solve is
+      kept only where it reaches a better contrast;
    e. per-window result codes; windows with too few events, or whose solve failed, are filled
       by linear interpolation from the good ones;
-3. host: velocities `u / T`, the quadratic fit and integration of eq. 5 (`_trajectory.py`),
-   the dense position curve and the kernel (`_kernel.py`).
+3. host: velocities `u / T` corrected to the window centres (`point_velocities`), the quadratic
+   fit and integration of eq. 5 (`_trajectory.py`), the dense position curve and the kernel
+   (`_kernel.py`); a delta kernel when the windows show no measurable motion.
 
 All `N` windows go through one `vmap`; `optx.minimise` runs with `throw=False` so one bad
-window never aborts the frame.
+window never aborts the frame. The compiled entry point is `estimate_windows_jit` (it passes
+`_contrast.COMPILER_OPTIONS`).
 """
 
 import dataclasses
@@ -85,14 +90,19 @@ class KernelConfig(eqx.Module):
 
     Attributes:
         n_windows: `N`, number of windows per exposure (static).
-        window_length: `T / D` (1 = windows tile the exposure; > 1 overlap).
+        window_length: `T / D` (1 = windows tile the exposure; > 1 overlap). The default,
+            1.25 with the Hann taper, was the most accurate of 1 to 2 on simulated circles,
+            waves, spirals and lines (longer windows average sub-pixel artefacts better but
+            bend more on turning paths).
         max_events: cap on events per window, seeded uniform subsample; `None` = no cap
             (static: it bounds the padded length).
         seed: seed of the subsample and of the sub-pixel jitter (static).
         image: `"polarity"` (the paper's eq. 2) or `"count"` (static).
         objective: `"variance"` (the paper's) or `"gradient"` (gradient magnitude) (static).
-        solver: `"bfgs"`, `"nonlinear_cg"` or `"least_squares"` (Levenberg-Marquardt on the
-            residual `1 / sqrt(contrast)`) (static).
+        solver: `"bfgs"`, `"nonlinear_cg"` or `"least_squares"` (Levenberg-Marquardt with the
+            loss's gradient as residual: a damped Newton method, which heads for the nearest
+            stationary point, so with `solve_scale > 1` it only does the refinement and the
+            coarse solve is BFGS) (static).
         sigma: Gaussian smoothing of the IWE, px.
         smoothing_radius: half-width of the smoothing kernel, px (static).
         jitter: seeded uniform sub-pixel jitter of +-0.5 px on event coordinates (static).
@@ -101,32 +111,45 @@ class KernelConfig(eqx.Module):
         init: `"correlation"` (FFT cross-correlation of the two half-windows: every candidate
             on the grid-search canvas at once) or `"grid"` (the contrast evaluated on a grid
             of `grid_step` px) (static).
-        solve_scale: sensor px per px of the canvas of the local solve (static; 1 = full
-            resolution).
-        grid_scale: sensor px per px of the grid-search canvas (static).
-        grid_step: spacing of the grid of candidate displacements, px (static).
-        grid_events: events per window used by the grid search (static).
-        grid_sigma: smoothing of the grid-search IWE, sensor px.
+        solve_scale: sensor px per px of the canvas of the local solve (static). Above 1, the
+            solve runs on that coarser canvas (up to `max_steps`) and a full-resolution
+            refinement of up to `refine_steps` follows; 1 = one full-resolution solve.
+        refine_steps: step budget of the full-resolution refinement (static; 0 = none).
+        coarse_events: events per window (a strided subset) in the coarse solve (static); the
+            refinement uses them all.
+        grid_scale: sensor px per px of the canvas of the start (either init) (static).
+        grid_step: spacing of the candidate displacements of `init="grid"`, px (static).
+        grid_events: events per window (a strided subset) for the start, the curvature probe
+            and the motion evidence (static).
+        grid_sigma: smoothing of the start's IWE, sensor px.
         grid_smoothing_radius: half-width of that smoothing kernel, grid px (static).
-        max_steps: solver step budget per window (static).
-        rtol, atol: solver tolerances (static); `atol` is in px and in px^2 of loss.
+        max_steps: step budget of the first (coarse) solve per window (static); a vmapped
+            solve runs until its slowest window stops.
+        rtol, atol: solver tolerances (static). `atol` is in px: a solve stops when an
+            accepted step moves less than about `atol` (float32 rounding of the contrast sum
+            makes the objective noisy below about 0.01 px, where a tighter tolerance only
+            spends steps backtracking).
         consistency: run the consistency pass (static).
         taper: time weighting of the events in a window, `"none"`, `"triangle"` or `"hann"`
             (static); with `window_length` above 1 it keeps windows long (more events, more of
             the motion) while weighting the centre.
         midpoint_correction: turn each window's linear-warp estimate into the velocity at its
             centre before the quadratic fit (`_trajectory.point_velocities`) (static).
+        max_resolve: most windows re-solved by the consistency pass (static; the furthest
+            from their neighbours' prediction first).
         consistency_tolerance: a window is re-solved when it is further than
             `consistency_tolerance + consistency_relative * |prediction|` px from the
             interpolation of its neighbours.
         consistency_relative: see `consistency_tolerance`.
         min_events: windows with fewer valid events are `too_few_events`.
-        min_improvement: relative contrast gain of the best displacement over zero motion
-            below which a window is taken as showing no measurable motion.
+        min_improvement: the frame shows no measurable motion (delta kernel, `motion=False`)
+            when the median over windows of the relative contrast gain of the solution over
+            zero motion is at most this (measured: 0.14 to 0.27 on simulated motion, up to
+            0.025 on a still DAVIS346 recording and a still simulated scene).
     """
 
     n_windows: int = eqx.field(static=True, default=8)
-    window_length: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
+    window_length: Float[Array, ""] = eqx.field(default=1.25, converter=_f32)
     max_events: int | None = eqx.field(static=True, default=None)
     seed: int = eqx.field(static=True, default=0)
     image: str = eqx.field(static=True, default="polarity")
@@ -140,15 +163,18 @@ class KernelConfig(eqx.Module):
     grid_step: float = eqx.field(static=True, default=2.0)
     grid_events: int = eqx.field(static=True, default=4096)
     init: str = eqx.field(static=True, default="correlation")
-    solve_scale: int = eqx.field(static=True, default=1)
+    solve_scale: int = eqx.field(static=True, default=2)
+    refine_steps: int = eqx.field(static=True, default=6)
+    coarse_events: int = eqx.field(static=True, default=8192)
     grid_sigma: Float[Array, ""] = eqx.field(default=4.0, converter=_f32)
     grid_smoothing_radius: int = eqx.field(static=True, default=3)
-    max_steps: int = eqx.field(static=True, default=32)
+    max_steps: int = eqx.field(static=True, default=16)
     rtol: float = eqx.field(static=True, default=1e-4)
-    atol: float = eqx.field(static=True, default=1e-3)
+    atol: float = eqx.field(static=True, default=1e-2)
     consistency: bool = eqx.field(static=True, default=True)
     midpoint_correction: bool = eqx.field(static=True, default=True)
-    taper: str = eqx.field(static=True, default="none")
+    taper: str = eqx.field(static=True, default="hann")
+    max_resolve: int = eqx.field(static=True, default=2)
     consistency_tolerance: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
     consistency_relative: Float[Array, ""] = eqx.field(default=0.25, converter=_f32)
     min_events: Float[Array, ""] = eqx.field(default=64.0, converter=_f32)
@@ -181,8 +207,9 @@ class WindowSolution(eqx.Module):
     Attributes:
         displacement: `[N, 2]` displacement of the content over each window, px
             (`v = displacement / T`).
-        loss: `[N]` objective at the solution (negative normalised contrast, full resolution).
-        improvement: `[N]` relative contrast gain of the grid optimum over zero motion.
+        loss: `[N]` objective at the solution (negative normalised contrast, on the coarse
+            solve canvas and a strided subset of the events: it ranks solutions).
+        improvement: `[N]` relative contrast gain of the solution over zero motion.
         result: `[N]` `WindowResult`.
         steps: `[N]` solver steps (both passes).
     """
@@ -209,21 +236,24 @@ def _make_solver(config: KernelConfig):
     return optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
 
 
-def _solve(loss_fn, u0, args, config: KernelConfig):
+def _solve(loss_fn, u0, args, config: KernelConfig, max_steps: int, kind: str | None = None):
     """One window's local solve; returns arrays only (value, ok flag, steps)."""
+    kind = config.solver if kind is None else kind
+    config = dataclasses.replace(config, solver=kind)
     solver = _make_solver(config)
-    if config.solver == "least_squares":
-        # optx.least_squares minimises 1/2 |r|^2; r = 1/sqrt(contrast) makes that maximise
-        # contrast. The custom adjoint supports reverse mode only, hence jac="bwd".
+    if kind == "least_squares":
+        # Least-squares form: the residual is the loss's gradient, so Levenberg-Marquardt is a
+        # damped Newton method on the stationarity condition (its Jacobian is the 2x2 Hessian,
+        # by reverse mode through the hand-written adjoint, hence jac="bwd"). It converges to
+        # the stationary point of the basin it starts in: the start must be good (it is).
         def residual(u, a):
-            return jax.lax.rsqrt(jnp.maximum(-loss_fn(u, a), 1e-12))[None]
+            return jax.grad(loss_fn)(u, a)
 
         sol = optx.least_squares(
-            residual, solver, u0, args, options={"jac": "bwd"}, max_steps=config.max_steps,
-            throw=False,
+            residual, solver, u0, args, options={"jac": "bwd"}, max_steps=max_steps, throw=False,
         )
     else:
-        sol = optx.minimise(loss_fn, solver, u0, args, max_steps=config.max_steps, throw=False)
+        sol = optx.minimise(loss_fn, solver, u0, args, max_steps=max_steps, throw=False)
     ok = sol.result == optx.RESULTS.successful
     out_of_steps = sol.result == optx.RESULTS.nonlinear_max_steps_reached
     return sol.value, ok, out_of_steps, sol.stats["num_steps"]
@@ -252,17 +282,25 @@ def _interpolate(values: Float[Array, "n 2"], good: Float[Array, " n"]) -> Float
 
 
 def _neighbour_prediction(u: Float[Array, "n 2"]) -> Float[Array, "n 2"]:
-    """What the neighbours say window `i` should be: the mean of `i-1` and `i+1` inside,
-    linear extrapolation from the two nearest at the ends (velocity is smooth in time)."""
+    """What the neighbours say window `i` should be, leaving `i` out (velocity is smooth in
+    time): the cubic through `i-2, i-1, i+1, i+2` inside, `(-u_{i-2} + 4 u_{i-1} + 4 u_{i+1} -
+    u_{i+2}) / 6` (exact for cubic motion, so a turning path is not flagged), the mean of the
+    two neighbours next to the ends, and the quadratic extrapolation from the three nearest at
+    the ends. Fewer windows fall back to lower orders."""
     n = u.shape[0]
     if n == 1:
         return u
     if n == 2:
         return u[::-1]
-    inner = 0.5 * (u[:-2] + u[2:])
-    first = 2 * u[1] - u[2]
-    last = 2 * u[-2] - u[-3]
-    return jnp.concatenate([first[None], inner, last[None]])
+    if n == 3:
+        return jnp.stack([2 * u[1] - u[2], 0.5 * (u[0] + u[2]), 2 * u[1] - u[0]])
+    mean2 = 0.5 * (u[:-2] + u[2:])  # windows 1..n-2
+    pred = jnp.concatenate([(3 * u[1] - 3 * u[2] + u[3])[None], mean2,
+                            (3 * u[-2] - 3 * u[-3] + u[-4])[None]])
+    if n >= 5:
+        cubic = (-u[:-4] + 4 * u[1:-3] + 4 * u[3:-1] - u[4:]) / 6.0  # windows 2..n-3
+        pred = pred.at[2:-2].set(cubic)
+    return pred
 
 
 def _result_code(out_of_steps, re_solved, converged, finite, enough) -> WindowResult:
@@ -306,8 +344,10 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         w = w * taper_weights(s, config.taper)
 
     margin = 0.5 * config.max_displacement
-    canvas = _contrast.make_canvas(
-        windows.sensor_size, margin=margin + config.smoothing_radius * config.solve_scale,
+    radius = config.smoothing_radius
+    fine_canvas = _contrast.make_canvas(windows.sensor_size, margin=margin + radius)
+    coarse_canvas = _contrast.make_canvas(
+        windows.sensor_size, margin=margin + radius * config.solve_scale,
         scale=config.solve_scale,
     )
     g_radius = config.grid_smoothing_radius
@@ -316,15 +356,19 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         scale=config.grid_scale,
     )
     cands = jnp.asarray(_grid(config))
-    zero_index = cands.shape[0] // 2  # the grid is symmetric, so its centre is u = 0
     stride = max(1, L // config.grid_events)
 
-    def fine_loss(u, a):
-        xa, ya, sa, wa, sigma, scale = a
-        return _contrast.loss(
-            u, xa, ya, sa, wa, sigma, canvas, radius=config.smoothing_radius,
-            objective=config.objective,
-        ) / scale
+    def scaled_loss(canvas):
+        def fn(u, a):
+            xa, ya, sa, wa, sigma, scale = a
+            return _contrast.loss(
+                u, xa, ya, sa, wa, sigma, canvas, radius=radius, objective=config.objective
+            ) / scale
+
+        return fn
+
+    coarse_loss = scaled_loss(coarse_canvas)
+    fine_loss = scaled_loss(fine_canvas)
 
     def grid_loss(u, xa, ya, sa, wa):
         return _contrast.loss(
@@ -332,54 +376,87 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
             objective=config.objective,
         )
 
+    def subset(xw, yw, sw, ww):
+        # A strided subset (not the first events: it must span the window in time) is enough
+        # for a start, a scale and comparisons.
+        return xw[::stride], yw[::stride], sw[::stride], ww[::stride]
+
+    def quick_loss(u, xw, yw, sw, ww):
+        """Unscaled loss on the coarse canvas and the subset: cheap, for comparisons."""
+        return coarse_loss(u, (*subset(xw, yw, sw, ww), config.sigma, 1.0))
+
     def initialise(xw, yw, sw, ww):
-        # (b) Robust start. The strided subset (not the first events: it must span the window
-        # in time) is enough for a start.
-        xg, yg, sg, wg = xw[::stride], yw[::stride], sw[::stride], ww[::stride]
+        # (b) Robust start.
+        xg, yg, sg, wg = subset(xw, yw, sw, ww)
         if config.init == "correlation":
-            return _contrast.half_window_correlation(
+            u0, _ = _contrast.half_window_correlation(
                 xg, yg, sg, wg, config.grid_sigma, g_canvas, radius=g_radius,
                 max_displacement=config.max_displacement,
             )
+            return u0
         losses = jax.lax.map(lambda u: grid_loss(u, xg, yg, sg, wg), cands, batch_size=64)
-        best = jnp.argmin(losses)
-        gain = losses[best] / jnp.minimum(losses[zero_index], -1e-12) - 1.0
-        return cands[best], gain
+        return cands[jnp.argmin(losses)]
 
-    def one_window(xw, yw, sw, ww):
-        u0, _ = initialise(xw, yw, sw, ww)
-        u0 = jax.lax.stop_gradient(u0)
-        # (c) Curvature probe on the fine loss, to scale it (a strided subset is enough).
-        xg, yg, sg, wg = xw[::stride], yw[::stride], sw[::stride], ww[::stride]
+    def curvature_scale(u0, xw, yw, sw, ww):
+        # (c) Divide the loss by its curvature at the start so that the solver's unit initial
+        # Hessian is about right (quasi-Newton steps in px from the first one).
         h = 1.0
         probes = u0 + jnp.array([[0, 0], [h, 0], [-h, 0], [0, h], [0, -h]], jnp.float32)
-        pv = jax.vmap(lambda u: fine_loss(u, (xg, yg, sg, wg, config.sigma, 1.0)))(probes)
+        pv = jax.vmap(lambda u: quick_loss(u, xw, yw, sw, ww))(probes)
         curv = 0.5 * (pv[1] + pv[2] + pv[3] + pv[4] - 4 * pv[0]) / h**2
-        scale = jnp.maximum(jnp.abs(curv), 1e-3 * jnp.abs(pv[0]) + 1e-12)
-        scale = jax.lax.stop_gradient(scale)
+        curv = jnp.maximum(jnp.abs(curv), 1e-3 * jnp.abs(pv[0]) + 1e-12)
+        # The probe ran on a subset holding a fraction f of the weight: its u-dependent part
+        # (event pairs, ~f^2, over the normalisation, ~f) is f times the full loss's.
+        _, _, _, wg = subset(xw, yw, sw, ww)
+        return curv * jnp.sum(ww * ww) / jnp.maximum(jnp.sum(wg * wg), 1e-12)
+
+    c_stride = max(1, L // config.coarse_events)
+
+    def local_solve(u0, xw, yw, sw, ww, scale):
+        """Coarse solve (coarse canvas, strided subset of `coarse_events` per window), then a
+        short full-resolution refinement with every event (`refine_steps`)."""
         args = (xw, yw, sw, ww, config.sigma, scale)
-        u, ok, out_of_steps, steps = _solve(fine_loss, u0, args, config)
-        # Motion evidence: contrast gain of the solution over zero motion (subset, full res).
-        sub = (xg, yg, sg, wg, config.sigma, 1.0)
-        at_zero = fine_loss(jnp.zeros(2, jnp.float32), sub)
-        improvement = fine_loss(jax.lax.stop_gradient(u), sub) / jnp.minimum(at_zero, -1e-12) - 1
-        return u, ok, out_of_steps, steps, improvement, scale
+        u, ok, oos, steps = u0, jnp.array(True), jnp.array(False), jnp.array(0)
+        if config.solve_scale > 1:
+            xc, yc, sc, wc = xw[::c_stride], yw[::c_stride], sw[::c_stride], ww[::c_stride]
+            # The subset's loss varies f times as much as the full one's (see the scale).
+            f = jnp.sum(wc * wc) / jnp.maximum(jnp.sum(ww * ww), 1e-12)
+            c_args = (xc, yc, sc, wc, config.sigma, scale * f)
+            # The least-squares form is a Newton method: it needs a start inside the peak's
+            # concave region, so the coarse stage stays BFGS and it polishes (refinement).
+            kind = "bfgs" if config.solver == "least_squares" else config.solver
+            u, ok, oos, steps = _solve(coarse_loss, u, c_args, config, config.max_steps, kind)
+        if config.solve_scale == 1 or config.refine_steps > 0:
+            n_fine = config.max_steps if config.solve_scale == 1 else config.refine_steps
+            u, ok2, oos2, steps2 = _solve(fine_loss, u, args, config, n_fine)
+            if config.solve_scale > 1:
+                # Running out of refinement steps is expected (the start is already close).
+                ok, oos = ok & (ok2 | oos2), oos
+            else:
+                ok, oos = ok2, oos2
+            steps = steps + steps2
+        return u, ok, oos, steps
 
-    u, ok, out_of_steps, steps, improvement, scale = jax.vmap(one_window)(x, y, s, w)
+    def one_window(xw, yw, sw, ww):
+        u0 = jax.lax.stop_gradient(initialise(xw, yw, sw, ww))
+        scale = jax.lax.stop_gradient(curvature_scale(u0, xw, yw, sw, ww))
+        u, ok, out_of_steps, steps = local_solve(u0, xw, yw, sw, ww, scale)
+        # Motion evidence: relative contrast gain of the solution over zero motion.
+        at_zero = quick_loss(jnp.zeros(2, jnp.float32), xw, yw, sw, ww)
+        f = quick_loss(jax.lax.stop_gradient(u), xw, yw, sw, ww)
+        improvement = f / jnp.minimum(at_zero, -1e-12) - 1.0
+        return u, ok, out_of_steps, steps, improvement, scale, f
 
-    def loss_at(uu):
-        return jax.vmap(lambda ui, xw, yw, sw, ww: fine_loss(ui, (xw, yw, sw, ww, config.sigma, 1.0)))(
-            uu, x, y, s, w
-        )
+    u, ok, out_of_steps, steps, improvement, scale, f = jax.vmap(one_window)(x, y, s, w)
 
-    f = loss_at(u)
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(u), axis=-1)
     enough = count >= config.min_events
     own = enough & finite & (ok | out_of_steps)
     re_solved = jnp.zeros(n, bool)
 
     if config.consistency and n >= 3:
-        # (d) Consistency: re-solve windows far from what their (good) neighbours predict.
+        # (d) Consistency: re-solve windows far from what their (good) neighbours predict,
+        # from that prediction; keep the re-solve where it reaches a better contrast.
         filled = _interpolate(u, own)
         pred = _neighbour_prediction(filled)
         dist = jnp.linalg.norm(u - pred, axis=-1)
@@ -388,17 +465,31 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         )
         flag = enough & ((dist > tol) | ~own)
 
+        # Re-solve at most `max_resolve` windows (the furthest flagged ones): a vmapped solve
+        # costs the same for every window in the batch, so only those are gathered.
+        k = min(config.max_resolve, n)
+        score = jnp.where(flag, dist / tol, -1.0)
+        _, pick = jax.lax.top_k(score, k)
+        picked = flag[pick]
+
         def resolve(_):
             def again(u0, xw, yw, sw, ww, sc):
-                return _solve(fine_loss, u0, (xw, yw, sw, ww, config.sigma, sc), config)
+                u2, ok2, oos2, st2 = local_solve(u0, xw, yw, sw, ww, sc)
+                return u2, ok2, oos2, st2, quick_loss(jax.lax.stop_gradient(u2), xw, yw, sw, ww)
 
-            u2, ok2, oos2, steps2 = jax.vmap(again)(pred, x, y, s, w, scale)
-            return u2, ok2, oos2, steps2, loss_at(u2)
+            out = jax.vmap(again)(
+                jax.lax.stop_gradient(pred[pick]), x[pick], y[pick], s[pick], w[pick], scale[pick]
+            )
+            u2, ok2, oos2, st2, f2 = out
+            # Back to all windows; windows not picked keep their first solve.
+            return (u.at[pick].set(u2), ok.at[pick].set(ok2), out_of_steps.at[pick].set(oos2),
+                    jnp.zeros_like(steps).at[pick].set(st2), f.at[pick].set(f2))
 
         def keep(_):
             return u, ok, out_of_steps, jnp.zeros_like(steps), f
 
         u2, ok2, oos2, steps2, f2 = jax.lax.cond(jnp.any(flag), resolve, keep, None)
+        flag = jnp.zeros(n, bool).at[pick].set(picked)
         finite2 = jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1)
         better = flag & finite2 & (ok2 | oos2) & ((f2 < f) | ~own)
         u = jnp.where(better[:, None], u2, u)
@@ -586,7 +677,11 @@ def _finish(
     names = _result_names(codes)
     improvement = np.asarray(sol.improvement, np.float64)
     own = np.array([nm in _OWN for nm in names])
-    motion = bool(np.any(own & (improvement > float(config.min_improvement))))
+    # Motion only where the windows agree: noise alone (a still camera, flicker) lets a few
+    # windows fit a warp that gains a little contrast, so a single window is not evidence.
+    motion = bool(own.any()) and float(np.median(improvement[own])) > float(
+        config.min_improvement
+    )
     window_velocities = u / info.length
     v = window_velocities
     if config.midpoint_correction:

@@ -1,0 +1,242 @@
+"""Kernel estimation end to end on the simulator (accuracy targets of issue 3), result codes,
+transforms (jit, vmap over sigma, grad), the host API and the still DAVIS346 recordings.
+
+One `KernelConfig` (the defaults) for the simulated scenes, so the estimator compiles once per
+bucket; each scene is simulated once per module.
+"""
+
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import pytest
+import scipy.signal
+
+from jaxdeblur import simulate
+from jaxdeblur._contrast import COMPILER_OPTIONS
+from jaxdeblur._errors import InputError
+from jaxdeblur._estimate import (
+    KernelConfig,
+    KernelEstimate,
+    WindowResult,
+    estimate_kernel,
+    estimate_windows,
+    kernel_centre,
+)
+from jaxdeblur._events import Events
+from jaxdeblur._metrics import kernel_ncc
+from jaxdeblur._windows import make_windows
+
+CONFIG = KernelConfig()
+PATTERNS = ("circle", "wave", "spiral", "line")
+
+
+def _velocity_errors(est: KernelEstimate, sim) -> np.ndarray:
+    truth = sim.velocity(est.window_times)
+    return np.linalg.norm(est.velocities - truth, axis=1) / np.linalg.norm(truth, axis=1)
+
+
+def _centre_error(est: KernelEstimate, sim) -> float:
+    return float(np.hypot(*(kernel_centre(est.kernel) - kernel_centre(sim.kernel))))
+
+
+@pytest.fixture(scope="module")
+def clean():
+    """The four paths, 40 px blur, 320x240, noise-free, and their estimates."""
+    out = {}
+    for pattern in PATTERNS:
+        sim = simulate("camera", pattern, blur_length=40.0, seed=0)
+        out[pattern] = (sim, estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG))
+    return out
+
+
+@pytest.mark.parametrize("pattern", PATTERNS)
+def test_accuracy_clean(clean, pattern):
+    sim, est = clean[pattern]
+    err = _velocity_errors(est, sim)
+    assert est.motion
+    assert np.median(err) <= 0.015, f"median velocity error {np.median(err):.4f}"
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.9
+    assert _centre_error(est, sim) <= 0.5
+    assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
+
+
+def test_kernel_reblurs_the_sharp_frame(clean):
+    """The CONTRACT blur model with the estimated kernel reproduces the simulated blurred frame
+    (away from the border) nearly as well as the true kernel does, far better than no blur."""
+    sim, est = clean["spiral"]
+    sharp = sim.sharp.astype(np.float64)
+    b = max(est.kernel.shape[0], sim.kernel.shape[0])
+    crop = (slice(b, -b), slice(b, -b))
+
+    def rms(k):
+        return np.sqrt(np.mean((scipy.signal.convolve2d(sharp, k, mode="same") - sim.blurred)[crop] ** 2))
+
+    e_est = rms(est.kernel)
+    e_true = rms(sim.kernel)
+    e_none = np.sqrt(np.mean((sharp - sim.blurred)[crop] ** 2))
+    assert e_true < 1e-3  # the simulator's blur model holds
+    assert e_est < 0.1 * e_none, (e_est, e_none)
+
+
+def test_accuracy_with_sensor_noise():
+    sim = simulate("camera", "circle", blur_length=40.0, threshold_sigma=0.03,
+                   background_rate=20.0, hot_pixels=5, seed=1)
+    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+    err = _velocity_errors(est, sim)
+    assert np.median(err) <= 0.03, f"median velocity error {np.median(err):.4f}"
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.85
+    assert _centre_error(est, sim) <= 0.5
+
+
+def test_accuracy_sparse_events():
+    """About 100k events per exposure with thresholds near 0.5 (DAVIS346-like sparsity)."""
+    sim = simulate("coffee", "wave", blur_length=40.0, contrast_threshold=(0.6, 0.6), seed=2)
+    n = len(sim.events.time_slice(sim.t_begin, sim.t_end))
+    assert 80_000 <= n <= 200_000, n
+    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+    err = _velocity_errors(est, sim)
+    assert np.median(err) <= 0.03, f"median velocity error {np.median(err):.4f}"
+
+
+# ---------------------------------------------------------------------------- result codes
+
+
+def _dots(n=20000, u=(4.0, -2.0), size=(80, 60), t0=0.0, t1=0.04, n_windows=4, seed=0,
+          gap=None):
+    """Random points translating by `u` px per window (n_windows over [t0, t1]); events that
+    leave the sensor are dropped."""
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform([0, 0], size, (400, 2))
+    t = np.sort(rng.uniform(t0, t1, n))
+    j = rng.integers(0, 400, n)
+    v = np.asarray(u) / ((t1 - t0) / n_windows)
+    pos = np.round(pts[j] + (t - (t0 + t1) / 2)[:, None] * v)
+    keep = np.all((pos >= 0) & (pos < np.asarray(size)), axis=1)
+    if gap is not None:
+        keep &= ~((t >= gap[0]) & (t < gap[1]))
+    return Events(pos[keep, 0], pos[keep, 1], t[keep], np.where(j[keep] % 2, 1, -1), size), v
+
+
+SMALL = KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none")
+# Tight tolerances: runs that differ only by float summation order (vmapped or not) then
+# converge to the same optimum, to well below the comparison tolerance.
+SMALL_NO_CONSISTENCY = KernelConfig(
+    n_windows=4, max_displacement=12.0, window_length=1.0, taper="none", consistency=False,
+    atol=1e-5, rtol=1e-6, max_steps=48, refine_steps=16,
+)
+
+
+def test_too_few_events_is_flagged_and_filled():
+    # Window 1 of 4 ([10, 20) ms) holds no events: flagged, interpolated, the frame survives.
+    ev, v = _dots(gap=(0.010, 0.020))
+    est = estimate_kernel(ev, 0.0, 0.04, config=SMALL)
+    assert est.result_names[1] == "too_few_events"
+    assert est.result[1] == int(WindowResult.too_few_events._value)
+    assert np.isnan(est.objective[1])
+    err = np.linalg.norm(est.velocities - v, axis=1) / np.linalg.norm(v)
+    assert np.all(err < 0.05), err  # the filled window too
+    assert "too few events" in est.to_report()["result_messages"][1]
+
+
+@pytest.mark.parametrize(
+    "kw", [dict(solver="nonlinear_cg", objective="gradient"), dict(solver="least_squares", image="count")]
+)
+def test_other_solvers_objectives_and_images(kw):
+    ev, v = _dots()
+    cfg = KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none", **kw)
+    est = estimate_kernel(ev, 0.0, 0.04, config=cfg)
+    err = np.linalg.norm(est.velocities - v, axis=1) / np.linalg.norm(v)
+    assert np.all(err < 0.04), err
+    assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
+
+
+def test_report_is_json():
+    ev, _ = _dots()
+    est = estimate_kernel(ev, 0.0, 0.04, config=SMALL)
+    rep = json.loads(json.dumps(est.to_report()))
+    assert rep["n_windows"] == 4 and len(rep["velocities_px_per_s"]) == 4
+    assert set(rep["timings_s"]) >= {"windows", "solve", "kernel"}
+    assert rep["motion"] is True and rep["kernel_size"] == est.kernel.shape[0]
+
+
+def test_bad_input():
+    ev, _ = _dots()
+    with pytest.raises(InputError, match="t_end > t_begin"):
+        estimate_kernel(ev, 0.04, 0.04)
+    with pytest.raises(InputError, match="outside the events' time range"):
+        estimate_kernel(ev, 1.0, 1.04)
+    with pytest.raises(InputError, match="no events inside"):
+        estimate_kernel(_dots(gap=(0.01, 0.02))[0], 0.01, 0.02)
+    with pytest.raises(InputError, match="Events"):
+        estimate_kernel(np.zeros((3, 4)), 0.0, 0.04)
+    with pytest.raises(ValueError, match="objective"):
+        KernelConfig(objective="entropy")
+
+
+# ------------------------------------------------------------------------------ transforms
+
+
+@pytest.fixture(scope="module")
+def small_windows():
+    ev, v = _dots(n=40000)
+    win, info = make_windows(ev, 0.0, 0.04, n_windows=4)
+    return win, info, v
+
+
+def test_vmap_over_sigma_equals_separate_calls(small_windows):
+    """16 smoothing sigmas in one vmapped call (sigma is an array field: no recompile)."""
+    win, info, _ = small_windows
+    cfg = SMALL_NO_CONSISTENCY
+    key = jr.PRNGKey(0)
+    sigmas = jnp.linspace(0.6, 2.1, 16)
+
+    def run(sigma):
+        return estimate_windows(win, eqx.tree_at(lambda c: c.sigma, cfg, sigma), key).displacement
+
+    batched = jax.jit(jax.vmap(run), compiler_options=COMPILER_OPTIONS)(sigmas)
+    single = eqx.filter_jit(eqx.debug.assert_max_traces(run, max_traces=1),
+                            compiler_options=COMPILER_OPTIONS)
+    loop = jnp.stack([single(s) for s in sigmas])
+    # Vmapped and single runs sum the IWE in different float orders; the objective (bilinear
+    # votes) has kinks wherever an event crosses a pixel edge, so the two solver paths stop a
+    # few thousandths of a pixel apart (0.1 % of the 4 px displacement).
+    np.testing.assert_allclose(batched, loop, atol=5e-3)
+    # And the answers are right (u = v T px per window).
+    np.testing.assert_allclose(np.median(np.asarray(loop), axis=(0, 1)), [4.0, -2.0], atol=0.1)
+
+
+def test_config_fields():
+    cfg = KernelConfig(n_windows=6, sigma=1.5)
+    assert isinstance(cfg.sigma, jax.Array) and cfg.sigma.dtype == jnp.float32
+    leaves = jax.tree_util.tree_leaves(cfg)
+    assert all(isinstance(x, jax.Array) for x in leaves)  # static fields are not leaves
+    assert cfg.n_windows == 6
+
+
+# --------------------------------------------------------------------- still DAVIS346 files
+
+
+def test_still_recordings_give_a_delta_or_no_motion(shared_data):
+    from jaxdeblur.io import read_recording
+
+    for name in ("davis346_lab_static.aedat4", "davis346_traffic_static.aedat4"):
+        events, frames = read_recording(shared_data / name)
+        checked = 0
+        for k in range(min(len(frames), 4)):
+            t0, t1 = float(frames.exposure_begin[k]), float(frames.exposure_end[k])
+            if len(events.time_slice(t0, t1)) == 0:
+                with pytest.raises(InputError):
+                    estimate_kernel(events, t0, t1, config=CONFIG)
+                continue
+            est = estimate_kernel(events, t0, t1, config=CONFIG)
+            # Within 1 px of a delta: all the mass within one pixel of the centre...
+            c = est.kernel.shape[0] // 2
+            core = est.kernel[max(c - 1, 0) : c + 2, max(c - 1, 0) : c + 2].sum()
+            assert est.motion is False or core > 0.99, (name, k, est.to_report())
+            assert np.hypot(*kernel_centre(est.kernel)) <= 1.0
+            checked += 1
+        assert checked >= 2
