@@ -372,6 +372,8 @@ def speed(repeats, big):
         bj = jnp.asarray(b)
         entries = [(f"jaxdeblur {m}", (lambda m=m: jaxdeblur.deconvolve(bj, k, method=m)))
                    for m in ("cho", "hyperlaplacian", "wiener", "rl")]
+        entries.insert(1, ("jaxdeblur cho, ChoConfig.fast()",
+                           lambda: jaxdeblur.deconvolve(bj, k, config=_deconv.ChoConfig.fast())))
         b64 = b.astype(np.float64)
         entries += [
             ("skimage wiener (balance 0.01)", lambda: skimage.restoration.wiener(b64, k, 1e-2)),
@@ -418,6 +420,8 @@ def markdown(res, cmd):
          f"{res['meta']['cores']} cores ({res['meta']['cpu']}), load average at start "
          f"{res['meta']['load_average_at_start']}.  ",
          "The machine was shared with other jobs while this ran: timings are noisy upper bounds.\n",
+         *[f"Sections {', '.join(r['sections'])} re-run with `--only` at commit {r['commit']} "
+           f"(load average {r['load_average_at_start']}).\n" for r in res.get("reruns", [])],
          "PSNR in dB on the FULL 320x240 frame (no border crop) against the sharp mid-exposure "
          "crop; frames blurred by valid-mode convolution of a larger sharp image, so the border "
          "carries real content. jaxdeblur methods run with their defaults (noise-adaptive lam, "
@@ -450,6 +454,25 @@ def markdown(res, cmd):
                     cells.append(f"{g.mean():+.2f} / {g.min():+.2f}")
                 L.append(f"| {label} | {group} ({', '.join(names)}) | " + " | ".join(cells) + " |")
         L.append("")
+        L.append("Issue targets, frames meeting each (Cho / hyper-Laplacian):\n")
+        L.append("| target | scenes | cho | hyper-Laplacian | frames missing it (cho) |")
+        L.append("|---|---|---|---|---|")
+        for label, need in (("clean 16-bit", 10.0), ("0.01 8-bit", 7.0)):
+            for group, names in (("test scenes", TEST_SCENES), ("other scenes", OTHER_SCENES)):
+                rows = [r for r in res["accuracy"] if r["noise"] == label and r["scene"] in names]
+                if not rows:
+                    continue
+                ok = {m: sum(r[m] - r["input"] >= need for r in rows) for m in ("cho", "hyperlaplacian")}
+                miss = ", ".join(f"{r['scene']} {r['pattern']} {r['path_px']:.0f} ({r['cho'] - r['input']:+.1f})"
+                                 for r in rows if r["cho"] - r["input"] < need) or "none"
+                L.append(f"| input +{need:g} dB, {label} | {group} | {ok['cho']}/{len(rows)} | "
+                         f"{ok['hyperlaplacian']}/{len(rows)} | {miss} |")
+        rows = res["accuracy"]
+        ok = {m: sum(r[m] >= max(r["skimage_wiener_oracle"], r["skimage_rl_best"]) + 2 for r in rows)
+              for m in ("cho", "hyperlaplacian")}
+        L.append(f"| best scikit-image +2 dB | all | {ok['cho']}/{len(rows)} | "
+                 f"{ok['hyperlaplacian']}/{len(rows)} | |")
+        L.append("")
         L.append("Border (PSNR over the 16-px band along the frame's edges, mean over frames):\n")
         L.append("| noise | input | cho | hyper-Laplacian | wiener | rl | skimage wiener (0.01) | skimage RL (30) |")
         L.append("|---|---|---|---|---|---|---|---|")
@@ -471,7 +494,7 @@ def markdown(res, cmd):
                 continue
             grid = list(rows[0]["gains"])
             L.append(f"**{m}**\n")
-            L.append("| noise | estimated | " + " | ".join(f"lam {g:g}" for g in grid)
+            L.append("| noise | estimated | " + " | ".join(f"lam {float(g):g}" for g in grid)
                      + " | best lam | rule lam | rule gain | loss vs best |")
             L.append("|---|---|" + "---|" * len(grid) + "---|---|---|---|")
             for r in rows:
@@ -500,7 +523,7 @@ def markdown(res, cmd):
     if res.get("saturation"):
         s = res["saturation"]
         L.append("## Saturation (outlier handling)\n")
-        L.append(f"Dark textured scene with 25 bright lights, spiral 40 px, 8-bit, "
+        L.append(f"Dark textured scene with 25 bright lights, spiral path 40 px long, 8-bit, "
                  f"{s['saturated_fraction']:.2%} of blurred pixels clipped. Halo = PSNR 3-15 px "
                  f"around the clipped pixels. Figure: `{s.get('figure')}`.\n")
         L.append("| | PSNR | halo PSNR | SSIM |")
@@ -547,15 +570,27 @@ def markdown(res, cmd):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fast smoke variant")
+    ap.add_argument("--report-only", metavar="JSON", help="rewrite the Markdown from a results JSON")
     ap.add_argument("--only", default="accuracy,calibration,iterations,saturation,robustness,speed",
                     help="comma-separated sections to run")
     args = ap.parse_args()
+    if args.report_only:
+        path = pathlib.Path(args.report_only)
+        res = json.loads(path.read_text())
+        cmd = "python benchmarks/deconvolution.py" + (" --quick" if res.get("quick") else "")
+        path.with_suffix(".md").write_text(markdown(res, cmd))
+        return
     sections = set(args.only.split(","))
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = "deconvolution_quick" if args.quick else "deconvolution"
-    if args.only != ap.get_default("only"):
-        stem += "_" + "_".join(sorted(sections))
-    res = {"meta": metadata(), "quick": args.quick}
+    partial = args.only != ap.get_default("only")
+    previous = RESULTS / f"{stem}.json"
+    if partial and previous.exists():
+        # --only re-runs some sections into the existing results (meta says which, when).
+        res = json.loads(previous.read_text())
+        res.setdefault("reruns", []).append({"sections": sorted(sections), **metadata()})
+    else:
+        res = {"meta": metadata(), "quick": args.quick}
     t0 = time.perf_counter()
     if "accuracy" in sections:
         print("accuracy", flush=True)
@@ -583,12 +618,14 @@ def main():
     if "speed" in sections:
         print("speed", flush=True)
         res["speed"] = speed(3 if args.quick else 10, big=not args.quick)
-    res["meta"]["wall_s"] = time.perf_counter() - t0
-    cmd = "python benchmarks/deconvolution.py" + (" --quick" if args.quick else "") + (
-        f" --only {args.only}" if args.only != ap.get_default("only") else "")
+    if partial and "reruns" in res:
+        res["reruns"][-1]["wall_s"] = time.perf_counter() - t0
+    else:
+        res["meta"]["wall_s"] = time.perf_counter() - t0
+    cmd = "python benchmarks/deconvolution.py" + (" --quick" if args.quick else "")
     (RESULTS / f"{stem}.json").write_text(json.dumps(res, indent=1, default=float))
     (RESULTS / f"{stem}.md").write_text(markdown(res, cmd))
-    print(f"wrote {RESULTS / stem}.json/.md in {res['meta']['wall_s']:.0f} s")
+    print(f"wrote {RESULTS / stem}.json/.md in {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

@@ -266,6 +266,23 @@ def test_rules_grow_with_noise():
     assert _noise.cho_sigma(0.03) == pytest.approx(0.06)
 
 
+def test_resolve_fills_only_unset_fields():
+    clean = _noise.resolve("cho", ChoConfig(), lambda: 0.0005)
+    noisy = _noise.resolve("cho", ChoConfig(), lambda: 0.01)
+    assert float(noisy.lam) > 10 * float(clean.lam)
+    assert float(noisy.sigma) == pytest.approx(0.02)  # 2 x noise, above 5/255
+    assert float(clean.sigma) == pytest.approx(5 / 255)
+
+    def must_not_run():
+        raise AssertionError("noise estimated although the config sets every value")
+
+    user = _noise.resolve("cho", ChoConfig(lam=0.02, sigma=0.1), must_not_run)
+    assert float(user.lam) == pytest.approx(0.02) and float(user.sigma) == pytest.approx(0.1)
+    assert _noise.resolve("rl", RichardsonLucyConfig(), must_not_run) == RichardsonLucyConfig()
+    part = _noise.resolve("hyperlaplacian", HyperLaplacianConfig(lam=1e-4), must_not_run)
+    assert float(part.lam) == pytest.approx(1e-4)
+
+
 # ------------------------------------------------------------------------------ accuracy
 @pytest.fixture(scope="module")
 def results(frames):

@@ -44,10 +44,11 @@ class ChoConfig(eqx.Module):
         cg_iterations: preconditioned CG steps per M-step (static; paper: 25 plain CG).
         init_cg_iterations: steps of the initial Gaussian-prior solve (static).
 
-    The default iteration counts (10 x 15 + 10 preconditioned CG steps) are a measured trade:
-    on 320x240 frames with the true kernel they came within 0.4 dB of the paper's 15 x 25
-    (clean frames; 0.06 dB with noise 0.01) at 40 % of the cost. `ChoConfig.paper()` gives
-    the paper's settings.
+    The default iteration counts (10 x 15 + 10 preconditioned CG steps) are a measured trade
+    (benchmarks/results/deconvolution.md): on the 320x240 test frames they came 0.4 to 1.8 dB
+    below the paper's 15 x 25 on clean frames and 0.0 to 0.5 dB below with noise 0.01, in
+    about 45 % of the time. `ChoConfig.paper()` gives the paper's settings, `ChoConfig.fast()`
+    fewer iterations for large frames.
         outliers: `False` turns the inlier/outlier model off (every frame pixel weight 1): the
             same solver without outlier handling, for comparison (static).
     """
@@ -63,6 +64,12 @@ class ChoConfig(eqx.Module):
     cg_iterations: int = eqx.field(default=15, static=True)
     init_cg_iterations: int = eqx.field(default=10, static=True)
     outliers: bool = eqx.field(default=True, static=True)
+
+    @classmethod
+    def fast(cls) -> "ChoConfig":
+        """6 x 12 + 8 CG steps, noise-adaptive: half the default's work (1 MP frame: 0.5 dB
+        below the default in 55 % of its time, measured)."""
+        return cls(outer_iterations=6, cg_iterations=12, init_cg_iterations=8)
 
     @classmethod
     def paper(cls, lam: float = 0.003) -> "ChoConfig":

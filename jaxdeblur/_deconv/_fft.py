@@ -15,10 +15,13 @@ grid when it has at least `h + 2c` rows, so the circular and the linear model ag
 frame pixel.
 """
 
+import functools
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Complex, Float
 
 
@@ -96,25 +99,31 @@ def psf_to_otf(
     return jnp.fft.rfft2(padded)
 
 
-def _sin2(latent: tuple[int, int]):
-    """`sin^2(pi f)` along rows `[H, 1]` and half-spectrum columns `[1, W//2+1]`."""
-    fy = jnp.fft.fftfreq(latent[0])[:, None]
-    fx = jnp.fft.rfftfreq(latent[1])[None, :]
-    return jnp.sin(jnp.pi * fy) ** 2, jnp.sin(jnp.pi * fx) ** 2
+# The Fourier-domain constants below depend on the (static) grid shape only. They are built
+# with numpy at trace time and enter the program as literals: built with jnp inside the jitted
+# function, XLA constant-folded them instead, which took seconds on a 1 MP grid.
+
+
+@functools.lru_cache(maxsize=32)
+def _sin2(latent: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """`sin^2(pi f)` along rows `[H, 1]` and half-spectrum columns `[1, W//2+1]` (float64)."""
+    fy = np.fft.fftfreq(latent[0])[:, None]
+    fx = np.fft.rfftfreq(latent[1])[None, :]
+    return np.sin(np.pi * fy) ** 2, np.sin(np.pi * fx) ** 2
 
 
 def derivative_otf(latent: tuple[int, int]) -> Float[Array, "H W//2+1"]:
     """`|F(dx)|^2 + |F(dy)|^2` of the forward differences on the `latent` grid (circular)."""
-    sy, sx = _sin2(latent)
-    return (4.0 * sx + 4.0 * sy).astype(jnp.float32)
+    sy, sx = _sin2(tuple(latent))
+    return jnp.asarray((4.0 * sx + 4.0 * sy).astype(np.float32))
 
 
 def filter_power(latent: tuple[int, int]) -> tuple[Float[Array, "H W//2+1"], ...]:
     """`|F(D)|^2` of dx, dy, dxx, dyy, dxy (the `_linalg.FIRST + SECOND` order)."""
-    sy, sx = _sin2(latent)
+    sy, sx = _sin2(tuple(latent))
     shape = (latent[0], latent[1] // 2 + 1)
     out = (4.0 * sx, 4.0 * sy, 16.0 * sx**2, 16.0 * sy**2, 16.0 * sx * sy)
-    return tuple(jnp.broadcast_to(p, shape).astype(jnp.float32) for p in out)
+    return tuple(jnp.asarray(np.broadcast_to(p, shape).astype(np.float32)) for p in out)
 
 
 def blur(x: Float[Array, "H W"], otf: Complex[Array, "H W//2+1"]) -> Float[Array, "H W"]:
@@ -142,8 +151,18 @@ def crop(x: Float[Array, "H W"], geom: Geometry) -> Float[Array, "h w"]:
 
 
 def frame_mask(geom: Geometry) -> Float[Array, "H W"]:
-    """1 on the frame's pixels of the latent grid, 0 on the unknown band."""
-    return embed(jnp.ones(geom.frame, jnp.float32), geom)
+    """1 on the frame's pixels of the latent grid, 0 on the unknown band.
+
+    Built from row and column index comparisons rather than by embedding ones: XLA then keeps
+    it as a cheap fused computation instead of constant-folding a full-size array at compile
+    time (which took over a second on a 1000x1000 frame and printed a slow-folding alarm).
+    """
+    c = geom.offset
+    h, w = geom.frame
+    rows = jax.lax.broadcasted_iota(jnp.int32, geom.latent, 0)
+    cols = jax.lax.broadcasted_iota(jnp.int32, geom.latent, 1)
+    inside = (rows >= c) & (rows < c + h) & (cols >= c) & (cols < c + w)
+    return inside.astype(jnp.float32)
 
 
 def periodic_fill(y: Float[Array, "h w"], geom: Geometry) -> Float[Array, "H W"]:

@@ -2,6 +2,7 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 # The five derivative filters of Cho et al.'s prior, all circular on the latent grid (the wrap
@@ -94,12 +95,14 @@ def apply_stencil(p: Float[Array, "H W"], coeffs: dict) -> Float[Array, "H W"]:
 
 def rfft_weights(shape: tuple[int, int]) -> Float[Array, "H W//2+1"]:
     """Weights that make `sum(w * Re(conj(U) V))` over a real-FFT half spectrum equal
-    `H W <u, v>` for real `u, v` (Parseval): 1 on the columns without a mirror, 2 elsewhere."""
+    `H W <u, v>` for real `u, v` (Parseval): 1 on the columns without a mirror, 2 elsewhere.
+    A numpy-built literal (see `_fft`: XLA would otherwise constant-fold it, slowly)."""
     n = shape[1] // 2 + 1
-    w = jnp.full((n,), 2.0, jnp.float32).at[0].set(1.0)
+    w = np.full((n,), 2.0, np.float32)
+    w[0] = 1.0
     if shape[1] % 2 == 0:
-        w = w.at[-1].set(1.0)
-    return jnp.broadcast_to(w, (shape[0], n))
+        w[-1] = 1.0
+    return jnp.asarray(np.broadcast_to(w, (shape[0], n)).copy())
 
 
 def pcg_fourier(apply_a, b, x0, inv_precond, weights, iterations: int):
