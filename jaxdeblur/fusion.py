@@ -19,27 +19,43 @@ For a reference frame `J` and a restored neighbour `I`:
    near the 0.8 to 1.3 dB of fusing with the true shift.
 5. **Warp** (`cv2.warpPerspective`, bicubic) with a validity mask (pixels whose bilinear
    footprint lies inside the neighbour), then the per-pixel **average** of the reference and
-   the accepted neighbours that cover the pixel.
+   the accepted neighbours that cover the pixel, the reference weighted `reference_weight`
+   (default 2; the paper's plain average is 1). Why: two restorations that look alike can
+   differ by several dB (measured: true-kernel restorations of consecutive frames, 37.7 and
+   33.9 dB, identical gate statistics), and no symmetric check can tell which is the better
+   one. With errors of equal size the weighted average keeps most of the gain (uncorrelated
+   errors: -2.6 dB of error power instead of -3.0 dB for one neighbour), while a neighbour
+   `r` times worse than the reference stops helping only at `r^2 > 2 w + 1` (5) instead of 3.
 
 **Quality gate.** The paper reports that fusion makes results worse when ringing is severe. A
 neighbour is used only if every check passes, in this order (the first failure is the
 reason reported): enough SIFT matches within the radius; a RANSAC homography with at least
 `min_inliers` inliers and an inlier RMS reprojection error of at most
-`max_reprojection_error`; ECC refinement converges and moves no image corner by more than
-`max_refinement` px; the homography's translation at the image centre agrees with the event
-prediction within `max_prediction_error` px; the warped neighbour covers at least
-`min_overlap` of the frame; and the warped neighbour agrees with the reference where both are
-valid:
+`max_reprojection_error`; ECC refinement converges and the refined homography still fits
+the SIFT inliers (RMS at most `max_refinement` px); the homography's translation at the image
+centre agrees with the event prediction within `max_prediction_error` px; the warped
+neighbour covers at least `min_overlap` of the frame; and it agrees with the reference where
+both are valid:
 
-- *total variation ratio* `TV(neighbour) / TV(reference)` on the overlap within `tv_range`.
-  Both images show the same aligned content, so a clearly higher TV means ringing or
-  amplified noise that the reference does not have, and a clearly lower one a blurrier
-  neighbour. Measured on 8 simulated sequences (restorations with true and deliberately wrong
-  kernels): every neighbour whose fusion lost more than 0.5 dB had a ratio above 1.08 or was
-  caught by the geometric checks; good neighbours were at 0.98 to 1.07.
+- *total variation ratio* `TV(neighbour) / TV(reference)` on the overlap within `tv_range`
+  (default 0.95 to 1.05). Both images show the same aligned content, so a clearly higher TV
+  means ringing or amplified noise the reference does not have, a clearly lower one a blurrier
+  neighbour (e.g. a frame passed through undeblurred).
 - *difference ratio* `rms(neighbour - reference) / rms(one-pixel differences of the
-  reference)` on the overlap at most `max_difference`: a neighbour further from the reference
-  than the reference is from itself moved by one pixel is misaligned or shows other content.
+  reference)` on the overlap at most `max_difference` (0.55): a neighbour further from the
+  reference than that is misaligned, shows other content, or restores it differently.
+- *consensus*: when several neighbours pass, one whose difference ratio exceeds `consensus`
+  (1.6) times the smallest is dropped (good neighbours measured within 1.5x of each other).
+
+The thresholds are a measured, conservative choice, not a guarantee. Calibration: 15
+simulated 160x120 sequences (9 scikit-image sources, all four patterns, frame noise 0 to
+0.01), each neighbour restored with its true kernel and with deliberately wrong ones (path
+length 0.9 to 1.2x, rotated 20 degrees, too little regularisation, the blurred frame, uniform
+noise); 465 fusions of a reference with two neighbours. With these defaults no fusion lost
+more than 0.2 dB and the mean gain was +0.3 dB (the plain average with the same gate: losses
+down to -0.48 dB for one neighbour). Wider TV or difference bounds keep more of the gains but
+let in losses of up to 3 dB (a 20-degree kernel error on a texture changed TV by only 5 %).
+`benchmarks/fusion.py` measures the result on sequences restored with estimated kernels.
 
 This is the imperative layer (OpenCV, host-side numpy); the event part calls the jitted
 kernel-estimation core.
@@ -216,7 +232,8 @@ class NeighbourReport:
         reprojection_error: RMS over the inliers of the SIFT homography, px (NaN without one).
         homography: `[3, 3]` SIFT + RANSAC homography, neighbour -> reference px (None if none).
         refined_homography: `[3, 3]` after ECC refinement (None if not refined).
-        refinement: largest corner movement of the refinement, px (NaN if not refined).
+        refinement: RMS error of the refined homography on the SIFT inliers, px (NaN if not
+            refined).
         ecc: ECC correlation coefficient at convergence (NaN if not refined).
         measured_shift: `(dx, dy)` px, translation of the final homography at the image centre.
         prediction_error: `|measured_shift - predicted_shift|`, px.
@@ -374,10 +391,6 @@ def _apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return p[:, :2] / p[:, 2:3]
 
 
-def _corners(w: int, h: int) -> np.ndarray:
-    return np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
-
-
 def _tv(g: np.ndarray, mask: np.ndarray) -> float:
     gx = np.diff(g, axis=1)[:-1, :]
     gy = np.diff(g, axis=0)[:, :-1]
@@ -393,15 +406,16 @@ def fuse(
     min_inliers: int = 10,
     max_reprojection_error: float = 1.5,
     max_prediction_error: float | None = None,
-    max_refinement: float = 3.0,
+    max_refinement: float = 2.0,
     min_overlap: float = 0.25,
     tv_range: tuple[float, float] = (0.95, 1.05),
-    max_difference: float = 1.0,
+    max_difference: float = 0.55,
     consensus: float = 1.6,
     ratio: float = 0.8,
     ransac_threshold: float = 2.0,
     refine: bool = True,
     gate: bool = True,
+    reference_weight: float = 2.0,
     seed: int = 0,
 ) -> FusionResult:
     """Fuse restored neighbouring frames onto a restored reference frame.
@@ -418,7 +432,8 @@ def fuse(
         max_reprojection_error: largest RMS inlier reprojection error of the SIFT homography, px.
         max_prediction_error: largest distance between the final homography's translation at
             the image centre and the prediction, px (default `radius`).
-        max_refinement: largest corner movement the ECC refinement may make, px.
+        max_refinement: largest RMS distance of the ECC-refined homography from the SIFT
+            inliers' matches, px.
         min_overlap: smallest fraction of the frame the warped neighbour must cover.
         tv_range: accepted range of the total-variation ratio (neighbour / reference).
         max_difference: largest rms difference from the reference, in units of the
@@ -430,6 +445,8 @@ def fuse(
         refine: refine the SIFT homography by ECC (False: the paper's SIFT-only alignment).
         gate: apply the quality gate (False: use every neighbour that has a homography, as in
             the paper; for comparison).
+        reference_weight: weight of the reference in the per-pixel average (each used
+            neighbour weighs 1); 1 is the paper's plain average.
         seed: RANSAC seed (`cv2.setRNGSeed`), so results are reproducible.
 
     Returns:
@@ -464,7 +481,9 @@ def fuse(
     # Reference one-pixel differences (the scale of the difference check).
     dx_ref = np.diff(g_ref, axis=1)[:-1, :]
     dy_ref = np.diff(g_ref, axis=0)[:, :-1]
-    acc = ref.astype(np.float64).copy()
+    if not reference_weight > 0:
+        raise InputError(f"fuse: reference_weight must be > 0, got {reference_weight}")
+    acc = float(reference_weight) * ref.astype(np.float64)
     count = np.ones((h, w), np.int32)
     reports: list[NeighbourReport] = []
     candidates = []  # (report position, warped image, valid mask, difference ratio)
@@ -528,11 +547,14 @@ def fuse(
                     done("ECC refinement did not converge")
                     continue
             else:
-                move = float(np.max(np.linalg.norm(
-                    _apply(refined, _corners(w, h)) - _apply(H, _corners(w, h)), axis=1)))
+                # The refinement must stay consistent with the SIFT inliers (it corrects the
+                # SIFT homography's extrapolation, which can be several px off at the corners;
+                # an ECC run that slid into another optimum no longer fits the inliers).
+                move = float(np.sqrt(np.mean(np.sum((_apply(refined, src[inl]) - dst[inl]) ** 2, axis=1))))
                 info.update(refined_homography=refined, refinement=move, ecc=float(cc))
                 if gate and move > max_refinement:
-                    done(f"ECC refinement moved a corner {move:.2f} px > {max_refinement:g} px")
+                    done(f"the ECC-refined homography misses the SIFT inliers by {move:.2f} px RMS "
+                         f"(> {max_refinement:g} px)")
                     continue
                 final = refined
         measured = _apply(final, centre)[0] - centre[0]
@@ -596,8 +618,9 @@ def fuse(
         acc += np.where(vm, warped, 0.0)
         count += valid
 
-    cnt = count if ref.ndim == 2 else count[..., None]
-    image = np.clip(acc / cnt, 0.0, 1.0).astype(np.float32)
+    weight = (count - 1) + float(reference_weight)
+    weight = weight if ref.ndim == 2 else weight[..., None]
+    image = ref.copy() if not candidates else np.clip(acc / weight, 0.0, 1.0).astype(np.float32)
     timings["total"] = clock() - t_start
     return FusionResult(
         image=image, count=count, neighbours=tuple(reports), reference_keypoints=len(p_ref),
