@@ -549,7 +549,7 @@ def markdown(res, cmd):
         L.append("")
     if res.get("speed"):
         L.append("## Speed\n")
-        L.append("Grey frame, spiral 60 px path (51 px kernel, bucketed to 65 px), noise 0.005 8-bit; steady "
+        L.append("Grey frame, spiral 60 px path (51 px kernel, zero-padded to 55 px, the most its 320x400 FFT grid holds), noise 0.005 8-bit; steady "
                  "state = median of repeats after a warm-up call; `first call` includes tracing "
                  "and XLA compilation. Targets: Cho 346x260 <= 0.5 s, Wiener <= 20 ms, "
                  "Cho 1 MP <= 5 s.\n")

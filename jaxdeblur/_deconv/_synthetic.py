@@ -28,11 +28,12 @@ def _unit_path(pattern: str, s: np.ndarray) -> np.ndarray:
 def path_kernel(pattern: str, length: float, *, samples: int = 4000) -> np.ndarray:
     """Blur kernel of a displacement path `length` px long over the exposure.
 
-    Shapes as `jaxdeblur.simulate` draws them: `"circle"` (3/4 of a turn), `"wave"` (drift along
-    x plus one sine period along y, amplitude 0.15 of the drift), `"spiral"` (one turn, radius
-    growing 0.5 -> 1.5 of its mean); and `"line"`, one-sided (still for the first half of the
-    exposure, then moving right and down), so that a flipped kernel convention shows up as a
-    shift. The path `d(s)`, `s` in `[0, 1]` uniform in time, is shifted so that `d(1/2) = 0`
+    Shapes as `jaxdeblur.simulate` draws its window paths (taken here as the content's
+    displacement, i.e. mirrored, which does not matter for a test kernel): `"circle"` (3/4 of
+    a turn), `"wave"` (drift along x plus one sine period along y, amplitude 0.15 of the drift),
+    `"spiral"` (one turn, radius growing 0.5 -> 1.5 of its mean); and `"line"`, one-sided
+    (still for the first half of the exposure, then moving right and down), so that a flipped
+    kernel convention shows up as a shift. The path `d(s)`, `s` in `[0, 1]` uniform in time, is shifted so that `d(1/2) = 0`
     (mid-exposure) and splatted bilinearly, equal mass per time sample, at
     `K[k//2 + dy, k//2 + dx]`.
 
