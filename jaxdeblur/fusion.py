@@ -68,15 +68,11 @@ from collections.abc import Sequence
 from typing import Any
 
 import cv2
-import jax
-import jax.random as jr
 import numpy as np
 
 from ._errors import InputError
-from ._estimate import KernelConfig, _result_names, estimate_windows_jit
+from ._estimate import KernelConfig, estimate_kernel
 from ._events import Events
-from ._trajectory import interval_displacements
-from ._windows import make_windows
 
 #: Default window length of the inter-frame motion estimate, s: the kernel estimator's 8
 #: windows on the simulator's default 40 ms exposure.
@@ -100,7 +96,9 @@ class InterframeMotion:
             shift from the earlier to the later time.
         result_names: `[N]` per-window solver outcome (`WindowResult` names).
         event_counts: `[N]` events per window before any cap.
-        timings: s per stage (`windows`, `solve` (includes any compile)).
+        motion: the estimator's verdict; False (no window shows measurable motion) gives a
+            zero shift.
+        timings: s per stage (`windows`, `solve` (includes any compile), `kernel`).
     """
 
     shift: tuple[float, float]
@@ -111,11 +109,13 @@ class InterframeMotion:
     displacements: np.ndarray
     result_names: tuple[str, ...]
     event_counts: np.ndarray
+    motion: bool
     timings: dict[str, float]
 
     def to_report(self) -> dict[str, Any]:
         return {
             "shift_px": [float(v) for v in self.shift],
+            "motion": self.motion,
             "t_a_s": self.t_a,
             "t_b_s": self.t_b,
             "n_windows": int(len(self.window_times)),
@@ -134,12 +134,10 @@ def interframe_motion(
 ) -> InterframeMotion:
     """Content displacement from time `t_a` to `t_b` by contrast maximisation over the events.
 
-    The span `[min(t_a, t_b), max(t_a, t_b)]` is cut into `N = max(1, ceil(span /
-    window_duration))` windows; each gets the kernel estimator's solve (grid search, local
-    solver, consistency pass, interpolation of windows with too few events), and the
-    per-window velocities are integrated by eq. 5. Unlike `estimate_kernel` there is no
-    "no motion" decision: the shift is whatever the windows measure (it only centres the SIFT
-    search in `fuse`, whose gate checks it).
+    `estimate_kernel` over the span `[min(t_a, t_b), max(t_a, t_b)]` with `N = max(1,
+    ceil(span / window_duration))` windows (so a long gap gets more windows); the shift is the
+    end-to-end displacement of its trajectory. It only centres the SIFT search in `fuse`,
+    whose gate checks it against the images.
 
     Args:
         events: the packet, t in s; must cover the span.
@@ -173,30 +171,22 @@ def interframe_motion(
             f"[{events.t[0]}, {events.t[-1]}] s"
         )
     n = max(1, math.ceil((hi - lo) / window_duration - 1e-9))
-    config = dataclasses.replace(config, n_windows=n)
-    t0 = time.perf_counter()
-    windows, info = make_windows(
-        events, lo, hi, n_windows=n, window_length=float(config.window_length),
-        max_events=config.max_events, seed=config.seed,
-    )
-    if int(np.sum(info.available)) == 0:
-        raise InputError(f"no events between {lo} and {hi} s")
-    t1 = time.perf_counter()
-    sol = jax.block_until_ready(estimate_windows_jit(windows, config, jr.PRNGKey(config.seed)))
-    t2 = time.perf_counter()
-    v = np.asarray(sol.displacement, np.float64) / info.length
-    d = np.asarray(interval_displacements(v, info.spacing), np.float64)
-    total = d.sum(axis=0) * (1.0 if t_b > t_a else -1.0)
+    # The kernel estimator over the span, as for an exposure: same windows, solves, velocity
+    # fit and eq. 5 integration, so the two stay in step.
+    est = estimate_kernel(events, lo, hi, config=dataclasses.replace(config, n_windows=n))
+    d = est.trajectory.displacements
+    total = (d[-1] - d[0]) * (1.0 if t_b > t_a else -1.0)
     return InterframeMotion(
         shift=(float(total[0]), float(total[1])),
         t_a=t_a,
         t_b=t_b,
-        velocities=v,
-        window_times=np.asarray(info.times),
-        displacements=d,
-        result_names=_result_names(np.asarray(sol.result._value)),
-        event_counts=np.asarray(info.available),
-        timings={"windows": t1 - t0, "solve": t2 - t1},
+        velocities=np.asarray(est.velocities),
+        window_times=np.asarray(est.window_times),
+        displacements=np.asarray(est.displacements),
+        result_names=tuple(est.result_names),
+        event_counts=np.asarray(est.event_counts),
+        motion=bool(est.motion),
+        timings=dict(est.timings),
     )
 
 
@@ -667,6 +657,7 @@ def fuse_sequence(
     config: KernelConfig | None = None,
     window_duration: float | None = None,
     skip: Sequence[bool] | None = None,
+    frame_scale: float = 1.0,
     **fuse_options,
 ) -> list[FusionResult]:
     """Fuse the `k` neighbours on each side onto every frame of a restored sequence.
@@ -679,6 +670,7 @@ def fuse_sequence(
         config, window_duration: of the inter-frame motion estimate (`interframe_motion`).
         skip: per frame, True to keep it out of every fusion as a neighbour (e.g. frames
             passed through undeblurred); it is still fused onto as a reference.
+        frame_scale: frame px per event px (hybrid rigs); the event shifts are scaled by it.
         fuse_options: passed to `fuse` (radius, gate settings, seed, ...).
 
     Returns:
@@ -696,9 +688,7 @@ def fuse_sequence(
     out = []
     for i in range(n):
         js = [j for j in range(i - k, i + k + 1) if 0 <= j < n and j != i and not skip[j]]
-        res = fuse(
-            images[i], [images[j] for j in js], [neighbour_shift(steps, j, i) for j in js],
-            **fuse_options,
-        )
+        shifts = [tuple(frame_scale * np.asarray(neighbour_shift(steps, j, i))) for j in js]
+        res = fuse(images[i], [images[j] for j in js], shifts, **fuse_options)
         out.append(dataclasses.replace(res, neighbour_frames=tuple(js)))
     return out

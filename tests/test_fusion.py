@@ -185,7 +185,7 @@ def motion(seq):
 
 def test_interframe_shift_matches_true_shift(seq, motion):
     for i, m in enumerate(motion):
-        assert len(m.window_times) == 10  # 50 ms in 5 ms windows
+        assert len(m.window_times) == 10 and m.motion  # 50 ms in 5 ms windows
         assert all(r in ("successful", "max_steps_reached", "re_solved") for r in m.result_names)
         true = seq.shift(i, i + 1)
         # ~21 px of motion; the prediction only centres fuse's 10 px SIFT search, so 2 px is
