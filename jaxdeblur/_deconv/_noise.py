@@ -89,7 +89,7 @@ def _wavelet_noise(a: np.ndarray) -> float:
 # clamped at the ends. Where the rule falls between grid points it was checked to do at least
 # as well as the best grid point (within 0.3 dB; results file, "Noise-adaptive defaults").
 # For Cho, lam is close to 0.2 x noise from 0.003 up; a fixed lam right for a clean frame
-# (5e-5) loses 17 dB at noise 0.01, one right at 0.01 (2e-3) loses 4.9 dB on a clean frame.
+# (5e-5) loses 13.7 dB at noise 0.01, one right at 0.01 (2e-3) loses 4.8 dB on a clean frame.
 _PAPER_SIGMA = 5.0 / 255.0
 
 CHO_LAM = ((0.0003, 5e-5), (0.0012, 1e-4), (0.0028, 5e-4), (0.0052, 1e-3), (0.0101, 2e-3),
