@@ -86,8 +86,9 @@ def _wavelet_noise(a: np.ndarray) -> float:
 # `benchmarks/deconvolution.py --only calibration` (scenes gravel, coffee, rocket, grass, NOT
 # the test scenes; circle, wave and spiral paths of 45 px; mean PSNR gain over a lam grid per
 # noise level; the noise read by `estimate_noise(frame, kernel)`). Interpolated log-log and
-# clamped at the ends. Where the rule falls between grid points it was checked to do at least
-# as well as the best grid point (within 0.3 dB; results file, "Noise-adaptive defaults").
+# clamped at the ends. Re-measured with the rule in place, it lost at most 0.11 dB against
+# the best grid point at any noise level, for any method (results file, "Noise-adaptive
+# defaults").
 # For Cho, lam is close to 0.2 x noise from 0.003 up; a fixed lam right for a clean frame
 # (5e-5) loses 13.7 dB at noise 0.01, one right at 0.01 (2e-3) loses 4.8 dB on a clean frame.
 _PAPER_SIGMA = 5.0 / 255.0
