@@ -96,6 +96,9 @@ class KernelConfig(eqx.Module):
             bend more on turning paths).
         max_events: cap on events per window, seeded uniform subsample; `None` = no cap
             (static: it bounds the padded length).
+        round_down: pad windows to the bucket length at or below the busiest window's count,
+            subsampling the windows above it (`make_windows`), rather than up to the next
+            bucket (static).
         seed: seed of the subsample and of the sub-pixel jitter (static).
         image: `"polarity"` (the paper's eq. 2) or `"count"` (static).
         objective: `"variance"` (the paper's) or `"gradient"` (gradient magnitude) (static).
@@ -142,15 +145,21 @@ class KernelConfig(eqx.Module):
             interpolation of its neighbours.
         consistency_relative: see `consistency_tolerance`.
         min_events: windows with fewer valid events are `too_few_events`.
-        min_improvement: the frame shows no measurable motion (delta kernel, `motion=False`)
-            when the median over windows of the relative contrast gain of the solution over
-            zero motion is at most this (measured: 0.14 to 0.27 on simulated motion, up to
-            0.025 on a still DAVIS346 recording and a still simulated scene).
+        min_improvement, max_inconsistency: the frame shows measurable motion when the
+            median over windows of the relative contrast gain of the solution over zero
+            motion exceeds `min_improvement`, or when that gain is positive and the windows
+            agree: the median of `|u_i - prediction_i| / |u_i|` (prediction from the
+            neighbours, as in the consistency pass) is below `max_inconsistency`. Otherwise
+            the kernel is a delta and `motion` is False. Measured: gains 0.01 to 0.27 and
+            inconsistency 0.1 to 0.2 on simulated motion (0.6 at 32 windows of 1.5k events);
+            gains up to 0.044 and inconsistency 0.7 to 2.5 on the still DAVIS346 recording and
+            a still simulated scene.
     """
 
     n_windows: int = eqx.field(static=True, default=8)
     window_length: Float[Array, ""] = eqx.field(default=1.25, converter=_f32)
     max_events: int | None = eqx.field(static=True, default=None)
+    round_down: bool = eqx.field(static=True, default=True)
     seed: int = eqx.field(static=True, default=0)
     image: str = eqx.field(static=True, default="polarity")
     objective: str = eqx.field(static=True, default="variance")
@@ -179,6 +188,7 @@ class KernelConfig(eqx.Module):
     consistency_relative: Float[Array, ""] = eqx.field(default=0.25, converter=_f32)
     min_events: Float[Array, ""] = eqx.field(default=64.0, converter=_f32)
     min_improvement: Float[Array, ""] = eqx.field(default=0.05, converter=_f32)
+    max_inconsistency: Float[Array, ""] = eqx.field(default=0.4, converter=_f32)
 
     def __check_init__(self):
         if self.n_windows < 1:
@@ -287,20 +297,22 @@ def _neighbour_prediction(u: Float[Array, "n 2"]) -> Float[Array, "n 2"]:
     u_{i+2}) / 6` (exact for cubic motion, so a turning path is not flagged), the mean of the
     two neighbours next to the ends, and the quadratic extrapolation from the three nearest at
     the ends. Fewer windows fall back to lower orders."""
+    xp = np if isinstance(u, np.ndarray) else jnp
     n = u.shape[0]
     if n == 1:
         return u
     if n == 2:
         return u[::-1]
     if n == 3:
-        return jnp.stack([2 * u[1] - u[2], 0.5 * (u[0] + u[2]), 2 * u[1] - u[0]])
-    mean2 = 0.5 * (u[:-2] + u[2:])  # windows 1..n-2
-    pred = jnp.concatenate([(3 * u[1] - 3 * u[2] + u[3])[None], mean2,
-                            (3 * u[-2] - 3 * u[-3] + u[-4])[None]])
-    if n >= 5:
-        cubic = (-u[:-4] + 4 * u[1:-3] + 4 * u[3:-1] - u[4:]) / 6.0  # windows 2..n-3
-        pred = pred.at[2:-2].set(cubic)
-    return pred
+        return xp.stack([2 * u[1] - u[2], 0.5 * (u[0] + u[2]), 2 * u[1] - u[0]])
+    first = (3 * u[1] - 3 * u[2] + u[3])[None]
+    last = (3 * u[-2] - 3 * u[-3] + u[-4])[None]
+    if n == 4:
+        return xp.concatenate([first, 0.5 * (u[:-2] + u[2:]), last])
+    cubic = (-u[:-4] + 4 * u[1:-3] + 4 * u[3:-1] - u[4:]) / 6.0  # windows 2..n-3
+    return xp.concatenate(
+        [first, 0.5 * (u[0:1] + u[2:3]), cubic, 0.5 * (u[-3:-2] + u[-1:]), last]
+    )
 
 
 def _result_code(out_of_steps, re_solved, converged, finite, enough) -> WindowResult:
@@ -545,7 +557,8 @@ class KernelEstimate:
         improvement: `[N]` contrast gain of the grid optimum over zero motion.
         event_counts: `[N]` events in each window (before the cap); `events_used` after it.
         steps: `[N]` solver steps.
-        motion: False when no window shows measurable motion (the kernel is then a delta).
+        motion: False when the windows show no measurable motion (the kernel is then a
+            delta); `motion_evidence` holds the two statistics it was decided on.
         timings: seconds per stage (`windows`, `solve` (includes any compile), `kernel`).
     """
 
@@ -564,6 +577,7 @@ class KernelEstimate:
     events_used: np.ndarray
     steps: np.ndarray
     motion: bool
+    motion_evidence: dict[str, float]
     t_begin: float
     t_end: float
     timings: dict[str, float]
@@ -596,6 +610,8 @@ class KernelEstimate:
             "events_used": [int(c) for c in self.events_used],
             "solver_steps": [int(c) for c in self.steps],
             "motion": bool(self.motion),
+            "motion_evidence": {k: (float(v) if np.isfinite(v) else None)
+                                for k, v in self.motion_evidence.items()},
             "kernel_size": int(self.kernel.shape[0]),
             "kernel_centre_of_mass_px": fl(kernel_centre(self.kernel)),
             "timings_s": {k: float(v) for k, v in self.timings.items()},
@@ -653,7 +669,7 @@ def estimate_kernel(
     windows, info = make_windows(
         events, t_begin, t_end, n_windows=config.n_windows,
         window_length=float(config.window_length), max_events=config.max_events,
-        seed=config.seed,
+        seed=config.seed, round_down=config.round_down,
     )
     inside = np.searchsorted(events.t, [t_begin, t_end])
     if inside[1] - inside[0] == 0:
@@ -677,24 +693,35 @@ def _finish(
     names = _result_names(codes)
     improvement = np.asarray(sol.improvement, np.float64)
     own = np.array([nm in _OWN for nm in names])
-    # Motion only where the windows agree: noise alone (a still camera, flicker) lets a few
-    # windows fit a warp that gains a little contrast, so a single window is not evidence.
-    motion = bool(own.any()) and float(np.median(improvement[own])) > float(
-        config.min_improvement
+    # Motion needs evidence from the windows together: noise alone (a still camera, flicker)
+    # lets windows fit warps that gain a little contrast, but they gain little and disagree
+    # with each other. Either a clear median gain, or windows that agree (each close to what
+    # its neighbours predict), counts as motion.
+    gain = float(np.median(improvement[own])) if own.any() else 0.0
+    inconsistency = float("inf")
+    if own.sum() >= 3 and len(u) >= 3:
+        idx = np.arange(len(u))
+        filled = np.stack([np.interp(idx, idx[own], u[own, k]) for k in range(2)], axis=-1)
+        pred = _neighbour_prediction(filled)
+        ratio = np.linalg.norm(filled - pred, axis=1) / np.maximum(
+            np.linalg.norm(filled, axis=1), 1e-6
+        )
+        inconsistency = float(np.median(ratio[own]))
+    motion = gain > float(config.min_improvement) or (
+        gain > 0.0 and inconsistency < float(config.max_inconsistency)
     )
     window_velocities = u / info.length
     v = window_velocities
     if config.midpoint_correction:
-        v = np.asarray(
-            point_velocities(v, info.length / info.spacing, taper=config.taper), np.float64
-        )
+        v = point_velocities(v, float(info.length / info.spacing), taper=config.taper)
     if not motion:
         v = np.zeros_like(v)
     S = samples_for(v, info.spacing)
-    times, disp = dense_trajectory(v, info.spacing, samples_per_interval=S)
+    # numpy inputs: the trajectory functions run in numpy (float64, no dispatch cost).
+    times, disp = dense_trajectory(v, float(info.spacing), samples_per_interval=S)
     disp = np.asarray(disp, np.float64)
     kernel = rasterise_kernel(disp)
-    d = np.asarray(interval_displacements(v, info.spacing), np.float64)
+    d = interval_displacements(v, float(info.spacing))
     timings["kernel"] = time.perf_counter() - t2
     return KernelEstimate(
         kernel=kernel,
@@ -712,6 +739,7 @@ def _finish(
         events_used=np.asarray(windows.count),
         steps=np.asarray(sol.steps),
         motion=motion,
+        motion_evidence={"median_gain": gain, "inconsistency": inconsistency},
         t_begin=t_begin,
         t_end=t_end,
         timings=timings,

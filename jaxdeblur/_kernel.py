@@ -73,7 +73,7 @@ def rasterise_kernel(
     fr = row - r0
     c0 = c0.astype(np.int64)
     r0 = r0.astype(np.int64)
-    k = np.zeros((size + 1, size + 1), np.float64)  # one spare row/column for the +1 corners
+    k = np.zeros(size * size, np.float64)
     for dr, dc, wgt in (
         (0, 0, (1 - fr) * (1 - fc)),
         (0, 1, (1 - fr) * fc),
@@ -82,8 +82,8 @@ def rasterise_kernel(
     ):
         rr, cc = r0 + dr, c0 + dc
         ok = (rr >= 0) & (rr < size) & (cc >= 0) & (cc < size)
-        np.add.at(k, (rr[ok], cc[ok]), (mass * wgt)[ok])
-    k = k[:size, :size]
+        k += np.bincount(rr[ok] * size + cc[ok], (mass * wgt)[ok], minlength=size * size)
+    k = k.reshape(size, size)
     total = k.sum()
     if total <= 0:
         raise InputError(f"the trajectory lies entirely outside a {size}x{size} kernel")

@@ -13,7 +13,8 @@ over the interval (eq. 5) gives closed forms for equally spaced samples:
 The position curve is the running integral of these quadratics (continuous across interval
 ends), shifted so that it is 0 at mid-exposure (CONTRACT: `d(t_mid) = 0`).
 
-All functions are pure JAX (jit, vmap and grad work); shapes are static.
+All functions are pure JAX (jit, vmap and grad work; shapes are static) and, given numpy
+arrays, run in numpy instead (float64, no dispatch cost: the host side of `estimate_kernel`).
 """
 
 import math
@@ -22,6 +23,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, ArrayLike, Float
+
+
+def _xp(*arrays):
+    """numpy for numpy inputs (host, float64), jax.numpy otherwise (traced or jax arrays)."""
+    return np if all(isinstance(a, (np.ndarray, np.generic, float, int)) for a in arrays) else jnp
 
 
 def quadratic_coefficients(
@@ -35,27 +41,26 @@ def quadratic_coefficients(
     Returns:
         Three `[N, 2]` arrays in the unit of `velocities`; `tau = (t - t_i) / D`.
     """
-    v = jnp.asarray(velocities)
+    xp = _xp(velocities)
+    v = xp.asarray(velocities)
     n = v.shape[0]
     if v.ndim != 2 or v.shape[1] != 2 or n < 1:
         raise ValueError(f"velocities must have shape [N, 2] with N >= 1, got {v.shape}")
     a = v
     if n == 1:
-        z = jnp.zeros_like(v)
+        z = xp.zeros_like(v)
         return a, z, z
     if n == 2:
-        slope = jnp.broadcast_to(v[1] - v[0], v.shape)
-        return a, slope, jnp.zeros_like(v)
-    # v_{i-1} and v_{i+1}; the end entries are placeholders, overwritten below.
-    prev = jnp.concatenate([v[:1], v[:-1]])
-    nxt = jnp.concatenate([v[1:], v[-1:]])
-    b = 0.5 * (nxt - prev)
-    c = 0.5 * (nxt - 2 * v + prev)
+        slope = xp.broadcast_to(v[1] - v[0], v.shape)
+        return a, slope, xp.zeros_like(v)
+    # Interior: through v_{i-1}, v_i, v_{i+1} at tau = -1, 0, 1.
+    b = 0.5 * (v[2:] - v[:-2])
+    c = 0.5 * (v[2:] - 2 * v[1:-1] + v[:-2])
     # One-sided fits at the ends: samples at tau = 0, 1, 2 (first) and -2, -1, 0 (last).
-    b = b.at[0].set(0.5 * (-3 * v[0] + 4 * v[1] - v[2]))
-    c = c.at[0].set(0.5 * (v[0] - 2 * v[1] + v[2]))
-    b = b.at[-1].set(0.5 * (3 * v[-1] - 4 * v[-2] + v[-3]))
-    c = c.at[-1].set(0.5 * (v[-1] - 2 * v[-2] + v[-3]))
+    b = xp.concatenate([0.5 * (-3 * v[:1] + 4 * v[1:2] - v[2:3]), b,
+                        0.5 * (3 * v[-1:] - 4 * v[-2:-1] + v[-3:-2])])
+    c = xp.concatenate([0.5 * (v[:1] - 2 * v[1:2] + v[2:3]), c,
+                        0.5 * (v[-1:] - 2 * v[-2:-1] + v[-3:-2])])
     return a, b, c
 
 
@@ -65,13 +70,14 @@ TAPERS = ("none", "triangle", "hann")
 def taper_weights(s: Float[ArrayLike, "..."], taper: str) -> Float[Array, "..."]:
     """Event weight by normalised time `s` in `[-1/2, 1/2]`: 1 (`"none"`), `1 - 2|s|`
     (`"triangle"`) or `cos^2(pi s)` (`"hann"`)."""
-    s = jnp.asarray(s)
+    xp = _xp(s)
+    s = xp.asarray(s)
     if taper == "none":
-        return jnp.ones_like(s)
+        return xp.ones_like(s)
     if taper == "triangle":
-        return jnp.clip(1.0 - 2.0 * jnp.abs(s), 0.0, 1.0)
+        return xp.clip(1.0 - 2.0 * xp.abs(s), 0.0, 1.0)
     if taper == "hann":
-        return jnp.cos(jnp.pi * jnp.clip(s, -0.5, 0.5)) ** 2
+        return xp.cos(np.pi * xp.clip(s, -0.5, 0.5)) ** 2
     raise ValueError(f"unknown taper {taper!r}; expected one of {TAPERS}")
 
 
@@ -116,7 +122,8 @@ def point_velocities(
         length_ratio: `T / D`.
         taper: the event time weighting used by the estimate (static).
     """
-    v = jnp.asarray(window_velocities)
+    xp = _xp(window_velocities, length_ratio)
+    v = xp.asarray(window_velocities)
     n = v.shape[0]
     if n < 3:
         return v
@@ -127,8 +134,8 @@ def point_velocities(
         first, last = 2 * d2[:1] - d2[1:2], 2 * d2[-1:] - d2[-2:-1]
     else:
         first, last = d2[:1], d2[-1:]
-    d2 = jnp.concatenate([first, d2, last])
-    return v - regression_factor(taper) * jnp.asarray(length_ratio) ** 2 * d2
+    d2 = xp.concatenate([first, d2, last])
+    return v - regression_factor(taper) * xp.asarray(length_ratio) ** 2 * d2
 
 
 def interval_displacements(
@@ -140,8 +147,9 @@ def interval_displacements(
         velocities: `[N, 2]` px/s at the window centres.
         spacing: `D`, s.
     """
+    xp = _xp(velocities, spacing)
     a, _, c = quadratic_coefficients(velocities)
-    return jnp.asarray(spacing) * (a + c / 12.0)
+    return xp.asarray(spacing) * (a + c / 12.0)
 
 
 def _position_in_interval(a, b, c, tau, spacing):
@@ -166,22 +174,23 @@ def dense_trajectory(
         `(times, displacements)`: `[N S + 1]` times in s relative to `t_begin`, and
         `[N S + 1, 2]` px positions relative to the position at mid-exposure (so 0 there).
     """
-    spacing = jnp.asarray(spacing)
+    xp = _xp(velocities, spacing)
+    spacing = xp.asarray(spacing)
     a, b, c = quadratic_coefficients(velocities)
     n = a.shape[0]
     S = int(samples_per_interval)
     d = spacing * (a + c / 12.0)
-    start = jnp.concatenate([jnp.zeros((1, 2), d.dtype), jnp.cumsum(d, axis=0)[:-1]])
-    tau = -0.5 + jnp.arange(S, dtype=a.dtype) / S  # [S]
+    start = xp.concatenate([xp.zeros((1, 2), d.dtype), xp.cumsum(d, axis=0)[:-1]])
+    tau = -0.5 + xp.arange(S, dtype=a.dtype) / S  # [S]
     pos = start[:, None, :] + _position_in_interval(
         a[:, None, :], b[:, None, :], c[:, None, :], tau[None, :, None], spacing
     )  # [N, S, 2]
-    pos = jnp.concatenate([pos.reshape(n * S, 2), (start[-1] + d[-1])[None]], axis=0)
+    pos = xp.concatenate([pos.reshape(n * S, 2), (start[-1] + d[-1])[None]], axis=0)
     # Mid-exposure: t = N D / 2 lies in interval k at tau_mid (k = N//2, tau = -1/2, for even N).
     k = n // 2
     tau_mid = 0.0 if n % 2 else -0.5
     mid = start[k] + _position_in_interval(a[k], b[k], c[k], tau_mid, spacing)
-    times = spacing * jnp.arange(n * S + 1, dtype=a.dtype) / S
+    times = spacing * xp.arange(n * S + 1, dtype=a.dtype) / S
     return times, pos - mid
 
 

@@ -31,13 +31,22 @@ def window_times(t_begin: float, t_end: float, n_windows: int) -> Float[np.ndarr
     return float(t_begin) + (np.arange(n_windows, dtype=np.float64) + 0.5) * d
 
 
-def bucket_length(n: int, *, min_length: int = MIN_BUCKET) -> int:
-    """Smallest bucket length `>= n`: a power of two or 1.5 times one, at least `min_length`."""
+def _next_bucket(length: int) -> int:
+    # From a power of two this walks 256, 384, 512, 768, 1024, ...
+    return length * 3 // 2 if length & (length - 1) == 0 else length * 4 // 3
+
+
+def bucket_length(n: int, *, min_length: int = MIN_BUCKET, down: bool = False) -> int:
+    """Bucket length for `n` events: the smallest bucket `>= n` (or with `down`, the largest
+    `<= n`), buckets being powers of two and 1.5 times them, at least `min_length` (a power of
+    two)."""
     n = max(int(n), 1)
     length = int(min_length)
     while length < n:
-        # min_length is a power of two, so this walks 256, 384, 512, 768, 1024, ...
-        length = length * 3 // 2 if length & (length - 1) == 0 else length * 4 // 3
+        nxt = _next_bucket(length)
+        if down and nxt > n:
+            return length
+        length = nxt
     return length
 
 
@@ -94,6 +103,7 @@ def make_windows(
     max_events: int | None = None,
     seed: int = 0,
     min_length: int = MIN_BUCKET,
+    round_down: bool = False,
 ) -> tuple[Windows, WindowInfo]:
     """Slice `events` into `n_windows` windows of the exposure `[t_begin, t_end]` (s).
 
@@ -105,6 +115,10 @@ def make_windows(
         max_events: optional cap on events per window (seeded uniform subsample).
         seed: seed of the subsample.
         min_length: smallest bucket length.
+        round_down: pad to the largest bucket at most the busiest window's count, and
+            subsample (seeded) the windows above it, instead of padding up to the next bucket:
+            windows' counts differ (up to 3x along a spiral), so rounding up pads the batch with
+            up to twice the real events, all of which cost as much as real ones.
 
     Returns:
         `(windows, info)`: the padded arrays for the jitted core and the host-side times.
@@ -128,11 +142,15 @@ def make_windows(
     hi = np.searchsorted(events.t, times + 0.5 * length, side="left")
     available = (hi - lo).astype(np.int64)
     rng = np.random.default_rng(seed)
+    cap = max_events
+    if round_down:
+        most = int(available.max()) if max_events is None else min(int(available.max()), max_events)
+        cap = bucket_length(most, min_length=min_length, down=True)
     picks = []
     for i in range(n_windows):
         idx = np.arange(lo[i], hi[i])
-        if max_events is not None and idx.size > max_events:
-            idx = np.sort(rng.choice(idx, size=max_events, replace=False))
+        if cap is not None and idx.size > cap:
+            idx = np.sort(rng.choice(idx, size=cap, replace=False))
         picks.append(idx)
     count = np.array([len(ix) for ix in picks], dtype=np.int32)
     L = bucket_length(int(count.max()) if n_windows else 1, min_length=min_length)

@@ -177,6 +177,20 @@ def test_bad_input():
         KernelConfig(objective="entropy")
 
 
+def test_neighbour_prediction_is_exact_for_cubic_motion():
+    """The consistency pass's prediction leaves the window out and is exact for cubic motion
+    inside (quadratic next to the ends), in numpy and in JAX alike."""
+    from jaxdeblur._estimate import _neighbour_prediction
+
+    i = np.arange(9.0)
+    u = np.stack([0.02 * i**3 - 0.3 * i**2 + i, -0.01 * i**3 + 0.2 * i**2 + 2.0], axis=-1)
+    got = _neighbour_prediction(u)
+    np.testing.assert_allclose(got[2:-2], u[2:-2], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(_neighbour_prediction(jnp.asarray(u))), got, atol=1e-4)
+    q = np.stack([i**2, 3 - 0.5 * i**2], axis=-1)  # quadratic: the ends extrapolate exactly
+    np.testing.assert_allclose(_neighbour_prediction(q)[[0, -1]], q[[0, -1]], atol=1e-9)
+
+
 # ------------------------------------------------------------------------------ transforms
 
 
