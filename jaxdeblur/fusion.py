@@ -629,20 +629,29 @@ def sequence_shifts(
     window_duration: float | None = None,
 ) -> list[InterframeMotion]:
     """Inter-frame motion between consecutive mid-exposure times (`len(mid_times) - 1`
-    estimates); `neighbour_shift` composes them."""
+    estimates); `neighbour_shift` composes them. A pair the events do not cover (no events
+    between the two times, or outside the packet) gets None instead of an estimate."""
     t = [float(v) for v in mid_times]
-    return [
-        interframe_motion(events, a, b, config=config, window_duration=window_duration)
-        for a, b in zip(t[:-1], t[1:])
-    ]
+    out: list[InterframeMotion | None] = []
+    for a, b in zip(t[:-1], t[1:]):
+        try:
+            out.append(interframe_motion(events, a, b, config=config, window_duration=window_duration))
+        except InputError:
+            out.append(None)
+    return out
 
 
-def neighbour_shift(consecutive: Sequence[InterframeMotion], j: int, i: int) -> tuple[float, float]:
+def neighbour_shift(
+    consecutive: Sequence[InterframeMotion | None], j: int, i: int
+) -> tuple[float, float] | None:
     """Content displacement from frame `j`'s mid-exposure to frame `i`'s, summed from the
-    consecutive estimates of `sequence_shifts` (`consecutive[m]`: frame `m` -> `m + 1`)."""
+    consecutive estimates of `sequence_shifts` (`consecutive[m]`: frame `m` -> `m + 1`);
+    None if a pair on the way has no estimate."""
     total = np.zeros(2)
     lo, hi = min(i, j), max(i, j)
     for m in range(lo, hi):
+        if consecutive[m] is None:
+            return None
         total += np.asarray(consecutive[m].shift)
     total = total if j < i else -total
     return (float(total[0]), float(total[1]))
@@ -675,8 +684,9 @@ def fuse_sequence(
 
     Returns:
         One `FusionResult` per frame; its `neighbour_frames` are the frames passed as
-        neighbours, in order `i - k .. i - 1, i + 1 .. i + k` (those that exist and are not
-        skipped), and `neighbours[m]` reports on `neighbour_frames[m]`.
+        neighbours, in order `i - k .. i - 1, i + 1 .. i + k` (those that exist, are not
+        skipped and are connected to frame `i` by events), and `neighbours[m]` reports on
+        `neighbour_frames[m]`.
     """
     n = len(images)
     if len(mid_times) != n:
@@ -688,6 +698,8 @@ def fuse_sequence(
     out = []
     for i in range(n):
         js = [j for j in range(i - k, i + k + 1) if 0 <= j < n and j != i and not skip[j]]
+        # Neighbours the events cannot connect to frame i are left out.
+        js = [j for j in js if neighbour_shift(steps, j, i) is not None]
         shifts = [tuple(frame_scale * np.asarray(neighbour_shift(steps, j, i))) for j in js]
         res = fuse(images[i], [images[j] for j in js], shifts, **fuse_options)
         out.append(dataclasses.replace(res, neighbour_frames=tuple(js)))

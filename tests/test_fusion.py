@@ -367,3 +367,19 @@ def test_public_names():
                  "interframe_shift"):
         assert hasattr(jaxdeblur, name), name
     assert dataclasses.is_dataclass(fusion.NeighbourReport)
+
+
+def test_fuse_sequence_leaves_out_frames_the_events_do_not_connect(restored):
+    q, R = restored
+    # Events only up to frame 1's mid-exposure: frame 2 cannot be connected to the others.
+    ev = q.events.time_slice(q.events.t[0], q.frames[1].t_mid + 1e-3)
+    mids = [f.t_mid for f in q.frames]
+    steps = fusion.sequence_shifts(ev, mids, config=KernelConfig(max_events=4096))
+    assert steps[0] is not None and steps[1] is None
+    assert fusion.neighbour_shift(steps, 2, 0) is None
+    # Frame 0 is also kept out as a neighbour (skip), but still fused onto.
+    out = fusion.fuse_sequence(R, mids, ev, k=1, config=KernelConfig(max_events=4096),
+                               skip=[True, False, False])
+    assert [r.neighbour_frames for r in out] == [(1,), (), ()]
+    np.testing.assert_array_equal(out[2].image, R[2])
+    np.testing.assert_array_equal(out[1].image, R[1])
