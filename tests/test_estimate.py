@@ -64,6 +64,26 @@ def test_accuracy_clean(clean, pattern):
     assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
 
 
+def test_accuracy_long_blur():
+    sim = simulate("camera", "spiral", blur_length=60.0, seed=3)
+    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+    err = _velocity_errors(est, sim)
+    assert np.median(err) <= 0.015, f"median velocity error {np.median(err):.4f}"
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.9
+    assert _centre_error(est, sim) <= 0.5
+
+
+def test_kernel_accuracy_short_blur():
+    """20 px paths: 3 px per window. The kernel meets the issue's NCC and centre targets; the
+    per-window velocity error does not (2 to 6 %: about 0.1 px per window, see
+    benchmarks/results/kernel_estimation.md), so it is not asserted here."""
+    sim = simulate("camera", "spiral", blur_length=20.0, seed=4)
+    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+    assert est.motion
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.9
+    assert _centre_error(est, sim) <= 0.5
+
+
 def test_kernel_reblurs_the_sharp_frame(clean):
     """The CONTRACT blur model with the estimated kernel reproduces the simulated blurred frame
     (away from the border) nearly as well as the true kernel does, far better than no blur."""
@@ -94,9 +114,9 @@ def test_accuracy_with_sensor_noise():
 
 def test_accuracy_sparse_events():
     """About 100k events per exposure with thresholds near 0.5 (DAVIS346-like sparsity)."""
-    sim = simulate("coffee", "wave", blur_length=40.0, contrast_threshold=(0.6, 0.6), seed=2)
+    sim = simulate("coffee", "wave", blur_length=40.0, contrast_threshold=(0.7, 0.7), seed=2)
     n = len(sim.events.time_slice(sim.t_begin, sim.t_end))
-    assert 80_000 <= n <= 200_000, n
+    assert 80_000 <= n <= 150_000, n
     est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
     err = _velocity_errors(est, sim)
     assert np.median(err) <= 0.03, f"median velocity error {np.median(err):.4f}"
@@ -143,7 +163,11 @@ def test_too_few_events_is_flagged_and_filled():
 
 
 @pytest.mark.parametrize(
-    "kw", [dict(solver="nonlinear_cg", objective="gradient"), dict(solver="least_squares", image="count")]
+    "kw",
+    [
+        dict(solver="nonlinear_cg", objective="gradient", init="grid"),
+        dict(solver="least_squares", image="count"),
+    ],
 )
 def test_other_solvers_objectives_and_images(kw):
     ev, v = _dots()
