@@ -190,12 +190,16 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
 
     if args.recordings is not None:
         raise _not_available("jaxdeblur deblur --recordings (Dask clusters)")
-    if args.fuse:
-        raise _not_available("jaxdeblur deblur --fuse (frame fusion)")
+    if args.fuse < 0:
+        raise InputError(f"--fuse must be 0 or more, got {args.fuse}")
+    if args.fuse and args.recording is None:
+        raise InputError("--fuse needs --recording (it fuses neighbouring frames of one recording)")
     if args.recording is not None:
         _require(args, "out_dir")
-        config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method)
-        entries = deblur_recording(args.recording, args.out_dir, config=config)
+        # AEDAT4 stores microseconds: --time-offset is in that unit
+        config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method,
+                              frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
+        entries = deblur_recording(args.recording, args.out_dir, config=config, fuse=args.fuse)
         counts: dict[str, int] = {}
         for e in entries:
             counts[e["status"]] = counts.get(e["status"], 0) + 1

@@ -185,13 +185,16 @@ def write_json(path, data: dict) -> None:
 
 
 def deblur_recording(
-    path, out_dir, *, config: DeblurConfig = DeblurConfig(), progress: bool = True
+    path, out_dir, *, config: DeblurConfig = DeblurConfig(), fuse: int = 0, progress: bool = True
 ) -> list[dict]:
     """Deblur every APS frame of an AEDAT4 recording with the exposure times it carries.
 
     Writes `out_dir/frame_NNNNN.png` (the recording's 8-bit grey), and `out_dir/report.json`
     with one entry per frame. Frames whose exposure holds no events, or whose windows show no
     measurable motion, are written unchanged and flagged ("too_few_events", "no_motion").
+    With `fuse = K > 0`, the K restored neighbours on each side are aligned onto each frame and
+    averaged (`jaxdeblur.fusion.fuse_sequence`); the report says which were used and why others
+    were not. Frames passed through undeblurred are never fused in as neighbours.
 
     Returns:
         The per-frame report entries.
@@ -206,8 +209,7 @@ def deblur_recording(
         raise InputError(f"{path}: the recording holds no APS frames")
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    entries = []
-    like = ImageInfo(8, 1) if frames.images.ndim == 3 else ImageInfo(8, 3)
+    entries, images = [], []
     for i in tqdm(range(len(frames)), desc=f"deblurring {path.name}", unit="frame", disable=not progress):
         t0, t1 = float(frames.exposure_begin[i]), float(frames.exposure_end[i])
         n_inside = int(np.diff(np.searchsorted(events.t, [t0 - config.time_offset, t1 - config.time_offset]))[0])
@@ -222,9 +224,23 @@ def deblur_recording(
                 est = result.kernel_estimate
                 entry["velocities_px_per_s"] = est.velocities.tolist()
                 entry["window_results"] = list(est.result_names)
-        name = f"frame_{i:05d}.png"
-        write_image(out / name, image, like=like)
-        entry["output"] = name
+        images.append(image)
         entries.append(entry)
-    write_json(out / "report.json", {"recording": str(path), "frames": entries, "versions": versions()})
+    if fuse > 0 and len(frames) > 1:
+        from .fusion import fuse_sequence
+
+        mids = 0.5 * (frames.exposure_begin + frames.exposure_end) - config.time_offset
+        skip = [e["status"] != "deblurred" for e in entries]
+        # inter-frame motion in windows as long as the exposure's own
+        window = float(np.median(frames.exposure_end - frames.exposure_begin)) / config.kernel.n_windows
+        fused = fuse_sequence(images, mids, events, k=fuse, config=config.kernel, window_duration=window,
+                              skip=skip, frame_scale=config.frame_scale)
+        for i, f in enumerate(fused):
+            entries[i]["fusion"] = f.to_report()
+            images[i] = f.image
+    like = ImageInfo(8, 1) if frames.images.ndim == 3 else ImageInfo(8, 3)
+    for i, entry in enumerate(entries):
+        entry["output"] = f"frame_{i:05d}.png"
+        write_image(out / entry["output"], images[i], like=like)
+    write_json(out / "report.json", {"recording": str(path), "fuse": fuse, "frames": entries, "versions": versions()})
     return entries
