@@ -133,7 +133,8 @@ def profile(events, sim, config, repeats):
         rows[name] = {**t, "median_steps": float(np.median(est.steps)),
                       "velocity_error": velocity_error(est.velocities, sim, est.window_times)}
     win, info = make_windows(events, sim.t_begin, sim.t_end, n_windows=config.n_windows,
-                             window_length=float(config.window_length))
+                             window_length=float(config.window_length),
+                             round_down=config.round_down)
     x, y, s, p = (jnp.asarray(a) for a in (win.x, win.y, win.s, win.p))
     x = x + jr.uniform(jr.PRNGKey(0), x.shape, jnp.float32, -0.5, 0.5)
     u = jnp.ones((x.shape[0], 2), jnp.float32)
@@ -240,16 +241,19 @@ def main():
             continue
         ev = scenes[count]
         n_exp = len(ev.time_slice(sim.t_begin, sim.t_end))
-        mine = next(r for r in out["rows"] if r["n_windows"] == n_windows and
-                    abs(r["events"] - n_exp) < 1)
-        est = estimate_kernel(ev, sim.t_begin, sim.t_end, config=KernelConfig(n_windows=n_windows))
+        cfg = KernelConfig(n_windows=n_windows)
         for name, fn in (("eventcv", run_eventcv), ("numpy/SciPy", run_numpy)):
+            # jaxdeblur is timed again right before each peer: on a shared machine the load
+            # drifts, and the ratio should compare the two under the same load.
+            est, mine = time_jaxdeblur(ev, sim, cfg, repeats)
+            mine_err = velocity_error(est.velocities, sim, est.window_times)
             v, dt = fn(ev, est)
             err = velocity_error(v, sim, est.window_times)
             peer = {"method": name, "n_windows": n_windows, "events": n_exp, "time_s": dt,
                     "velocity_error": err, "jaxdeblur_steady_s": mine["steady_median_s"],
-                    "jaxdeblur_velocity_error": mine["velocity_error"],
-                    "ratio_to_jaxdeblur": dt / mine["steady_median_s"]}
+                    "jaxdeblur_velocity_error": mine_err,
+                    "ratio_to_jaxdeblur": dt / mine["steady_median_s"],
+                    "load_average": _load()}
             out["peers"].append(peer)
             print(f"{name:11s} N={n_windows:2d} events={n_exp:8d}  {dt*1e3:9.1f} ms  err {100*err:.2f} %"
                   f"  ({peer['ratio_to_jaxdeblur']:.1f}x jaxdeblur's time)", flush=True)

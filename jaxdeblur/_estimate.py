@@ -328,9 +328,14 @@ def _result_code(out_of_steps, re_solved, converged, finite, enough) -> WindowRe
 def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
     """Per-window displacement by contrast maximisation, all windows in one `vmap`.
 
-    Pure function of arrays: works under the caller's `jax.jit`, `jax.vmap` (e.g. over a
-    config whose `sigma` is batched) and `jax.grad` (of the returned loss with respect to
-    continuous config fields). Use `estimate_windows_jit` for the compiled entry point.
+    Pure function of arrays: works under the caller's `jax.jit` and `jax.vmap` (e.g. over a
+    config whose `sigma` is batched; tested). The objective itself (`_contrast.loss`) is
+    differentiable in the displacement and in `sigma` (tested against finite differences); the
+    returned `loss` and `improvement` are differentiable in the continuous config fields with
+    the solution held fixed. Derivatives of the solved displacements themselves are not
+    provided (the implicit-function adjoint would need forward mode through the hand-written
+    reverse-mode adjoint). Use `estimate_windows_jit` for the compiled entry point (it passes
+    `_contrast.COMPILER_OPTIONS`; pass them to your own `jax.jit` too).
 
     Arguments:
         windows: padded windows (`make_windows`): `[N, L]` positions px, normalised times,
