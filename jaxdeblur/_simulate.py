@@ -421,6 +421,42 @@ class Simulation:
         return _render(self._source, tl, h, w).astype(np.float32)
 
 
+def _common_params(
+    *, src_desc, src_scale, colour, path, w, h, blur_length, margin, subframe_step, c_pos, c_neg,
+    threshold_sigma, refractory, background_rate, hot_pixels, frame_noise, seed, times, n_exp,
+    exposure, step, events, n_signal,
+) -> dict[str, Any]:
+    """The `params` entries a single exposure and a sequence share (JSON-serialisable)."""
+    return {
+        "source": src_desc,
+        "source_scale": src_scale,
+        "colour": colour,
+        "pattern": path.name,
+        "sensor_size": [w, h],
+        "blur_length": float(blur_length),
+        "margin": float(margin),
+        "subframe_step": float(subframe_step),
+        "contrast_threshold": [c_pos, c_neg],
+        "threshold_sigma": float(threshold_sigma),
+        "refractory": float(refractory),
+        "background_rate": float(background_rate),
+        "hot_pixels": hot_pixels,
+        "hot_pixel_rate": HOT_PIXEL_RATE,
+        "frame_noise": float(frame_noise),
+        "seed": int(seed),
+        "log_eps": LOG_EPS,
+        "n_subframes": int(len(times)),
+        "n_subframes_exposure": int(n_exp + 1),
+        "subframe_dt": exposure / n_exp,
+        "max_subframe_displacement": step,
+        "t_sim_begin": float(times[0]),
+        "t_sim_end": float(times[-1]),
+        "n_events": int(len(events)),
+        "n_signal_events": int(n_signal),
+        "units": {"t": "s", "trajectory": "px", "velocity": "px/s", "contrast_threshold": "log"},
+    }
+
+
 def simulate(
     image,
     pattern: str | Callable = "circle",
@@ -539,40 +575,21 @@ def simulate(
         grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg,
         rng_hot, timings,
     )
-    t_lo, t_hi = float(times[0]), float(times[-1])
 
     params: dict[str, Any] = {
-        "source": src_desc,
-        "source_scale": src_scale,
-        "colour": colour,
-        "pattern": path.name,
-        "sensor_size": [w, h],
+        **_common_params(
+            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path, w=w, h=h,
+            blur_length=blur_length, margin=margin, subframe_step=subframe_step, c_pos=c_pos,
+            c_neg=c_neg, threshold_sigma=threshold_sigma, refractory=refractory,
+            background_rate=background_rate, hot_pixels=hot_pixels, frame_noise=frame_noise,
+            seed=seed, times=times, n_exp=n_exp, exposure=exposure, step=step, events=events,
+            n_signal=n_signal,
+        ),
         "t_begin": t_begin,
         "t_end": t_begin + exposure,
         "exposure": exposure,
-        "blur_length": float(blur_length),
-        "margin": float(margin),
-        "subframe_step": float(subframe_step),
-        "contrast_threshold": [c_pos, c_neg],
-        "threshold_sigma": float(threshold_sigma),
-        "refractory": float(refractory),
-        "background_rate": float(background_rate),
-        "hot_pixels": hot_pixels,
-        "hot_pixel_rate": HOT_PIXEL_RATE,
-        "frame_noise": float(frame_noise),
-        "seed": int(seed),
-        "log_eps": LOG_EPS,
-        "n_subframes": int(len(times)),
-        "n_subframes_exposure": int(n_exp + 1),
-        "subframe_dt": exposure / n_exp,
-        "max_subframe_displacement": step,
-        "t_sim_begin": t_lo,
-        "t_sim_end": t_hi,
         "crop_top_left_mid": [float(v) for v in tl_mid],
-        "n_events": int(len(events)),
-        "n_signal_events": int(n_signal),
         "kernel_size": int(kernel.shape[0]),
-        "units": {"t": "s", "trajectory": "px", "velocity": "px/s", "contrast_threshold": "log"},
     }
     timings["total"] = clock() - t_start
     return Simulation(
@@ -1059,11 +1076,14 @@ def simulate_sequence(
     )
     blur_lengths = [float(np.sum(np.hypot(*np.diff(tl_k[idx], axis=0).T))) for idx in exp_idx]
     params: dict[str, Any] = {
-        "source": src_desc,
-        "source_scale": src_scale,
-        "colour": colour,
-        "pattern": path.name,
-        "sensor_size": [w, h],
+        **_common_params(
+            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path, w=w, h=h,
+            blur_length=blur_length, margin=margin, subframe_step=subframe_step, c_pos=c_pos,
+            c_neg=c_neg, threshold_sigma=threshold_sigma, refractory=refractory,
+            background_rate=background_rate, hot_pixels=hot_pixels, frame_noise=frame_noise,
+            seed=seed, times=times, n_exp=n_exp, exposure=exposure, step=step, events=events,
+            n_signal=n_signal,
+        ),
         "n_frames": n_frames,
         "t_begin": t_begin,
         "exposure": exposure,
@@ -1071,33 +1091,12 @@ def simulate_sequence(
         "gap": frame_interval - exposure,
         "frame_t_begin": [f.t_begin for f in frames],
         "frame_t_end": [f.t_end for f in frames],
-        "blur_length": float(blur_length),
         "blur_lengths": blur_lengths,
-        "margin": float(margin),
-        "subframe_step": float(subframe_step),
-        "contrast_threshold": [c_pos, c_neg],
-        "threshold_sigma": float(threshold_sigma),
-        "refractory": float(refractory),
-        "background_rate": float(background_rate),
-        "hot_pixels": hot_pixels,
-        "hot_pixel_rate": HOT_PIXEL_RATE,
-        "frame_noise": float(frame_noise),
-        "seed": int(seed),
-        "log_eps": LOG_EPS,
-        "n_subframes": int(len(times)),
-        "n_subframes_exposure": int(n_exp + 1),
-        "subframe_dt": exposure / n_exp,
-        "max_subframe_displacement": step,
-        "t_sim_begin": float(times[0]),
-        "t_sim_end": float(times[-1]),
         "crop_top_left_mid": [[float(v) for v in tl] for tl in tl_mid],
         "shifts_between_consecutive_mids": [
             [float(v) for v in -(tl_mid[i + 1] - tl_mid[i])] for i in range(n_frames - 1)
         ],
-        "n_events": int(len(events)),
-        "n_signal_events": int(n_signal),
         "kernel_sizes": [int(f.kernel.shape[0]) for f in frames],
-        "units": {"t": "s", "trajectory": "px", "velocity": "px/s", "contrast_threshold": "log"},
     }
     timings["total"] = clock() - t_start
     return SimulatedSequence(
