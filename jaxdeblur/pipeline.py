@@ -185,7 +185,8 @@ def write_json(path, data: dict) -> None:
 
 
 def deblur_recording(
-    path, out_dir, *, config: DeblurConfig = DeblurConfig(), fuse: int = 0, progress: bool = True
+    path, out_dir, *, config: DeblurConfig = DeblurConfig(), fuse: int = 0, progress: bool = True,
+    frames: tuple[int, int] | None = None,
 ) -> list[dict]:
     """Deblur every APS frame of an AEDAT4 recording with the exposure times it carries.
 
@@ -196,6 +197,12 @@ def deblur_recording(
     averaged (`jaxdeblur.fusion.fuse_sequence`); the report says which were used and why others
     were not. Frames passed through undeblurred are never fused in as neighbours.
 
+    With `frames = (start, stop)` only that chunk of the recording is deblurred (frame indices
+    as in the whole recording, `stop` exclusive and clipped to the frame count; a chunk of a
+    long recording, for one task of a cluster) and its report goes to
+    `out_dir/report_frames_{start:05d}_{stop:05d}.json`. Fused neighbours then come from the
+    chunk only.
+
     Returns:
         The per-frame report entries.
     """
@@ -204,13 +211,19 @@ def deblur_recording(
     from .io import ImageInfo, read_recording, write_image
 
     path = pathlib.Path(path)
+    chunk = frames
     events, frames = read_recording(path)
     if len(frames) == 0:
         raise InputError(f"{path}: the recording holds no APS frames")
+    start, stop = (0, len(frames)) if chunk is None else (int(chunk[0]), min(int(chunk[1]), len(frames)))
+    if not 0 <= start < stop:
+        raise InputError(f"{path}: frame range {tuple(chunk)} is empty or outside the recording's "
+                         f"{len(frames)} frames")
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     entries, images = [], []
-    for i in tqdm(range(len(frames)), desc=f"deblurring {path.name}", unit="frame", disable=not progress):
+    indices = range(start, stop)
+    for i in tqdm(indices, desc=f"deblurring {path.name}", unit="frame", disable=not progress):
         t0, t1 = float(frames.exposure_begin[i]), float(frames.exposure_end[i])
         n_inside = int(np.diff(np.searchsorted(events.t, [t0 - config.time_offset, t1 - config.time_offset]))[0])
         entry: dict[str, Any] = {"frame": i, "exposure_s": [t0, t1], "events_in_exposure": n_inside}
@@ -226,10 +239,10 @@ def deblur_recording(
                 entry["window_results"] = list(est.result_names)
         images.append(image)
         entries.append(entry)
-    if fuse > 0 and len(frames) > 1:
+    if fuse > 0 and len(indices) > 1:
         from .fusion import fuse_sequence
 
-        mids = 0.5 * (frames.exposure_begin + frames.exposure_end) - config.time_offset
+        mids = (0.5 * (frames.exposure_begin + frames.exposure_end) - config.time_offset)[start:stop]
         skip = [e["status"] != "deblurred" for e in entries]
         # inter-frame motion in windows as long as the exposure's own
         window = float(np.median(frames.exposure_end - frames.exposure_begin)) / config.kernel.n_windows
@@ -239,8 +252,10 @@ def deblur_recording(
             entries[i]["fusion"] = f.to_report()
             images[i] = f.image
     like = ImageInfo(8, 1) if frames.images.ndim == 3 else ImageInfo(8, 3)
-    for i, entry in enumerate(entries):
-        entry["output"] = f"frame_{i:05d}.png"
-        write_image(out / entry["output"], images[i], like=like)
-    write_json(out / "report.json", {"recording": str(path), "fuse": fuse, "frames": entries, "versions": versions()})
+    for entry, image in zip(entries, images):
+        entry["output"] = f"frame_{entry['frame']:05d}.png"
+        write_image(out / entry["output"], image, like=like)
+    name = "report.json" if chunk is None else f"report_frames_{start:05d}_{stop:05d}.json"
+    write_json(out / name, {"recording": str(path), "frames_range": [start, stop], "fuse": fuse,
+                            "frames": entries, "versions": versions()})
     return entries

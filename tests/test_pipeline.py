@@ -135,3 +135,20 @@ def test_still_camera_recording_passes_frames_through(shared_data, tmp_path, cap
         assert entry["status"] in ("no_motion", "too_few_events")
         out, _ = read_image(tmp_path / entry["output"])
         np.testing.assert_allclose(out, original, atol=1 / 255 / 2)
+
+
+def test_a_chunk_of_a_recording_deblurs_only_its_frames(shared_data, tmp_path):
+    from jaxdeblur import read_frames
+    from jaxdeblur.pipeline import deblur_recording
+
+    rec = shared_data / "davis346_lab_static.aedat4"
+    entries = deblur_recording(rec, tmp_path, frames=(1, 99), progress=False)
+    frames = read_frames(rec)
+    assert [e["frame"] for e in entries] == list(range(1, len(frames)))
+    report = json.loads((tmp_path / f"report_frames_00001_{len(frames):05d}.json").read_text())
+    assert report["frames_range"] == [1, len(frames)] and not (tmp_path / "report.json").exists()
+    for entry in entries:
+        out, _ = read_image(tmp_path / entry["output"])
+        np.testing.assert_allclose(out, frames.images[entry["frame"]], atol=1 / 255 / 2)
+    with pytest.raises(ValueError, match="frame range"):
+        deblur_recording(rec, tmp_path, frames=(len(frames), len(frames) + 2), progress=False)
