@@ -104,7 +104,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config-grid", metavar="GRID.json", required=True)
     p.set_defaults(handler=_cmd_sweep)
 
-    p = sub.add_parser("bench", help="run the benchmarks (see benchmarks/)")
+    p = sub.add_parser("bench", help="accuracy and throughput of this machine on a simulated scene")
+    p.add_argument("--events", type=int, nargs="+", default=[100_000, 250_000], metavar="N",
+                   help="event counts per exposure to measure (default 100000 250000)")
+    p.add_argument("--image", default="camera", help="scikit-image sample to simulate from (default camera)")
+    p.add_argument("--pattern", choices=PATTERNS, default="spiral", help="camera path (default spiral)")
+    p.add_argument("--sensor-size", type=int, nargs=2, default=(346, 260), metavar=("W", "H"),
+                   help="px (default 346 260, a DAVIS346)")
+    p.add_argument("--windows", type=int, default=8, metavar="N", help="velocity windows per exposure")
+    _add_deconv_option(p)
+    p.add_argument("--repeats", type=int, default=5, help="timed calls after the warm-up (median reported)")
+    p.add_argument("--no-peers", action="store_true", help="skip eventcv even when it is installed")
+    p.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON")
     p.set_defaults(handler=_cmd_bench)
     return parser
 
@@ -316,7 +327,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    raise _not_available("jaxdeblur bench (run `python benchmarks/<name>.py` instead)")
+    from ._bench import format_bench, run_bench
+    from .pipeline import write_json
+
+    if min(args.events) < 1000 or args.repeats < 1 or args.windows < 1:
+        raise InputError("--events must be at least 1000 each, --repeats and --windows at least 1")
+    print("simulating the scene and measuring (the first call of each stage includes compilation) ...")
+    result = run_bench(event_counts=args.events, image=args.image, pattern=args.pattern,
+                       sensor_size=tuple(args.sensor_size), n_windows=args.windows, deconv=args.deconv,
+                       repeats=args.repeats, peers=not args.no_peers)
+    print(format_bench(result))
+    if args.json is not None:
+        write_json(args.json, result)
+        print(f"wrote {args.json}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

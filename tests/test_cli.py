@@ -40,3 +40,25 @@ def test_contract_flags_exist():
 def test_console_script_entry_point_runs():
     out = subprocess.run([sys.executable, "-m", "jaxdeblur.cli", "--version"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip()
+
+
+def test_bench_checks_accuracy_and_times_each_stage(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "bench.json"
+    code = main(["bench", "--events", "100000", "--sensor-size", "320", "240", "--pattern", "circle",
+                 "--repeats", "1", "--deconv", "wiener", "--no-peers", "--json", str(out)])
+    assert code == 0, capsys.readouterr().err
+    assert "frames/s" in capsys.readouterr().out
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["events"] == 100_000
+    # the simulated truth, not a timing, is what can be asserted
+    assert row["velocity_error_median"] < 0.05
+    assert row["psnr_output_db"] > row["psnr_input_db"] + 5.0
+    for stage in ("kernel_estimation", "deconvolution"):
+        assert row[stage]["steady_s"] > 0 and row[stage]["compile_s"] >= 0
+
+
+def test_bench_refuses_too_few_events(capsys):
+    assert main(["bench", "--events", "10"]) == 2
+    assert "--events" in capsys.readouterr().err

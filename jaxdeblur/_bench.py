@@ -1,0 +1,149 @@
+"""`jaxdeblur bench`: the throughput of this machine on a simulated scene, accuracy first.
+
+For each event count, one simulated exposure (a scikit-image sample moved along a path, the
+events thinned uniformly and seeded to that count) is deblurred stage by stage:
+
+1. accuracy: the median per-window velocity error against the simulator's truth, and the
+   PSNR of the input and of the result against the sharp frame (a speed figure is only worth
+   reporting when these are right);
+2. kernel estimation: the first call (compilation included) apart from the steady state
+   (median of `repeats` after a warm-up);
+3. deconvolution with the estimated kernel, the same way;
+4. if `eventcv` (a Rust contrast-maximisation tool, `pip install eventcv`) is installed, its
+   translation model on the same windows in the same run, for a speed ratio.
+
+The figures in `benchmarks/results/` come from the scripts in `benchmarks/`, which cover more
+cases; this command is the quick check a user runs on their own machine.
+"""
+
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from ._deconv import deconvolve
+from ._estimate import KernelConfig, estimate_kernel
+from ._events import Events
+from ._metrics import psnr
+from ._simulate import simulate
+
+
+def _thin(events: Events, n: int, seed: int) -> Events:
+    """A seeded uniform subset of `n` events (all of them when there are fewer)."""
+    if n >= len(events):
+        return events
+    keep = np.sort(np.random.default_rng(seed).choice(len(events), size=n, replace=False))
+    return Events(events.x[keep], events.y[keep], events.t[keep], events.p[keep], events.sensor_size,
+                  source="thinned")
+
+
+def _timed(fn, repeats: int) -> tuple[Any, dict[str, float]]:
+    start = time.perf_counter()
+    out = fn()
+    first = time.perf_counter() - start
+    fn()  # warm-up: caches and allocator settle
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - start)
+    steady = float(np.median(times))
+    return out, {"first_call_s": first, "compile_s": max(first - steady, 0.0), "steady_s": steady}
+
+
+def _eventcv_seconds(events: Events, est) -> float | None:
+    try:
+        import eventcv
+    except ImportError:
+        return None
+    start = time.perf_counter()
+    for tc in est.window_times:
+        lo, hi = np.searchsorted(events.t, [tc - 0.5 * est.window_length, tc + 0.5 * est.window_length])
+        us = np.round((events.t[lo:hi] - (tc - 0.5 * est.window_length)) * 1e6).astype(np.int64)
+        arr = np.stack([events.x[lo:hi], events.y[lo:hi], us, events.p[lo:hi] > 0], 1)
+        stream = eventcv.from_numpy(arr, sensor_size=events.sensor_size, time_unit="us")
+        stream.contrast_maximise(model="translation", objective="variance")
+    return time.perf_counter() - start
+
+
+def run_bench(
+    *,
+    event_counts=(100_000, 250_000),
+    image: str = "camera",
+    pattern: str = "spiral",
+    sensor_size: tuple[int, int] = (346, 260),
+    blur_length: float = 40.0,
+    n_windows: int = 8,
+    deconv: str = "cho",
+    repeats: int = 5,
+    peers: bool = True,
+    seed: int = 0,
+) -> dict:
+    """Measure accuracy and speed per event count; returns a JSON-ready dict."""
+    # at 0.1 contrast threshold the default scene has a few million events to thin from
+    sim = simulate(image, pattern, sensor_size=sensor_size, blur_length=blur_length,
+                   contrast_threshold=0.1, seed=seed)
+    config = KernelConfig(n_windows=n_windows)
+    rows = []
+    for n in event_counts:
+        events = _thin(sim.events, int(n), seed)
+        est, t_est = _timed(lambda: estimate_kernel(events, sim.t_begin, sim.t_end, config=config), repeats)
+        truth = sim.velocity(est.window_times)
+        error = np.linalg.norm(est.velocities - truth, axis=1) / np.linalg.norm(truth, axis=1)
+        image_out, t_dec = _timed(
+            lambda: np.asarray(deconvolve(sim.blurred, est.kernel, method=deconv)), repeats)
+        row = {
+            "events": len(events),
+            "velocity_error_median": float(np.median(error)),
+            "psnr_input_db": psnr(sim.sharp, sim.blurred),
+            "psnr_output_db": psnr(sim.sharp, image_out),
+            "kernel_estimation": t_est,
+            "deconvolution": t_dec,
+            "frames_per_s": 1.0 / (t_est["steady_s"] + t_dec["steady_s"]),
+        }
+        if peers:
+            seconds = _eventcv_seconds(events, est)
+            if seconds is not None:
+                row["eventcv_s"] = seconds
+                row["eventcv_over_ours"] = seconds / t_est["steady_s"]
+        rows.append(row)
+    import jax
+
+    from .pipeline import versions
+
+    return {
+        "scene": {"image": image, "pattern": pattern, "sensor_size": list(sensor_size),
+                  "blur_length_px": blur_length, "simulated_events": len(sim.events)},
+        "n_windows": n_windows,
+        "deconv": deconv,
+        "repeats": repeats,
+        "machine": {"cpus": os.cpu_count(), "jax_backend": jax.default_backend(),
+                    "devices": len(jax.devices())},
+        "rows": rows,
+        "versions": versions(),
+    }
+
+
+def format_bench(result: dict) -> str:
+    """A plain-text table of `run_bench`'s result."""
+    s = result["scene"]
+    lines = [
+        f"scene: {s['image']}, {s['pattern']} path, {s['sensor_size'][0]}x{s['sensor_size'][1]}, "
+        f"{s['blur_length_px']:g} px blur; N = {result['n_windows']} windows, {result['deconv']} "
+        f"deconvolution; steady state = median of {result['repeats']}",
+        f"{'events':>9} {'vel. err':>8} {'PSNR in/out dB':>15} {'kernel ms':>10} {'compile s':>9} "
+        f"{'deconv ms':>10} {'compile s':>9} {'frames/s':>8} {'eventcv/ours':>12}",
+    ]
+    for r in result["rows"]:
+        ke, dc = r["kernel_estimation"], r["deconvolution"]
+        ratio = f"{r['eventcv_over_ours']:.1f}x" if "eventcv_over_ours" in r else "n/a"
+        lines.append(
+            f"{r['events']:>9,} {100 * r['velocity_error_median']:>7.2f}% "
+            f"{r['psnr_input_db']:>7.2f}/{r['psnr_output_db']:<7.2f} {1e3 * ke['steady_s']:>10.0f} "
+            f"{ke['compile_s']:>9.1f} {1e3 * dc['steady_s']:>10.0f} {dc['compile_s']:>9.1f} "
+            f"{r['frames_per_s']:>8.2f} {ratio:>12}"
+        )
+    if not any("eventcv_over_ours" in r for r in result["rows"]):
+        lines.append("eventcv is not installed (pip install eventcv) : no peer ratio")
+    return "\n".join(lines)
