@@ -21,6 +21,8 @@ from .io import (
     write_events as write_events,
     write_image as write_image,
 )
+from ._recording import Recording as Recording, RecordingFrame as RecordingFrame, RecordingWriter as RecordingWriter
+from ._recording import open_recording as open_recording, write_recording as write_recording
 # --- simulator (_simulate.py) ---
 from ._simulate import Simulation as Simulation, simulate as simulate, write_simulation as write_simulation
 from ._simulate import SimulatedSequence as SimulatedSequence, simulate_sequence as simulate_sequence

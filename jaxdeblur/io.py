@@ -9,6 +9,7 @@ Event formats (chosen by extension, or by `format=`):
 | DSEC HDF5 | `.h5`, `.hdf5` with `events/{x,y,t,p}` | us, `t` relative to the `t_offset` dataset | `width`/`height` attributes, else max + 1 |
 | flat HDF5 | `.h5`, `.hdf5` with `xs, ys, ts, ps` (at the root or in `events/`) | s | `width`/`height` attributes, or `sensor_resolution` read as `(height, width)`, else max + 1 |
 | iniVation AEDAT4 | `.aedat4` (through the `aedat` decoder) | us | the event stream's width/height |
+| HDF5 recording | `.h5`, `.hdf5`: DSEC events plus `frames/{images, exposure_begin_us, exposure_end_us, timestamp_us}` (layout in `_recording.py`; `write_recording`, `open_recording`) | us, relative to `t_offset` (frames too) | `width`/`height` attributes, else the frames' size |
 
 Time-unit rule: `time_unit=` (one of s, ms, us, ns) wins; else a `time_unit` (or `units`)
 attribute on the HDF5 time dataset; else the format's stored unit in the table. Returned
@@ -413,37 +414,48 @@ def _h5_first_at_least(ds, value: float, lo: int, hi: int) -> int:
     return lo + int(np.searchsorted(ds[lo:hi], value, side="left"))
 
 
+def _h5_slice(path: pathlib.Path, lay: _H5Layout, unit: str, t_range, lo: int = 0) -> tuple[_Raw, int]:
+    """The events of an open HDF5 layout with `t0 <= t < t1` (s), or all of them (`t_range=None`),
+    and the index of the first one in the datasets.
+
+    `lo` is a known lower bound on the slice's first index (a recording read in time order
+    passes the previous frame's start, so the bisection covers only what lies ahead).
+    """
+    n = lay.t.shape[0]
+    lo, hi = (lo, n) if t_range is not None else (0, n)
+    if t_range is not None and n:
+        per_s = _PER_SECOND[unit]
+        # Search in the stored unit, widened by a few ulps on each side, then cut exactly
+        # in seconds below: the rounding to the stored unit and back need not agree.
+        stored = []
+        for t_s in t_range:
+            slack = 8 * (np.spacing(abs(t_s * per_s)) + np.spacing(abs(lay.offset)))
+            stored.append((t_s * per_s - lay.offset, slack))
+        lo = _h5_first_at_least(lay.t, stored[0][0] - stored[0][1], lo, n)
+        hi = _h5_first_at_least(lay.t, stored[1][0] + stored[1][1], lo, n)
+    t = _to_seconds(lay.t[lo:hi].astype(np.float64), unit, lay.offset) if hi > lo else np.empty(0)
+    if t_range is not None:
+        if np.any(t[1:] < t[:-1]):
+            raise InputError(
+                f"{path}: timestamps are not sorted, so a t_range cannot be found by binary "
+                f"search; read the whole file (it will be sorted) and slice it"
+            )
+        i0, i1 = np.searchsorted(t, t_range, side="left")
+        lo, hi, t = lo + i0, lo + i1, t[i0:i1]
+    if hi <= lo:  # nothing to read
+        return _Raw(np.empty(0, np.int32), np.empty(0, np.int32), t, np.empty(0, np.int8), lay.sensor_size), lo
+    x = lay.x[lo:hi].astype(np.int32)
+    y = lay.y[lo:hi].astype(np.int32)
+    p = lay.p[lo:hi]
+    return _Raw(x, y, t, p, lay.sensor_size), lo
+
+
 def _read_hdf5(path, time_unit, t_range) -> _Raw:
     import h5py
 
     with h5py.File(path, "r") as f:
         lay = _h5_layout(f, path)
-        unit = _time_unit(time_unit, lay.stored_unit, path)
-        n = lay.t.shape[0]
-        lo, hi = 0, n
-        if t_range is not None and n:
-            per_s = _PER_SECOND[unit]
-            # Search in the stored unit, widened by a few ulps on each side, then cut exactly
-            # in seconds below: the rounding to the stored unit and back need not agree.
-            stored = []
-            for t_s in t_range:
-                slack = 8 * (np.spacing(abs(t_s * per_s)) + np.spacing(abs(lay.offset)))
-                stored.append((t_s * per_s - lay.offset, slack))
-            lo = _h5_first_at_least(lay.t, stored[0][0] - stored[0][1], 0, n)
-            hi = _h5_first_at_least(lay.t, stored[1][0] + stored[1][1], lo, n)
-        t = _to_seconds(lay.t.astype(np.float64)[lo:hi], unit, lay.offset)
-        if t_range is not None:
-            if np.any(t[1:] < t[:-1]):
-                raise InputError(
-                    f"{path}: timestamps are not sorted, so a t_range cannot be found by binary "
-                    f"search; read the whole file (it will be sorted) and slice it"
-                )
-            i0, i1 = np.searchsorted(t, t_range, side="left")
-            lo, hi, t = lo + i0, lo + i1, t[i0:i1]
-        x = lay.x.astype(np.int32)[lo:hi]
-        y = lay.y.astype(np.int32)[lo:hi]
-        p = lay.p[lo:hi]
-        return _Raw(x, y, t, p, lay.sensor_size)
+        return _h5_slice(path, lay, _time_unit(time_unit, lay.stored_unit, path), t_range)[0]
 
 
 def _write_hdf5(path: pathlib.Path, events: Events) -> None:
@@ -542,24 +554,29 @@ def _aedat_events(path, packets, sensor_size, time_unit) -> _Raw:
     return _Raw(x, y, _to_seconds(t, unit), p, sensor_size)
 
 
+def _aedat_image(path: pathlib.Path, k: int, pixels, shape: tuple[int, ...] | None) -> np.ndarray:
+    """Frame `k`'s pixels as float32 `[h, w]` or `[h, w, 3]` in [0, 1] (`shape`: frame 0's, to match)."""
+    pix = np.asarray(pixels)
+    if pix.ndim == 3 and pix.shape[2] == 4:  # RGBA: the alpha of an APS frame carries nothing
+        pix = pix[..., :3]
+    if pix.ndim == 3 and pix.shape[2] == 1:
+        pix = pix[..., 0]
+    if not (pix.ndim == 2 or (pix.ndim == 3 and pix.shape[2] == 3)):
+        raise InputError(f"{path}: frame {k} has unsupported pixel shape {pix.shape}")
+    if shape is not None and pix.shape != shape:
+        raise InputError(
+            f"{path}: frame {k} is {pix.shape}, frame 0 is {shape} (ROI frames are not supported)"
+        )
+    scale = np.float32(np.iinfo(pix.dtype).max) if pix.dtype.kind in "ui" else np.float32(1.0)
+    return pix.astype(np.float32) / scale
+
+
 def _aedat_frames(path: pathlib.Path, frames: list, sensor_size) -> Frames:
     if not frames:
         raise InputError(f"{path}: the recording contains no APS frames")
     images = []
     for k, fr in enumerate(frames):
-        pix = np.asarray(fr["pixels"])
-        if pix.ndim == 3 and pix.shape[2] == 4:  # RGBA: the alpha of an APS frame carries nothing
-            pix = pix[..., :3]
-        if pix.ndim == 3 and pix.shape[2] == 1:
-            pix = pix[..., 0]
-        if not (pix.ndim == 2 or (pix.ndim == 3 and pix.shape[2] == 3)):
-            raise InputError(f"{path}: frame {k} has unsupported pixel shape {pix.shape}")
-        if images and pix.shape != images[0].shape:
-            raise InputError(
-                f"{path}: frame {k} is {pix.shape}, frame 0 is {images[0].shape} (ROI frames are not supported)"
-            )
-        scale = np.float32(np.iinfo(pix.dtype).max) if pix.dtype.kind in "ui" else np.float32(1.0)
-        images.append(pix.astype(np.float32) / scale)
+        images.append(_aedat_image(path, k, fr["pixels"], images[0].shape if images else None))
     stamps = np.array(
         [(fr["t"], fr["exposure_begin_t"], fr["exposure_end_t"]) for fr in frames], np.float64
     ) / _PER_SECOND["us"]
@@ -729,9 +746,16 @@ def read_frames(path: PathLike) -> Frames:
 
 
 def read_recording(path: PathLike, *, sensor_size: tuple[int, int] | None = None) -> tuple[Events, Frames]:
-    """Events and APS frames of an AEDAT4 recording in one pass over the file."""
+    """Events and frames of a whole recording in memory: AEDAT4 (one pass over the file) or an
+    HDF5 recording (`jaxdeblur.open_recording`'s layout). For long recordings, stream them
+    instead: `open_recording(path).iter_frames()` holds a few frames' events at a time."""
     path = _check_readable(path)
-    fmt = _format_of(path, None, {".aedat4": "aedat4"}, "recording")
+    fmt = _format_of(path, None, {".aedat4": "aedat4", ".h5": "hdf5", ".hdf5": "hdf5"}, "recording")
+    if fmt == "hdf5":
+        from ._recording import open_recording
+
+        with open_recording(path, sensor_size=sensor_size) as rec:
+            return rec.read_all()
     with _wrap_errors(path, fmt):
         packets, ev_size, frames, fr_size = _decode_aedat4(path, want_events=True, want_frames=True)
         raw = _aedat_events(path, packets, ev_size, None)

@@ -1,0 +1,728 @@
+"""Recordings (events + frames with exposure times) read frame by frame, in bounded memory.
+
+`open_recording(path)` reads only what locates the frames (their exposure times and shape);
+`Recording.iter_frames()` then yields each frame with the events of its exposure, read on
+demand, so resident memory holds a few frames' events whatever the file's length.
+
+Formats:
+
+- `.aedat4` (iniVation DV, through the `aedat` decoder). The decoder is a forward iterator
+  over packets and cannot seek or skip, so opening makes one pass that keeps only the frame
+  headers (pixels and events are dropped as they are decoded), and each `iter_frames` makes
+  one more forward pass, holding a rolling buffer of the event packets that can still overlap
+  a frame not yet yielded. `events_between` re-scans from the start.
+- `.h5` / `.hdf5`, the layout below (written by `write_recording` / `RecordingWriter`). Event
+  slices are found by binary search on the sorted `events/t`; images are read one at a time.
+
+HDF5 recording layout (a DSEC event file, so `read_events` reads its events, plus `frames/`):
+
+| dataset / attribute | shape, dtype | meaning |
+|---|---|---|
+| `events/x`, `events/y` | `[n]` uint16 | column, row, px |
+| `events/t` | `[n]` int64, attr `time_unit="us"` | time, us, relative to `t_offset`, sorted |
+| `events/p` | `[n]` uint8 | polarity 0/1 |
+| `t_offset` | scalar int64 | us added to `events/t` and to the `frames/*_us` times |
+| `ms_to_idx` | `[m]` uint64 | DSEC index: first event with `t >= k` ms (relative) |
+| `frames/images` | `[f, h, w]` or `[f, h, w, 3]` uint8, uint16 or float32 in [0, 1] | frames (RGB for 3 channels), one chunk each |
+| `frames/exposure_begin_us`, `frames/exposure_end_us` | `[f]` int64 | exposure, us, relative to `t_offset` |
+| `frames/timestamp_us` | `[f]` int64 (optional: mid-exposure) | the camera's frame time, us, relative to `t_offset` |
+| root attrs `width`, `height` | int | sensor size, px (else the frames' size) |
+
+Frames may be stored in any order; a `Recording` presents them sorted by exposure begin
+(stable), as `Frames` does. Times come back as float64 s on the file's own clock.
+"""
+
+import contextlib
+import math
+import pathlib
+import sys
+from collections import deque
+from collections.abc import Iterator
+from typing import NamedTuple
+
+import numpy as np
+from jaxtyping import Float
+
+from ._errors import InputError
+from ._events import Events
+from .io import (
+    PathLike,
+    _aedat_image,
+    _check_readable,
+    _format_of,
+    _h5_layout,
+    _h5_slice,
+    _time_unit,
+    _to_seconds,
+    _wrap_errors,
+    atomic_write,
+)
+
+
+_RECORDING_FORMATS = {".aedat4": "aedat4", ".h5": "hdf5", ".hdf5": "hdf5"}
+_IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
+
+
+class RecordingFrame(NamedTuple):
+    """One frame of a recording with the events around its exposure.
+
+    Attributes:
+        index: position in time order (by exposure begin), `0..n_frames-1`; the row of
+            `Recording.exposures` and `Recording.timestamps`.
+        image: `[h, w]` (grey) or `[h, w, 3]` (RGB) float32 in [0, 1].
+        t_begin: exposure begin, s (float64, the file's clock).
+        t_end: exposure end, s.
+        events: every event with `t_begin - margin <= t < t_end + margin` (possibly none:
+            a zero-length `Events` with the recording's sensor size).
+        timestamp: the frame's own timestamp as the camera reports it, s.
+    """
+
+    index: int
+    image: Float[np.ndarray, "h w *c"]
+    t_begin: float
+    t_end: float
+    events: Events
+    timestamp: float
+
+
+class Recording:
+    """An open recording: frame metadata in memory, pixels and events read on demand.
+
+    Use `open_recording(path)`; a context manager (`with open_recording(p) as rec: ...`).
+
+    Attributes:
+        path: the file.
+        format: "aedat4" or "hdf5".
+        sensor_size: `(width, height)` px of the event sensor.
+        n_frames: number of frames (also `len(rec)`).
+        frame_shape: `(h, w)` or `(h, w, 3)`, the shape of every image.
+        channels: 1 (grey) or 3 (RGB).
+        exposures: `[n_frames, 2]` float64 s, (begin, end) per frame, sorted by begin.
+        timestamps: `[n_frames]` float64 s, the frames' own timestamps, in the same order.
+        n_events: number of events in the file.
+        event_time_range: `(first, last)` event time, s.
+        peak_buffered_events: AEDAT4 only, the most events the last `iter_frames` held in
+            its rolling buffer at once (a diagnostic for the memory bound; 0 for HDF5).
+    """
+
+    path: pathlib.Path
+    format: str
+    sensor_size: tuple[int, int]
+    frame_shape: tuple[int, ...]
+    exposures: Float[np.ndarray, "n 2"]
+    timestamps: Float[np.ndarray, " n"]
+    n_events: int
+    event_time_range: tuple[float, float]
+    peak_buffered_events: int
+
+    def __init__(self):
+        raise TypeError("use jaxdeblur.open_recording(path) to open a recording")
+
+    # -- common surface ---------------------------------------------------------------------
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.exposures.shape[0])
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    @property
+    def channels(self) -> int:
+        return 1 if len(self.frame_shape) == 2 else 3
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the file (HDF5); further reads raise. Closing twice is harmless."""
+        self._closed = True
+
+    def __repr__(self) -> str:
+        state = " (closed)" if self._closed else ""
+        return (
+            f"Recording({str(self.path)!r}, {self.format}, {self.n_frames} frames "
+            f"{'x'.join(map(str, self.frame_shape))}, {self.n_events} events, "
+            f"sensor {self.sensor_size[0]}x{self.sensor_size[1]}){state}"
+        )
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise InputError(f"{self.path}: the recording has been closed")
+
+    def iter_frames(self, start: int = 0, stop: int | None = None, *, margin: float = 0.0) -> Iterator[RecordingFrame]:
+        """Yield frames `start..stop-1` (time order, Python slice rules) with their events.
+
+        Args:
+            start, stop: frame positions in time order (negative counts from the end).
+            margin: s, widen each frame's event slice to `[t_begin - margin, t_end + margin)`
+                (the estimator's windows reach past the exposure; >= 0).
+
+        Memory: HDF5 reads one image and one slice per frame. AEDAT4 makes one forward pass
+        holding only the event packets that overlap a frame still to come (at most the events
+        from the next frame's `t_begin - margin` to the furthest point decoded), and the
+        decoded images of frames that came in the file before their turn.
+        """
+        self._check_open()
+        margin = float(margin)
+        if not (math.isfinite(margin) and margin >= 0.0):
+            raise InputError(f"{self.path}: margin must be finite and >= 0 s, got {margin}")
+        start, stop, _ = slice(start, stop).indices(self.n_frames)
+        return self._iter(start, stop, margin)
+
+    def events_between(self, t0: float, t1: float) -> Events:
+        """Events with `t0 <= t < t1` (s); possibly none (a zero-length `Events`).
+
+        HDF5: a binary search. AEDAT4: a forward scan from the start of the file, stopping at
+        the first event packet past `t1` (cost grows with `t1`'s place in the file).
+        """
+        self._check_open()
+        t0, t1 = float(t0), float(t1)
+        if not (t1 >= t0) or math.isnan(t0):
+            raise InputError(f"{self.path}: events_between needs t0 <= t1, got ({t0}, {t1})")
+        return self._between(t0, t1)
+
+    def read_all(self):
+        """`(Events, Frames)`: the whole recording in memory (what `read_recording` returns)."""
+        from .io import Frames
+
+        self._check_open()
+        events = self._between(-math.inf, math.inf)
+        images, frames = [], []
+        for fr in self._iter(0, self.n_frames, 0.0, with_events=False):
+            images.append(fr.image)
+            frames.append((fr.t_begin, fr.t_end))
+        frames = np.asarray(frames, np.float64).reshape(-1, 2)
+        return events, Frames(
+            images=np.stack(images), exposure_begin=frames[:, 0], exposure_end=frames[:, 1],
+            timestamps=self.timestamps.copy(), sensor_size=self.sensor_size,
+        )
+
+    def _events(self, x, y, t, p) -> Events:
+        return Events(x, y, t, p, self.sensor_size, source=str(self.path))
+
+    def _set_frames(self, stamps_us: np.ndarray, offset_us: float = 0.0) -> np.ndarray:
+        """Sort `[n, 3]` (timestamp, begin, end) us frame times by begin; returns the order."""
+        stamps = (np.asarray(stamps_us, np.float64) + offset_us) / 1e6
+        order = np.argsort(stamps[:, 1], kind="stable")
+        self.exposures = np.ascontiguousarray(stamps[order, 1:3])
+        self.timestamps = np.ascontiguousarray(stamps[order, 0])
+        return order
+
+
+# ------------------------------------------------------------------------------------------
+# AEDAT4
+
+
+def _aedat_streams(decoder):
+    streams = decoder.id_to_stream()
+    ev_ids = sorted(i for i, s in streams.items() if s["type"] == "events")
+    fr_ids = sorted(i for i, s in streams.items() if s["type"] == "frame")
+
+    def size(sids):
+        s = streams.get(sids[0], {}) if sids else {}
+        return (int(s["width"]), int(s["height"])) if "width" in s and "height" in s else None
+
+    return (ev_ids[0] if ev_ids else None), (fr_ids[0] if fr_ids else None), size(ev_ids), size(fr_ids)
+
+
+class _Aedat4Recording(Recording):
+    def __init__(self, path: pathlib.Path, sensor_size):
+        import aedat
+
+        self.path, self.format, self._closed = path, "aedat4", False
+        self.peak_buffered_events = 0
+        # The one pass of opening: only frame headers are kept; aedat decodes each packet
+        # whole (it has no way to skip), so the pixels and events are dropped at once.
+        decoder = aedat.Decoder(str(path))
+        self._ev_id, self._fr_id, ev_size, _ = _aedat_streams(decoder)
+        stamps, n_events, t_first, t_last, x_max, y_max = [], 0, None, None, -1, -1
+        raw_shape = None
+        for packet in decoder:
+            sid = packet["stream_id"]
+            if sid == self._ev_id and "events" in packet:
+                ev = packet["events"]
+                if len(ev):
+                    n_events += len(ev)
+                    t_first = int(ev["t"][0]) if t_first is None else t_first
+                    t_last = int(ev["t"][-1])
+                    if ev_size is None and sensor_size is None:
+                        x_max, y_max = max(x_max, int(ev["x"].max())), max(y_max, int(ev["y"].max()))
+            elif sid == self._fr_id and "frame" in packet:
+                fr = packet["frame"]
+                pix = fr["pixels"]
+                if raw_shape is None:
+                    self.frame_shape = _aedat_image(path, 0, pix, None).shape
+                    raw_shape = pix.shape
+                elif pix.shape != raw_shape:  # the same message as read_frames
+                    _aedat_image(path, len(stamps), pix, self.frame_shape)
+                stamps.append((fr["t"], fr["exposure_begin_t"], fr["exposure_end_t"]))
+        if not stamps:
+            raise InputError(f"{path}: the recording contains no APS frames")
+        if n_events == 0:
+            raise InputError(f"{path}: contains no events")
+        self._order = self._set_frames(np.array(stamps, np.float64))
+        # rank[k]: time-order position of the k-th frame packet in the file
+        self._rank = np.empty(len(stamps), np.int64)
+        self._rank[self._order] = np.arange(len(stamps))
+        self.n_events = n_events
+        self.event_time_range = (t_first / 1e6, t_last / 1e6)
+        self.sensor_size = tuple(sensor_size or ev_size or (x_max + 1, y_max + 1))
+
+    def _packets(self):
+        """Event packets `(t s, x, y, on)` and frame pixels `("frame", k, pixels)` in file order."""
+        import aedat
+
+        k = 0
+        for packet in aedat.Decoder(str(self.path)):
+            sid = packet["stream_id"]
+            if sid == self._ev_id and "events" in packet:
+                ev = packet["events"]
+                if len(ev):
+                    # uint64 us -> float64, then a division, as read_recording does (bit-equal)
+                    yield "events", (ev["t"].astype(np.float64) / 1e6, ev["x"], ev["y"], ev["on"])
+            elif sid == self._fr_id and "frame" in packet:
+                yield "frame", (k, packet["frame"]["pixels"])
+                k += 1
+
+    def _iter(self, start, stop, margin, with_events=True):
+        with _wrap_errors(self.path, "aedat4"):
+            yield from self._iter_inner(start, stop, margin, with_events)
+
+    def _iter_inner(self, start, stop, margin, with_events):
+        if start >= stop:
+            return
+        lo = self.exposures[:, 0] - margin  # sorted: begin is
+        hi = self.exposures[:, 1] + margin
+        # reach[j]: furthest window end among frames 0..j; an event before reach[j] with
+        # t >= lo[i] for some yielded i <= j may belong to frame i (the disorder check)
+        reach = np.maximum.accumulate(hi)
+        buffer: deque = deque()  # event packets (t, x, y, on) that may overlap frames >= nxt
+        buffered = 0
+        pending: dict[int, np.ndarray] = {}  # decoded images waiting for their turn
+        nxt = start
+        frontier = -math.inf  # furthest event time decoded (every earlier one seen, if sorted)
+        self.peak_buffered_events = 0
+
+        def ready(i: int) -> bool:
+            return i in pending and (frontier >= hi[i] or not with_events)
+
+        def emit(i: int) -> RecordingFrame:
+            ev = self._slice(buffer, lo[i], hi[i]) if with_events else None
+            image = pending.pop(i)
+            t0, t1 = self.exposures[i]
+            return RecordingFrame(i, image, float(t0), float(t1), ev, float(self.timestamps[i]))
+
+        for kind, item in self._packets():
+            if kind == "frame":
+                k, pixels = item
+                i = int(self._rank[k])
+                if start <= i < stop:
+                    pending[i] = _aedat_image(self.path, k, pixels, self.frame_shape)
+            elif with_events:
+                t, x, y, on = item
+                t_min, t_max = t.min(), t.max()
+                if nxt > start and t_min < reach[nxt - 1]:
+                    self._check_not_missed(t, lo[start:nxt], hi[start:nxt])
+                frontier = max(frontier, t_max)
+                if t_max >= lo[nxt]:
+                    buffer.append(item)
+                    buffered += len(t)
+                    self.peak_buffered_events = max(self.peak_buffered_events, buffered)
+            while nxt < stop and ready(nxt):
+                yield emit(nxt)
+                nxt += 1
+                if nxt < stop:  # drop the packets wholly before every frame still to come
+                    while buffer and buffer[0][0].max() < lo[nxt]:
+                        buffered -= len(buffer.popleft()[0])
+            if nxt >= stop:
+                return
+        frontier = math.inf  # the end of the file: every event has been seen
+        while nxt < stop:
+            if nxt not in pending:
+                raise InputError(f"{self.path}: frame {nxt} vanished from the file (was it changed since it was opened?)")
+            yield emit(nxt)
+            nxt += 1
+
+    def _check_not_missed(self, t, lo, hi) -> None:
+        """Refuse events that land in a frame already yielded (packets out of time order)."""
+        near = hi > t.min()  # the frames such an event could belong to (usually the last few)
+        lo, hi = lo[near], hi[near]
+        if np.any((t[:, None] >= lo[None, :]) & (t[:, None] < hi[None, :])):
+            raise InputError(
+                f"{self.path}: event packets are out of time order by more than the frames' "
+                f"spacing (an event at {t.min():.6f} s came after later ones); streaming cannot "
+                f"slice it: use read_recording, which sorts the whole file"
+            )
+
+    def _slice(self, buffer, t0: float, t1: float) -> Events:
+        if not buffer:
+            return self._events(*(np.empty(0, np.int32),) * 2, np.empty(0), np.empty(0, np.int8))
+        t, x, y, on = (np.concatenate([b[k] for b in buffer]) for k in range(4))
+        if t.shape[0] < 2 or np.all(t[1:] >= t[:-1]):
+            i0, i1 = np.searchsorted(t, [t0, t1], side="left")
+            return self._events(x[i0:i1], y[i0:i1], t[i0:i1], on[i0:i1])
+        keep = (t >= t0) & (t < t1)  # unsorted within the buffer: Events sorts (and warns)
+        return self._events(x[keep], y[keep], t[keep], on[keep])
+
+    def _between(self, t0, t1):
+        parts = deque()
+        with _wrap_errors(self.path, "aedat4"):
+            for kind, item in self._packets():
+                if kind != "events":
+                    continue
+                t = item[0]
+                if t[0] >= t1:
+                    break
+                if t.max() >= t0:
+                    parts.append(item)
+        return self._slice(parts, t0, t1)
+
+
+# ------------------------------------------------------------------------------------------
+# HDF5
+
+
+class _Hdf5Recording(Recording):
+    def __init__(self, path: pathlib.Path, sensor_size):
+        import h5py
+
+        self.path, self.format, self._closed = path, "hdf5", False
+        self.peak_buffered_events = 0
+        self._file = h5py.File(path, "r")
+        try:
+            self._open(h5py, sensor_size)
+        except BaseException:
+            self._file.close()
+            raise
+
+    def _open(self, h5py, sensor_size):
+        f, path = self._file, self.path
+        frames = f.get("frames")
+        if not isinstance(frames, h5py.Group) or "images" not in frames:
+            found = ", ".join(sorted(f.keys())) or "nothing"
+            raise InputError(
+                f"{path}: not a recording: no frames/images dataset (found {found}); "
+                f"an event file is read with read_events"
+            )
+        self._lay = lay = _h5_layout(f, path)
+        self._unit = _time_unit(None, lay.stored_unit, path)
+        self._images = images = frames["images"]
+        if not (images.ndim == 3 or (images.ndim == 4 and images.shape[3] == 3)) or images.shape[0] == 0:
+            raise InputError(f"{path}: frames/images must be [n, h, w] or [n, h, w, 3] with n >= 1, got {images.shape}")
+        if images.dtype not in _IMAGE_DTYPES and images.dtype != np.float64:
+            raise InputError(f"{path}: frames/images has dtype {images.dtype}; expected uint8, uint16 or float")
+        n = images.shape[0]
+        cols = []
+        for name in ("timestamp_us", "exposure_begin_us", "exposure_end_us"):
+            if name not in frames:
+                if name == "timestamp_us":
+                    cols.append(None)
+                    continue
+                raise InputError(f"{path}: recording lacks frames/{name}")
+            ds = frames[name]
+            if ds.shape != (n,) or ds.dtype.kind not in "iuf":
+                raise InputError(f"{path}: frames/{name} must be [{n}] numeric (one per image), got {ds.shape} {ds.dtype}")
+            col = ds[()].astype(np.float64)
+            if not np.all(np.isfinite(col)):
+                raise InputError(f"{path}: frames/{name} contains NaN or inf")
+            cols.append(col)
+        if cols[0] is None:
+            cols[0] = 0.5 * (cols[1] + cols[2])
+        bad = np.flatnonzero(cols[2] <= cols[1])
+        if bad.size:
+            k = int(bad[0])
+            raise InputError(f"{path}: frame {k} has exposure end <= begin ({cols[2][k]:.0f} <= {cols[1][k]:.0f} us)")
+        offset_us = float(f["t_offset"][()]) if "t_offset" in f else 0.0
+        self._order = self._set_frames(np.stack(cols, axis=1), offset_us)
+        self.frame_shape = tuple(int(s) for s in images.shape[1:])
+        self.n_events = int(lay.t.shape[0])
+        if self.n_events == 0:
+            raise InputError(f"{path}: contains no events")
+        ends = _to_seconds(np.array([lay.t[0], lay.t[-1]], np.float64), self._unit, lay.offset)
+        self.event_time_range = (float(ends[0]), float(ends[1]))
+        h, w = self.frame_shape[:2]
+        self.sensor_size = tuple(sensor_size or lay.sensor_size or (w, h))
+
+    def close(self) -> None:
+        if not self._closed:
+            self._file.close()
+        self._closed = True
+
+    def _image(self, i: int) -> np.ndarray:
+        k = int(self._order[i])
+        pix = self._images[k]
+        if pix.dtype.kind == "u":
+            return pix.astype(np.float32) / np.float32(np.iinfo(pix.dtype).max)
+        pix = pix.astype(np.float32)
+        if not np.all(np.isfinite(pix)) or pix.min() < 0.0 or pix.max() > 1.0:
+            raise InputError(f"{self.path}: frames/images[{k}] is float but not finite in [0, 1]")
+        return pix
+
+    def _iter(self, start, stop, margin, with_events=True):
+        with _wrap_errors(self.path, "hdf5"):
+            hint = 0  # begins are sorted and the margin fixed: slices only move forward
+            for i in range(start, stop):
+                self._check_open()
+                t0, t1 = (float(v) for v in self.exposures[i])
+                events = None
+                if with_events:
+                    events, hint = self._read(t0 - margin, t1 + margin, hint)
+                yield RecordingFrame(i, self._image(i), t0, t1, events, float(self.timestamps[i]))
+
+    def _read(self, t0, t1, hint=0) -> tuple[Events, int]:
+        """Events in `[t0, t1)` s and the dataset index of the first (a lower bound for later slices)."""
+        if math.isinf(t0) and math.isinf(t1):
+            raw, first = _h5_slice(self.path, self._lay, self._unit, None)
+            return self._events(raw.x, raw.y, raw.t, raw.p), first
+        # infinite bounds are clamped to the events' own range (the search needs numbers)
+        t0 = max(t0, self.event_time_range[0])
+        t1 = min(t1, math.nextafter(self.event_time_range[1], math.inf))
+        if t1 <= t0:
+            empty = np.empty(0, np.int32)
+            return self._events(empty, empty, np.empty(0), np.empty(0, np.int8)), hint
+        raw, first = _h5_slice(self.path, self._lay, self._unit, (t0, t1), hint)
+        return self._events(raw.x, raw.y, raw.t, raw.p), first
+
+    def _between(self, t0, t1):
+        with _wrap_errors(self.path, "hdf5"):
+            return self._read(t0, t1)[0]
+
+
+# ------------------------------------------------------------------------------------------
+# Public API
+
+
+def open_recording(path: PathLike, *, sensor_size: tuple[int, int] | None = None) -> Recording:
+    """Open a recording (`.aedat4`, or `.h5`/`.hdf5` in the layout of the module docstring).
+
+    Args:
+        path: the file.
+        sensor_size: `(width, height)` px; overrides the file's (the AEDAT4 event stream's
+            size, the HDF5 `width`/`height` attributes, else the frames' size for HDF5 or
+            max + 1 of the events for AEDAT4).
+
+    Returns:
+        A `Recording` (close it, or use it as a context manager). AEDAT4 opening decodes the
+        file once (keeping frame headers only); HDF5 opening reads only the frame times.
+
+    Raises:
+        InputError: missing, unreadable, truncated or unknown file; no frames (not a
+            recording); no events; inconsistent frame datasets.
+    """
+    path = _check_readable(path)
+    fmt = _format_of(path, None, _RECORDING_FORMATS, "recording")
+    with _wrap_errors(path, fmt):
+        if fmt == "aedat4":
+            return _Aedat4Recording(path, sensor_size)
+        return _Hdf5Recording(path, sensor_size)
+
+
+# ------------------------------------------------------------------------------------------
+# Writing the HDF5 layout
+
+
+_CHUNK_EVENTS = 1 << 16  # events per HDF5 chunk: a bisection step decompresses at most this
+
+
+class RecordingWriter:
+    """Write an HDF5 recording in pieces (bounded memory), atomically.
+
+    Usage:
+
+        with RecordingWriter("rec.h5", (346, 260)) as w:
+            w.add_events(events_part)            # in time order, any number of calls
+            w.add_frame(image, t_begin, t_end)   # any order, any time
+        # the file appears at "rec.h5" only when the block exits without an exception
+
+    Args:
+        path: the `.h5` / `.hdf5` file to write (replaced if it exists).
+        sensor_size: `(width, height)` px; every `add_events` packet must have it.
+        t_offset: us subtracted from every stored time (an int); default the first event's
+            time (rounded to us), so `events/t` starts at 0 as in DSEC. Must not exceed it.
+        compression: h5py compression for the datasets (e.g. "gzip", "lzf"), default none.
+
+    Times are stored as whole microseconds (rounded), like `write_events`: times on a 1 us
+    grid read back exactly. Frame times are kept in memory (24 bytes a frame) and written on
+    close, when `t_offset` is known; images and events go to the file as they come.
+    """
+
+    def __init__(self, path: PathLike, sensor_size: tuple[int, int], *, t_offset: int | None = None,
+                 compression: str | None = None):
+        self.path = pathlib.Path(path)
+        _format_of(self.path, None, {".h5": "hdf5", ".hdf5": "hdf5"}, "recording output")
+        w, h = (int(s) for s in sensor_size)
+        if not (0 < w <= 65536 and 0 < h <= 65536):
+            raise InputError(f"{self.path}: sensor size must be positive and fit uint16, got {sensor_size}")
+        self.sensor_size = (w, h)
+        self._t_offset = None if t_offset is None else int(t_offset)
+        self._compression = compression
+        self._stack: contextlib.ExitStack | None = None
+        self.n_events = 0
+        self.n_frames = 0
+
+    def __enter__(self) -> "RecordingWriter":
+        import h5py
+
+        stack = contextlib.ExitStack()
+        try:
+            tmp = stack.enter_context(atomic_write(self.path))
+            self._file = stack.enter_context(h5py.File(tmp, "w"))
+            g = self._file.create_group("events")
+            self._ds = {}
+            for name, dtype in (("x", np.uint16), ("y", np.uint16), ("t", np.int64), ("p", np.uint8)):
+                self._ds[name] = g.create_dataset(
+                    name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(_CHUNK_EVENTS,),
+                    compression=self._compression,
+                )
+            self._ds["t"].attrs["time_unit"] = "us"
+        except BaseException:
+            stack.close()
+            raise
+        self._stack = stack
+        self._last_us = None
+        self._ms_to_idx: list[np.ndarray] = []
+        self._next_ms = 0
+        self._frame_times: list[tuple[float, float, float]] = []
+        self._images = None
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        stack, self._stack = self._stack, None
+        if stack is None:
+            return False
+        if exc_type is None:
+            try:
+                self._finish()
+            except BaseException:
+                stack.__exit__(*sys.exc_info())
+                raise
+        return stack.__exit__(exc_type, exc, tb)
+
+    def _check_writing(self) -> None:
+        if self._stack is None:
+            raise InputError(f"{self.path}: RecordingWriter is not open (use it in a `with` block)")
+
+    def add_events(self, events: Events) -> None:
+        """Append a packet of events; packets must come in time order (each sorted, as `Events` is)."""
+        self._check_writing()
+        if not isinstance(events, Events):
+            raise InputError(f"{self.path}: add_events needs an Events packet, got {type(events).__name__}")
+        if events.sensor_size != self.sensor_size:
+            raise InputError(f"{self.path}: events are for a {events.sensor_size} sensor, the recording is {self.sensor_size}")
+        n = len(events)
+        if n == 0:
+            return
+        t_us = np.round(events.t * 1e6).astype(np.int64)
+        if self._t_offset is None:
+            self._t_offset = int(t_us[0])
+        t_us -= self._t_offset
+        if t_us[0] < (0 if self._last_us is None else self._last_us):
+            what = "t_offset" if self._last_us is None else "the last event already written"
+            raise InputError(
+                f"{self.path}: events must be added in time order, at or after {what} "
+                f"(this packet starts {t_us[0]} us after t_offset)"
+            )
+        i0 = self.n_events
+        for name, data in (("x", events.x), ("y", events.y), ("t", t_us), ("p", events.p > 0)):
+            ds = self._ds[name]
+            ds.resize((i0 + n,))
+            ds[i0:] = data
+        # DSEC's ms_to_idx[k] = first event with t >= k ms: the entries this packet settles are
+        # those with k ms <= its last event (a later packet cannot have an earlier event).
+        ks = np.arange(self._next_ms, t_us[-1] // 1000 + 1, dtype=np.int64)
+        self._ms_to_idx.append(i0 + np.searchsorted(t_us, ks * 1000, side="left"))
+        self._next_ms = int(t_us[-1] // 1000 + 1)
+        self._last_us = int(t_us[-1])
+        self.n_events += n
+
+    def add_frame(self, image, t_begin: float, t_end: float, *, timestamp: float | None = None) -> None:
+        """Append a frame: `image` `[h, w]` or `[h, w, 3]` (uint8, uint16, or float in [0, 1]);
+        exposure `[t_begin, t_end]` s; `timestamp` s (default mid-exposure). All frames share
+        the first one's shape and dtype (float is stored as float32)."""
+        self._check_writing()
+        img = np.asarray(image)
+        if img.ndim == 3 and img.shape[2] == 1:
+            img = img[..., 0]
+        if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)) or img.size == 0:
+            raise InputError(f"{self.path}: frame {self.n_frames} must be [h, w] or [h, w, 3], got shape {img.shape}")
+        if img.dtype.kind == "f":
+            img = img.astype(np.float32)
+            if not np.all(np.isfinite(img)) or img.min() < 0.0 or img.max() > 1.0:
+                raise InputError(f"{self.path}: frame {self.n_frames} is float but not finite in [0, 1]")
+        elif img.dtype not in (np.uint8, np.uint16):
+            raise InputError(f"{self.path}: frame {self.n_frames} has dtype {img.dtype}; expected uint8, uint16 or float")
+        t0, t1 = float(t_begin), float(t_end)
+        ts = 0.5 * (t0 + t1) if timestamp is None else float(timestamp)
+        if not (math.isfinite(t0) and math.isfinite(t1) and math.isfinite(ts) and t1 > t0):
+            raise InputError(f"{self.path}: frame {self.n_frames} needs finite times with t_end > t_begin, got [{t0}, {t1}] s")
+        if self._images is None:
+            self._images = self._file.create_group("frames").create_dataset(
+                "images", shape=(0, *img.shape), maxshape=(None, *img.shape), dtype=img.dtype,
+                chunks=(1, *img.shape), compression=self._compression,
+            )
+        elif img.shape != self._images.shape[1:] or img.dtype != self._images.dtype:
+            raise InputError(
+                f"{self.path}: frame {self.n_frames} is {img.shape} {img.dtype}, frame 0 is "
+                f"{self._images.shape[1:]} {self._images.dtype}"
+            )
+        self._images.resize((self.n_frames + 1, *img.shape))
+        self._images[self.n_frames] = img
+        self._frame_times.append((ts, t0, t1))
+        self.n_frames += 1
+
+    def _finish(self) -> None:
+        if self.n_events == 0:
+            raise InputError(f"{self.path}: no events were added (a recording needs events)")
+        if self.n_frames == 0:
+            raise InputError(f"{self.path}: no frames were added (a recording needs frames)")
+        f = self._file
+        ms = np.concatenate([*self._ms_to_idx, [self.n_events]])  # one past the last, as write_events
+        f.create_dataset("ms_to_idx", data=ms.astype(np.uint64))
+        f.create_dataset("t_offset", data=np.int64(self._t_offset))
+        times_us = np.round(np.asarray(self._frame_times, np.float64) * 1e6).astype(np.int64) - self._t_offset
+        frames = f["frames"]
+        for k, name in enumerate(("timestamp_us", "exposure_begin_us", "exposure_end_us")):
+            frames.create_dataset(name, data=times_us[:, k])
+        f.attrs["width"], f.attrs["height"] = self.sensor_size
+
+
+def write_recording(
+    path: PathLike,
+    events: Events,
+    images,
+    exposure_begin,
+    exposure_end,
+    *,
+    timestamps=None,
+    compression: str | None = None,
+) -> None:
+    """Write events and frames as an HDF5 recording (module docstring layout), atomically.
+
+    Args:
+        path: `.h5` / `.hdf5` output.
+        events: all events (`events.sensor_size` becomes the recording's).
+        images: `[n, h, w]` or `[n, h, w, 3]` (or a sequence of `[h, w(, 3)]`), uint8, uint16
+            or float in [0, 1].
+        exposure_begin, exposure_end: `[n]` s, each frame's exposure.
+        timestamps: `[n]` s, the frames' own times; default mid-exposure.
+        compression: as `RecordingWriter`.
+
+    For recordings too large for memory, use `RecordingWriter` and add the parts in turn.
+    """
+    begin = np.atleast_1d(np.asarray(exposure_begin, np.float64))
+    end = np.atleast_1d(np.asarray(exposure_end, np.float64))
+    n = len(images)
+    stamps = 0.5 * (begin + end) if timestamps is None else np.atleast_1d(np.asarray(timestamps, np.float64))
+    if not (begin.shape == end.shape == stamps.shape == (n,)):
+        raise InputError(
+            f"{pathlib.Path(path)}: {n} images need {n} exposure begins, ends and timestamps, got "
+            f"{begin.shape}, {end.shape}, {stamps.shape}"
+        )
+    with RecordingWriter(path, events.sensor_size, compression=compression) as w:
+        w.add_events(events)
+        for k in range(n):
+            w.add_frame(images[k], begin[k], end[k], timestamp=stamps[k])
