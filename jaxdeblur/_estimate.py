@@ -656,6 +656,28 @@ def estimate_kernel(
         InputError: `t_end <= t_begin`, an exposure outside the events' time range, or no
             events inside the exposure.
     """
+    windows, info, t_begin, t_end, timings = _prepare(events, t_begin, t_end, config)
+    t1 = time.perf_counter()
+    sol = estimate_windows_jit(windows, config, frame_key(config))
+    sol = jax.block_until_ready(sol)
+    t2 = time.perf_counter()
+    timings["solve"] = t2 - t1
+    return _finish(sol, info, windows, config, t_begin, t_end, timings)
+
+
+def frame_key(config: KernelConfig) -> Array:
+    """PRNG key of a frame's sub-pixel jitter (every frame uses the same: `config.seed`)."""
+    return jr.PRNGKey(config.seed)
+
+
+def _prepare(
+    events: Events, t_begin: float, t_end: float, config: KernelConfig
+) -> tuple[Windows, WindowInfo, float, float, dict[str, float]]:
+    """Host step of `estimate_kernel`: validate the exposure and build its padded windows.
+
+    Returns `(windows, info, t_begin, t_end, timings)` with the times as floats (s) and
+    `timings["windows"]` set. Raises the `InputError`s `estimate_kernel` documents.
+    """
     if not isinstance(events, Events):
         raise InputError(f"events must be an Events packet, got {type(events).__name__}")
     t_begin = float(t_begin)
@@ -679,13 +701,8 @@ def estimate_kernel(
     inside = np.searchsorted(events.t, [t_begin, t_end])
     if inside[1] - inside[0] == 0:
         raise InputError(f"no events inside the exposure [{t_begin}, {t_end}] s")
-    t1 = time.perf_counter()
-    timings["windows"] = t1 - t0
-    sol = estimate_windows_jit(windows, config, jr.PRNGKey(config.seed))
-    sol = jax.block_until_ready(sol)
-    t2 = time.perf_counter()
-    timings["solve"] = t2 - t1
-    return _finish(sol, info, windows, config, t_begin, t_end, timings)
+    timings["windows"] = time.perf_counter() - t0
+    return windows, info, t_begin, t_end, timings
 
 
 def _finish(

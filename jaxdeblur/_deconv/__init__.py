@@ -40,13 +40,18 @@ METHODS = {
 DeconvConfig = ChoConfig | HyperLaplacianConfig | WienerConfig | RichardsonLucyConfig
 
 
-@eqx.filter_jit
-@eqx.debug.assert_max_traces(max_traces=None)  # counts traces (tests guard retracing)
-def _solve(method: str, image, kernel, config):
+def _apply(method: str, image, kernel, config):
+    """One frame's solve (traceable; `_solve` is its jitted form, `_batch` vmaps it)."""
     fn = METHODS[method][1]
     if image.ndim == 2:
         return fn(image, kernel, config)
     return jax.vmap(fn, in_axes=(2, None, None), out_axes=2)(image, kernel, config)
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)  # counts traces (tests guard retracing)
+def _solve(method: str, image, kernel, config):
+    return _apply(method, image, kernel, config)
 
 
 def num_traces() -> int:
@@ -98,6 +103,20 @@ def _check_kernel(kernel) -> np.ndarray:
     return np.maximum(k, 0.0) / total
 
 
+def _check_method(method: str, config):
+    """The method's config (its defaults for `None`); `InputError` for a bad method/config."""
+    if method not in METHODS:
+        raise InputError(f"deconvolve: unknown method {method!r}; choose one of {sorted(METHODS)}")
+    cls = METHODS[method][0]
+    if config is None:
+        return cls()
+    if not isinstance(config, cls):
+        raise InputError(
+            f"deconvolve: method {method!r} takes a {cls.__name__}, got {type(config).__name__}"
+        )
+    return config
+
+
 def _pad_kernel(k: np.ndarray, frame_shape) -> np.ndarray:
     """Square, odd, zero-padded (centred) to the largest size its FFT grid allows."""
     side = _fft.padded_kernel_size(frame_shape, max(k.shape))
@@ -131,15 +150,7 @@ def deconvolve(
     Raises:
         InputError: a bad image, kernel, method or config.
     """
-    if method not in METHODS:
-        raise InputError(f"deconvolve: unknown method {method!r}; choose one of {sorted(METHODS)}")
-    cls = METHODS[method][0]
-    if config is None:
-        config = cls()
-    elif not isinstance(config, cls):
-        raise InputError(
-            f"deconvolve: method {method!r} takes a {cls.__name__}, got {type(config).__name__}"
-        )
+    config = _check_method(method, config)
     img = _check_image(image)
     k = _pad_kernel(_check_kernel(kernel), img.shape[:2])
     config = _resolve(method, config, lambda: estimate_noise(img, k))

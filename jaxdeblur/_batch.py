@@ -1,0 +1,434 @@
+"""Many frames per compiled program: kernel estimation and deconvolution batched over frames,
+and sharded over devices.
+
+`estimate_kernels` stacks the windows of `B` frames `[B, N, L]` at one padded length `L` (the
+batch's bucket, or at least `min_length`, so that every batch of a recording can share one `L`
+and one compiled program) and solves them with one `jax.jit` of `jax.vmap(estimate_windows)`.
+`B` is padded up to a fixed `batch_size` with empty frames (count 0 in every window; they are
+dropped, never passed to `_finish`), so a final partial batch does not recompile.
+
+With more than one device the frames axis is sharded: the stacked arrays are placed with
+`NamedSharding(Mesh(devices, ("frames",)), PartitionSpec("frames"))` and the vmapped program runs
+under `jax.shard_map`, so each device solves its `B / n_devices` frames with the same program and
+no device talks to another (frames are independent; letting the partitioner propagate the
+sharding through the solver's while loops instead risks it inserting gathers). `B` is padded to a
+multiple of the device count. Outputs are gathered to the host.
+
+Equal to the per-frame functions: each frame gets the PRNG key `estimate_kernel` uses, and a
+frame whose own bucket is the batch's `L` gives the per-frame result to float32 rounding (tested).
+A frame padded beyond its own bucket does NOT give bit-for-bit its per-frame result, for two
+reasons inside `estimate_windows`, both functions of `L`: the sub-pixel jitter is drawn with shape
+`[N, L]` (the threefry counter of event `j` of window `i` is `i L + j`, so every window but the
+first gets other jitter values), and the strided subsets of the start (`L // grid_events`) and of
+the coarse solve (`L // coarse_events`) take every k-th slot, padding included. The estimate is
+as accurate either way (measured in `benchmarks/devices.py`), but not the same numbers.
+
+`deconvolve_batch` vmaps one method's solve over frames of one shape, each with its own
+noise-adaptive `lam`/`sigma` (resolved on the host per frame, then stacked so the config leaves
+carry a frames axis); kernels are zero-padded to the batch's largest odd size (the same PSF,
+centred) and then to the size their FFT grid allows, as `deconvolve` does for one.
+"""
+
+import functools
+import time
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import _contrast
+from ._deconv import (
+    DeconvConfig,
+    _apply,
+    _check_image,
+    _check_kernel,
+    _check_method,
+    _pad_kernel,
+    _resolve,
+    _solve,
+    estimate_noise,
+)
+from ._errors import InputError
+from ._estimate import (
+    KernelConfig,
+    KernelEstimate,
+    WindowSolution,
+    _finish,
+    _prepare,
+    estimate_windows,
+    frame_key,
+)
+from ._events import Events
+from ._kernel import rasterise_kernel
+from ._windows import Windows, bucket_length
+
+AXIS = "frames"
+
+
+# --------------------------------------------------------------------------------------------
+# Devices and placement.
+
+
+def _device_tuple(devices) -> tuple:
+    devs = tuple(jax.devices() if devices is None else devices)
+    if not devs:
+        raise InputError("devices: need at least one device")
+    return devs
+
+
+@functools.lru_cache(maxsize=None)
+def _mesh(devices: tuple) -> Mesh:
+    return Mesh(np.array(devices, dtype=object), (AXIS,))
+
+
+def place(tree, devices=None, *, replicated: bool = False):
+    """Put a pytree of arrays on `devices`: split along the leading (frames) axis, or
+    `replicated` on every device; one device: committed to it."""
+    devs = _device_tuple(devices)
+    if len(devs) == 1:
+        return jax.device_put(tree, devs[0])
+    spec = PartitionSpec() if replicated else PartitionSpec(AXIS)
+    return jax.device_put(tree, NamedSharding(_mesh(devs), spec))
+
+
+def _round_up(n: int, multiple: int) -> int:
+    return -(-n // multiple) * multiple
+
+
+def _batch_size(n_items: int, batch_size: int | None, n_devices: int) -> int:
+    if batch_size is not None and batch_size < 1:
+        raise InputError(f"batch_size must be at least 1, got {batch_size}")
+    b = max(n_items, 1) if batch_size is None else int(batch_size)
+    return _round_up(b, n_devices)
+
+
+# --------------------------------------------------------------------------------------------
+# Kernel estimation.
+
+
+@eqx.debug.assert_max_traces(max_traces=None)  # counts traces (tests guard retracing)
+def _estimate_frames(windows: Windows, config: KernelConfig, key) -> WindowSolution:
+    """`estimate_windows` vmapped over a leading frames axis (`[B, N, L]` windows), one key."""
+    return jax.vmap(estimate_windows, in_axes=(0, None, None))(windows, config, key)
+
+
+def num_traces() -> int:
+    """How many times the batched estimator has been traced (one per new `[B, N, L]`,
+    sensor size, static config or device set)."""
+    return eqx.debug.get_num_traces(_estimate_frames)
+
+
+def _sharded(fn, devices: tuple):
+    """`fn` with its inputs and outputs constrained to the frames axis split over `devices`."""
+    split = NamedSharding(_mesh(devices), PartitionSpec(AXIS))
+
+    def sharded(*args):
+        return jax.lax.with_sharding_constraint(fn(*args), split)
+
+    return sharded
+
+
+@functools.lru_cache(maxsize=None)
+def _estimator(devices: tuple):
+    fn = _estimate_frames
+    if len(devices) > 1:
+        # The partitioner splits the frames axis (not `jax.shard_map`: inside it, lineax 0.1.1
+        # rejects BFGS's identity operator, whose output structure carries the manual mesh
+        # sharding and its input structure not). It keeps every op per device except the FFTs of
+        # the correlation start, which it gathers (it does not split an FFT's batch axis): three
+        # all-gathers of `[B, N]` coarse canvases (1/4 resolution) per call.
+        fn = _sharded(fn, devices)
+    return eqx.filter_jit(fn, compiler_options=_contrast.COMPILER_OPTIONS)
+
+
+def solve_frames(windows: Windows, config: KernelConfig, *, devices=None) -> WindowSolution:
+    """The jitted core over a batch of frames: `[B, N, L]` windows in, `[B, N, ...]` device
+    arrays out (sharded over the frames axis with more than one device; `B` must then be a
+    multiple of the device count). Every frame gets the key `estimate_kernel` uses."""
+    devs = _device_tuple(devices)
+    if windows.x.shape[0] % len(devs):
+        raise InputError(f"{windows.x.shape[0]} frames do not split over {len(devs)} devices")
+    windows = place(windows, devs)
+    config, key = place((config, frame_key(config)), devs, replicated=True)
+    return _estimator(devs)(windows, config, key)
+
+
+def stack_windows(windows: Sequence[Windows], length: int, batch: int) -> Windows:
+    """Stack frames' windows `[B, N, L]`, each zero-padded (polarity 0: no votes) to `length`,
+    and pad to `batch` frames with empty ones (count 0)."""
+    if not windows:
+        raise InputError("no frames to stack")
+    n = windows[0].n_windows
+    sensor = windows[0].sensor_size
+    for w in windows:
+        if w.sensor_size != sensor:
+            raise InputError(f"frames of one batch must share a sensor size: {w.sensor_size} != {sensor}")
+        if w.n_windows != n or w.length > length:
+            raise InputError("frames of one batch must have the same window count and fit the length")
+    out = {}
+    for name in ("x", "y", "s", "p"):
+        a = np.zeros((batch, n, length), np.float32)
+        for i, w in enumerate(windows):
+            a[i, :, : w.length] = getattr(w, name)
+        out[name] = a
+    count = np.zeros((batch, n), np.int32)
+    for i, w in enumerate(windows):
+        count[i] = w.count
+    return Windows(**out, count=count, sensor_size=sensor)
+
+
+def estimate_kernels(
+    items: Sequence[tuple[Events, float, float]],
+    *,
+    config: KernelConfig = KernelConfig(),
+    devices=None,
+    batch_size: int | None = None,
+    min_length: int | None = None,
+) -> list[KernelEstimate]:
+    """`estimate_kernel` for many exposures, `batch_size` frames per compiled call.
+
+    Arguments:
+        items: `(events, t_begin, t_end)` per frame (times in s, as `estimate_kernel`); all
+            with the same sensor size.
+        config: estimator settings (one for all frames).
+        devices: devices to shard the frames over (default `jax.devices()`).
+        batch_size: frames per call (rounded up to a multiple of the device count); the last
+            batch is padded with empty frames. `None`: one batch of all items.
+        min_length: pad every window to at least this many events (rounded up to a bucket):
+            one length for a whole recording means one compiled program for it.
+
+    Returns:
+        One `KernelEstimate` per item, in order. `timings["solve"]` is the frame's share of its
+        batch's solve (`timings["solve_batch"]`: the whole batch, any compile included).
+
+    Raises:
+        InputError: as `estimate_kernel` (the message names the frame index), or frames with
+            different sensor sizes.
+    """
+    items = list(items)
+    if not items:
+        return []
+    devs = _device_tuple(devices)
+    prepared = []
+    for i, item in enumerate(items):
+        try:
+            events, t_begin, t_end = item
+            prepared.append(_prepare(events, t_begin, t_end, config))
+        except InputError as e:
+            raise InputError(f"frame {i}: {e}") from None
+        except (TypeError, ValueError) as e:
+            raise InputError(f"frame {i}: expected (events, t_begin, t_end), {e}") from None
+    batch = _batch_size(len(items), batch_size, len(devs))
+    out: list[KernelEstimate] = []
+    for start in range(0, len(prepared), batch):
+        chunk = prepared[start : start + batch]
+        length = max(w.length for w, *_ in chunk)
+        length = bucket_length(max(length, int(min_length or 0)))
+        stacked = stack_windows([w for w, *_ in chunk], length, batch)
+        t0 = time.perf_counter()
+        sol = jax.device_get(jax.block_until_ready(solve_frames(stacked, config, devices=devs)))
+        elapsed = time.perf_counter() - t0
+        for j, (windows, info, t_begin, t_end, timings) in enumerate(chunk):
+            timings = dict(timings, solve=elapsed / len(chunk), solve_batch=elapsed)
+            own = jax.tree.map(lambda a: a[j], sol)
+            out.append(_finish(own, info, windows, config, t_begin, t_end, timings))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Deconvolution.
+
+
+@eqx.debug.assert_max_traces(max_traces=None)
+def _deconvolve_frames(method: str, images, kernels, configs):
+    """One method's solve vmapped over frames: `[B, h, w(, c)]` images, `[B, k, k]` kernels,
+    configs whose array leaves have a leading `[B]` axis."""
+    return jax.vmap(lambda im, k, c: _apply(method, im, k, c))(images, kernels, configs)
+
+
+def num_deconv_traces() -> int:
+    """How many times the batched deconvolution has been traced."""
+    return eqx.debug.get_num_traces(_deconvolve_frames)
+
+
+@functools.lru_cache(maxsize=None)
+def _deconvolver(devices: tuple, method: str):
+    fn = functools.partial(_deconvolve_frames, method)
+    if len(devices) > 1:
+        # Each device runs the vmapped solve on its own frames (the partitioner would gather
+        # the batched FFTs onto every device instead: it does not split an FFT's batch axis).
+        spec = PartitionSpec(AXIS)
+        fn = jax.shard_map(fn, mesh=_mesh(devices), in_specs=spec, out_specs=spec)
+    return eqx.filter_jit(fn)
+
+
+def prepare_deconvolution(images, kernels, method: str, config):
+    """Host step of `deconvolve_batch`: checked float32 images `[B, h, w(, c)]`, kernels padded
+    to one size `[B, k, k]`, and each frame's resolved config (noise-adaptive fields set)."""
+    config = _check_method(method, config)
+    imgs = []
+    for i, im in enumerate(images):
+        try:
+            imgs.append(_check_image(im))
+        except InputError as e:
+            raise InputError(f"frame {i}: {e}") from None
+    if len(kernels) != len(imgs):
+        raise InputError(f"deconvolve_batch: {len(imgs)} images but {len(kernels)} kernels")
+    if not imgs:
+        raise InputError("deconvolve_batch: no images")
+    if any(im.shape != imgs[0].shape for im in imgs):
+        raise InputError(
+            f"deconvolve_batch: frames of one batch must share a shape, got "
+            f"{sorted({im.shape for im in imgs})}"
+        )
+    ks = []
+    for i, k in enumerate(kernels):
+        try:
+            ks.append(_check_kernel(k))
+        except InputError as e:
+            raise InputError(f"frame {i}: {e}") from None
+    # Zero padding around a centred kernel is the same PSF: pad all to the largest odd side,
+    # then to the side its FFT grid allows (one grid, one program, for the batch).
+    side = max(max(k.shape) for k in ks)
+    shape = imgs[0].shape[:2]
+    padded = []
+    for k in ks:
+        pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
+        padded.append(_pad_kernel(np.pad(k, ((pr, pr), (pc, pc))), shape))
+    configs = [
+        _resolve(method, config, functools.partial(estimate_noise, im, k))
+        for im, k in zip(imgs, padded)
+    ]
+    return np.stack(imgs), np.stack(padded), configs
+
+
+def deconvolve_batch(
+    images,
+    kernels: Sequence,
+    *,
+    method: str = "cho",
+    config: DeconvConfig | None = None,
+    devices=None,
+    batch_size: int | None = None,
+    vmap: bool | None = None,
+) -> np.ndarray:
+    """`deconvolve` for many frames of one shape, each with its own kernel.
+
+    Arguments:
+        images: `[B, h, w]` or `[B, h, w, c]` (or a sequence of frames), float in `[0, 1]`
+            (uint8/uint16 scaled), as `deconvolve`.
+        kernels: `B` kernels (odd sides, any sizes).
+        method, config: as `deconvolve`; `None` fields (`lam`, `sigma`) are set per frame from
+            its own noise level.
+        devices: devices to shard the frames over (default `jax.devices()`).
+        batch_size: frames per call (rounded up to a multiple of the device count; the last
+            call is padded with copies of its first frame). `None`: all in one.
+        vmap: one device only: `True` vmaps the frames in one program, `False` loops over them
+            with `deconvolve`'s program. `None` (default) loops: measured faster on CPU
+            (benchmarks/results/devices.md). With several devices the frames always run as one
+            sharded program.
+
+    Returns:
+        `[B, h, w(, c)]` float32 numpy array in `[0, 1]`, equal to `deconvolve` of each frame
+        with its kernel zero-padded to the batch's largest kernel side.
+    """
+    imgs, ks, configs = prepare_deconvolution(list(images), list(kernels), method, config)
+    devs = _device_tuple(devices)
+    n = imgs.shape[0]
+    if len(devs) == 1 and not vmap:
+        dev = devs[0]
+        out = [
+            _solve(method, jax.device_put(imgs[i], dev), jax.device_put(ks[i], dev),
+                   jax.device_put(configs[i], dev))
+            for i in range(n)
+        ]
+        return np.stack(jax.device_get(jax.block_until_ready(out)))
+    batch = _batch_size(n, batch_size, len(devs))
+    fn = _deconvolver(devs, method)
+    out = []
+    for start in range(0, n, batch):
+        idx = list(range(start, min(start + batch, n)))
+        idx = idx + [idx[0]] * (batch - len(idx))
+        cfg = jax.tree.map(lambda *a: jnp.stack(a), *[configs[i] for i in idx])
+        args = place((imgs[idx], ks[idx], cfg), devs)
+        res = jax.device_get(jax.block_until_ready(fn(*args)))
+        out.append(np.asarray(res)[: min(batch, n - start)])
+    return np.concatenate(out)
+
+
+# --------------------------------------------------------------------------------------------
+# End to end.
+
+
+def deblur_batch(
+    items: Sequence[tuple[Events, object, float, float]],
+    *,
+    config=None,
+    devices=None,
+    batch_size: int | None = None,
+    min_length: int | None = None,
+) -> list:
+    """`pipeline.deblur` for many frames: kernels by `estimate_kernels`, then `deconvolve_batch`
+    of the frames that show motion (the others pass through unchanged, status "no_motion").
+
+    Arguments:
+        items: `(events, frame, t_begin, t_end)` per frame, as `deblur` (frame clock, s).
+        config: `DeblurConfig` (default: its defaults). `method="edi"` runs `deblur` per frame.
+        devices, batch_size, min_length: as `estimate_kernels` (deconvolution batches hold up
+            to `batch_size` motion frames of one shape).
+
+    Returns:
+        One `DeblurResult` per item, in order; `timings` hold the frame's share of its batches
+        (`kernel_solve`, `deconvolve`) and the batch totals (`kernel_solve_batch`,
+        `deconvolve_batch`).
+    """
+    from .pipeline import DeblurConfig, DeblurResult, check_frame, deblur
+
+    config = DeblurConfig() if config is None else config
+    items = list(items)
+    if config.method == "edi":
+        return [deblur(ev, fr, t0, t1, config=config) for ev, fr, t0, t1 in items]
+    frames = []
+    for i, (events, frame, _, _) in enumerate(items):
+        try:
+            frames.append(check_frame(frame, events, config.frame_scale))
+        except InputError as e:
+            raise InputError(f"frame {i}: {e}") from None
+    off = config.time_offset
+    estimates = estimate_kernels(
+        [(ev, float(t0) - off, float(t1) - off) for ev, _, t0, t1 in items],
+        config=config.kernel, devices=devices, batch_size=batch_size, min_length=min_length,
+    )
+    results: list = [None] * len(items)
+    kernels = {}
+    for i, est in enumerate(estimates):
+        timings = {f"kernel_{k}": v for k, v in est.timings.items()}
+        if not est.motion:
+            results[i] = DeblurResult(frames[i], est, est.kernel, "no_motion", timings)
+            continue
+        kernel = est.kernel
+        if config.frame_scale != 1.0:
+            kernel = rasterise_kernel(est.trajectory.displacements * config.frame_scale)
+        kernels[i] = (kernel, timings)
+    by_shape: dict[tuple, list[int]] = {}
+    for i in kernels:
+        by_shape.setdefault(frames[i].shape, []).append(i)
+    for idx in by_shape.values():
+        step = len(idx) if batch_size is None else int(batch_size)
+        for start in range(0, len(idx), step):
+            part = idx[start : start + step]
+            t0 = time.perf_counter()
+            images = deconvolve_batch(
+                [frames[i] for i in part], [kernels[i][0] for i in part],
+                method=config.deconv, config=config.deconv_config, devices=devices,
+                batch_size=batch_size,
+            )
+            elapsed = time.perf_counter() - t0
+            for j, i in enumerate(part):
+                kernel, timings = kernels[i]
+                timings.update(deconvolve=elapsed / len(part), deconvolve_batch=elapsed)
+                results[i] = DeblurResult(images[j], estimates[i], kernel, "deblurred", timings)
+    return results
