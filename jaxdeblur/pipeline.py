@@ -1,9 +1,9 @@
 """The imperative wrapper: one frame end to end, and whole recordings.
 
 `deblur` joins the kernel estimator (`estimate_kernel`) and the non-blind deconvolution
-(`deconvolve`); `deblur_recording` runs it over every APS frame of an AEDAT4 recording. Both
-are host-side orchestration around the jitted core; frames of one recording share one compiled
-program because their shapes (and padded window buckets) repeat.
+(`deconvolve`); `deblur_recording` streams every APS frame of a recording through it, in
+batches, with optional fusion of restored neighbours. Both are host-side orchestration around
+the jitted core.
 """
 
 import dataclasses
@@ -11,6 +11,7 @@ import json
 import pathlib
 import platform
 import time
+import typing
 from typing import Any
 
 import equinox as eqx
@@ -184,18 +185,33 @@ def write_json(path, data: dict) -> None:
         pathlib.Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
 
 
+class _Restored(typing.NamedTuple):
+    """One frame of a recording after deblurring (an item of the recording loop)."""
+
+    entry: dict[str, Any]  # its report entry
+    image: np.ndarray  # restored (or passed-through) frame
+    frame: Any  # the `RecordingFrame`: its events reach the next frame's mid-exposure
+
+
 def deblur_recording(
     path, out_dir, *, config: DeblurConfig = DeblurConfig(), fuse: int = 0, progress: bool = True,
-    frames: tuple[int, int] | None = None,
+    frames: tuple[int, int] | None = None, batch_size: int = 4,
 ) -> list[dict]:
-    """Deblur every APS frame of an AEDAT4 recording with the exposure times it carries.
+    """Deblur every APS frame of a recording (AEDAT4, or the HDF5 recording layout of
+    `jaxdeblur.io.write_recording`) with the exposure times it carries.
 
-    Writes `out_dir/frame_NNNNN.png` (the recording's 8-bit grey), and `out_dir/report.json`
-    with one entry per frame. Frames whose exposure holds no events, or whose windows show no
-    measurable motion, are written unchanged and flagged ("too_few_events", "no_motion").
-    With `fuse = K > 0`, the K restored neighbours on each side are aligned onto each frame and
-    averaged (`jaxdeblur.fusion.fuse_sequence`); the report says which were used and why others
-    were not. Frames passed through undeblurred are never fused in as neighbours.
+    Writes `out_dir/frame_NNNNN.png` (the recording's bit depth is not kept: 8-bit, grey or
+    RGB as recorded) and `out_dir/report.json` with one entry per frame. Frames whose exposure
+    holds no events, or whose windows show no measurable motion, are written unchanged and
+    flagged ("too_few_events", "no_motion"). With `fuse = K > 0`, the K restored neighbours on
+    each side are aligned onto each frame and averaged (`jaxdeblur.fusion.fuse`, shifts from
+    `fusion.sequence_shifts`); the report says which were used and why others were not.
+    Frames passed through undeblurred are never fused in as neighbours.
+
+    The recording is streamed (`open_recording(...).iter_frames`): frames and their events are
+    read on demand, `batch_size` frames at a time are deblurred together, and a frame is
+    written as soon as it (and, when fusing, its K later neighbours) is restored, so memory
+    holds a few frames' events whatever the file's length.
 
     With `frames = (start, stop)` only that chunk of the recording is deblurred (frame indices
     as in the whole recording, `stop` exclusive and clipped to the frame count; a chunk of a
@@ -208,54 +224,112 @@ def deblur_recording(
     """
     from tqdm import tqdm
 
-    from .io import ImageInfo, read_recording, write_image
+    from ._recording import open_recording
+    from .io import ImageInfo, write_image
 
     path = pathlib.Path(path)
-    chunk = frames
-    events, frames = read_recording(path)
-    if len(frames) == 0:
-        raise InputError(f"{path}: the recording holds no APS frames")
-    start, stop = (0, len(frames)) if chunk is None else (int(chunk[0]), min(int(chunk[1]), len(frames)))
-    if not 0 <= start < stop:
-        raise InputError(f"{path}: frame range {tuple(chunk)} is empty or outside the recording's "
-                         f"{len(frames)} frames")
     out = pathlib.Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    entries, images = [], []
-    indices = range(start, stop)
-    for i in tqdm(indices, desc=f"deblurring {path.name}", unit="frame", disable=not progress):
-        t0, t1 = float(frames.exposure_begin[i]), float(frames.exposure_end[i])
-        n_inside = int(np.diff(np.searchsorted(events.t, [t0 - config.time_offset, t1 - config.time_offset]))[0])
-        entry: dict[str, Any] = {"frame": i, "exposure_s": [t0, t1], "events_in_exposure": n_inside}
+    if batch_size < 1:
+        raise InputError(f"batch size must be at least 1, got {batch_size}")
+    with open_recording(path) as rec:
+        if len(rec) == 0:
+            raise InputError(f"{path}: the recording holds no APS frames")
+        start, stop = (0, len(rec)) if frames is None else (int(frames[0]), min(int(frames[1]), len(rec)))
+        if not 0 <= start < stop:
+            raise InputError(f"{path}: frame range {tuple(frames)} is empty or outside the recording's "
+                             f"{len(rec)} frames")
+        exposures = rec.exposures[start:stop]
+        duration = float(np.max(exposures[:, 1] - exposures[:, 0]))
+        # inter-frame motion in windows as long as the exposure's own
+        window = float(np.median(exposures[:, 1] - exposures[:, 0])) / config.kernel.n_windows
+        # Each frame's events must hold its estimator windows (they reach past the exposure
+        # by (window_length - 1) / 2 of a window; half an exposure is ample) and, when fusing,
+        # the span to the next frame's mid-exposure plus a window on either side.
+        margin = 0.5 * duration
+        if fuse > 0 and len(exposures) > 1:
+            mids = exposures.mean(axis=1)
+            margin = max(margin, float(np.max(mids[1:] - exposures[:-1, 1])) + 2.0 * window)
+        margin += abs(config.time_offset)  # slices are cut on the frame clock
+        out.mkdir(parents=True, exist_ok=True)
+        like = ImageInfo(8, rec.channels)
+        items = _restore(rec.iter_frames(start, stop, margin=margin), config, batch_size)
+        items = _fuse_stream(items, fuse, config, window) if fuse > 0 else ((r.entry, r.image) for r in items)
+        entries = []
+        for entry, image in tqdm(items, total=stop - start, desc=f"deblurring {path.name}", unit="frame",
+                                 disable=not progress):
+            entry["output"] = f"frame_{entry['frame']:05d}.png"
+            write_image(out / entry["output"], image, like=like)
+            entries.append(entry)
+    name = "report.json" if frames is None else f"report_frames_{start:05d}_{stop:05d}.json"
+    write_json(out / name, {"recording": str(path), "frames_range": [start, stop], "fuse": fuse,
+                            "frames": entries, "versions": versions()})
+    return entries
+
+
+def _restore(stream, config: DeblurConfig, batch_size: int):
+    """Deblur a stream of `RecordingFrame`s, `batch_size` at a time; yields `_Restored` in order."""
+    batch = []
+    for fr in stream:
+        batch.append(fr)
+        if len(batch) == batch_size:
+            yield from _restore_batch(batch, config)
+            batch = []
+    if batch:
+        yield from _restore_batch(batch, config)
+
+
+def _restore_batch(frames: list, config: DeblurConfig):
+    out = []
+    for fr in frames:
+        t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
+        n_inside = int(np.diff(np.searchsorted(fr.events.t, [t0, t1]))[0])
+        entry: dict[str, Any] = {"frame": fr.index, "exposure_s": [fr.t_begin, fr.t_end],
+                                 "events_in_exposure": n_inside}
         if n_inside == 0:
-            image, entry["status"] = frames.images[i], "too_few_events"
+            image, entry["status"] = fr.image, "too_few_events"
         else:
-            result = deblur(events, frames.images[i], t0, t1, config=config)
+            result = deblur(fr.events, fr.image, fr.t_begin, fr.t_end, config=config)
             image, entry["status"] = result.image, result.status
             entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
             if result.kernel_estimate is not None:
                 est = result.kernel_estimate
                 entry["velocities_px_per_s"] = est.velocities.tolist()
                 entry["window_results"] = list(est.result_names)
-        images.append(image)
-        entries.append(entry)
-    if fuse > 0 and len(indices) > 1:
-        from .fusion import fuse_sequence
+        out.append(_Restored(entry, image, fr))
+    return out
 
-        mids = (0.5 * (frames.exposure_begin + frames.exposure_end) - config.time_offset)[start:stop]
-        skip = [e["status"] != "deblurred" for e in entries]
-        # inter-frame motion in windows as long as the exposure's own
-        window = float(np.median(frames.exposure_end - frames.exposure_begin)) / config.kernel.n_windows
-        fused = fuse_sequence(images, mids, events, k=fuse, config=config.kernel, window_duration=window,
-                              skip=skip, frame_scale=config.frame_scale)
-        for i, f in enumerate(fused):
-            entries[i]["fusion"] = f.to_report()
-            images[i] = f.image
-    like = ImageInfo(8, 1) if frames.images.ndim == 3 else ImageInfo(8, 3)
-    for entry, image in zip(entries, images):
-        entry["output"] = f"frame_{entry['frame']:05d}.png"
-        write_image(out / entry["output"], image, like=like)
-    name = "report.json" if chunk is None else f"report_frames_{start:05d}_{stop:05d}.json"
-    write_json(out / name, {"recording": str(path), "frames_range": [start, stop], "fuse": fuse,
-                            "frames": entries, "versions": versions()})
-    return entries
+
+def _fuse_stream(items, k: int, config: DeblurConfig, window: float):
+    """Fuse the `k` restored neighbours on each side onto each frame of a stream of
+    `_Restored`; yields `(entry, image)` in order, holding only `2 k + 1` frames."""
+    from .fusion import fuse, neighbour_shift, sequence_shifts
+
+    buffer: list[_Restored] = []
+    steps: list = []  # steps[m]: inter-frame motion from buffer[m] to buffer[m + 1]
+
+    def fused(c: int):
+        js = [j for j in range(c - k, c + k + 1)
+              if 0 <= j < len(buffer) and j != c and buffer[j].entry["status"] == "deblurred"]
+        js = [j for j in js if neighbour_shift(steps, j, c) is not None]
+        shifts = [tuple(config.frame_scale * np.asarray(neighbour_shift(steps, j, c))) for j in js]
+        res = fuse(buffer[c].image, [buffer[j].image for j in js], shifts)
+        res = dataclasses.replace(res, neighbour_frames=tuple(buffer[j].entry["frame"] for j in js))
+        entry = buffer[c].entry | {"fusion": res.to_report()}
+        return entry, res.image
+
+    def mid(item: _Restored) -> float:
+        return 0.5 * (item.frame.t_begin + item.frame.t_end) - config.time_offset
+
+    for item in items:
+        if buffer:
+            prev = buffer[-1]
+            steps.append(sequence_shifts(prev.frame.events, [mid(prev), mid(item)], config=config.kernel,
+                                         window_duration=window)[0])
+        buffer.append(item)
+        if len(buffer) > k:
+            yield fused(len(buffer) - 1 - k)
+        if len(buffer) == 2 * k + 1:  # the oldest frame is no one's neighbour any more
+            buffer.pop(0)
+            steps.pop(0)
+    for c in range(max(len(buffer) - k, 0), len(buffer)):
+        yield fused(c)

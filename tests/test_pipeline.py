@@ -152,3 +152,51 @@ def test_a_chunk_of_a_recording_deblurs_only_its_frames(shared_data, tmp_path):
         np.testing.assert_allclose(out, frames.images[entry["frame"]], atol=1 / 255 / 2)
     with pytest.raises(ValueError, match="frame range"):
         deblur_recording(rec, tmp_path, frames=(len(frames), len(frames) + 2), progress=False)
+
+
+@pytest.fixture(scope="module")
+def moving_recording(tmp_path_factory):
+    """A simulated moving camera written as an HDF5 recording (frames + events)."""
+    from jaxdeblur import simulate_sequence, write_recording
+
+    seq = simulate_sequence("camera", "circle", n_frames=3, sensor_size=(160, 120), blur_length=20.0, seed=1)
+    path = tmp_path_factory.mktemp("rec") / "moving.h5"
+    write_recording(path, seq.events, np.stack([f.blurred for f in seq.frames]),
+                    [f.t_begin for f in seq.frames], [f.t_end for f in seq.frames])
+    return seq, path
+
+
+def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_path):
+    from jaxdeblur.pipeline import deblur_recording
+
+    from jaxdeblur import read_events
+
+    seq, path = moving_recording
+    entries = deblur_recording(path, tmp_path, progress=False, batch_size=2)
+    assert [e["status"] for e in entries] == ["deblurred"] * 3
+    events = read_events(path)  # the file's whole event stream (times rounded to 1 us)
+    for entry, frame in zip(entries, seq.frames):
+        # the whole stream against the streamed slice around the exposure: the same windows
+        t0, t1 = entry["exposure_s"]
+        assert t0 == pytest.approx(frame.t_begin, abs=1e-6) and t1 == pytest.approx(frame.t_end, abs=1e-6)
+        ref = deblur(events, frame.blurred, t0, t1)
+        np.testing.assert_allclose(entry["velocities_px_per_s"], ref.kernel_estimate.velocities, rtol=1e-5, atol=1e-3)
+        out, _ = read_image(tmp_path / entry["output"])
+        np.testing.assert_allclose(out, ref.image, atol=0.5 / 255 + 1e-6)
+        assert psnr(frame.sharp, out) > psnr(frame.sharp, frame.blurred) + 3.0
+
+
+def test_cli_fuses_neighbours_of_a_moving_recording(moving_recording, tmp_path, capsys):
+    seq, path = moving_recording
+    assert main(["deblur", "--recording", str(path), "--out-dir", str(tmp_path), "--fuse", "1"]) == 0
+    assert "3 deblurred" in capsys.readouterr().out
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["fuse"] == 1
+    for i, entry in enumerate(report["frames"]):
+        fusion = entry["fusion"]
+        expected = [j for j in (i - 1, i + 1) if 0 <= j < 3]
+        assert fusion["neighbour_frames"] == expected
+        assert len(fusion["neighbours"]) == len(expected)
+        assert all(isinstance(n["used"], bool) and n["reason"] for n in fusion["neighbours"])
+        out, _ = read_image(tmp_path / entry["output"])
+        assert psnr(seq.frames[i].sharp, out) > psnr(seq.frames[i].sharp, seq.frames[i].blurred) + 3.0
