@@ -191,17 +191,17 @@ class Recording:
 
         self._check_open()
         events = self._between(-math.inf, math.inf)
-        images, frames = [], []
+        images = np.empty((self.n_frames, *self.frame_shape), np.float32)  # filled in place: no stacked copy
         for fr in self._iter(0, self.n_frames, 0.0, with_events=False):
-            images.append(fr.image)
-            frames.append((fr.t_begin, fr.t_end))
-        frames = np.asarray(frames, np.float64).reshape(-1, 2)
+            images[fr.index] = fr.image
         return events, Frames(
-            images=np.stack(images), exposure_begin=frames[:, 0], exposure_end=frames[:, 1],
+            images=images, exposure_begin=self.exposures[:, 0].copy(), exposure_end=self.exposures[:, 1].copy(),
             timestamps=self.timestamps.copy(), sensor_size=self.sensor_size,
         )
 
     def _events(self, x, y, t, p) -> Events:
+        if p.dtype.kind == "u" and (p.size == 0 or p.max() <= 1):
+            p = p.astype(np.bool_)  # 0/1 as booleans: the same polarity, without np.unique's cost
         return Events(x, y, t, p, self.sensor_size, source=str(self.path))
 
     def _set_frames(self, stamps_us: np.ndarray, offset_us: float = 0.0) -> np.ndarray:

@@ -25,6 +25,7 @@ success and removed on failure, so a failed write leaves neither a partial nor a
 
 import contextlib
 import itertools
+import math
 import os
 import pathlib
 import re
@@ -355,6 +356,7 @@ class _H5Layout(NamedTuple):
     stored_unit: str
     offset: float  # added to the stored t, in the stored unit
     sensor_size: tuple[int, int] | None
+    ms_to_idx: "h5py.Dataset | None" = None  # noqa: F821  (DSEC: first event with t >= k ms)
 
 
 def _h5_layout(f, path: pathlib.Path) -> _H5Layout:
@@ -385,7 +387,9 @@ def _h5_layout(f, path: pathlib.Path) -> _H5Layout:
         raise InputError(f"{path}: event datasets must be 1-D and of one length, got {shapes}")
     stored = ds[2].attrs.get("time_unit", ds[2].attrs.get("units", default_unit))
     stored = stored.decode() if isinstance(stored, bytes) else str(stored)
-    return _H5Layout(*ds, stored, offset, _h5_sensor_size(f, events))
+    ms = f.get("ms_to_idx") if default_unit == "us" else None
+    ms = ms if isinstance(ms, h5py.Dataset) and ms.ndim == 1 and ms.shape[0] >= 2 else None
+    return _H5Layout(*ds, stored, offset, _h5_sensor_size(f, events), ms)
 
 
 def _h5_sensor_size(f, events) -> tuple[int, int] | None:
@@ -414,6 +418,32 @@ def _h5_first_at_least(ds, value: float, lo: int, hi: int) -> int:
     return lo + int(np.searchsorted(ds[lo:hi], value, side="left"))
 
 
+def _h5_first_at_least_indexed(lay: _H5Layout, value: float, lo: int, n: int) -> int:
+    """`_h5_first_at_least` on `lay.t`, narrowed by DSEC's `ms_to_idx` where it has one.
+
+    The index gives the answer's millisecond bracket in two reads, instead of ~2 log2(n / 4096)
+    for the bisection. It is checked against the times it brackets; where it disagrees (a
+    foreign file with a stale index) the plain bisection answers.
+    """
+    ms = lay.ms_to_idx
+    k = math.floor(value / 1000.0) if math.isfinite(value) else -1
+    if ms is not None and 0 <= k < ms.shape[0] - 1:
+        a, b = (int(v) for v in ms[k : k + 2])
+        a = max(a, lo)
+        if a <= b <= n and b - a <= 16 * _BISECT_BLOCK:
+            i0 = max(a - 1, 0)
+            block = lay.t[i0 : min(b + 1, n)]
+            i = i0 + int(np.searchsorted(block, value, side="left"))
+            # the answer iff it lies in the bracket and the times on either side agree
+            if (
+                a <= i <= b
+                and (i == 0 or block[i - 1 - i0] < value)
+                and (i == n or block[i - i0] >= value)
+            ):
+                return i
+    return _h5_first_at_least(lay.t, value, lo, n)
+
+
 def _h5_slice(path: pathlib.Path, lay: _H5Layout, unit: str, t_range, lo: int = 0) -> tuple[_Raw, int]:
     """The events of an open HDF5 layout with `t0 <= t < t1` (s), or all of them (`t_range=None`),
     and the index of the first one in the datasets.
@@ -431,8 +461,12 @@ def _h5_slice(path: pathlib.Path, lay: _H5Layout, unit: str, t_range, lo: int = 
         for t_s in t_range:
             slack = 8 * (np.spacing(abs(t_s * per_s)) + np.spacing(abs(lay.offset)))
             stored.append((t_s * per_s - lay.offset, slack))
-        lo = _h5_first_at_least(lay.t, stored[0][0] - stored[0][1], lo, n)
-        hi = _h5_first_at_least(lay.t, stored[1][0] + stored[1][1], lo, n)
+        if lay.ms_to_idx is not None and unit == lay.stored_unit == "us":
+            lo = _h5_first_at_least_indexed(lay, stored[0][0] - stored[0][1], lo, n)
+            hi = _h5_first_at_least_indexed(lay, stored[1][0] + stored[1][1], lo, n)
+        else:
+            lo = _h5_first_at_least(lay.t, stored[0][0] - stored[0][1], lo, n)
+            hi = _h5_first_at_least(lay.t, stored[1][0] + stored[1][1], lo, n)
     t = _to_seconds(lay.t[lo:hi].astype(np.float64), unit, lay.offset) if hi > lo else np.empty(0)
     if t_range is not None:
         if np.any(t[1:] < t[:-1]):

@@ -420,3 +420,27 @@ def test_public_names_and_signatures():
     assert positional(jaxdeblur.Recording.iter_frames) == ["self", "start", "stop"]
     assert positional(jaxdeblur.RecordingWriter) == ["path", "sensor_size"]
     assert jaxdeblur.RecordingFrame._fields == ("index", "image", "t_begin", "t_end", "events", "timestamp")
+
+
+def test_hdf5_slices_use_and_check_the_ms_index(tmp_path, synthetic_path, monkeypatch):
+    """Slices come from DSEC's ms_to_idx where it is right (no bisection at all), from the
+    bisection where it is stale or absent: the same events every way."""
+    with jaxdeblur.open_recording(synthetic_path) as rec:
+        reference = [f.events for f in rec.iter_frames(margin=0.002)]
+    bisections = []
+    plain = jio._h5_first_at_least
+    monkeypatch.setattr(jio, "_h5_first_at_least", lambda *a: bisections.append(a[1]) or plain(*a))
+
+    def stale(f):
+        f["ms_to_idx"][...] = f["ms_to_idx"][:] // 2
+
+    def absent(f):
+        del f["ms_to_idx"]
+
+    for change, used in ((lambda f: None, False), (stale, True), (absent, True)):
+        path = _edit(tmp_path / "ix.h5", synthetic_path, change)
+        bisections.clear()
+        with jaxdeblur.open_recording(path) as rec:
+            for f, ref in zip(rec.iter_frames(margin=0.002), reference, strict=True):
+                _same_events(f.events, ref)
+        assert (len(bisections) > 0) == used, (change, len(bisections))
