@@ -15,6 +15,7 @@ Then, each in a fresh process (one run's peak cannot hide another's):
   event count and x checksum is checked against what the generator wrote before the time counts;
   peak RSS increase (VmHWM reset after the imports, minus the RSS then) against the file's event
   bytes; frames/s and events/s of the reader alone.
+- traced: the same stream under tracemalloc (the Python and numpy share of the peak).
 - whole (peer, `--no-whole` skips): `read_recording`, the whole file in memory.
 - deblur: `deblur` on the first K streamed frames: the first call (compile) apart from the
   median of the rest; the estimated velocity is checked against the true (2000, 1500) px/s.
@@ -178,6 +179,21 @@ def _child_stream(path: str, expect: dict) -> dict:
                 max_frame_events=max(counts), ru_maxrss=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
 
 
+def _child_traced(path: str, expect: dict) -> dict:
+    """The same stream under tracemalloc: the peak of Python-visible (numpy included) allocations."""
+    import tracemalloc
+
+    import h5py  # noqa: F401
+
+    import jaxdeblur
+
+    tracemalloc.start()
+    with jaxdeblur.open_recording(path) as rec:
+        n = sum(len(f.events) for f in rec.iter_frames(margin=expect["margin"]))
+    _, peak = tracemalloc.get_traced_memory()
+    return dict(traced_peak=peak, correct=n == sum(expect["counts"]))
+
+
 def _child_whole(path: str, expect: dict) -> dict:
     import h5py  # noqa: F401
 
@@ -220,7 +236,8 @@ def _child_deblur(path: str, expect: dict) -> dict:
 
 
 def _child(mode: str, path: str, expect: dict) -> None:
-    result = {"stream": _child_stream, "whole": _child_whole, "deblur": _child_deblur}[mode](path, expect)
+    children = {"stream": _child_stream, "traced": _child_traced, "whole": _child_whole, "deblur": _child_deblur}
+    result = children[mode](path, expect)
     print(json.dumps(result))
 
 
@@ -292,6 +309,9 @@ def main() -> None:
         for s in streams:
             print(f"stream: open {s['open_s']:.3f} s, {s['frames']} frames in {s['iter_s']:.2f} s, "
                   f"peak RSS +{s['peak_rss_increase'] / 1e6:.1f} MB", flush=True)
+        traced = _run_child("traced", path, expect_file)
+        if not traced["correct"]:
+            raise SystemExit("traced stream: wrong result")
         whole = None
         if not args.no_whole:
             whole = _run_child("whole", path, expect_file)
@@ -325,6 +345,7 @@ def main() -> None:
         stream_peak_rss_increase_mb=float(np.median(peak)) / 1e6,
         stream_peak_over_event_bytes=float(np.median(peak)) / event_bytes,
         max_frame_events=streams[0]["max_frame_events"],
+        stream_traced_peak_mb=traced["traced_peak"] / 1e6,
         whole=None if whole is None else dict(
             seconds=whole["seconds"], peak_rss_increase_mb=whole["peak_rss_increase"] / 1e6,
             result_mb=whole["result_nbytes"] / 1e6),
@@ -371,10 +392,10 @@ def main() -> None:
             f"largest error {max(deblur['velocity_error']):.0f} px/s |"
         )
     samples = ", ".join(f"{k}: +{b / 1e6:.0f}" for k, b in streams[0]["rss_samples"])
-    lines += ["", f"Resident memory along the stream (frames done: RSS increase MB): {samples}. It levels "
-              "off after the first couple of hundred frames and does not grow with the file (10 M and 50 M event "
-              "files level at the same ~50 MB). It is native memory, not Python objects: tracemalloc sees a 1.5 MB "
-              "peak of Python allocations over the same stream.",
+    lines += ["", f"Resident memory along the stream (frames done: RSS increase MB): {samples}: it levels "
+              "off after the first couple of hundred frames and stays flat to the end of the file. Most of it is "
+              f"native (HDF5 and allocator): tracemalloc, on the same stream, sees a peak of "
+              f"{s['stream_traced_peak_mb']:.1f} MB of Python and numpy allocations.",
               "", f"Largest frame slice: {s['max_frame_events']:,} events. File {s['file_mb']:.0f} MB, "
               f"written in {s['write_s']:.1f} s with `RecordingWriter` one second of events at a time."]
     if aedat:
