@@ -1,6 +1,7 @@
 """Frame fusion: PSNR unfused vs fused per simulated sequence, the gate's decisions, timings.
 
     /work/venv/bin/python benchmarks/fusion.py [--size 320 240] [--frames 5] [--quick]
+    /work/venv/bin/python benchmarks/fusion.py --shifts   (inter-frame shift accuracy only)
 
 For every case (pattern x source image) a sequence of `--frames` exposures (40 ms every 50 ms,
 40 px of blur per exposure) is simulated; every frame is restored twice, with the kernel
@@ -18,10 +19,19 @@ Two ringing cases follow: the neighbours of every frame restored with kernels 20
 (the reference with its estimated kernel), and every frame restored with kernels 15 % too
 long. Accuracy is checked before timing (PSNR against the simulator's sharp mid-exposure
 frame). Results: benchmarks/results/fusion.{json,md}.
+
+`--shifts` measures the inter-frame shift alone (`fusion.interframe_motion`) against the
+simulator's truth, before (the previous method: one `estimate_kernel` over the two
+mid-exposures, no padding, no span refinement) and after, on the sequences the refinement's
+settings were chosen on ("tuned") and on others ("held out": other images, seed 2), at
+160x120 / 20 px and 320x240 / 40 px of blur per exposure. Results:
+benchmarks/results/fusion_shifts.{json,md}.
 """
 
 import argparse
+import dataclasses
 import json
+import math
 import pathlib
 import platform
 import subprocess
@@ -34,7 +44,7 @@ import scipy.ndimage as ndi
 import jaxdeblur
 from jaxdeblur import fusion
 from jaxdeblur._deconv import deconvolve
-from jaxdeblur._estimate import estimate_kernel
+from jaxdeblur._estimate import KernelConfig, estimate_kernel
 from jaxdeblur._metrics import psnr, ssim
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -147,14 +157,117 @@ def summary_row(label, res):
     return row
 
 
+TUNED = (("camera", "wave"), ("brick", "circle"), ("astronaut", "spiral"), ("grass", "line"),
+         ("coffee", "wave"), ("gravel", "spiral"), ("chelsea", "circle"), ("text", "line"))
+HELD_OUT = (("rocket", "circle"), ("moon", "wave"), ("page", "spiral"), ("cat", "line"),
+            ("immunohistochemistry", "circle"), ("retina", "spiral"), ("colorwheel", "wave"),
+            ("logo", "line"))
+
+
+def previous_shift(events, t_a, t_b, window_duration=fusion.DEFAULT_WINDOW_DURATION):
+    """The inter-frame shift as fusion.py computed it before the span refinement (commit
+    dd21e4d): `estimate_kernel` over `[t_a, t_b]`, end-to-end displacement of its trajectory."""
+    n = max(1, math.ceil(abs(t_b - t_a) / window_duration - 1e-9))
+    est = estimate_kernel(events, min(t_a, t_b), max(t_a, t_b),
+                          config=dataclasses.replace(KernelConfig(), n_windows=n))
+    d = est.trajectory.displacements
+    return (d[-1] - d[0]) * (1.0 if t_b > t_a else -1.0)
+
+
+def shift_main(commit: str) -> None:
+    rows = []
+    for size, blur in (((160, 120), 20.0), ((320, 240), 40.0)):
+        for group, cases, seed in (("tuned", TUNED, 1), ("held out", HELD_OUT, 2)):
+            if size == (320, 240) and group == "tuned":
+                continue
+            for image, pattern in cases:
+                q = jaxdeblur.simulate_sequence(image, pattern, n_frames=3, sensor_size=size,
+                                                blur_length=blur, seed=seed)
+                for i in range(2):
+                    a, b = q.frames[i].t_mid, q.frames[i + 1].t_mid
+                    true = q.shift(i, i + 1)
+                    old = previous_shift(q.events, a, b)
+                    m = fusion.interframe_motion(q.events, a, b)
+                    D = m.window_times[1] - m.window_times[0]
+                    v_true = q.velocity(m.window_times)
+                    v_err = np.median(np.linalg.norm(m.velocities - v_true, axis=1)) / np.median(
+                        np.linalg.norm(v_true, axis=1))
+                    rows.append({
+                        "size": list(size), "blur_px": blur, "group": group, "image": image,
+                        "pattern": pattern, "seed": seed, "pair": [i, i + 1],
+                        "n_events_span": int(np.diff(np.searchsorted(q.events.t, m.span))[0]),
+                        "true_shift_px": [float(v) for v in true],
+                        "before_error_px": float(np.hypot(*(old - true))),
+                        "padded_error_px": float(np.hypot(*(np.subtract(m.initial_shift, true)))),
+                        "after_error_px": float(np.hypot(*(np.subtract(m.shift, true)))),
+                        "velocity_error_rel_median": float(v_err),
+                        "window_s": float(D),
+                        "replaced_windows": int(m.replaced.sum()),
+                        "contrast_gain": m.contrast_gain,
+                        "solve_s": m.timings["solve"], "refine_s": m.timings["refine"],
+                    })
+                    r = rows[-1]
+                    print(f"{size} {group} {image}/{pattern} {i}: before {r['before_error_px']:.2f} "
+                          f"padded {r['padded_error_px']:.2f} after {r['after_error_px']:.2f} px "
+                          f"(refine {r['refine_s']:.2f} s)", flush=True)
+    groups = {}
+    for r in rows:
+        groups.setdefault((tuple(r["size"]), r["group"]), []).append(r)
+    summary = []
+    for (size, group), rs in groups.items():
+        row = {"size": list(size), "group": group, "pairs": len(rs)}
+        for key in ("before", "padded", "after"):
+            e = np.array([r[f"{key}_error_px"] for r in rs])
+            row[key] = {"median": float(np.median(e)), "p90": float(np.quantile(e, 0.9)),
+                        "max": float(e.max())}
+        row["refine_s_median"] = float(np.median([r["refine_s"] for r in rs]))
+        row["velocity_error_rel_max_of_medians"] = float(max(r["velocity_error_rel_median"] for r in rs))
+        summary.append(row)
+    out = {"command": "python benchmarks/fusion.py --shifts", "commit": commit, "summary": summary,
+           "rows": rows}
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "fusion_shifts.json").write_text(json.dumps(out, indent=1) + "\n")
+    lines = [
+        "# Inter-frame shift from events: accuracy before and after the span refinement", "",
+        f"Command: `/work/venv/bin/python benchmarks/fusion.py --shifts` (commit {commit}). "
+        "3-frame simulated sequences (40 ms exposures every 50 ms), shift between consecutive "
+        "mid-exposures (about 25 px of path at 160x120 / 20 px blur, 50 px at 320x240 / 40 px) "
+        "against the simulator's truth, default `KernelConfig()`, 5 ms windows. `before`: the "
+        "previous method (one `estimate_kernel` over the two mid-exposures); `padded`: the new "
+        "per-window estimate alone (span padded by one window, outlier windows replaced); "
+        "`after`: with the span refinement (`interframe_motion` as shipped). \"tuned\": the "
+        "sequences the refinement's settings were chosen on (seed 1); \"held out\": other "
+        "images, seed 2.", "",
+        "| size | group | pairs | before median / p90 / max px | padded | after | refine s (median) | velocity error (worst pair's median, rel.) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        f = lambda d: f"{d['median']:.2f} / {d['p90']:.2f} / {d['max']:.2f}"  # noqa: E731
+        lines.append(f"| {r['size'][0]}x{r['size'][1]} | {r['group']} | {r['pairs']} | {f(r['before'])} | "
+                     f"{f(r['padded'])} | {f(r['after'])} | {r['refine_s_median']:.2f} | "
+                     f"{r['velocity_error_rel_max_of_medians']:.3f} |")
+    lines += ["", "Per pair:", "", "| size | group | case | pair | before | padded | after |",
+              "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['size'][0]}x{r['size'][1]} | {r['group']} | {r['image']}/{r['pattern']} | "
+                     f"{r['pair'][0]}-{r['pair'][1]} | {r['before_error_px']:.2f} | {r['padded_error_px']:.2f} | "
+                     f"{r['after_error_px']:.2f} |")
+    lines += ["", "Refinement times include compiles (first call per shape); 2 shared cores, timings noisy."]
+    (RESULTS / "fusion_shifts.md").write_text("\n".join(lines) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, nargs=2, default=(320, 240))
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="one image per pattern")
+    ap.add_argument("--shifts", action="store_true", help="inter-frame shift accuracy only")
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=pathlib.Path(__file__).parent).stdout.strip()
+    if args.shifts:
+        shift_main(commit)
+        return
     size = tuple(args.size)
     images = IMAGES[:1] if args.quick else IMAGES
     cases, rows = [], []

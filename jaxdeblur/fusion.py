@@ -62,17 +62,24 @@ kernel-estimation core.
 """
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Sequence
 from typing import Any
 
 import cv2
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
+from . import _contrast
 from ._errors import InputError
-from ._estimate import KernelConfig, estimate_kernel
+from ._estimate import KernelConfig, _neighbour_prediction, estimate_kernel
 from ._events import Events
+from ._trajectory import _position_in_interval, interval_displacements, quadratic_coefficients
+from ._windows import bucket_length
 
 #: Default window length of the inter-frame motion estimate, s: the kernel estimator's 8
 #: windows on the simulator's default 40 ms exposure.
@@ -81,47 +88,151 @@ DEFAULT_WINDOW_DURATION = 5e-3
 
 # ------------------------------------------------------------------------ inter-frame motion
 
+#: Events used by the span refinement: a seeded uniform subset of the padded span's events
+#: (measured on 160x120 sequences: 64k of ~300k events per 50 ms span).
+SPAN_EVENTS = 65536
+#: Smoothing of the span refinement's IWE, px, coarse to fine: a wide first stage widens the
+#: basin (the per-window start can be several px off at the span's end), the narrow last one
+#: lowers the bias the smoothing leaves (measured on 8 simulated 160x120 sequences: median /
+#: max shift error 0.21 / 1.48 px ending at 1 px, 0.15 / 1.05 at 0.5 px, 0.13 / 0.94 px with
+#: this schedule; 4x the events changed nothing, so the rest is bias, not sampling noise).
+SPAN_SIGMAS = (2.0, 0.8, 0.4)
+#: BFGS step budget per smoothing stage of the span refinement.
+SPAN_STEPS = 96
+_SPAN_RADIUS = 4  # smoothing kernel half-width, px (2 sigma at the coarse stage)
+
 
 @dataclasses.dataclass(frozen=True)
 class InterframeMotion:
-    """Content motion between two times from the events between them (host-side numpy).
+    """Content motion between two times from the events around them (host-side numpy).
 
     Attributes:
         shift: `(dx, dy)` px, displacement of the content from `t_a` to `t_b`: content at `x`
             at `t_a` is at `x + shift` at `t_b`.
         t_a, t_b: s.
-        velocities: `[N, 2]` px/s at the window centres (of `[min(t_a, t_b), max(...)]`).
+        span: `(begin, end)` s, the padded span the trajectory was estimated over (one window
+            beyond `min(t_a, t_b)` and `max(t_a, t_b)` where the events reach).
+        velocities: `[N, 2]` px/s at the window centres of `span` (after the refinement).
         window_times: `[N]` s.
-        displacements: `[N, 2]` px over each window's interval (eq. 5); they sum to the
-            shift from the earlier to the later time.
+        displacements: `[N, 2]` px over each window's interval (eq. 5). `lo` and `hi`
+            (`min`/`max` of `t_a`, `t_b`) are interval boundaries: the intervals between them
+            sum to the shift from the earlier to the later time.
+        initial_shift: `(dx, dy)` px, the shift of the per-window estimate before the span
+            refinement (equal to `shift` when it did not run).
+        refined: whether the span refinement ran and was kept.
+        contrast_gain: relative contrast gain of the refinement at its finest smoothing (0
+            when it did not run).
         result_names: `[N]` per-window solver outcome (`WindowResult` names).
         event_counts: `[N]` events per window before any cap.
+        replaced: `[N]` bool, windows whose per-window estimate disagreed with its neighbours
+            and was replaced by their prediction before the refinement.
         motion: the estimator's verdict; False (no window shows measurable motion) gives a
             zero shift.
-        timings: s per stage (`windows`, `solve` (includes any compile), `kernel`).
+        timings: s per stage (`windows`, `solve` (includes any compile), `kernel`, `refine`
+            (includes any compile)).
     """
 
     shift: tuple[float, float]
     t_a: float
     t_b: float
+    span: tuple[float, float]
     velocities: np.ndarray
     window_times: np.ndarray
     displacements: np.ndarray
+    initial_shift: tuple[float, float]
+    refined: bool
+    contrast_gain: float
     result_names: tuple[str, ...]
     event_counts: np.ndarray
+    replaced: np.ndarray
     motion: bool
     timings: dict[str, float]
 
     def to_report(self) -> dict[str, Any]:
         return {
             "shift_px": [float(v) for v in self.shift],
+            "initial_shift_px": [float(v) for v in self.initial_shift],
+            "refined": self.refined,
+            "contrast_gain": float(self.contrast_gain),
             "motion": self.motion,
             "t_a_s": self.t_a,
             "t_b_s": self.t_b,
+            "span_s": [float(v) for v in self.span],
             "n_windows": int(len(self.window_times)),
             "window_results": list(self.result_names),
+            "replaced_windows": [int(i) for i in np.flatnonzero(self.replaced)],
             "event_counts": [int(c) for c in self.event_counts],
         }
+
+
+def _span_positions(u, tau):
+    """Position curve of eq. 5 at `tau` (`[M]`, interval units from the span start), px.
+
+    `u`: `[N, 2]` velocity samples at the interval centres in px per interval (`v D`); the
+    curve is the running integral of the per-interval quadratics (`_trajectory`), 0 at
+    `tau = 0`. Pure JAX (differentiable in `u`)."""
+    n = u.shape[0]
+    a, b, c = quadratic_coefficients(u)
+    d = a + c / 12.0
+    start = jnp.concatenate([jnp.zeros((1, 2), u.dtype), jnp.cumsum(d, axis=0)[:-1]])
+    k = jnp.clip(jnp.floor(tau), 0, n - 1).astype(jnp.int32)
+    t = (tau - k - 0.5)[:, None]
+    return start[k] + _position_in_interval(a[k], b[k], c[k], t, 1.0)
+
+
+def _span_loss(u, x, y, tau, w, tau_ref, sigma, canvas: _contrast.Canvas):
+    """Negative contrast (normalised by the event count) of ONE count image of the span's
+    events, each moved back along the whole trajectory `u` (`[N, 2]` px per interval) to
+    `tau_ref` (`[1]`, interval units), smoothed by `sigma` px."""
+    p = _span_positions(u, tau) - _span_positions(u, tau_ref)
+    taps = _contrast.gaussian_taps(sigma, _SPAN_RADIUS)
+    q = _contrast.quadratic_contrast(
+        x - p[:, 0] + canvas.pad, y - p[:, 1] + canvas.pad, w, taps, canvas.height,
+        canvas.width, "variance",
+    )
+    return -q / jnp.maximum(jnp.sum(w * w), 1.0)
+
+
+_span_loss_jit = eqx.filter_jit(_span_loss, compiler_options=_contrast.COMPILER_OPTIONS)
+
+
+@functools.partial(eqx.filter_jit, compiler_options=_contrast.COMPILER_OPTIONS)
+def _refine_stage(u0, x, y, tau, w, tau_ref, sigma, canvas: _contrast.Canvas, max_steps: int):
+    """One smoothing stage of the span refinement (BFGS over all velocity samples at once);
+    `sigma` is an array, so every stage runs one compiled program. Returns `(u, steps)`; `u`
+    is the start unless the solve is finite and lowers the loss."""
+
+    def loss(u, _):
+        return _span_loss(u, x, y, tau, w, tau_ref, sigma, canvas)
+
+    # Scale by the curvature along a 1 px change of the first interval (it moves almost
+    # every event by 1 px), so the solver's unit initial Hessian is about right.
+    e = jnp.zeros_like(u0).at[0, 0].set(1.0)
+    f0, fp, fm = loss(u0, None), loss(u0 + e, None), loss(u0 - e, None)
+    curv = jnp.maximum(jnp.abs(fp + fm - 2.0 * f0), 1e-6 * jnp.abs(f0) + 1e-12)
+    sol = optx.minimise(
+        lambda v, a: loss(v, a) / curv, optx.BFGS(rtol=1e-5, atol=1e-3), u0, max_steps=max_steps,
+        throw=False,
+    )
+    ok = jnp.all(jnp.isfinite(sol.value)) & (loss(sol.value, None) <= f0)
+    return jnp.where(ok, sol.value, u0), sol.stats["num_steps"]
+
+
+def _replace_outliers(u: np.ndarray, *, tolerance: float = 1.5, relative: float = 0.5):
+    """Per-window displacements far from what their neighbours predict (the estimator's
+    cubic `_neighbour_prediction`), replaced one at a time, the furthest first, by that
+    prediction (a wrong-basin window, e.g. a repetitive texture's period, would otherwise
+    start the span refinement far off). Returns `(u, replaced)`."""
+    u = np.array(u, np.float64)
+    replaced = np.zeros(len(u), bool)
+    for _ in range(len(u) // 3):
+        pred = _neighbour_prediction(u)
+        score = np.linalg.norm(u - pred, axis=1) / (tolerance + relative * np.linalg.norm(pred, axis=1))
+        i = int(np.argmax(score))
+        if score[i] <= 1.0:
+            break
+        u[i], replaced[i] = pred[i], True
+    return u, replaced
 
 
 def interframe_motion(
@@ -131,21 +242,42 @@ def interframe_motion(
     *,
     config: KernelConfig | None = None,
     window_duration: float | None = None,
+    refine: bool = True,
+    seed: int = 0,
 ) -> InterframeMotion:
     """Content displacement from time `t_a` to `t_b` by contrast maximisation over the events.
 
-    `estimate_kernel` over the span `[min(t_a, t_b), max(t_a, t_b)]` with `N = max(1,
-    ceil(span / window_duration))` windows (so a long gap gets more windows); the shift is the
-    end-to-end displacement of its trajectory. It only centres the SIFT search in `fuse`,
-    whose gate checks it against the images.
+    1. **Per-window estimate.** `estimate_kernel` over the span `[lo, hi]` (`min`/`max` of the
+       two times) padded by one interval on each side where the events reach, with `M =
+       ceil((hi - lo) / window_duration)` intervals of `D = (hi - lo) / M` between `lo` and
+       `hi` (so `lo` and `hi` are interval boundaries, and neither end of the shift sits on a
+       one-sided end fit of eq. 5): per-window solves, midpoint correction, eq. 5.
+    2. **Outliers.** Windows far from their neighbours' cubic prediction are replaced by it
+       (`_replace_outliers`).
+    3. **Span refinement** (not in the paper; measured): per-window solves constrain only each
+       window's displacement, so their errors add up along the span (0.2 to 0.5 px per 5 ms
+       window on simulated 160x120 sequences; 1 to 4 px over 50 ms). The refinement maximises
+       the contrast of one count image of the span's events (a seeded subset of
+       `SPAN_EVENTS`), every event moved back along the whole eq. 5 trajectory, over all
+       velocity samples at once (BFGS, smoothing `SPAN_SIGMAS` coarse to fine): events from
+       both ends of the span must land on the same edges, which pins the end-to-end
+       displacement. A count image, not polarity: on a turning path the same edge fires with
+       both polarities, which cancel in a polarity image (measured on 6 simulated sequences:
+       median / max error 0.21 / 1.5 px with counts, 1.5 / 45 px with polarities, 0.8 / 4.1 px
+       with one image per polarity).
+
+    The shift only centres the SIFT search in `fuse`, whose gate checks it against the images.
 
     Args:
-        events: the packet, t in s; must cover the span.
+        events: the packet, t in s; must cover `[lo, hi]` (ideally one window more on each
+            side: from the earlier frame's exposure start to the later one's exposure end).
         t_a, t_b: s, e.g. the mid-exposure times of two frames.
-        config: per-window settings (`KernelConfig`); its `n_windows` is replaced by `N`.
-            Default `KernelConfig()`.
+        config: per-window settings (`KernelConfig`); its `n_windows` is replaced by the
+            window count. Default `KernelConfig()`.
         window_duration: target window length, s (default `DEFAULT_WINDOW_DURATION`; for a
             recording, `exposure / config.n_windows` keeps the windows of the kernel estimate).
+        refine: run the span refinement (False: the per-window estimate alone, for comparison).
+        seed: seed of the refinement's event subset and sub-pixel jitter.
 
     Returns:
         An `InterframeMotion`.
@@ -170,24 +302,89 @@ def interframe_motion(
             f"inter-frame span [{lo}, {hi}] s is not inside the events' time range "
             f"[{events.t[0]}, {events.t[-1]}] s"
         )
-    n = max(1, math.ceil((hi - lo) / window_duration - 1e-9))
+    m = max(1, math.ceil((hi - lo) / window_duration - 1e-9))
+    D = (hi - lo) / m
+    # One more interval on each side where the events reach: the shift's ends then lie
+    # between windows, not on the one-sided end fits (measured: the end windows carried the
+    # largest errors).
+    before = int(events.t[0] <= lo - D)
+    after = int(events.t[-1] >= hi + D)
+    begin, end = lo - before * D, hi + after * D
+    n = m + before + after
     # The kernel estimator over the span, as for an exposure: same windows, solves, velocity
     # fit and eq. 5 integration, so the two stay in step.
-    est = estimate_kernel(events, lo, hi, config=dataclasses.replace(config, n_windows=n))
-    d = est.trajectory.displacements
-    total = (d[-1] - d[0]) * (1.0 if t_b > t_a else -1.0)
+    est = estimate_kernel(events, begin, end, config=dataclasses.replace(config, n_windows=n))
+    timings = dict(est.timings)
+    sign = 1.0 if t_b > t_a else -1.0
+    u0 = np.asarray(est.velocities, np.float64) * D
+    replaced = np.zeros(n, bool)
+    if est.motion and n >= 5:
+        u0, replaced = _replace_outliers(u0)
+
+    initial = sign * interval_displacements(u0, 1.0)[before : before + m].sum(0)
+    u, refined, gain = u0, False, 0.0
+    t0 = time.perf_counter()
+    if refine and est.motion:
+        u, refined, gain = _refine(events, begin, end, D, u0, seed)
+    timings["refine"] = time.perf_counter() - t0
+    d = interval_displacements(u, 1.0)  # px per interval (u is in px per interval)
+    total = sign * d[before : before + m].sum(0)
     return InterframeMotion(
         shift=(float(total[0]), float(total[1])),
         t_a=t_a,
         t_b=t_b,
-        velocities=np.asarray(est.velocities),
+        span=(begin, end),
+        velocities=u / D,
         window_times=np.asarray(est.window_times),
-        displacements=np.asarray(est.displacements),
+        displacements=d,
+        initial_shift=(float(initial[0]), float(initial[1])),
+        refined=refined,
+        contrast_gain=gain,
         result_names=tuple(est.result_names),
         event_counts=np.asarray(est.event_counts),
+        replaced=replaced,
         motion=bool(est.motion),
-        timings=dict(est.timings),
+        timings=timings,
     )
+
+
+def _refine(events: Events, begin: float, end: float, D: float, u0: np.ndarray, seed: int):
+    """Host side of the span refinement: event subset, canvas, jitted solve, acceptance.
+    Returns `(u, kept, contrast gain)`."""
+    i0, i1 = np.searchsorted(events.t, [begin, end])
+    idx = np.arange(i0, i1)
+    rng = np.random.default_rng(seed)
+    if idx.size > SPAN_EVENTS:
+        idx = np.sort(rng.choice(idx, size=SPAN_EVENTS, replace=False))
+    k = idx.size
+    L = bucket_length(k)  # padded length: spans of similar event counts share one compile
+    x, y, tau, w = (np.zeros(L, np.float32) for _ in range(4))
+    # Sub-pixel jitter, as in the per-window solve (integer coordinates make the contrast a
+    # staircase in sub-pixel displacements).
+    x[:k] = events.x[idx] + rng.uniform(-0.5, 0.5, k)
+    y[:k] = events.y[idx] + rng.uniform(-0.5, 0.5, k)
+    tau[:k] = (events.t[idx] - begin) / D  # float64 relative time first, then float32
+    w[:k] = 1.0  # a count image (see `interframe_motion`); 0 marks padding
+    n = len(u0)
+    tau_ref = np.array([0.5 * n], np.float32)
+    # Canvas border: the largest move of any event to the span middle, plus slack for the
+    # refinement, rounded up to a power of two times 8 px (few distinct compiles).
+    grid = np.linspace(0.0, n, 8 * n + 1)
+    p = np.asarray(_span_positions(jnp.asarray(u0, jnp.float32), jnp.asarray(grid, jnp.float32)))
+    reach = float(np.max(np.abs(p - p[len(grid) // 2]))) + 8.0 + _SPAN_RADIUS
+    margin = 8.0 * 2 ** math.ceil(math.log2(max(reach, 8.0) / 8.0))
+    canvas = _contrast.make_canvas(tuple(events.sensor_size), margin=margin)
+    args = (x, y, tau, w, tau_ref)
+    u = jnp.asarray(u0, jnp.float32)
+    for sigma in SPAN_SIGMAS:
+        u, _ = _refine_stage(u, *args, jnp.float32(sigma), canvas, SPAN_STEPS)
+    last = jnp.float32(SPAN_SIGMAS[-1])
+    f0 = float(_span_loss_jit(jnp.asarray(u0, jnp.float32), *args, last, canvas))
+    f1 = float(_span_loss_jit(u, *args, last, canvas))
+    u = np.asarray(u, np.float64)
+    if not (np.all(np.isfinite(u)) and np.isfinite(f1) and f1 <= f0):
+        return u0, False, 0.0
+    return u, True, (f1 / min(f0, -1e-12)) - 1.0
 
 
 def interframe_shift(
@@ -657,6 +854,95 @@ def neighbour_shift(
     return (float(total[0]), float(total[1]))
 
 
+def _pair_motion(events, t_a, t_b, motions, config, window_duration):
+    """Cached `interframe_motion` between two mid-exposure times, None where the events do
+    not cover the pair (the cache key is the pair of times, so it is shared by calls that see
+    different slices of one recording)."""
+    key = (float(t_a), float(t_b))
+    if motions is not None and key in motions:
+        return motions[key]
+    try:
+        m = interframe_motion(events, t_a, t_b, config=config, window_duration=window_duration)
+    except InputError:
+        m = None
+    if motions is not None:
+        motions[key] = m
+    return m
+
+
+def fuse_frame(
+    index: int,
+    images: Sequence,
+    mid_times: Sequence[float],
+    events: Events,
+    *,
+    k: int = 1,
+    config: KernelConfig | None = None,
+    window_duration: float | None = None,
+    skip: Sequence[bool] | None = None,
+    frame_scale: float = 1.0,
+    motions: dict | None = None,
+    frame_offset: int = 0,
+    **fuse_options,
+) -> FusionResult:
+    """Fuse the `k` neighbours on each side onto frame `index` of a window of restored frames
+    (the per-frame entry of a streaming loop; `fuse_sequence` is this for every frame).
+
+    Only the frames `index - k .. index + k` of `images` (those that exist) and the events
+    between their mid-exposures are used, so a rolling window of frames gives the same result
+    as the whole sequence provided `events` covers the window's frames from the first one's
+    exposure start to the last one's exposure end (`interframe_motion` pads each pair's span
+    by one window, under half an exposure, where the events reach; with less, the pads and so
+    the shifts can differ).
+
+    Args:
+        index: position of the reference frame in `images`.
+        images: restored frames in time order, one shape (a window of a recording, or all).
+        mid_times: their mid-exposure times, s (event clock).
+        events: the packet covering them (see above).
+        k: neighbours per side (`--fuse K`).
+        config, window_duration: of the inter-frame motion estimate (`interframe_motion`).
+        skip: per frame of `images`, True to keep it out as a neighbour (e.g. frames passed
+            through undeblurred); the reference is fused onto whatever its flag.
+        frame_scale: frame px per event px (hybrid rigs); the event shifts are scaled by it.
+        motions: a dict to cache the consecutive inter-frame estimates in, keyed by the pair
+            of mid-exposure times `(t_m, t_{m+1})` (value: `InterframeMotion`, or None where
+            the events do not cover the pair). Pass the same dict to every call of a streaming
+            loop so each pair is estimated once; delete keys older than the window to bound it.
+        frame_offset: added to the positions in `neighbour_frames` (the recording's frame
+            number of `images[0]`).
+        fuse_options: passed to `fuse` (radius, gate settings, seed, ...).
+
+    Returns:
+        A `FusionResult`; `neighbour_frames` are the neighbours passed to `fuse` (plus
+        `frame_offset`), in order `index - k .. index - 1, index + 1 .. index + k`: those that
+        exist, are not skipped and are connected to the reference by events.
+    """
+    n = len(images)
+    if len(mid_times) != n:
+        raise InputError(f"fuse_frame: {n} images but {len(mid_times)} mid-exposure times")
+    if not 0 <= int(index) < n:
+        raise InputError(f"fuse_frame: index {index} is outside the {n} frames")
+    if k < 0:
+        raise InputError(f"fuse_frame: k must be >= 0, got {k}")
+    i = int(index)
+    skip = [False] * n if skip is None else [bool(v) for v in skip]
+    if len(skip) != n:
+        raise InputError(f"fuse_frame: {n} images but {len(skip)} skip flags")
+    t = [float(v) for v in mid_times]
+    motions = {} if motions is None else motions
+    lo, hi = max(0, i - k), min(n - 1, i + k)
+    steps = [None] * max(n - 1, 0)
+    for m in range(lo, hi):
+        steps[m] = _pair_motion(events, t[m], t[m + 1], motions, config, window_duration)
+    js = [j for j in range(lo, hi + 1) if j != i and not skip[j]]
+    # Neighbours the events cannot connect to frame i are left out.
+    js = [j for j in js if neighbour_shift(steps, j, i) is not None]
+    shifts = [tuple(frame_scale * np.asarray(neighbour_shift(steps, j, i))) for j in js]
+    res = fuse(images[i], [images[j] for j in js], shifts, **fuse_options)
+    return dataclasses.replace(res, neighbour_frames=tuple(j + int(frame_offset) for j in js))
+
+
 def fuse_sequence(
     images: Sequence,
     mid_times: Sequence[float],
@@ -669,12 +955,14 @@ def fuse_sequence(
     frame_scale: float = 1.0,
     **fuse_options,
 ) -> list[FusionResult]:
-    """Fuse the `k` neighbours on each side onto every frame of a restored sequence.
+    """Fuse the `k` neighbours on each side onto every frame of a restored sequence
+    (`fuse_frame` for every frame, each consecutive pair's motion estimated once).
 
     Args:
         images: restored frames, in time order, one shape.
         mid_times: `[n]` mid-exposure times, s (event clock).
-        events: the packet covering `mid_times[0]` to `mid_times[-1]`.
+        events: the packet covering `mid_times[0]` to `mid_times[-1]` (and ideally the first
+            frame's exposure start to the last one's end: see `fuse_frame`).
         k: neighbours per side (`--fuse K`).
         config, window_duration: of the inter-frame motion estimate (`interframe_motion`).
         skip: per frame, True to keep it out of every fusion as a neighbour (e.g. frames
@@ -693,14 +981,10 @@ def fuse_sequence(
         raise InputError(f"fuse_sequence: {n} images but {len(mid_times)} mid-exposure times")
     if k < 0:
         raise InputError(f"fuse_sequence: k must be >= 0, got {k}")
-    skip = [False] * n if skip is None else [bool(s) for s in skip]
-    steps = sequence_shifts(events, mid_times, config=config, window_duration=window_duration) if n > 1 and k > 0 else []
-    out = []
-    for i in range(n):
-        js = [j for j in range(i - k, i + k + 1) if 0 <= j < n and j != i and not skip[j]]
-        # Neighbours the events cannot connect to frame i are left out.
-        js = [j for j in js if neighbour_shift(steps, j, i) is not None]
-        shifts = [tuple(frame_scale * np.asarray(neighbour_shift(steps, j, i))) for j in js]
-        res = fuse(images[i], [images[j] for j in js], shifts, **fuse_options)
-        out.append(dataclasses.replace(res, neighbour_frames=tuple(js)))
-    return out
+    motions: dict = {}
+    return [
+        fuse_frame(i, images, mid_times, events, k=k, config=config,
+                   window_duration=window_duration, skip=skip, frame_scale=frame_scale,
+                   motions=motions, **fuse_options)
+        for i in range(n)
+    ]
