@@ -67,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recording", metavar="REC.aedat4", help="deblur every APS frame of a recording")
     p.add_argument("--recordings", metavar="GLOB", help="many recordings on a Dask cluster")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: a local cluster)")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="worker processes of the local cluster with --recordings (default 2)")
+    p.add_argument("--chunk-frames", type=int, metavar="M",
+                   help="with --recordings: one task per M frames of a long recording (default: per recording)")
     p.add_argument("--out-dir", metavar="DIR", help="output folder for --recording/--recordings")
     p.add_argument("--fuse", type=int, default=0, metavar="K", help="fuse K restored neighbours on each side")
     p.set_defaults(handler=_cmd_deblur)
@@ -101,7 +105,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_simulate)
 
     p = sub.add_parser("sweep", help="evaluate a grid of parameters over a dataset")
-    p.add_argument("--config-grid", metavar="GRID.json", required=True)
+    p.add_argument("--config-grid", metavar="GRID.json", required=True,
+                   help="parameter lists and dataset (format: python -c 'import jaxdeblur.sweep; "
+                        "help(jaxdeblur.sweep)')")
+    p.add_argument("--out-dir", metavar="DIR", required=True, help="where sweep.csv and sweep_summary.csv go")
+    p.add_argument("--recordings", metavar="GLOB", help="recordings to sweep over (replaces the grid's dataset)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: a local cluster)")
+    p.add_argument("--workers", type=int, default=2, metavar="N", help="workers of the local cluster (default 2)")
     p.set_defaults(handler=_cmd_sweep)
 
     p = sub.add_parser("bench", help="accuracy and throughput of this machine on a simulated scene")
@@ -200,7 +210,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     from .pipeline import DeblurConfig, check_frame, deblur, deblur_recording, report, write_json
 
     if args.recordings is not None:
-        raise _not_available("jaxdeblur deblur --recordings (Dask clusters)")
+        return _deblur_recordings(args)
     if args.fuse < 0:
         raise InputError(f"--fuse must be 0 or more, got {args.fuse}")
     if args.fuse and args.recording is None:
@@ -249,6 +259,38 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     if result.status == "no_motion":
         print("no measurable motion in the exposure: the frame was written unchanged")
     print(f"wrote {args.out} ({result.status}; " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings.items()) + ")")
+    return 0
+
+
+def _deblur_recordings(args: argparse.Namespace) -> int:
+    """`deblur --recordings GLOB`: exit 0 when every unit worked; 1 when some failed (their
+    errors are in results.csv and on stderr, the others' outputs are written): a partial
+    result is not a success a script should miss; 2 for bad input (no match, bad options)."""
+    from . import cluster
+    from .pipeline import DeblurConfig
+
+    _require(args, "out_dir")
+    if args.recording is not None:
+        raise InputError("give either --recording or --recordings, not both")
+    if args.fuse < 0:
+        raise InputError(f"--fuse must be 0 or more, got {args.fuse}")
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
+    if args.chunk_frames is not None and args.chunk_frames < 1:
+        raise InputError(f"--chunk-frames must be at least 1, got {args.chunk_frames}")
+    # as for --recording: AEDAT4 stores microseconds, --time-offset is in that unit
+    config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method,
+                          frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
+    path = cluster.deblur_recordings(args.recordings, args.out_dir, config=config, scheduler=args.scheduler,
+                                     n_workers=args.workers, chunk_frames=args.chunk_frames, fuse=args.fuse)
+    run = cluster.last_run
+    print(f"{run.n_frames} frames of {run.n_units} units in {run.seconds:.1f} s; results in {path}")
+    if run.failed:
+        for recording, unit, error in run.failed:
+            print(f"jaxdeblur deblur: {recording} ({unit}) failed: {error}", file=sys.stderr)
+        print(f"jaxdeblur deblur: {len(run.failed)} of {run.n_units} units failed (listed in {path})",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -323,7 +365,27 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    raise _not_available("jaxdeblur sweep (parameter grids over datasets)")
+    """Exit 0 when every task worked, 1 when some failed (listed in sweep.csv and on stderr),
+    2 for a bad grid (one line naming the file and the key)."""
+    from .sweep import load_grid, sweep
+
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
+    grid = load_grid(args.config_grid, recordings=args.recordings)  # bad grid: exit 2 before any cluster
+    result = sweep(grid, args.out_dir, scheduler=args.scheduler, n_workers=args.workers)
+    metrics = [k for k in ("mean_psnr", "mean_ssim", "mean_psnr_gain", "mean_velocity_error", "mean_kernel_ncc",
+                           "mean_median_gain", "mean_kernel_size") if result.summary and k in result.summary[0]]
+    width = max([len("config")] + [len(s["config"]) for s in result.summary])
+    print(f"{'config':<{width}}  {'n':>4}  " + "  ".join(f"{m[5:]:>14}" for m in metrics))
+    for s in result.summary:
+        print(f"{s['config']:<{width}}  {s['n']:>4}  " + "  ".join(f"{s[m]:>14.4f}" for m in metrics))
+    print(f"wrote {result.rows_path} and {result.summary_path} ({result.seconds:.1f} s)")
+    if result.failed:
+        for what, error in result.failed:
+            print(f"jaxdeblur sweep: {what} failed: {error}", file=sys.stderr)
+        print(f"jaxdeblur sweep: {len(result.failed)} task(s) failed (listed in {result.rows_path})", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

@@ -1,0 +1,174 @@
+"""Parameter sweeps (`jaxdeblur.sweep`, `jaxdeblur sweep`): grid validation, and a tiny
+simulated grid (2 scenes x 2 sigmas, 96x72) on a 2-worker LocalCluster against separate
+`deblur` calls with each config.
+
+The references run on the same workers (`client.submit(deblur, ...)`), so both compiles happen
+in parallel on worker processes that are started once for the module.
+"""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from jaxdeblur import cli, cluster, sweep as sw
+from jaxdeblur._errors import InputError
+from jaxdeblur._estimate import KernelConfig
+from jaxdeblur._metrics import kernel_ncc, psnr, ssim
+from jaxdeblur.pipeline import DeblurConfig, deblur
+
+SIGMAS = [1.0, 1.5]
+GRID = {
+    "grid": {"sigma": SIGMAS, "deconv": ["wiener"]},
+    "dataset": {"simulated": {"images": ["camera", "astronaut"], "patterns": ["circle"], "blur_length": 16,
+                              "sensor_size": [96, 72], "seed": 0}},
+}
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      env=cluster.worker_environment(2)) as lc, Client(lc) as c:
+        yield c
+
+
+def _rows(path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def swept(client, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    grid_path = out / "grid.json"
+    grid_path.write_text(json.dumps(GRID))
+    result = sw.sweep(grid_path, out, scheduler=client, progress=False)
+    return grid_path, out, result
+
+
+@pytest.fixture(scope="module")
+def references(client):
+    """Separate `deblur` calls, one per (scene, sigma), on the cluster's workers."""
+    grid = sw.load_grid(GRID)
+    out = {}
+    for spec in sw.scenes(grid):
+        sim = sw.simulate_scene(spec)
+        futures = [client.submit(deblur, sim.events, sim.blurred, sim.t_begin, sim.t_end, pure=False,
+                                 config=DeblurConfig(kernel=KernelConfig(sigma=s), deconv="wiener"))
+                   for s in SIGMAS]
+        for s, f in zip(SIGMAS, futures):
+            out[(spec["image"], s)] = (sim, f.result())
+    return out
+
+
+def test_sweep_matches_separate_deblur_calls(swept, references):
+    _, out, result = swept
+    rows = _rows(out / "sweep.csv")
+    assert len(rows) == 4 and not result.failed
+    assert {(r["image"], float(r["sigma"])) for r in rows} == set(references)
+    for r in rows:
+        sim, ref = references[(r["image"], float(r["sigma"]))]
+        assert r["status"] == ref.status == "deblurred"
+        assert int(r["kernel_size"]) == ref.kernel.shape[0]
+        assert float(r["psnr_blurred"]) == pytest.approx(psnr(sim.blurred, sim.sharp), abs=1e-9)
+        # Not bit-identical: the vmapped program sums the IWEs in another float order, and BFGS
+        # carries that to about 0.01-0.02 px per window (measured on these scenes: PSNR within
+        # 0.06 dB). With a 2048-event cap per window the objective is noisier and the gap grew
+        # to 0.16 px and 0.5 dB: keep the full event set here.
+        assert float(r["psnr"]) == pytest.approx(psnr(ref.image, sim.sharp), abs=0.2)
+        assert float(r["ssim"]) == pytest.approx(ssim(ref.image, sim.sharp), abs=0.005)
+        assert float(r["kernel_ncc"]) == pytest.approx(kernel_ncc(ref.kernel, sim.kernel), abs=0.02)
+        truth = sim.velocity(ref.kernel_estimate.window_times)
+        err = np.median(np.linalg.norm(ref.kernel_estimate.velocities - truth, axis=1) / np.linalg.norm(truth, axis=1))
+        assert float(r["velocity_error"]) == pytest.approx(err, abs=0.01)
+        assert float(r["velocity_error"]) < 0.15
+        # and deblurring helped against the truth
+        assert float(r["psnr"]) > float(r["psnr_blurred"]) + 2.0
+
+
+def test_summary_is_the_mean_per_config(swept):
+    _, out, result = swept
+    rows = _rows(out / "sweep.csv")
+    summary = _rows(out / "sweep_summary.csv")
+    assert [s["config"] for s in summary] == [f"sigma={s} deconv=wiener" for s in SIGMAS]
+    for s in summary:
+        mine = [r for r in rows if r["config"] == s["config"]]
+        assert int(s["n"]) == 2 and int(s["n_deblurred"]) == 2
+        for m in ("psnr", "ssim", "velocity_error", "kernel_ncc"):
+            assert float(s[f"mean_{m}"]) == pytest.approx(np.mean([float(r[m]) for r in mine]), rel=1e-12)
+    assert result.summary[0]["config"] == summary[0]["config"]
+
+
+def test_cli_sweep_reuses_the_workers(swept, client, tmp_path, capsys):
+    grid_path, out, _ = swept
+    code = cli.main(["sweep", "--config-grid", str(grid_path), "--out-dir", str(tmp_path),
+                     "--scheduler", client.scheduler.address])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "sigma=1.0 deconv=wiener" in printed and "psnr" in printed
+    # the same compiled programs on the same inputs: the same numbers
+    keys = ("config", "image", "status", "psnr", "ssim", "velocity_error", "kernel_ncc")
+    ours = sorted(tuple(r[k] for k in keys) for r in _rows(tmp_path / "sweep.csv"))
+    assert ours == sorted(tuple(r[k] for k in keys) for r in _rows(out / "sweep.csv"))
+
+
+def test_tasks_split_static_from_vmapped():
+    grid = sw.load_grid({"grid": {"n_windows": [4, 8], "window_length": [1.0, 1.25], "sigma": [0.5, 1.0, 1.5],
+                                  "min_improvement": [0.02, 0.05], "deconv": ["cho", "wiener"]},
+                         "dataset": {"simulated": {"images": ["camera", "astronaut"], "patterns": ["circle", "wave"]}}})
+    tasks = sw.make_tasks(grid)
+    assert grid.n_configs == 2 * 2 * 3 * 2 * 2
+    assert len(tasks) == 4 * 4  # scenes x (n_windows x window_length)
+    assert all(t.names == ("sigma", "min_improvement") and len(t.combos) == 6 for t in tasks)
+    assert all(t.deconvs == ("cho", "wiener") for t in tasks)
+    assert {tuple(t.static.items()) for t in tasks} == {
+        (("n_windows", n), ("window_length", w)) for n in (4, 8) for w in (1.0, 1.25)}
+
+
+def test_with_values_sets_float32_fields():
+    cfg = sw.with_values(KernelConfig(), ("sigma", "min_improvement"), (1.5, 0.02))
+    assert float(cfg.sigma) == 1.5 and cfg.sigma.dtype == np.float32
+    assert float(cfg.min_improvement) == pytest.approx(0.02)
+
+
+BAD = [
+    ({"grid": {"sigmaa": [1.0]}, "dataset": GRID["dataset"]}, "grid key 'sigmaa'"),
+    ({"grid": {"sigma": 1.0}, "dataset": GRID["dataset"]}, "grid key 'sigma' must be a non-empty list"),
+    ({"grid": {"sigma": []}, "dataset": GRID["dataset"]}, "grid key 'sigma' must be a non-empty list"),
+    ({"grid": {"sigma": ["a"]}, "dataset": GRID["dataset"]}, "grid key 'sigma': values must be finite"),
+    ({"grid": {"deconv": ["magic"]}, "dataset": GRID["dataset"]}, "unknown method 'magic'"),
+    ({"grid": {"n_windows": [0]}, "dataset": GRID["dataset"]}, "grid key 'n_windows': value 0"),
+    ({"grid": {"sigma": [1.0]}}, "\"dataset\" must be"),
+    ({"grid": {"sigma": [1.0]}, "dataset": {"simulated": {"images": ["camera"], "patterns": ["zigzag"]}}},
+     "unknown pattern 'zigzag'"),
+    ({"grid": {"sigma": [1.0]}, "dataset": {"simulated": {"images": ["camera"], "patterns": ["circle"],
+                                                          "colour": 1}}}, "unknown key(s) ['colour']"),
+    ({"grid": {"sigma": [1.0]}, "fixed": {"sigma": 2.0}, "dataset": GRID["dataset"]}, "both in"),
+    ({"grid": {"sigma": [1.0]}, "extra": 1, "dataset": GRID["dataset"]}, "unknown top-level key"),
+]
+
+
+@pytest.mark.parametrize("grid,message", BAD)
+def test_bad_grid_names_file_and_key(grid, message, tmp_path):
+    path = tmp_path / "GRID.json"
+    path.write_text(json.dumps(grid))
+    with pytest.raises(InputError) as err:
+        sw.load_grid(path)
+    assert str(err.value).startswith(f"{path}: ") and message in str(err.value)
+
+
+def test_bad_grid_cli_exits_2(tmp_path, capsys):
+    path = tmp_path / "GRID.json"
+    path.write_text('{"grid": {"sigma": [1.0,]}}')  # not JSON
+    assert cli.main(["sweep", "--config-grid", str(path), "--out-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err and "not valid JSON" in err
+    path.write_text(json.dumps(BAD[0][0]))
+    assert cli.main(["sweep", "--config-grid", str(path), "--out-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "sigmaa" in err
+    assert cli.main(["sweep", "--config-grid", str(tmp_path / "missing.json"), "--out-dir", str(tmp_path)]) == 2
+    assert "no such file" in capsys.readouterr().err
