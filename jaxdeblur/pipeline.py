@@ -301,35 +301,35 @@ def _restore_batch(frames: list, config: DeblurConfig):
 
 def _fuse_stream(items, k: int, config: DeblurConfig, window: float):
     """Fuse the `k` restored neighbours on each side onto each frame of a stream of
-    `_Restored`; yields `(entry, image)` in order, holding only `2 k + 1` frames."""
-    from .fusion import fuse, neighbour_shift, sequence_shifts
+    `_Restored` (`fusion.fuse_frame`); yields `(entry, image)` in order, holding `2 k + 1`
+    frames. Each consecutive pair's motion is estimated once, from the earlier frame's events
+    (its slice reaches past the next mid-exposure), into the cache `fuse_frame` reads."""
+    from .fusion import _pair_motion, fuse_frame
 
     buffer: list[_Restored] = []
-    steps: list = []  # steps[m]: inter-frame motion from buffer[m] to buffer[m + 1]
-
-    def fused(c: int):
-        js = [j for j in range(c - k, c + k + 1)
-              if 0 <= j < len(buffer) and j != c and buffer[j].entry["status"] == "deblurred"]
-        js = [j for j in js if neighbour_shift(steps, j, c) is not None]
-        shifts = [tuple(config.frame_scale * np.asarray(neighbour_shift(steps, j, c))) for j in js]
-        res = fuse(buffer[c].image, [buffer[j].image for j in js], shifts)
-        res = dataclasses.replace(res, neighbour_frames=tuple(buffer[j].entry["frame"] for j in js))
-        entry = buffer[c].entry | {"fusion": res.to_report()}
-        return entry, res.image
+    motions: dict = {}
 
     def mid(item: _Restored) -> float:
         return 0.5 * (item.frame.t_begin + item.frame.t_end) - config.time_offset
 
+    def fused(c: int):
+        res = fuse_frame(
+            c, [b.image for b in buffer], [mid(b) for b in buffer], buffer[c].frame.events, k=k,
+            config=config.kernel, window_duration=window, motions=motions,
+            skip=[b.entry["status"] != "deblurred" for b in buffer],
+            frame_scale=config.frame_scale, frame_offset=buffer[0].entry["frame"],
+        )
+        return buffer[c].entry | {"fusion": res.to_report()}, res.image
+
     for item in items:
         if buffer:
             prev = buffer[-1]
-            steps.append(sequence_shifts(prev.frame.events, [mid(prev), mid(item)], config=config.kernel,
-                                         window_duration=window)[0])
+            _pair_motion(prev.frame.events, mid(prev), mid(item), motions, config.kernel, window)
         buffer.append(item)
         if len(buffer) > k:
             yield fused(len(buffer) - 1 - k)
         if len(buffer) == 2 * k + 1:  # the oldest frame is no one's neighbour any more
-            buffer.pop(0)
-            steps.pop(0)
+            gone = buffer.pop(0)
+            motions.pop((mid(gone), mid(buffer[0])), None)
     for c in range(max(len(buffer) - k, 0), len(buffer)):
         yield fused(c)
