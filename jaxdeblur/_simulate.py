@@ -5,13 +5,26 @@ window centre follows a path `c(s)`, `s = (t - t_begin) / exposure` the normalis
 time; the scene content on the sensor therefore moves by `d(t) = -(c(t) - c(t_mid))` px
 (CONTRACT.md displacement trajectory, `d(t_mid) = 0`).
 
-Rendering is exact bilinear translation written in numpy (not `cv2.remap`/`warpAffine`, whose
-bilinear weights are quantised to 1/32 px). The crop is pixel-aligned at mid-exposure, so the
-sharp frame is an exact crop of the source and every sub-frame is the bilinear shift of the
-sharp frame by `d(t_k)`. The blurred frame (trapezoid rule over the sub-frames of the
-exposure) and the ground-truth kernel (the same `d(t_k)` and weights, splatted bilinearly) then
-satisfy the CONTRACT blur model `blurred = convolve2d(sharp, kernel, "same")` to float
-rounding, away from the border.
+Rendering (`render=`, `_Renderer`) models the camera. "bandlimited" treats the source as a
+piecewise-constant scene (one box per source pixel) seen through a Gaussian optical PSF
+(`optical_blur` px) by pixels that integrate their area, and samples that band-limited image
+exactly at each sub-pixel position (separable weights `T * G`, `_pixel_weights`): a sub-pixel
+shift changes the position of fine texture, not its contrast. "bilinear" (the default, with
+no optics: `RENDER`, `OPTICAL_BLUR`) is exact bilinear translation (numpy, not
+`cv2.remap`/`warpAffine`, whose weights are quantised to 1/32 px), optionally of a
+Gaussian-smoothed source: a phase-dependent low-pass, so fine texture flickers at its pixel
+rate as it moves and the events record the flicker. (Bilinear without optics is itself the
+exact area integral of the piecewise-constant scene by the pixels: the flicker is the aliasing
+of that scene's pixel-scale edges, which a camera's optics would remove.)
+
+The crop is pixel-aligned at mid-exposure, so the sharp frame is the camera's image of an exact
+crop of the source. The blurred frame is the trapezoid rule over the sub-frames of the exposure
+and the ground-truth kernel splats the same `d(t_k)` and weights bilinearly. With "bilinear",
+every sub-frame is the sharp frame convolved with its 2x2 bilinear kernel, so the CONTRACT blur
+model `blurred = convolve2d(sharp, kernel, "same")` holds to float rounding away from the
+border. With "bandlimited" it holds to the precision of that bilinear splat for a band-limited
+image: measured 59-72 dB PSNR at 320x240 (camera, astronaut, brick; circle, wave, spiral;
+0.5 px optics), 43 dB on an upscaled white-noise source (content up to the Nyquist rate).
 
 Events follow ESIM (Rebecq et al. 2018): per pixel `L = log(I + eps)` with `eps = 1e-3` on
 `[0, 1]` intensities, a reference level per pixel initialised at the first sub-frame, and, for
@@ -39,6 +52,18 @@ LOG_EPS = 1e-3
 HOT_PIXEL_RATE = 1000.0
 #: Smallest contrast threshold after mismatch (ESIM's `minimum_contrast_threshold`).
 MIN_THRESHOLD = 0.01
+#: Camera models of `simulate(render=...)` (see `_Renderer`).
+RENDERS = ("bandlimited", "bilinear")
+#: Default camera: bilinear without optics, the exact blur model (the simulator before the
+#: band-limited camera existed; other modules' tests pin its numbers). Measured with
+#: `render="bandlimited", optical_blur=0.5` (the physically right camera, and what
+#: benchmarks/table1.py uses): median velocity error of the estimator over the Table 1 cases
+#: (camera, astronaut, brick x circle, wave, spiral) 2.0 % against 2.4 % bilinear, better in
+#: 6 of 9; of 0.5, 0.7 and 1.0 px optics, 0.5 px was best on brick (circle, wave, spiral:
+#: 3.3, 2.4, 5.8 %; 0.7 and 1.0 px: 3.6-3.7, 3.0-3.3, 7.2-7.5 %).
+RENDER = "bilinear"
+#: Default optical PSF of the default camera, Gaussian sigma in px (0 = none).
+OPTICAL_BLUR = 0.0
 
 _SAMPLE_NAMES = (
     "camera", "astronaut", "coffee", "chelsea", "rocket", "brick", "grass", "gravel", "moon",
@@ -211,6 +236,96 @@ def _render(src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
     top = (1.0 - fx) * a[:h, :w] + fx * a[:h, 1:]
     bottom = (1.0 - fx) * a[1:, :w] + fx * a[1:, 1:]
     return (1.0 - fy) * top + fy * bottom
+
+
+def _pixel_weights(frac: float, sigma: float, reach: int) -> np.ndarray:
+    """Weights of source columns `m = -reach .. reach + 1` for a sample at `frac` in [0, 1).
+
+    The camera model of `render="bandlimited"`: the source is a piecewise-constant scene (one
+    box per source pixel), imaged through a Gaussian optical PSF of `sigma` px, and each sensor
+    pixel integrates its own box. Box (source) * Gaussian * box (sensor) is the triangle
+    `T(u) = max(0, 1 - |u|)` convolved with the Gaussian, so a sensor sample at source
+    position `u` is `sum_j src_j k(u - j)` with `k = T * G_sigma` (with `sigma = 0` this is
+    bilinear interpolation). `k` in closed form: `T` is the second difference of the ramp
+    `max(u, 0)`, and the ramp convolved with `G_sigma` is `A(u) = u Phi(u / sigma) + sigma
+    phi(u / sigma)` (the mean of `max(X, 0)` for `X ~ N(u, sigma^2)`), so
+    `k(u) = A(u + 1) - 2 A(u) + A(u - 1)`. `sum_j k(u - j) = 1` for every `u`: a sub-pixel
+    shift changes neither the mean brightness nor, up to the aliasing that the PSF leaves
+    (`|T^ G^|` at `1 - f` against `f`, f in cycles/px), the contrast of fine texture.
+
+    Returns:
+        `[2 reach + 2]` float64, non-negative, sums to 1 (renormalised after truncating the
+        Gaussian at `reach - 1 >= 5 sigma`).
+    """
+    from scipy.special import ndtr
+
+    m = np.arange(-reach, reach + 2, dtype=np.float64)
+    u = frac - m
+    if sigma == 0.0:
+        k = np.maximum(1.0 - np.abs(u), 0.0)
+    else:
+        def ramp(x):
+            z = x / sigma
+            return x * ndtr(z) + sigma * np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+
+        k = np.maximum(ramp(u + 1.0) - 2.0 * ramp(u) + ramp(u - 1.0), 0.0)
+    return k / k.sum()
+
+
+class _Renderer:
+    """How the camera images the source at a sub-pixel window position (`simulate(render=)`).
+
+    - "bandlimited": the camera of `_pixel_weights` (piecewise-constant scene, Gaussian optics
+      of `optical_blur` px, pixel-area integration), sampled exactly at every sub-pixel
+      position; a separable filter per sub-frame (`cv2.sepFilter2D`, float64).
+    - "bilinear": exact bilinear interpolation of the source, first smoothed by a sampled
+      Gaussian of `optical_blur` px if that is > 0 (`scipy.ndimage.gaussian_filter`). Every
+      sub-frame is then the sharp frame convolved with a non-negative 2x2 kernel, so the blur
+      model holds to float rounding, but that kernel is a low-pass whose strength changes with
+      the sub-pixel phase: fine texture flickers at its pixel rate as it moves, and the events
+      record the flicker.
+    """
+
+    def __init__(self, render: str, optical_blur: float):
+        self.mode = render
+        self.sigma = float(optical_blur)
+        # Source px the renderer reads beyond the crop on each side (one more on the far side).
+        self.reach = int(math.ceil(1.0 + 5.0 * self.sigma)) if render == "bandlimited" else 0
+
+    def prepare(self, src: np.ndarray) -> np.ndarray:
+        """The source as the renderer samples it (bilinear: smoothed by the optics first)."""
+        if self.mode == "bilinear" and self.sigma > 0:
+            from scipy.ndimage import gaussian_filter
+
+            sig = (self.sigma, self.sigma) + (0.0,) * (src.ndim - 2)
+            return gaussian_filter(src, sig, mode="reflect", truncate=5.0)
+        return src
+
+    def __call__(self, src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
+        """`[h, w]` (or `[h, w, C]`) float64 sub-frame whose top-left pixel centre is at source
+        position `tl = (x, y)` (float)."""
+        if self.mode == "bilinear":
+            return _render(src, tl, h, w)
+        import cv2
+
+        r = self.reach
+        ix, iy = int(math.floor(tl[0])), int(math.floor(tl[1]))
+        kx = _pixel_weights(float(tl[0] - ix), self.sigma, r)
+        ky = _pixel_weights(float(tl[1] - iy), self.sigma, r)
+        patch = src[iy - r : iy + h + r + 1, ix - r : ix + w + r + 1]
+        # OpenCV correlates: dst[y, x] = sum_ij ky[j] kx[i] patch[y + j, x + i] with anchor
+        # (0, 0), which is `out[y, x] = sum_m k(f - m) src[i + y + m, ...]` shifted by `r`.
+        out = cv2.sepFilter2D(
+            np.ascontiguousarray(patch), cv2.CV_64F, kx, ky, anchor=(0, 0),
+            borderType=cv2.BORDER_CONSTANT,
+        )
+        return out[:h, :w]
+
+    def crop(self, src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
+        """The sub-frame at an integer top-left (the pixel-aligned mid-exposure frame)."""
+        if self.mode == "bilinear":
+            return _crop(src, tl, h, w)
+        return self(src, tl, h, w)
 
 
 def _rasterise_kernel(d: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -391,6 +506,7 @@ class Simulation:
     _path: _Path = dataclasses.field(repr=False)
     _source: np.ndarray = dataclasses.field(repr=False)
     _tl_mid: np.ndarray = dataclasses.field(repr=False)
+    _renderer: _Renderer = dataclasses.field(repr=False)
 
     @property
     def t_mid(self) -> float:
@@ -418,11 +534,12 @@ class Simulation:
             raise ValueError(f"frame_at: t = {t} s is outside the simulated span [{lo}, {hi}] s")
         h, w = self.sharp.shape[:2]
         tl = self._tl_mid - self.displacement(t)
-        return _render(self._source, tl, h, w).astype(np.float32)
+        return self._renderer(self._source, tl, h, w).astype(np.float32)
 
 
 def _common_params(
-    *, src_desc, src_scale, colour, path, w, h, blur_length, margin, subframe_step, c_pos, c_neg,
+    *, src_desc, src_scale, colour, path, renderer, w, h, blur_length, margin, subframe_step,
+    c_pos, c_neg,
     threshold_sigma, refractory, background_rate, hot_pixels, frame_noise, seed, times, n_exp,
     exposure, step, events, n_signal,
 ) -> dict[str, Any]:
@@ -432,6 +549,8 @@ def _common_params(
         "source_scale": src_scale,
         "colour": colour,
         "pattern": path.name,
+        "render": renderer.mode,
+        "optical_blur": renderer.sigma,
         "sensor_size": [w, h],
         "blur_length": float(blur_length),
         "margin": float(margin),
@@ -473,6 +592,8 @@ def simulate(
     background_rate: float = 0.0,
     hot_pixels: int = 0,
     frame_noise: float = 0.0,
+    render: str = RENDER,
+    optical_blur: float = OPTICAL_BLUR,
     seed: int = 0,
 ) -> Simulation:
     """Simulate one blurred exposure with its events and ground truth.
@@ -506,14 +627,22 @@ def simulate(
         hot_pixels: number of hot pixels (distinct, random), each firing a Poisson train at
             `HOT_PIXEL_RATE` (1 kHz) with its own fixed random polarity.
         frame_noise: sigma of Gaussian noise added to the blurred frame (then clipped to [0, 1]).
+        render: camera model, "bandlimited" (Gaussian optics of `optical_blur` px and pixel
+            area integration, sampled exactly at sub-pixel positions) or "bilinear" (bilinear
+            interpolation of the source, first smoothed by `optical_blur` px if > 0); see the
+            module docstring for the blur model's precision with each.
+        optical_blur: Gaussian optical PSF sigma, px (0 = none; 0.5 is what
+            benchmarks/table1.py uses with "bandlimited"). The sharp reference is the camera's
+            image too (it includes the optics).
         seed: seeds every random choice; each noise source draws from its own stream, so
             turning one on does not change another's draws.
 
     Returns:
         A `Simulation`. The mid-exposure crop is pixel-aligned (the path is shifted by under
-        half a pixel to make it so), which makes `sharp` an exact crop of the source and the
-        blur model `convolve2d(sharp, kernel, "same") == blurred` exact up to float rounding
-        away from a `k // 2` border (without `frame_noise`).
+        half a pixel to make it so), which makes `sharp` the camera's image of an exact crop of
+        the source; the blur model `convolve2d(sharp, kernel, "same") == blurred` holds away
+        from a `k // 2` border (without `frame_noise`) to float rounding with
+        `render="bilinear"`, to about 60 dB PSNR with "bandlimited" (module docstring).
     """
     clock = time.perf_counter
     t_start = clock()
@@ -522,8 +651,9 @@ def simulate(
         "simulate", sensor_size, contrast_threshold, exposure=exposure, blur_length=blur_length,
         margin=margin, subframe_step=subframe_step, threshold_sigma=threshold_sigma,
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
-        frame_noise=frame_noise,
+        frame_noise=frame_noise, render=render, optical_blur=optical_blur,
     )
+    renderer = _Renderer(render, optical_blur)
     t_begin, exposure = float(t_begin), float(exposure)
     hot_pixels = int(hot_pixels)
 
@@ -551,10 +681,11 @@ def simulate(
     d_k = -(c_k - c_k[i_mid])  # content displacement, px
 
     half = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-    src, src_scale, c_k = _place(path, c_k, src, w, h)
+    src, src_scale, c_k = _place(path, c_k, src, w, h, renderer.reach)
     tl_mid = np.round(c_k[i_mid] - half)  # pixel-aligned crop at mid-exposure
     tl_k = tl_mid - d_k
-    _check_inside("simulate", tl_k, src, w, h)
+    _check_inside("simulate", tl_k, src, w, h, renderer.reach)
+    src = renderer.prepare(src)
 
     timings = {"setup": clock() - t_start}
     t0 = clock()
@@ -562,8 +693,8 @@ def simulate(
     grey = _grey(src)
     exp_idx = np.arange(n_m, n_m + n_exp + 1)
     wts = _trapezoid_weights(n_exp)
-    sharp = _crop(src, tl_mid, h, w)
-    blurred = _integrate(src, tl_k[exp_idx], wts, h, w)
+    sharp = renderer.crop(src, tl_mid, h, w)
+    blurred = _integrate(renderer, src, tl_k[exp_idx], wts, h, w)
     if frame_noise > 0:
         blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
     blurred = np.clip(blurred, 0.0, 1.0)
@@ -572,13 +703,14 @@ def simulate(
 
     cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, c_pos, c_neg, w * h)
     events, n_signal = _events(
-        grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg,
-        rng_hot, timings,
+        renderer, grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels,
+        rng_bg, rng_hot, timings,
     )
 
     params: dict[str, Any] = {
         **_common_params(
-            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path, w=w, h=h,
+            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path,
+            renderer=renderer, w=w, h=h,
             blur_length=blur_length, margin=margin, subframe_step=subframe_step, c_pos=c_pos,
             c_neg=c_neg, threshold_sigma=threshold_sigma, refractory=refractory,
             background_rate=background_rate, hot_pixels=hot_pixels, frame_noise=frame_noise,
@@ -606,6 +738,7 @@ def simulate(
         _path=path,
         _source=src,
         _tl_mid=tl_mid,
+        _renderer=renderer,
     )
 
 
@@ -614,7 +747,7 @@ def simulate(
 
 def _check_options(
     name: str, sensor_size, contrast_threshold, *, exposure, blur_length, margin, subframe_step,
-    threshold_sigma, refractory, background_rate, hot_pixels, frame_noise,
+    threshold_sigma, refractory, background_rate, hot_pixels, frame_noise, render, optical_blur,
 ) -> tuple[int, int, float, float]:
     """Validate the options `simulate` and `simulate_sequence` share; `(w, h, C+, C-)`."""
     try:
@@ -639,6 +772,9 @@ def _check_options(
         (background_rate >= 0, "background_rate must be >= 0 Hz"),
         (0 <= int(hot_pixels) <= w * h, "hot_pixels must be in [0, width * height]"),
         (frame_noise >= 0, "frame_noise must be >= 0"),
+        (render in RENDERS, f"render must be one of {', '.join(RENDERS)}, got {render!r}"),
+        (0 <= optical_blur <= 10 and math.isfinite(optical_blur),
+         f"optical_blur must be in [0, 10] px, got {optical_blur!r}"),
     )
     for ok, msg in checks:
         if not ok:
@@ -651,7 +787,7 @@ def _max_step(c_k: np.ndarray) -> float:
     return float(np.max(np.hypot(*np.diff(c_k, axis=0).T))) if len(c_k) > 1 else 0.0
 
 
-def _place(path: _Path, c_k: np.ndarray, src: np.ndarray, w: int, h: int):
+def _place(path: _Path, c_k: np.ndarray, src: np.ndarray, w: int, h: int, reach: int = 0):
     """Place a built-in path in the middle of the source, upscaling a source that is too small.
 
     Sets `path.offset`. Returns `(src, source_scale, c_k + offset)`; callables are used as given.
@@ -659,7 +795,8 @@ def _place(path: _Path, c_k: np.ndarray, src: np.ndarray, w: int, h: int):
     lo, hi = c_k.min(0), c_k.max(0)
     src_scale = 1.0
     if path.builtin:
-        need = np.array([w, h]) + np.ceil(hi - lo) + 4  # 1 px for bilinear, slack for rounding
+        # 1 px for bilinear, the renderer's reach each side, slack for rounding
+        need = np.array([w, h]) + np.ceil(hi - lo) + 4 + 2 * reach
         have = np.array([src.shape[1], src.shape[0]])
         if np.any(need > have):
             import cv2
@@ -673,11 +810,11 @@ def _place(path: _Path, c_k: np.ndarray, src: np.ndarray, w: int, h: int):
     return src, src_scale, c_k
 
 
-def _check_inside(name: str, tl_k: np.ndarray, src: np.ndarray, w: int, h: int) -> None:
+def _check_inside(name: str, tl_k: np.ndarray, src: np.ndarray, w: int, h: int, reach: int = 0) -> None:
     if (
-        np.floor(tl_k.min(0)).min() < 0
-        or np.floor(tl_k[:, 0].max()) + w + 1 > src.shape[1]
-        or np.floor(tl_k[:, 1].max()) + h + 1 > src.shape[0]
+        np.floor(tl_k.min(0)).min() - reach < 0
+        or np.floor(tl_k[:, 0].max()) + w + 1 + reach > src.shape[1]
+        or np.floor(tl_k[:, 1].max()) + h + 1 + reach > src.shape[0]
     ):
         raise InputError(
             f"{name}: the {w}x{h} window leaves the {src.shape[1]}x{src.shape[0]} source "
@@ -697,11 +834,13 @@ def _crop(src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
     return src[int(tl[1]) : int(tl[1]) + h, int(tl[0]) : int(tl[0]) + w]
 
 
-def _integrate(src: np.ndarray, tl: np.ndarray, wts: np.ndarray, h: int, w: int) -> np.ndarray:
+def _integrate(
+    renderer: _Renderer, src: np.ndarray, tl: np.ndarray, wts: np.ndarray, h: int, w: int
+) -> np.ndarray:
     """Blurred frame: weighted sum of the sub-frames rendered at top-lefts `tl` `[K, 2]`."""
     blurred = np.zeros((h, w) + src.shape[2:])
     for tl_i, wt in zip(tl, wts):
-        blurred += wt * _render(src, tl_i, h, w)
+        blurred += wt * renderer(src, tl_i, h, w)
     return blurred
 
 
@@ -716,7 +855,7 @@ def _mismatched_thresholds(rng, threshold_sigma: float, c_pos: float, c_neg: flo
 
 
 def _events(
-    grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg, rng_hot,
+    renderer, grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg, rng_hot,
     timings,
 ) -> tuple[Events, int]:
     """One continuous ESIM run over the sub-frames at `tl_k` `[K, 2]`, `times` `[K]` s, then
@@ -727,13 +866,13 @@ def _events(
     """
     clock = time.perf_counter
     t0 = clock()
-    log_first = np.log(_render(grey, tl_k[0], h, w) + LOG_EPS)
+    log_first = np.log(renderer(grey, tl_k[0], h, w) + LOG_EPS)
     t_render, t_events = clock() - t0, 0.0
     esim = _Esim(log_first, times[0], cp, cn, refractory)
     parts = []
     for i in range(1, len(times)):
         t1 = clock()
-        log_i = np.log(_render(grey, tl_k[i], h, w) + LOG_EPS)
+        log_i = np.log(renderer(grey, tl_k[i], h, w) + LOG_EPS)
         t2 = clock()
         parts.append(esim.step(log_i, times[i]))
         t_render += t2 - t1
@@ -875,7 +1014,8 @@ class SequenceFrame:
         trajectory: `[M, 2]` px, content displacement at those times relative to this frame's
             mid-exposure (CONTRACT: `d(t_mid) = 0`).
         kernel: `[k, k]` float32 ground-truth PSF (CONTRACT convention):
-            `convolve2d(sharp, kernel, "same") == blurred` away from the border.
+            `convolve2d(sharp, kernel, "same") == blurred` away from the border (to the
+            renderer's precision, see the module docstring).
     """
 
     blurred: np.ndarray
@@ -911,6 +1051,7 @@ class SimulatedSequence:
     _source: np.ndarray = dataclasses.field(repr=False)
     _t0: float = dataclasses.field(repr=False)
     _exposure: float = dataclasses.field(repr=False)
+    _renderer: _Renderer = dataclasses.field(repr=False)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -940,7 +1081,7 @@ class SimulatedSequence:
         if not lo <= t <= hi:
             raise ValueError(f"frame_at: t = {t} s is outside the simulated span [{lo}, {hi}] s")
         h, w = self.frames[0].sharp.shape[:2]
-        return _render(self._source, self._motion.tl(self._s(t)), h, w).astype(np.float32)
+        return self._renderer(self._source, self._motion.tl(self._s(t)), h, w).astype(np.float32)
 
 
 def simulate_sequence(
@@ -961,6 +1102,8 @@ def simulate_sequence(
     background_rate: float = 0.0,
     hot_pixels: int = 0,
     frame_noise: float = 0.0,
+    render: str = RENDER,
+    optical_blur: float = OPTICAL_BLUR,
     seed: int = 0,
 ) -> SimulatedSequence:
     """Simulate consecutive blurred exposures with gaps, events throughout, and ground truth.
@@ -969,12 +1112,14 @@ def simulate_sequence(
     follows one continuous path over the whole sequence, and one ESIM run covers the span (the
     gaps included), so the events between two frames carry their relative motion. Each frame
     obeys the same conventions as `simulate`: `sharp` is its pixel-aligned mid-exposure crop and
-    `convolve2d(sharp, kernel, "same") == blurred` exactly (float rounding) away from the border.
+    `convolve2d(sharp, kernel, "same") == blurred` away from the border, to float rounding with
+    `render="bilinear"` and to the precision the module docstring gives with "bandlimited".
 
     Args:
         image, sensor_size, margin, subframe_step, contrast_threshold, threshold_sigma,
-            refractory, background_rate, hot_pixels, frame_noise, seed: as `simulate`
-            (`frame_noise` is drawn independently per frame).
+            refractory, background_rate, hot_pixels, frame_noise, render, optical_blur, seed:
+            as `simulate` (`frame_noise` is drawn independently per frame; every frame, the
+            events and `frame_at` use the same renderer).
         pattern: as `simulate`, with `s = (t - t_begin) / exposure` counted from the first
             exposure start (frame `i` spans `s` in `[i r, i r + 1]`, `r = frame_interval /
             exposure`). Circle (3/4 turn per exposure), wave (one period per exposure) and line
@@ -1001,8 +1146,9 @@ def simulate_sequence(
         name, sensor_size, contrast_threshold, exposure=exposure, blur_length=blur_length,
         margin=margin, subframe_step=subframe_step, threshold_sigma=threshold_sigma,
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
-        frame_noise=frame_noise,
+        frame_noise=frame_noise, render=render, optical_blur=optical_blur,
     )
+    renderer = _Renderer(render, optical_blur)
     if int(n_frames) != n_frames or n_frames < 1:
         raise InputError(f"{name}: n_frames must be a positive integer, got {n_frames!r}")
     if not frame_interval > exposure:
@@ -1030,7 +1176,7 @@ def simulate_sequence(
         s_k = tau / exposure
         i_mid = exp_idx[:, n_exp // 2]
         path.offset = np.zeros(2)
-        src, src_scale, c_k = _place(path, path.pos(s_k), src0, w, h)
+        src, src_scale, c_k = _place(path, path.pos(s_k), src0, w, h, renderer.reach)
         c_mid = c_k[i_mid]
         tl_mid = np.round(c_mid - half)  # pixel-aligned crop at each mid-exposure
         # Exposure ends in s from the sub-frame times themselves (no rounding mismatch).
@@ -1041,7 +1187,8 @@ def simulate_sequence(
         if step <= subframe_step:
             break
         n_exp += 2
-    _check_inside(name, tl_k, src, w, h)
+    _check_inside(name, tl_k, src, w, h, renderer.reach)
+    src = renderer.prepare(src)
     times = t_begin + tau
 
     timings = {"setup": clock() - t_start}
@@ -1052,14 +1199,14 @@ def simulate_sequence(
     frames = []
     for i in range(n_frames):
         idx = exp_idx[i]
-        blurred = _integrate(src, tl_k[idx], wts, h, w)
+        blurred = _integrate(renderer, src, tl_k[idx], wts, h, w)
         if frame_noise > 0:
             blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
         d_k = -(tl_k[idx] - tl_mid[i])
         frames.append(
             SequenceFrame(
                 blurred=np.clip(blurred, 0.0, 1.0).astype(np.float32),
-                sharp=_crop(src, tl_mid[i], h, w).astype(np.float32),
+                sharp=renderer.crop(src, tl_mid[i], h, w).astype(np.float32),
                 t_begin=t_begin + i * frame_interval,
                 t_end=t_begin + i * frame_interval + exposure,
                 trajectory_times=times[idx],
@@ -1071,13 +1218,14 @@ def simulate_sequence(
 
     cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, c_pos, c_neg, w * h)
     events, n_signal = _events(
-        grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg,
-        rng_hot, timings,
+        renderer, grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels,
+        rng_bg, rng_hot, timings,
     )
     blur_lengths = [float(np.sum(np.hypot(*np.diff(tl_k[idx], axis=0).T))) for idx in exp_idx]
     params: dict[str, Any] = {
         **_common_params(
-            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path, w=w, h=h,
+            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path,
+            renderer=renderer, w=w, h=h,
             blur_length=blur_length, margin=margin, subframe_step=subframe_step, c_pos=c_pos,
             c_neg=c_neg, threshold_sigma=threshold_sigma, refractory=refractory,
             background_rate=background_rate, hot_pixels=hot_pixels, frame_noise=frame_noise,
@@ -1101,7 +1249,7 @@ def simulate_sequence(
     timings["total"] = clock() - t_start
     return SimulatedSequence(
         events=events, frames=tuple(frames), params=params, timings=timings, _motion=motion,
-        _source=src, _t0=t_begin, _exposure=exposure,
+        _source=src, _t0=t_begin, _exposure=exposure, _renderer=renderer,
     )
 
 

@@ -7,6 +7,9 @@ import cv2
 import numpy as np
 import pytest
 import scipy.signal
+import skimage.data
+from scipy.ndimage import correlate1d
+from skimage.filters import window
 from skimage.registration import phase_cross_correlation
 
 import jaxdeblur
@@ -252,12 +255,15 @@ def test_line_velocity_and_shift_between_frames(line):
     np.testing.assert_array_equal(sim.frame_at(sim.t_mid), sim.sharp)
     t1, t2 = sim.t_begin, sim.t_end - 0.004
     f1, f2 = sim.frame_at(t1), sim.frame_at(t2)
-    shift, _, _ = phase_cross_correlation(f1, f2, upsample_factor=100)
+    # Hann-windowed: with optical blur the frames hold little high-frequency energy and the
+    # whitened correlation of unwindowed frames peaks at zero (the frame borders).
+    hann = window("hann", f1.shape)
+    shift, _, _ = phase_cross_correlation(f1 * hann, f2 * hann, upsample_factor=100)
     dx, dy = sim.displacement(t2) - sim.displacement(t1)
     # scikit-image returns the (row, col) shift that registers f2 onto f1: minus the motion.
-    # Sub-pixel phase correlation of bilinearly rendered crops is good to ~0.15 px (the
-    # fractional-phase rendering attenuates fine texture); a sign or a 1-px error still fails.
-    # The exact check is the integer-shift test below.
+    # Windowed sub-pixel phase correlation of a 27 px shift on 96x72 crops is good to ~0.15 px
+    # (the window pulls it towards zero); a sign or a 1-px error still fails. The exact
+    # checks are the integer-shift tests below and the centroid test of the renderer.
     np.testing.assert_allclose(shift, [-dy, -dx], atol=0.2)
 
 
@@ -269,7 +275,11 @@ def test_callable_pattern_integer_shift_and_window_convention():
     def path(s):
         return cx0 + 30.0 * s, cy0 + 20.0 * s
 
-    sim = jaxdeblur.simulate(src, path, sensor_size=SENSOR, exposure=0.01, t_begin=5.0)
+    # The bilinear camera without optics: sub-frames at integer positions are exact crops.
+    sim = jaxdeblur.simulate(
+        src, path, sensor_size=SENSOR, exposure=0.01, t_begin=5.0, render="bilinear",
+        optical_blur=0.0,
+    )
     assert sim.params["pattern"] == "path"
     # Window centre at t_mid is (115.5, 90.5): the crop starts at column 68, row 55.
     np.testing.assert_array_equal(sim.sharp, src[55 : 55 + h, 68 : 68 + w].astype(np.float32))
@@ -286,13 +296,128 @@ def test_callable_pattern_integer_shift_and_window_convention():
     np.testing.assert_allclose(sim.velocity(5.004), [-3000.0, -2000.0], rtol=1e-6)
 
 
-def test_small_source_is_upscaled():
+# ------------------------------------------------------------------------------ renderer
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.5, 0.7, 1.3])
+def test_pixel_weights_are_triangle_times_gaussian(sigma):
+    r = int(np.ceil(1 + 5 * sigma))
+    m = np.arange(-r, r + 2)
+    # Reference: the triangle (source box * sensor box) convolved with the Gaussian PSF,
+    # numerically on a fine grid.
+    z = np.linspace(-1.0, 1.0, 4001)
+    tri = 1.0 - np.abs(z)
+    for frac in (0.0, 0.3, 0.5, 0.85):
+        k = sm._pixel_weights(frac, sigma, r)
+        assert k.shape == m.shape and k.min() >= 0.0 and k.sum() == pytest.approx(1.0, abs=1e-12)
+        u = frac - m
+        if sigma == 0.0:
+            ref = np.maximum(1.0 - np.abs(u), 0.0)  # bilinear interpolation
+        else:
+            g = np.exp(-0.5 * ((u[:, None] - z[None]) / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi))
+            ref = np.trapezoid(tri[None] * g, z, axis=1)
+        np.testing.assert_allclose(k, ref / ref.sum(), atol=2e-6)
+        # A sample at source position `frac` (relative to column 0) has its first moment there
+        # (the triangle reproduces linear ramps); from sigma = 0.7 the pixel grid samples the
+        # PSF finely enough that the discrete variance is the continuous one, triangle (1/6)
+        # plus PSF (aliasing of the order of exp(-2 pi^2 sigma^2)).
+        pos = m.astype(np.float64)
+        assert (k * pos).sum() == pytest.approx(frac, abs=1e-9)
+        if sigma >= 0.7:
+            assert (k * (pos - frac) ** 2).sum() == pytest.approx(1 / 6 + sigma**2, abs=1e-4)
+
+
+def test_bandlimited_render_position_and_integer_crop():
+    # A smooth blob: its rendered centroid is the blob's true position at any sub-pixel offset.
+    yy, xx = np.mgrid[:80, :90]
+    src = np.exp(-((xx - 45.3) ** 2 + (yy - 40.1) ** 2) / (2 * 3.0**2))
+    ren = sm._Renderer("bandlimited", 0.7)
+    Y, X = np.mgrid[:50, :60]
+    for tl in ((10.0, 12.0), (10.3, 12.0), (10.5, 12.75), (9.9, 11.1)):
+        f = ren(src, np.array(tl), 50, 60)
+        np.testing.assert_allclose(
+            [(f * X).sum() / f.sum() + tl[0], (f * Y).sum() / f.sum() + tl[1]], [45.3, 40.1],
+            atol=1e-6,
+        )
+    # At an integer top-left: the source crop filtered by the integer-phase weights, along x
+    # then y (scipy's correlate1d as the independent reference).
+    noise = np.random.default_rng(0).uniform(0.0, 1.0, (60, 70))
+    r = ren.reach
+    k = sm._pixel_weights(0.0, 0.7, r)[:-1]  # m = -r..r (the m = r + 1 weight is 0 here)
+    ref = correlate1d(correlate1d(noise, k, axis=1), k, axis=0)[20 : 20 + 30, 15 : 15 + 40]
+    np.testing.assert_allclose(ren(noise, np.array([15.0, 20.0]), 30, 40), ref, atol=1e-12)
+    np.testing.assert_allclose(ren.crop(noise, np.array([15.0, 20.0]), 30, 40), ref, atol=1e-12)
+
+
+def test_subpixel_shift_keeps_fine_texture_contrast():
+    # Why "bandlimited": fine texture must not flicker as it moves. Brick texture rendered at
+    # sub-pixel phases: the band-limited camera keeps its contrast (within 0.2 %), the
+    # bilinear one without optics loses 3 % at half a pixel (a phase-dependent low-pass) and
+    # the events record that flicker.
+    src = skimage.data.brick() / 255.0
+    h, w = 100, 120
+
+    def contrasts(ren):
+        fr = [np.log(ren(src, np.array([200.0 + f, 180.0 + f]), h, w) + sm.LOG_EPS) for f in (0.0, 0.25, 0.5)]
+        return np.array([g.std() for g in fr]), np.array([g.mean() for g in fr])
+
+    std, mean = contrasts(sm._Renderer("bandlimited", 0.7))
+    assert np.max(np.abs(std / std[0] - 1)) < 2e-3 and np.ptp(mean) < 1e-3
+    std_b, _ = contrasts(sm._Renderer("bilinear", 0.0))
+    assert std_b[2] / std_b[0] < 0.98
+
+
+@pytest.mark.parametrize("render, optical_blur, min_db", [
+    ("bilinear", 0.0, 100.0), ("bilinear", 0.7, 100.0), ("bandlimited", 0.5, 55.0),
+])
+def test_blur_model_precision_per_renderer(render, optical_blur, min_db):
+    # Bilinear rendering is the sharp frame convolved with a 2x2 kernel per sub-frame: the
+    # model is exact (float rounding). The band-limited camera samples a sub-pixel-shifted
+    # optical image the bilinear kernel splat only approximates: measured 59-72 dB at 320x240
+    # (brick, camera, astronaut; circle, wave, spiral); pinned at 55 dB.
+    for image, pattern in (("camera", "circle"), ("brick", "spiral")):
+        sim = jaxdeblur.simulate(
+            image, pattern, sensor_size=SENSOR, blur_length=20.0, render=render,
+            optical_blur=optical_blur,
+        )
+        assert sim.params["render"] == render and sim.params["optical_blur"] == optical_blur
+        k = sim.kernel
+        r = k.shape[0] // 2
+        pred = scipy.signal.convolve2d(sim.sharp.astype(np.float64), k, mode="same")
+        assert _psnr(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= min_db
+        np.testing.assert_array_equal(sim.frame_at(sim.t_mid), sim.sharp)
+
+
+def test_sequence_uses_the_same_renderer():
+    kw = dict(sensor_size=(64, 48), blur_length=12.0, exposure=0.02, seed=4,
+              render="bandlimited", optical_blur=0.7)
+    one = jaxdeblur.simulate("brick", "circle", **kw)
+    q = jaxdeblur.simulate_sequence("brick", "circle", n_frames=1, frame_interval=0.03, **kw)
+    f = q.frames[0]
+    assert q.params["render"] == "bandlimited" and q.params["optical_blur"] == 0.7
+    np.testing.assert_array_equal(f.sharp, one.sharp)
+    np.testing.assert_allclose(f.blurred, one.blurred, atol=1e-6)
+    np.testing.assert_array_equal(q.frame_at(f.t_mid), f.sharp)
+    assert abs(len(q.events) - len(one.events)) <= 1e-3 * len(one.events)
+    # And differs from the bilinear camera (the option reaches the sequence's renderer).
+    b = jaxdeblur.simulate_sequence("brick", "circle", n_frames=1, frame_interval=0.03,
+                                    **{**kw, "render": "bilinear", "optical_blur": 0.0})
+    assert np.abs(b.frames[0].sharp - f.sharp).max() > 0.01
+
+
+@pytest.mark.parametrize("render, min_db", [("bilinear", 100.0), ("bandlimited", 40.0)])
+def test_small_source_is_upscaled(render, min_db):
+    # White noise, upscaled: content up to the Nyquist rate, the band-limited camera's worst
+    # case for the bilinear kernel splat (measured 42.7 dB with 0.5 px optics).
     src = np.random.default_rng(2).uniform(0.0, 1.0, (60, 80)).astype(np.float32)
-    sim = jaxdeblur.simulate(src, "wave", sensor_size=SENSOR, blur_length=10.0)
+    sim = jaxdeblur.simulate(
+        src, "wave", sensor_size=SENSOR, blur_length=10.0, render=render,
+        optical_blur=0.5 if render == "bandlimited" else 0.0,
+    )
     assert sim.params["source_scale"] > 1.0
     r = sim.kernel.shape[0] // 2
-    pred = scipy.signal.convolve2d(sim.sharp, sim.kernel, mode="same")
-    assert _psnr(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= 50.0
+    pred = scipy.signal.convolve2d(sim.sharp.astype(np.float64), sim.kernel, mode="same")
+    assert _psnr(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= min_db
 
 
 # -------------------------------------------------------------------------- noise options
@@ -400,6 +525,9 @@ def test_public_api_and_keyword_only():
     assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in params[2:])
     assert sig.parameters["sensor_size"].default == (320, 240)
     assert sig.parameters["exposure"].default == 0.04
+    # The default camera is the exact-blur-model bilinear one (see sm.RENDER).
+    assert sig.parameters["render"].default == "bilinear"
+    assert sig.parameters["optical_blur"].default == 0.0
 
 
 @pytest.mark.parametrize(
@@ -412,6 +540,9 @@ def test_public_api_and_keyword_only():
         (("camera",), {"exposure": 0.0}, "exposure"),
         (("camera",), {"contrast_threshold": (0.2, -0.1)}, "threshold"),
         (("camera", lambda s: (0 * s + 5.0, 0 * s + 5.0)), {}, "leaves"),
+        (("camera",), {"render": "nearest"}, "render must be one of"),
+        (("camera",), {"optical_blur": -0.5}, "optical_blur"),
+        (("camera",), {"optical_blur": float("nan")}, "optical_blur"),
     ],
 )
 def test_bad_input(args, kw, match):
