@@ -51,6 +51,7 @@ from ._deconv import (
     _solve,
     estimate_noise,
 )
+from ._custom_types import ArrayLike, Float
 from ._errors import InputError
 from ._estimate import (
     KernelConfig,
@@ -265,7 +266,10 @@ def _deconvolver(devices: tuple, method: str):
     return eqx.filter_jit(fn)
 
 
-def prepare_deconvolution(images, kernels, method: str, config):
+def prepare_deconvolution(
+    images: Sequence[Float[ArrayLike, "h w *c"]], kernels: Sequence[Float[ArrayLike, "k k"]],
+    method: str, config,
+) -> tuple[Float[np.ndarray, "b h w *c"], Float[np.ndarray, "b k k"], list]:
     """Host step of `deconvolve_batch`: checked float32 images `[B, h, w(, c)]`, kernels padded
     to one size `[B, k, k]`, and each frame's resolved config (noise-adaptive fields set)."""
     config = _check_method(method, config)
@@ -306,15 +310,15 @@ def prepare_deconvolution(images, kernels, method: str, config):
 
 
 def deconvolve_batch(
-    images,
-    kernels: Sequence,
+    images: Float[ArrayLike, "b h w *c"] | Sequence[Float[ArrayLike, "h w *c"]],
+    kernels: Sequence[Float[ArrayLike, "k k"]],
     *,
     method: str = "cho",
     config: DeconvConfig | None = None,
     devices=None,
     batch_size: int | None = None,
     vmap: bool | None = None,
-) -> np.ndarray:
+) -> Float[np.ndarray, "b h w *c"]:
     """`deconvolve` for many frames of one shape, each with its own kernel.
 
     Arguments:

@@ -20,29 +20,37 @@ import pytest
 
 from jaxdeblur import ChoConfig, Events, InputError, deconvolve, kernel_ncc, simulate
 from jaxdeblur import _batch
-from jaxdeblur._estimate import KernelConfig, _prepare, estimate_kernel
+from jaxdeblur._estimate import KernelConfig, WindowResult, _prepare, estimate_kernel
 from jaxdeblur.pipeline import DeblurConfig
 
 SENSOR = (96, 72)
-LIGHT = dict(consistency=False, refine_steps=0)
+# The cap makes every dense frame pad to L on its own (pinned in test_same_bucket), whatever the
+# simulator's exact event counts.
+LIGHT = dict(consistency=False, refine_steps=0, max_events=8192)
 CONFIG = KernelConfig(**LIGHT)
-L = 12288  # the bucket of the equality frames below (pinned in test_same_bucket)
+L = 8192
 B = 4
 CHO = ChoConfig(outer_iterations=3, cg_iterations=5, init_cg_iterations=5)
 
 # (pattern, blur length px): 96x72 frames whose windows pad to the same bucket, L.
-SAME_BUCKET = (("circle", 20.0), ("wave", 20.0), ("spiral", 15.0))
-SMALLER = (("circle", 15.0), ("wave", 15.0), ("line", 15.0))  # bucket 8192
+SAME_BUCKET = (("circle", 25.0), ("wave", 25.0), ("spiral", 20.0))
+# Thinned to every THIN-th event: their own buckets are below L.
+SMALLER = (("circle", 20.0), ("wave", 20.0), ("spiral", 20.0))
+THIN = 3
 
 
 def _sim(pattern, blur):
     return simulate("camera", pattern, sensor_size=SENSOR, blur_length=blur, seed=0)
 
 
+def _thin(events: Events, k: int) -> Events:
+    e = events
+    return Events(e.x[::k], e.y[::k], e.t[::k], e.p[::k], e.sensor_size)
+
+
 def _too_few(sim) -> Events:
     """About 50 events over the exposure: every window below `min_events`."""
-    e = sim.events
-    return Events(e.x[::2000], e.y[::2000], e.t[::2000], e.p[::2000], e.sensor_size)
+    return _thin(sim.events, 2000)
 
 
 @pytest.fixture(scope="module")
@@ -151,8 +159,8 @@ def test_batched_equals_per_frame(batched, per_frame, sims):
         assert est.motion == ref.motion
         np.testing.assert_allclose(est.kernel, ref.kernel, atol=1e-6)
         np.testing.assert_array_equal(est.events_used, ref.events_used)
-        # And a good estimate (kernel against the simulated one; this light config, short
-        # paths of 2 to 3 px per window at 96x72: per-window velocities are 4 to 14 % off).
+        # And a good estimate (kernel against the simulated one; a light config and short paths,
+        # 2.5 to 3 px per window at 96x72).
         assert est.motion
         assert kernel_ncc(est.kernel, sims[key].kernel) >= 0.8
 
@@ -167,12 +175,12 @@ def test_too_few_events_frame_in_batch(batched):
 
 
 def test_one_trace_across_batches_with_min_length(batched, sims):
-    """Two calls whose frames' own buckets differ (8192 and 12288) and a partial last batch
+    """Two calls whose frames' own buckets differ (below L, and L) and a partial last batch
     (1 frame padded to 4): with `min_length=L` no call retraces the batched estimator."""
-    first = [(sims[k].events, sims[k].t_begin, sims[k].t_end) for k in SMALLER]
+    first = [(_thin(sims[k].events, THIN), sims[k].t_begin, sims[k].t_end) for k in SMALLER]
     w = sims[SAME_BUCKET[1]]
     second = [(w.events, w.t_begin, w.t_end)]
-    assert {_prepare(*it, CONFIG)[0].length for it in first} == {8192}
+    assert all(_prepare(*it, CONFIG)[0].length < L for it in first)
     before = _batch.num_traces()
     a = _batch.estimate_kernels(first, config=CONFIG, batch_size=B, min_length=L)
     b = _batch.estimate_kernels(second, config=CONFIG, batch_size=B, min_length=L)
@@ -181,7 +189,7 @@ def test_one_trace_across_batches_with_min_length(batched, sims):
     # The lone frame in a padded batch equals its result in the full batch of the fixture.
     np.testing.assert_allclose(b[0].velocities, batched[1].velocities, rtol=1e-5, atol=1e-3)
     for key, est in zip(SMALLER, a):
-        assert est.motion
+        assert est.motion, key
         assert kernel_ncc(est.kernel, sims[key].kernel) >= 0.8
 
 
@@ -251,11 +259,18 @@ def test_sharded_over_four_devices(sharded_run, blurred):
         assert all(s[0] == 1 for s in info[name]["shard_shapes"])  # one frame per device
     four = np.load(d / "solution.npz")
     one = jax.device_get(_batch.solve_frames(windows, CONFIG, devices=jax.devices()[:1]))
-    # To float32 rounding, not bitwise: the partitioned program orders some float32 sums
-    # differently (measured 1.7e-6 px on displacements of about 3 px).
-    np.testing.assert_allclose(four["displacement"], np.asarray(one.displacement), rtol=1e-5, atol=1e-5)
-    np.testing.assert_array_equal(four["result"], np.asarray(one.result._value))
-    np.testing.assert_allclose(four["improvement"], np.asarray(one.improvement), rtol=1e-4, atol=1e-6)
+    # Not bitwise: the partitioned program rounds some float32 sums differently. Most windows
+    # agree to rounding; a solve stops once its step is below `atol` (0.01 px), so a rounding
+    # difference that changes a line-search decision moves the stopping point by up to that, and
+    # can turn "successful" at the last step into "max_steps_reached" (measured over runs and
+    # inputs: 0 to 2 of 32 windows, at most 0.0076 px).
+    diff = np.abs(four["displacement"] - np.asarray(one.displacement))
+    assert diff.max() <= CONFIG.atol
+    assert np.median(diff) <= 1e-5 and (diff.max(-1) > 1e-5).mean() <= 0.25
+    own = [int(getattr(WindowResult, n)._value) for n in ("successful", "max_steps_reached", "re_solved")]
+    codes4, codes1 = four["result"], np.asarray(one.result._value)
+    np.testing.assert_array_equal(np.isin(codes4, own), np.isin(codes1, own))
+    np.testing.assert_array_equal(codes4[~np.isin(codes4, own)], codes1[~np.isin(codes1, own)])
     # Deconvolution on 4 devices against `deconvolve` per frame (kernels padded alike).
     images, kernels = blurred
     _, ks, _ = _batch.prepare_deconvolution(images, kernels, "cho", CHO)
