@@ -43,7 +43,7 @@ import numpy as np
 import optimistix as optx
 
 from . import _contrast
-from ._custom_types import Array, Float, Int
+from ._custom_types import Array, Float, Int, float32_scalar
 from ._errors import InputError
 from ._events import Events
 from ._kernel import rasterise_kernel
@@ -77,8 +77,7 @@ class WindowResult(eqx.Enumeration):
 _OWN = ("successful", "max_steps_reached", "re_solved")
 
 
-def _f32(v):
-    return jnp.asarray(v, jnp.float32)
+_f32 = float32_scalar
 
 
 @typing.final

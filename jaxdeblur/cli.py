@@ -64,7 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame-scale", type=float, default=1.0, metavar="S", help="frame pixels per event pixel")
     p.add_argument("--time-offset", type=float, default=0.0, metavar="DT",
                    help="frame clock minus event clock, in the exposure's unit")
-    p.add_argument("--recording", metavar="REC.aedat4", help="deblur every APS frame of a recording")
+    p.add_argument("--recording", metavar="REC",
+                   help="deblur every frame of a recording (.aedat4, or an HDF5 recording: .h5/.hdf5)")
+    p.add_argument("--devices", type=int, metavar="N",
+                   help="with --recording: shard batches of frames over N devices (default: all JAX "
+                        "devices; on a CPU-only machine N host devices are made, sharing its cores)")
+    p.add_argument("--batch", type=int, metavar="B",
+                   help="with --recording: deblur B frames at a time in one batched program, sharded "
+                        "over the devices (default: one per device; one device: frame by frame)")
     p.add_argument("--recordings", metavar="GLOB", help="many recordings on a Dask cluster")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: a local cluster)")
     p.add_argument("--workers", type=int, default=2, metavar="N",
@@ -217,10 +224,14 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         raise InputError("--fuse needs --recording (it fuses neighbouring frames of one recording)")
     if args.recording is not None:
         _require(args, "out_dir")
-        # AEDAT4 stores microseconds: --time-offset is in that unit
+        devices = _devices(args.devices)
+        if args.batch is not None and args.batch < 1:
+            raise InputError(f"--batch must be at least 1, got {args.batch}")
+        # recordings (AEDAT4, HDF5) store microseconds: --time-offset is in that unit
         config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method,
                               frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
-        entries = deblur_recording(args.recording, args.out_dir, config=config, fuse=args.fuse)
+        entries = deblur_recording(args.recording, args.out_dir, config=config, fuse=args.fuse,
+                                   devices=devices, batch_size=args.batch)
         counts: dict[str, int] = {}
         for e in entries:
             counts[e["status"]] = counts.get(e["status"], 0) + 1
@@ -260,6 +271,25 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         print("no measurable motion in the exposure: the frame was written unchanged")
     print(f"wrote {args.out} ({result.status}; " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings.items()) + ")")
     return 0
+
+
+def _devices(n: int | None):
+    """The first `n` JAX devices (None: all). A CPU-only machine gets `n` host devices, made
+    before JAX starts its backend (importing jaxdeblur runs no JAX operation)."""
+    import jax
+
+    if n is None:
+        return None
+    if n < 1:
+        raise InputError(f"--devices must be at least 1, got {n}")
+    try:  # only the CPU backend reads it; harmless where there are accelerators
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # the backend has started already (not from the command line)
+        pass
+    devices = jax.devices()
+    if len(devices) < n:
+        raise InputError(f"--devices {n}: only {len(devices)} {devices[0].platform} device(s) are available")
+    return devices[:n]
 
 
 def _deblur_recordings(args: argparse.Namespace) -> int:

@@ -195,7 +195,7 @@ class _Restored(typing.NamedTuple):
 
 def deblur_recording(
     path, out_dir, *, config: DeblurConfig = DeblurConfig(), fuse: int = 0, progress: bool = True,
-    frames: tuple[int, int] | None = None, batch_size: int = 4,
+    frames: tuple[int, int] | None = None, devices=None, batch_size: int | None = None,
 ) -> list[dict]:
     """Deblur every APS frame of a recording (AEDAT4, or the HDF5 recording layout of
     `jaxdeblur.io.write_recording`) with the exposure times it carries.
@@ -209,9 +209,15 @@ def deblur_recording(
     Frames passed through undeblurred are never fused in as neighbours.
 
     The recording is streamed (`open_recording(...).iter_frames`): frames and their events are
-    read on demand, `batch_size` frames at a time are deblurred together, and a frame is
-    written as soon as it (and, when fusing, its K later neighbours) is restored, so memory
-    holds a few frames' events whatever the file's length.
+    read on demand and a frame is written as soon as it (and, when fusing, its K later
+    neighbours) is restored, so memory holds a few frames' events whatever the file's length.
+
+    `devices` (default `jax.devices()`): with one device and no `batch_size`, frames are
+    deblurred one at a time (`deblur`; on a CPU this is faster than a batch, which pads every
+    frame's windows to the busiest one's length: `benchmarks/results/devices.md`); otherwise
+    `batch_size` frames (default: one per device) at a time go through `_batch.deblur_batch`,
+    sharded over the devices, with one compiled program for the whole recording (every frame's
+    windows are padded to the recording's busiest window).
 
     With `frames = (start, stop)` only that chunk of the recording is deblurred (frame indices
     as in the whole recording, `stop` exclusive and clipped to the frame count; a chunk of a
@@ -229,6 +235,11 @@ def deblur_recording(
 
     path = pathlib.Path(path)
     out = pathlib.Path(out_dir)
+    import jax
+
+    devices = tuple(jax.devices() if devices is None else devices)
+    batched = len(devices) > 1 or batch_size is not None
+    batch_size = len(devices) if batch_size is None else int(batch_size)
     if batch_size < 1:
         raise InputError(f"batch size must be at least 1, got {batch_size}")
     with open_recording(path) as rec:
@@ -252,7 +263,10 @@ def deblur_recording(
         margin += abs(config.time_offset)  # slices are cut on the frame clock
         out.mkdir(parents=True, exist_ok=True)
         like = ImageInfo(8, rec.channels)
-        items = _restore(rec.iter_frames(start, stop, margin=margin), config, batch_size)
+        # One padded window length for every batch of the recording: one compiled program.
+        min_length = _recording_min_length(rec, start, stop, config) if batched else None
+        items = _restore(rec.iter_frames(start, stop, margin=margin), config, batch_size, devices,
+                         batched, min_length)
         items = _fuse_stream(items, fuse, config, window) if fuse > 0 else ((r.entry, r.image) for r in items)
         entries = []
         for entry, image in tqdm(items, total=stop - start, desc=f"deblurring {path.name}", unit="frame",
@@ -266,37 +280,69 @@ def deblur_recording(
     return entries
 
 
-def _restore(stream, config: DeblurConfig, batch_size: int):
+def _recording_min_length(rec, start: int, stop: int, config: DeblurConfig) -> int:
+    """The padded window length that holds the busiest window of frames `start..stop-1`: from
+    one pass over the frames' event counts (`iter_frames` without keeping anything)."""
+    from ._windows import bucket_length, window_times
+
+    k = config.kernel
+    most = 1
+    for fr in rec.iter_frames(start, stop, margin=0.5 * float(np.max(np.diff(rec.exposures, axis=1)))
+                              + abs(config.time_offset)):
+        t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
+        centres = window_times(t0, t1, k.n_windows)
+        half = 0.5 * float(k.window_length) * (t1 - t0) / k.n_windows
+        counts = np.diff(np.searchsorted(fr.events.t, np.stack([centres - half, centres + half])), axis=0)
+        most = max(most, int(counts.max()))
+    if k.max_events is not None:
+        most = min(most, k.max_events)
+    return bucket_length(most)
+
+
+def _restore(stream, config: DeblurConfig, batch_size: int, devices: tuple, batched: bool,
+             min_length: int | None):
     """Deblur a stream of `RecordingFrame`s, `batch_size` at a time; yields `_Restored` in order."""
     batch = []
     for fr in stream:
         batch.append(fr)
         if len(batch) == batch_size:
-            yield from _restore_batch(batch, config)
+            yield from _restore_batch(batch, config, devices, batched, batch_size, min_length)
             batch = []
     if batch:
-        yield from _restore_batch(batch, config)
+        yield from _restore_batch(batch, config, devices, batched, batch_size, min_length)
 
 
-def _restore_batch(frames: list, config: DeblurConfig):
-    out = []
+def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: bool, batch_size: int,
+                   min_length):
+    entries, todo = [], []
     for fr in frames:
         t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
         n_inside = int(np.diff(np.searchsorted(fr.events.t, [t0, t1]))[0])
         entry: dict[str, Any] = {"frame": fr.index, "exposure_s": [fr.t_begin, fr.t_end],
                                  "events_in_exposure": n_inside}
+        entries.append(entry)
         if n_inside == 0:
-            image, entry["status"] = fr.image, "too_few_events"
+            entry["status"] = "too_few_events"
         else:
-            result = deblur(fr.events, fr.image, fr.t_begin, fr.t_end, config=config)
-            image, entry["status"] = result.image, result.status
-            entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
-            if result.kernel_estimate is not None:
-                est = result.kernel_estimate
-                entry["velocities_px_per_s"] = est.velocities.tolist()
-                entry["window_results"] = list(est.result_names)
-        out.append(_Restored(entry, image, fr))
-    return out
+            todo.append(len(entries) - 1)
+    items = [(frames[i].events, frames[i].image, frames[i].t_begin, frames[i].t_end) for i in todo]
+    if batched:
+        from ._batch import deblur_batch
+
+        results = deblur_batch(items, config=config, devices=devices, batch_size=batch_size,
+                               min_length=min_length)
+    else:
+        results = [deblur(*item, config=config) for item in items]
+    images = [fr.image for fr in frames]
+    for i, result in zip(todo, results):
+        entry = entries[i]
+        images[i], entry["status"] = result.image, result.status
+        entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
+        if result.kernel_estimate is not None:
+            est = result.kernel_estimate
+            entry["velocities_px_per_s"] = est.velocities.tolist()
+            entry["window_results"] = list(est.result_names)
+    return [_Restored(e, im, fr) for e, im, fr in zip(entries, images, frames)]
 
 
 def _fuse_stream(items, k: int, config: DeblurConfig, window: float):

@@ -33,3 +33,16 @@ def test_optional_arguments_are_keyword_only(func, positional):
     params = inspect.signature(getattr(jaxdeblur, func)).parameters.values()
     names = [p.name for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
     assert names == positional
+
+
+def test_importing_runs_no_jax_operation():
+    """Configs built at import (default arguments) must not start a JAX backend: a caller can
+    still choose its devices afterwards (e.g. `jax_num_cpu_devices` for sharding on a CPU)."""
+    import subprocess
+    import sys
+
+    code = ("import jaxdeblur, jaxdeblur.cli, jaxdeblur.cluster, jax; "
+            "jax.config.update('jax_num_cpu_devices', 3); print(len(jax.devices()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "3"

@@ -249,10 +249,14 @@ def test_vmap_over_sigma_equals_separate_calls(small_windows):
 
 def test_config_fields():
     cfg = KernelConfig(n_windows=6, sigma=1.5)
-    assert isinstance(cfg.sigma, jax.Array) and cfg.sigma.dtype == jnp.float32
+    # host values become float32 0-d numpy arrays (no JAX operation at construction)
+    assert isinstance(cfg.sigma, np.ndarray) and cfg.sigma.dtype == np.float32 and cfg.sigma.shape == ()
     leaves = jax.tree_util.tree_leaves(cfg)
-    assert all(isinstance(x, jax.Array) for x in leaves)  # static fields are not leaves
+    assert all(eqx.is_array(x) for x in leaves)  # static fields are not leaves
     assert cfg.n_windows == 6
+    # JAX arrays (and tracers, in a vmapped sweep) stay JAX arrays
+    swept = KernelConfig(sigma=jnp.asarray(2, jnp.int32))
+    assert isinstance(swept.sigma, jax.Array) and swept.sigma.dtype == jnp.float32
 
 
 # --------------------------------------------------------------------- still DAVIS346 files

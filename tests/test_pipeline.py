@@ -172,7 +172,7 @@ def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_p
     from jaxdeblur import read_events
 
     seq, path = moving_recording
-    entries = deblur_recording(path, tmp_path, progress=False, batch_size=2)
+    entries = deblur_recording(path, tmp_path, progress=False)
     assert [e["status"] for e in entries] == ["deblurred"] * 3
     events = read_events(path)  # the file's whole event stream (times rounded to 1 us)
     for entry, frame in zip(entries, seq.frames):
@@ -200,3 +200,34 @@ def test_cli_fuses_neighbours_of_a_moving_recording(moving_recording, tmp_path, 
         assert all(isinstance(n["used"], bool) and n["reason"] for n in fusion["neighbours"])
         out, _ = read_image(tmp_path / entry["output"])
         assert psnr(seq.frames[i].sharp, out) > psnr(seq.frames[i].sharp, seq.frames[i].blurred) + 3.0
+
+
+def test_cli_shards_a_recording_over_forced_host_devices(moving_recording, tmp_path):
+    """`--devices 2` on a CPU makes two host devices and shards each batch of frames over them:
+    the same outputs as the same batches on one device, to the solver's stopping tolerance (the
+    partitioned program rounds some float32 sums differently, and a solve stops once its step is
+    below `atol` px: see tests/test_batch.py)."""
+    from jaxdeblur import KernelConfig
+
+    import subprocess
+    import sys
+
+    seq, path = moving_recording
+    runs = {"two": ["--devices", "2"], "one": ["--devices", "1", "--batch", "2"]}
+    code = "import sys; from jaxdeblur.cli import main; " + "; ".join(
+        f"assert main(['deblur', '--recording', {str(path)!r}, '--out-dir', {str(tmp_path / name)!r}, "
+        f"'--deconv', 'wiener', *{flags!r}]) == 0" for name, flags in runs.items())
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    two, one = (json.loads((tmp_path / name / "report.json").read_text())["frames"] for name in runs)
+    assert [e["status"] for e in two] == ["deblurred"] * 3
+    for a, b, frame in zip(two, one, seq.frames):
+        assert "kernel_solve_batch" in a["timings_s"]  # it went through the batched path
+        config = KernelConfig()
+        window = float(config.window_length) * (frame.t_end - frame.t_begin) / config.n_windows  # s
+        moved = np.abs(np.subtract(a["velocities_px_per_s"], b["velocities_px_per_s"])) * window  # px
+        assert moved.max() <= float(config.atol)
+        img_a, _ = read_image(tmp_path / "two" / a["output"])
+        img_b, _ = read_image(tmp_path / "one" / b["output"])
+        np.testing.assert_allclose(img_a, img_b, atol=1 / 255 + 1e-6)
+        assert psnr(frame.sharp, img_a) > psnr(frame.sharp, frame.blurred) + 3.0
