@@ -27,6 +27,7 @@ Outputs: `out_dir/<recording stem>/frame_NNNNN.png` and the engine's per-unit JS
 one row per frame plus one per failed unit. Every file is written atomically.
 """
 
+import asyncio
 import contextlib
 import csv
 import dataclasses
@@ -140,7 +141,10 @@ def run_tasks(client, fn, items: Sequence, *, retries: int, progress: bool, desc
             if fut.status == "finished":
                 yield i, fut.result(), None
             else:
-                err = fut.exception()
+                try:  # an error after its retries (KilledWorker when its worker kept dying)
+                    err = fut.exception()
+                except (Exception, asyncio.CancelledError) as e:  # cancelled (the scheduler lost it)
+                    err = e
                 yield i, None, f"{type(err).__name__}: {' '.join(str(err).split())}"
             fut.release()
             bar.update(1)
@@ -170,18 +174,15 @@ def _names(paths: Sequence[pathlib.Path]) -> list[str]:
 
 
 def count_frames(path) -> int:
-    """Frames in a recording, without decoding them where the reader allows it."""
-    from . import io
+    """Frames in a recording (AEDAT4 or HDF5), without decoding them where the reader allows."""
+    try:
+        from ._recording import open_recording
+    except ImportError:  # an older jaxdeblur: decode the frames to count them
+        from .io import read_frames
 
-    if hasattr(io, "open_recording"):
-        rec = io.open_recording(path)
-        try:
-            return len(rec)
-        finally:
-            close = getattr(rec, "close", None)
-            if close is not None:
-                close()
-    return len(io.read_frames(path))
+        return len(read_frames(path))
+    with open_recording(path) as rec:
+        return len(rec)
 
 
 def make_units(paths: Sequence[pathlib.Path], chunk_frames: int | None, fuse: int = 0) -> list[Unit]:

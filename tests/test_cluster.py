@@ -1,8 +1,7 @@
 """Many recordings on a Dask cluster (`jaxdeblur.cluster`, `deblur --recordings`).
 
 One module-scoped LocalCluster of 2 worker processes serves every test (it takes seconds to
-start, and its workers keep their compiled programs). The estimator runs with `max_events=512`
-so that every frame of the lab recording pads to one bucket: one compile per worker.
+start, and its workers keep their compiled programs).
 """
 
 import csv
@@ -16,7 +15,9 @@ from jaxdeblur._estimate import KernelConfig
 from jaxdeblur.io import read_frames, read_image
 from jaxdeblur.pipeline import DeblurConfig
 
-CONFIG = DeblurConfig(kernel=KernelConfig(max_events=512))
+# One bucket for every frame (a cap), no consistency pass (a smaller program): one quick
+# compile per worker. The frames are still, so the cluster plumbing is what is under test.
+CONFIG = DeblurConfig(kernel=KernelConfig(max_events=512, consistency=False))
 LAB = "davis346_lab_static.aedat4"  # 3 frames, a still camera
 
 
