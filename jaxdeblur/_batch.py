@@ -8,11 +8,19 @@ and one compiled program) and solves them with one `jax.jit` of `jax.vmap(estima
 dropped, never passed to `_finish`), so a final partial batch does not recompile.
 
 With more than one device the frames axis is sharded: the stacked arrays are placed with
-`NamedSharding(Mesh(devices, ("frames",)), PartitionSpec("frames"))` and the vmapped program runs
-under `jax.shard_map`, so each device solves its `B / n_devices` frames with the same program and
-no device talks to another (frames are independent; letting the partitioner propagate the
-sharding through the solver's while loops instead risks it inserting gathers). `B` is padded to a
-multiple of the device count. Outputs are gathered to the host.
+`NamedSharding(Mesh(devices, ("frames",)), PartitionSpec("frames"))`, one compiled program for
+all devices, `B` padded to a multiple of the device count, outputs gathered to the host. The
+deconvolution runs under `jax.shard_map` (each device solves its `B / n_devices` frames, no
+communication). The estimator cannot (lineax 0.1.1 rejects BFGS's identity operator inside
+`shard_map`): it is `jax.jit` with the frames axis constrained on its inputs and outputs, and the
+partitioner keeps everything per device except the FFTs of the correlation start, which it
+gathers (three all-gathers of the coarse `[B, N]` start canvases per call, and one all-reduce of
+each solver loop's "any window still running" flag, so all devices step together).
+
+On CPU, vmapping frames is slower than looping over them in the steady state (the vmapped
+solver loops run until the slowest of all `B N` windows stops, and padding to the batch's
+bucket adds work); its gain is one compile for a recording instead of one per bucket, and the
+frames axis to shard (benchmarks/results/devices.md).
 
 Equal to the per-frame functions: each frame gets the PRNG key `estimate_kernel` uses, and a
 frame whose own bucket is the batch's `L` gives the per-frame result to float32 rounding (tested).
@@ -20,8 +28,12 @@ A frame padded beyond its own bucket does NOT give bit-for-bit its per-frame res
 reasons inside `estimate_windows`, both functions of `L`: the sub-pixel jitter is drawn with shape
 `[N, L]` (the threefry counter of event `j` of window `i` is `i L + j`, so every window but the
 first gets other jitter values), and the strided subsets of the start (`L // grid_events`) and of
-the coarse solve (`L // coarse_events`) take every k-th slot, padding included. The estimate is
-as accurate either way (measured in `benchmarks/devices.py`), but not the same numbers.
+the coarse solve (`L // coarse_events`) take every k-th slot, padding included, so a frame
+padded to twice its bucket starts, scales and judges motion from half as many real events.
+Measured (benchmarks/devices.py, 16 frames of 100-250 k events, buckets 8192 to 32768 padded to
+32768): median velocity error 3.1 % batched against 3.4 % per frame, but the sparsest frame
+(110 k events, bucket 16384) came out "no motion" batched (20.6 % error per frame). Keep
+`min_length` near the recording's usual bucket rather than far above it.
 
 `deconvolve_batch` vmaps one method's solve over frames of one shape, each with its own
 noise-adaptive `lam`/`sigma` (resolved on the host per frame, then stacked so the config leaves
