@@ -14,6 +14,7 @@ GRID.json::
         "deconv": ["cho", "wiener"]  # ... or "deconv" (cho, wiener, hyperlaplacian, rl)
       },
       "fixed": {"max_events": 4096}, # optional: KernelConfig fields set in every config
+      "batch": "vmap",               # optional: "vmap" (default) or "map" (see estimate_sweep)
       "dataset": {                   # required unless --recordings is given; one of:
         "simulated": {
           "images": ["camera", "astronaut"],  # scikit-image sample names or image files
@@ -37,8 +38,13 @@ value does not recompile) are swept inside one task with ONE `jax.vmap` of
 window_length -- it sets the host-side slicing --, max_events, solver, ...) are looped, one Dask
 task per (scene or recording chunk, static combination); `deconv` is looped inside the task,
 after the estimate it does not change (so the kernels are not estimated once per method).
-Each vmapped lane equals a separate `deblur` call with that config to float32 rounding (the
-vmapped and single programs sum in different orders).
+Each vmapped lane agrees with a separate `deblur` call with that config, but not bit for bit:
+the batched program sums the IWEs in another float order, and the solver carries that to about
+0.01 px per window (benchmarks/results/sweep.md; more on small scenes with capped windows).
+On a CPU the vmapped solve is not faster than separate calls (measured 0.4x: every lane's
+while loop runs until the slowest lane stops, and the consistency pass's `lax.cond` becomes a
+select that runs the re-solve for every lane); `"batch": "map"` runs the combos one after
+another in one program (`jax.lax.map`), as fast as separate calls.
 
 Outputs (written atomically): `out_dir/sweep.csv`, one row per config x scene (simulated: PSNR
 and SSIM of the result and of the blurred input against `sim.sharp`, median relative velocity
@@ -91,6 +97,7 @@ class Grid:
     fixed: dict[str, Any]
     dataset: tuple[str, dict]
     source: str
+    batch: str = "vmap"
 
     @property
     def continuous(self) -> tuple[str, ...]:
@@ -154,9 +161,12 @@ def load_grid(grid, *, recordings: str | None = None) -> Grid:
 
     if not isinstance(data, dict):
         raise bad("must hold a JSON object with \"grid\" and \"dataset\"")
-    unknown = set(data) - {"grid", "fixed", "dataset"}
+    unknown = set(data) - {"grid", "fixed", "dataset", "batch"}
     if unknown:
-        raise bad(f"unknown top-level key(s) {sorted(unknown)}; expected grid, fixed, dataset")
+        raise bad(f"unknown top-level key(s) {sorted(unknown)}; expected grid, fixed, dataset, batch")
+    batch = data.get("batch", "vmap")
+    if batch not in ("vmap", "map"):
+        raise bad(f"\"batch\" must be \"vmap\" or \"map\", got {batch!r}")
     fields = _kernel_fields()
     grid_values = data.get("grid")
     if not isinstance(grid_values, dict) or not grid_values:
@@ -226,7 +236,7 @@ def load_grid(grid, *, recordings: str | None = None) -> Grid:
         cf = opts.get("chunk_frames")
         if cf is not None and (not isinstance(cf, int) or isinstance(cf, bool) or cf < 1):
             raise bad(f"dataset 'recordings': \"chunk_frames\" must be a positive integer, got {cf!r}")
-    return Grid(keys, values, dict(fixed), (kind, opts), src)
+    return Grid(keys, values, dict(fixed), (kind, opts), src, batch)
 
 
 def _check_simulated(opts: dict, bad) -> dict:
@@ -294,9 +304,10 @@ def simulate_scene(spec: dict):
 # ------------------------------------------------------------------------------ the vmapped core
 
 
-def _batched(windows, config, key, values, names: tuple[str, ...]):
+def _batched(windows, config, key, values, names: tuple[str, ...], batch: str = "vmap"):
     """`estimate_windows` for every row of `values` `[M, P]` (the fields `names` of `config`
-    set to that row), in one `jax.vmap`."""
+    set to that row): in one `jax.vmap` (`batch="vmap"`), or one row after another inside one
+    program (`jax.lax.map`, `batch="map"`)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -310,6 +321,8 @@ def _batched(windows, config, key, values, names: tuple[str, ...]):
                               tuple(row[i].astype(jnp.float32) for i in range(len(names))))
         return estimate_windows(windows, cfg, key)
 
+    if batch == "map":
+        return jax.lax.map(one, values)
     return jax.vmap(one)(values)
 
 
@@ -334,7 +347,7 @@ def with_values(config, names: Sequence[str], row: Sequence[float]):
 
 
 def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence[str],
-                   combos: Sequence[Sequence[float]]) -> tuple[list, float]:
+                   combos: Sequence[Sequence[float]], *, batch: str = "vmap") -> tuple[list, float]:
     """`estimate_kernel(events, t_begin, t_end, config=with_values(config, names, c))` for
     every `c` in `combos`, with one vmapped solve.
 
@@ -344,6 +357,11 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
         config: `KernelConfig` (its static fields hold for every combo).
         names: continuous fields swept (members of `CONTINUOUS`).
         combos: `[M]` tuples of their values.
+        batch: `"vmap"` (one batched solve) or `"map"` (`jax.lax.map`: the combos one after
+            another in one compiled program). On a CPU, vmap is the slower of the two
+            (benchmarks/results/sweep.md): under `vmap` every lane's while loop runs until the
+            slowest lane stops, and the batched `lax.cond` of the consistency pass runs its
+            re-solve branch for every lane.
 
     Returns:
         `(estimates, seconds)`: a `KernelEstimate` per combo, and the batched solve's time
@@ -364,7 +382,7 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
     )
     values = jnp.asarray(np.asarray(combos, np.float32).reshape(len(combos), len(names)))
     start = time.perf_counter()
-    sol = _batched_jit()(windows, config, jr.PRNGKey(config.seed), values, tuple(names))
+    sol = _batched_jit()(windows, config, jr.PRNGKey(config.seed), values, tuple(names), batch)
     sol = jax.block_until_ready(sol)
     seconds = time.perf_counter() - start
     out = []
@@ -397,6 +415,7 @@ class Task:
     names: tuple[str, ...]
     combos: tuple[tuple[float, ...], ...]
     deconvs: tuple[str, ...]
+    batch: str = "vmap"
 
 
 def _params(task: Task, row: Sequence[float], deconv: str | None) -> dict:
@@ -426,7 +445,8 @@ def _simulated_rows(task: Task, config) -> list[dict]:
     from ._metrics import kernel_ncc, psnr, ssim
 
     sim = simulate_scene(task.item)
-    ests, seconds = estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, task.names, task.combos)
+    ests, seconds = estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, task.names, task.combos,
+                                   batch=task.batch)
     base = {"scene": f"{task.item['image']}/{task.item['pattern']}/{task.item['blur_length']:g}px",
             "image": task.item["image"], "pattern": task.item["pattern"],
             "blur_length": task.item["blur_length"]}
@@ -470,7 +490,7 @@ def _recording_rows(task: Task, config) -> list[dict]:
                 p = _params(task, row, None)
                 rows.append(base | {"config": _config_id(p), **p, "status": "too_few_events", "error": ""})
             continue
-        ests, seconds = estimate_sweep(events, t0, t1, config, task.names, task.combos)
+        ests, seconds = estimate_sweep(events, t0, t1, config, task.names, task.combos, batch=task.batch)
         for row, est in zip(task.combos, ests):
             p = _params(task, row, None)
             speed = np.hypot(*est.velocities.T)
@@ -501,7 +521,7 @@ def make_tasks(grid: Grid) -> list[Task]:
 
         units = make_units(expand(opts["pattern"]), opts.get("chunk_frames"))
         items = [{"recording": u.recording, "frames": u.frames} for u in units]
-    return [Task(kind, item, static, grid.fixed, names, combos, deconvs)
+    return [Task(kind, item, static, grid.fixed, names, combos, deconvs, grid.batch)
             for item in items for static in grid.static_combos()]
 
 

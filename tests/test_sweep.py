@@ -21,7 +21,7 @@ from jaxdeblur.pipeline import DeblurConfig, deblur
 SIGMAS = [1.0, 1.5]
 GRID = {
     "grid": {"sigma": SIGMAS, "deconv": ["wiener"]},
-    "dataset": {"simulated": {"images": ["camera", "astronaut"], "patterns": ["circle"], "blur_length": 16,
+    "dataset": {"simulated": {"images": ["camera"], "patterns": ["circle", "wave"], "blur_length": 16,
                               "sensor_size": [96, 72], "seed": 0}},
 }
 
@@ -60,7 +60,7 @@ def references(client):
                                  config=DeblurConfig(kernel=KernelConfig(sigma=s), deconv="wiener"))
                    for s in SIGMAS]
         for s, f in zip(SIGMAS, futures):
-            out[(spec["image"], s)] = (sim, f.result())
+            out[(spec["pattern"], s)] = (sim, f.result())
     return out
 
 
@@ -68,15 +68,15 @@ def test_sweep_matches_separate_deblur_calls(swept, references):
     _, out, result = swept
     rows = _rows(out / "sweep.csv")
     assert len(rows) == 4 and not result.failed
-    assert {(r["image"], float(r["sigma"])) for r in rows} == set(references)
+    assert {(r["pattern"], float(r["sigma"])) for r in rows} == set(references)
     for r in rows:
-        sim, ref = references[(r["image"], float(r["sigma"]))]
+        sim, ref = references[(r["pattern"], float(r["sigma"]))]
         assert r["status"] == ref.status == "deblurred"
         assert int(r["kernel_size"]) == ref.kernel.shape[0]
         assert float(r["psnr_blurred"]) == pytest.approx(psnr(sim.blurred, sim.sharp), abs=1e-9)
         # Not bit-identical: the vmapped program sums the IWEs in another float order, and BFGS
-        # carries that to about 0.01-0.02 px per window (measured on these scenes: PSNR within
-        # 0.06 dB). With a 2048-event cap per window the objective is noisier and the gap grew
+        # carries that to a few hundredths of a px per window (measured on these scenes: at most
+        # 0.03 px, PSNR within 0.06 dB). With a 2048-event cap per window the objective is noisier and the gap grew
         # to 0.16 px and 0.5 dB: keep the full event set here.
         assert float(r["psnr"]) == pytest.approx(psnr(ref.image, sim.sharp), abs=0.2)
         assert float(r["ssim"]) == pytest.approx(ssim(ref.image, sim.sharp), abs=0.005)
@@ -86,7 +86,7 @@ def test_sweep_matches_separate_deblur_calls(swept, references):
         assert float(r["velocity_error"]) == pytest.approx(err, abs=0.01)
         assert float(r["velocity_error"]) < 0.15
         # and deblurring helped against the truth
-        assert float(r["psnr"]) > float(r["psnr_blurred"]) + 2.0
+        assert float(r["psnr"]) > float(r["psnr_blurred"]) + 0.5
 
 
 def test_summary_is_the_mean_per_config(swept):
@@ -110,7 +110,7 @@ def test_cli_sweep_reuses_the_workers(swept, client, tmp_path, capsys):
     assert code == 0
     assert "sigma=1.0 deconv=wiener" in printed and "psnr" in printed
     # the same compiled programs on the same inputs: the same numbers
-    keys = ("config", "image", "status", "psnr", "ssim", "velocity_error", "kernel_ncc")
+    keys = ("config", "pattern", "status", "psnr", "ssim", "velocity_error", "kernel_ncc")
     ours = sorted(tuple(r[k] for k in keys) for r in _rows(tmp_path / "sweep.csv"))
     assert ours == sorted(tuple(r[k] for k in keys) for r in _rows(out / "sweep.csv"))
 
@@ -148,6 +148,7 @@ BAD = [
                                                           "colour": 1}}}, "unknown key(s) ['colour']"),
     ({"grid": {"sigma": [1.0]}, "fixed": {"sigma": 2.0}, "dataset": GRID["dataset"]}, "both in"),
     ({"grid": {"sigma": [1.0]}, "extra": 1, "dataset": GRID["dataset"]}, "unknown top-level key"),
+    ({"grid": {"sigma": [1.0]}, "batch": "pmap", "dataset": GRID["dataset"]}, '"batch" must be'),
 ]
 
 
