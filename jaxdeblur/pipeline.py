@@ -338,6 +338,8 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
         entry = entries[i]
         images[i], entry["status"] = result.image, result.status
         entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
+        if result.kernel is not None:
+            entry["kernel_size"] = int(result.kernel.shape[0])
         if result.kernel_estimate is not None:
             est = result.kernel_estimate
             entry["velocities_px_per_s"] = est.velocities.tolist()

@@ -180,6 +180,7 @@ def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_p
         t0, t1 = entry["exposure_s"]
         assert t0 == pytest.approx(frame.t_begin, abs=1e-6) and t1 == pytest.approx(frame.t_end, abs=1e-6)
         ref = deblur(events, frame.blurred, t0, t1)
+        assert entry["kernel_size"] == ref.kernel.shape[0]
         np.testing.assert_allclose(entry["velocities_px_per_s"], ref.kernel_estimate.velocities, rtol=1e-5, atol=1e-3)
         out, _ = read_image(tmp_path / entry["output"])
         np.testing.assert_allclose(out, ref.image, atol=0.5 / 255 + 1e-6)
