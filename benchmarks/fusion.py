@@ -18,13 +18,20 @@ against the simulator's truth); every frame is fused with its K = 1 neighbours o
 Two ringing cases follow: the neighbours of every frame restored with kernels 20 % too long
 (the reference with its estimated kernel), and every frame restored with kernels 15 % too
 long. Accuracy is checked before timing (PSNR against the simulator's sharp mid-exposure
-frame). Results: benchmarks/results/fusion.{json,md}.
+frame). Results: benchmarks/results/fusion.{json,md} (`--quick`: fusion_quick.{json,md}).
 
-`--shifts` measures the inter-frame shift alone (`fusion.interframe_motion`) against the
+`--gate` validates the quality gate on held-out sequences (images, patterns and seeds used
+neither by tests/test_fusion.py nor by this benchmark's main cases): every frame restored with
+its true kernel, its estimated kernel and deliberately wrong ones; the middle frame fused with
+every combination of its two neighbours' restorations; fused minus unfused PSNR counted.
+Results: benchmarks/results/fusion_gate.{json,md}.
+
+`--shifts` (`--shift-size W H` for one size) measures the inter-frame shift alone (`fusion.interframe_motion`) against the
 simulator's truth, before (the previous method: one `estimate_kernel` over the two
 mid-exposures, no padding, no span refinement) and after, on the sequences the refinement's
 settings were chosen on ("tuned") and on others ("held out": other images, seed 2), at
-160x120 / 20 px and 320x240 / 40 px of blur per exposure. Results:
+160x120 / 20 px (both groups) and 320x240 / 40 px (the first four held-out cases, one per
+pattern) of blur per exposure. Results:
 benchmarks/results/fusion_shifts.{json,md}.
 """
 
@@ -160,7 +167,7 @@ def summary_row(label, res):
 TUNED = (("camera", "wave"), ("brick", "circle"), ("astronaut", "spiral"), ("grass", "line"),
          ("coffee", "wave"), ("gravel", "spiral"), ("chelsea", "circle"), ("text", "line"))
 HELD_OUT = (("rocket", "circle"), ("moon", "wave"), ("page", "spiral"), ("cat", "line"),
-            ("immunohistochemistry", "circle"), ("retina", "spiral"), ("colorwheel", "wave"),
+            ("immunohistochemistry", "circle"), ("horse", "spiral"), ("colorwheel", "wave"),
             ("logo", "line"))
 
 
@@ -174,12 +181,161 @@ def previous_shift(events, t_a, t_b, window_duration=fusion.DEFAULT_WINDOW_DURAT
     return (d[-1] - d[0]) * (1.0 if t_b > t_a else -1.0)
 
 
-def shift_main(commit: str) -> None:
+GATE_CASES = (("rocket", "circle", 0.0), ("moon", "wave", 0.01), ("page", "spiral", 0.0),
+              ("cat", "line", 0.01), ("immunohistochemistry", "wave", 0.0),
+              ("logo", "circle", 0.01), ("horse", "spiral", 0.0), ("hubble_deep_field", "line", 0.01),
+              ("checkerboard", "circle", 0.01), ("colorwheel", "wave", 0.0))
+
+
+def rotated(kernel: np.ndarray, angle: float) -> np.ndarray:
+    """The kernel rotated by `angle` rad about its centre (a direction error)."""
+    r = kernel.shape[0] // 2
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1].astype(np.float64)
+    c, sn = np.cos(angle), np.sin(angle)
+    out = np.maximum(ndi.map_coordinates(kernel.astype(np.float64), [(-sn * xx + c * yy) + r, (c * xx + sn * yy) + r], order=1), 0)
+    return (out / out.sum()).astype(np.float32)
+
+
+def gate_main(commit: str, resume: bool = False) -> None:
+    from jaxdeblur._deconv import ChoConfig
+
+    cfg = KernelConfig(max_events=8192)
+    cases, fusions = [], []
+    if resume and (RESULTS / "fusion_gate.json").exists():
+        old = json.loads((RESULTS / "fusion_gate.json").read_text())
+        cases, fusions = old["cases"], old["fusions"]
+    done = {(c["image"], c["pattern"]) for c in cases}
+    for image, pattern, noise in GATE_CASES:
+        if (image, pattern) in done:
+            continue
+        t0 = time.perf_counter()
+        q = jaxdeblur.simulate_sequence(image, pattern, n_frames=3, sensor_size=(160, 120),
+                                        blur_length=20.0, frame_noise=noise, seed=3)
+        variants = []
+        for f in q.frames:
+            est = estimate_kernel(q.events, f.t_begin, f.t_end, config=cfg).kernel
+            variants.append({
+                "true": np.asarray(deconvolve(f.blurred, f.kernel)),
+                "estimated": np.asarray(deconvolve(f.blurred, est)),
+                "long 10 %": np.asarray(deconvolve(f.blurred, stretched(f.kernel, 1.1))),
+                "long 20 %": np.asarray(deconvolve(f.blurred, stretched(f.kernel, 1.2))),
+                "rotated 20 deg": np.asarray(deconvolve(f.blurred, rotated(f.kernel, np.radians(20)))),
+                "little regularisation": np.asarray(deconvolve(f.blurred, f.kernel, config=ChoConfig(lam=3e-4))),
+                "not deblurred": np.clip(f.blurred, 0, 1).astype(np.float32),
+            })
+        mids = [f.t_mid for f in q.frames]
+        steps = fusion.sequence_shifts(q.events, mids, config=cfg)
+        shifts = [fusion.neighbour_shift(steps, 0, 1), fusion.neighbour_shift(steps, 2, 1)]
+        if any(sh is None for sh in shifts):
+            print(f"{image}/{pattern}: the events do not connect the frames; left out", flush=True)
+            continue
+        sharp = q.frames[1].sharp
+        case = {"image": image, "pattern": pattern, "frame_noise": noise, "seed": 3,
+                "shift_error_px": [float(np.hypot(*(np.subtract(shifts[0], q.shift(0, 1))))),
+                                   float(np.hypot(*(np.subtract(shifts[1], q.shift(2, 1)))))],
+                "variant_psnr": {name: [psnr(v[name], f.sharp) for v, f in zip(variants, q.frames)]
+                                 for name in variants[0]}}
+        for ref_name in ("true", "estimated", "long 10 %"):
+            ref = variants[1][ref_name]
+            p_ref = psnr(ref, sharp)
+            # Every restoration of frame 0 beside a good frame 2 (true or estimated kernel),
+            # and both neighbours bad the same way: 7 x 2 + 5 combinations.
+            names = list(variants[0])
+            combos = [(a, b) for a in names for b in ("true", "estimated")]
+            combos += [(a, a) for a in names if a not in ("true", "estimated")]
+            for n0, n2 in combos:
+                    nbs = [variants[0][n0], variants[2][n2]]
+                    row = {"case": f"{image}/{pattern}", "reference": ref_name, "neighbours": [n0, n2],
+                           "unfused_psnr": p_ref}
+                    for mode, opts in (("gated", {}), ("naive", MODES["naive"])):
+                        res = fusion.fuse(ref, nbs, shifts, **opts)
+                        row[f"{mode}_gain"] = psnr(res.image, sharp) - p_ref
+                        row[f"{mode}_used"] = list(res.used)
+                    fusions.append(row)
+        cases.append(case)
+        write_gate(commit, cases, fusions)  # after every case: a partial run still reports
+        g = np.array([r["gated_gain"] for r in fusions if r["case"] == f"{image}/{pattern}"])
+        print(f"{image}/{pattern} noise {noise}: shift errors {np.round(case['shift_error_px'], 2).tolist()} px, "
+              f"gated gain min {g.min():+.2f} mean {g.mean():+.2f} dB ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def write_gate(commit, cases, fusions) -> None:
+    g = np.array([r["gated_gain"] for r in fusions])
+    nv = np.array([r["naive_gain"] for r in fusions])
+    used = np.array([len(r["gated_used"]) > 0 for r in fusions])
+    summary = {
+        "fusions": len(fusions),
+        "gated_losses_over_0.2_db": int((g < -0.2).sum()),
+        "gated_min_gain_db": float(g.min()),
+        "gated_mean_gain_db": float(g.mean()),
+        "gated_used_any": int(used.sum()),
+        "gated_mean_gain_where_used_db": float(g[used].mean()) if used.any() else 0.0,
+        "gated_gain_over_0.2_db": int((g > 0.2).sum()),
+        "gated_max_gain_db": float(g.max()),
+        "naive_losses_over_0.2_db": int((nv < -0.2).sum()),
+        "naive_min_gain_db": float(nv.min()),
+        "naive_mean_gain_db": float(nv.mean()),
+    }
+    by = {}
+    for r in fusions:
+        key = (r["reference"], "good" if set(r["neighbours"]) <= {"true", "estimated"} else "some bad")
+        by.setdefault(key, []).append(r)
+    groups = []
+    for (ref_name, kind), rs in sorted(by.items()):
+        gg = np.array([r["gated_gain"] for r in rs])
+        nn = np.array([r["naive_gain"] for r in rs])
+        groups.append({"reference": ref_name, "neighbours": kind, "fusions": len(rs),
+                       "gated_losses": int((gg < -0.2).sum()), "gated_min": float(gg.min()),
+                       "gated_mean": float(gg.mean()),
+                       "gated_used_any": int(sum(len(r["gated_used"]) > 0 for r in rs)),
+                       "naive_losses": int((nn < -0.2).sum()), "naive_min": float(nn.min()),
+                       "naive_mean": float(nn.mean())})
+    out = {"command": "python benchmarks/fusion.py --gate", "commit": commit, "summary": summary,
+           "groups": groups, "cases": cases, "fusions": fusions}
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "fusion_gate.json").write_text(json.dumps(out, indent=1) + "\n")
+    s = summary
+    lines = [
+        "# Fusion quality gate on held-out sequences", "",
+        f"Command: `/work/venv/bin/python benchmarks/fusion.py --gate` (commit {commit}). "
+        f"{len(cases)} of {len(GATE_CASES)} simulated 160x120 sequences (3 frames, 40 ms exposures every 50 ms, "
+        "20 px blur, seed 3) on images, patterns and seeds that neither tests/test_fusion.py nor the "
+        "main benchmark uses: " + ", ".join(f"{a}/{b} (noise {c:g})" for a, b, c in GATE_CASES) + ". "
+        "Every frame restored (Cho) with its true kernel, its estimated kernel (`KernelConfig(max_events=8192)`), "
+        "kernels 10 % and 20 % too long, rotated 20 degrees, with 10x too little regularisation "
+        "(`lam` 3e-4), and not deblurred; the middle frame, restored with its true, estimated or 10 %-long "
+        "kernel, fused with each restoration of frame 0 beside a good frame 2 (true or estimated kernel) "
+        "and with both neighbours bad the same way (19 combinations), shifts "
+        "predicted from the events. Gain = fused minus unfused PSNR against the sharp mid-exposure frame. "
+        "`gated`: `fuse` as shipped; `naive`: no gate, plain average.", "",
+        f"- fusions: {s['fusions']}; gated losses of more than 0.2 dB: **{s['gated_losses_over_0.2_db']}** "
+        f"(worst {s['gated_min_gain_db']:+.2f} dB); naive: {s['naive_losses_over_0.2_db']} (worst {s['naive_min_gain_db']:+.2f} dB)",
+        f"- gated: a neighbour used in {s['gated_used_any']} fusions, mean gain there {s['gated_mean_gain_where_used_db']:+.2f} dB; "
+        f"gains above 0.2 dB in {s['gated_gain_over_0.2_db']} (best {s['gated_max_gain_db']:+.2f} dB); mean over all "
+        f"{s['gated_mean_gain_db']:+.2f} dB (naive {s['naive_mean_gain_db']:+.2f} dB)", "",
+        "| reference | neighbours | fusions | gated losses > 0.2 dB | gated worst | gated mean | gated used any | naive losses | naive worst | naive mean |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in groups:
+        lines.append(f"| {r['reference']} | {r['neighbours']} | {r['fusions']} | {r['gated_losses']} | {r['gated_min']:+.2f} | "
+                     f"{r['gated_mean']:+.2f} | {r['gated_used_any']} | {r['naive_losses']} | {r['naive_min']:+.2f} | {r['naive_mean']:+.2f} |")
+    lines += ["", "`good` neighbours: both restored with the true or the estimated kernel; `some bad`: at least one "
+              "with a wrong kernel, too little regularisation or not deblurred.", "",
+              "Per sequence: inter-frame shift errors (px) and each variant's PSNR are in the JSON."]
+    (RESULTS / "fusion_gate.md").write_text("\n".join(lines) + "\n")
+
+
+def shift_main(commit: str, only=None, held_out_only=False) -> None:
     rows = []
+    stem = "fusion_shifts" if only is None else f"fusion_shifts_{only[0]}x{only[1]}"
     for size, blur in (((160, 120), 20.0), ((320, 240), 40.0)):
+        if only is not None and size != only:
+            continue
         for group, cases, seed in (("tuned", TUNED, 1), ("held out", HELD_OUT, 2)):
-            if size == (320, 240) and group == "tuned":
+            if (size == (320, 240) or held_out_only) and group == "tuned":
                 continue
+            if size == (320, 240):
+                cases = cases[:4]  # one per pattern (time)
             for image, pattern in cases:
                 q = jaxdeblur.simulate_sequence(image, pattern, n_frames=3, sensor_size=size,
                                                 blur_length=blur, seed=seed)
@@ -223,13 +379,15 @@ def shift_main(commit: str) -> None:
         row["refine_s_median"] = float(np.median([r["refine_s"] for r in rs]))
         row["velocity_error_rel_max_of_medians"] = float(max(r["velocity_error_rel_median"] for r in rs))
         summary.append(row)
-    out = {"command": "python benchmarks/fusion.py --shifts", "commit": commit, "summary": summary,
+    command = "python benchmarks/fusion.py --shifts" + ("" if only is None else f" --shift-size {only[0]} {only[1]}") + (
+        " --held-out-only" if held_out_only else "")
+    out = {"command": command, "commit": commit, "summary": summary,
            "rows": rows}
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "fusion_shifts.json").write_text(json.dumps(out, indent=1) + "\n")
+    (RESULTS / f"{stem}.json").write_text(json.dumps(out, indent=1) + "\n")
     lines = [
         "# Inter-frame shift from events: accuracy before and after the span refinement", "",
-        f"Command: `/work/venv/bin/python benchmarks/fusion.py --shifts` (commit {commit}). "
+        f"Command: `/work/venv/bin/{command}` (commit {commit}). "
         "3-frame simulated sequences (40 ms exposures every 50 ms), shift between consecutive "
         "mid-exposures (about 25 px of path at 160x120 / 20 px blur, 50 px at 320x240 / 40 px) "
         "against the simulator's truth, default `KernelConfig()`, 5 ms windows. `before`: the "
@@ -253,7 +411,7 @@ def shift_main(commit: str) -> None:
                      f"{r['pair'][0]}-{r['pair'][1]} | {r['before_error_px']:.2f} | {r['padded_error_px']:.2f} | "
                      f"{r['after_error_px']:.2f} |")
     lines += ["", "Refinement times include compiles (first call per shape); 2 shared cores, timings noisy."]
-    (RESULTS / "fusion_shifts.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
 
 def main() -> None:
@@ -262,11 +420,20 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="one image per pattern")
     ap.add_argument("--shifts", action="store_true", help="inter-frame shift accuracy only")
+    ap.add_argument("--gate", action="store_true", help="quality gate on held-out sequences only")
+    ap.add_argument("--held-out-only", action="store_true", help="--shifts: skip the tuned group")
+    ap.add_argument("--resume", action="store_true", help="--gate: keep the cases already in the results")
+    ap.add_argument("--shift-size", type=int, nargs=2, default=None,
+                    help="--shifts: one size only (results fusion_shifts_WxH.{json,md})")
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=pathlib.Path(__file__).parent).stdout.strip()
     if args.shifts:
-        shift_main(commit)
+        shift_main(commit, None if args.shift_size is None else tuple(args.shift_size),
+                   held_out_only=args.held_out_only)
+        return
+    if args.gate:
+        gate_main(commit, resume=args.resume)
         return
     size = tuple(args.size)
     images = IMAGES[:1] if args.quick else IMAGES
@@ -317,12 +484,13 @@ def main() -> None:
     RESULTS.mkdir(exist_ok=True)
     out = {"meta": meta, "summary": summary, "rows": rows, "ringing_rows": ring_rows,
            "cases": cases, "ringing": ringing}
-    (RESULTS / "fusion.json").write_text(json.dumps(out, indent=1, default=float) + "\n")
-    write_md(meta, summary, rows, ring_rows)
+    stem = "fusion_quick" if args.quick else "fusion"  # a quick run keeps the full results
+    (RESULTS / f"{stem}.json").write_text(json.dumps(out, indent=1, default=float) + "\n")
+    write_md(meta, summary, rows, ring_rows, stem)
     print(json.dumps(summary, indent=1))
 
 
-def write_md(meta, summary, rows, ring_rows) -> None:
+def write_md(meta, summary, rows, ring_rows, stem="fusion") -> None:
     lines = [
         "# Frame fusion",
         "",
@@ -370,7 +538,7 @@ def write_md(meta, summary, rows, ring_rows) -> None:
         f"noisy. numpy {meta['versions']['numpy']}, jax {meta['versions']['jax']}, OpenCV {meta['versions']['cv2']}, "
         f"Python {meta['python']}.",
     ]
-    (RESULTS / "fusion.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -4,8 +4,10 @@ For a reference frame `J` and a restored neighbour `I`:
 
 1. **Event prediction.** The content displacement from `I`'s mid-exposure to `J`'s comes from
    contrast maximisation over the events between the two mid-exposure times
-   (`interframe_shift`: the kernel estimator's vmapped per-window solve, with as many windows
-   as the span needs, integrated by eq. 5).
+   (`interframe_motion`: the kernel estimator's vmapped per-window solve over the span padded
+   by one window on each side, integrated by eq. 5, then refined by maximising the contrast
+   of the whole span's events moved along the whole trajectory at once; see
+   `interframe_motion` for the measured accuracy).
 2. **SIFT, matched around the prediction.** OpenCV SIFT keypoints in 8-bit conversions of both
    images; each keypoint of `I`, moved by the prediction, is matched only to keypoints of `J`
    within `radius` px (best descriptor distance, Lowe's ratio test among those candidates,
@@ -56,6 +58,20 @@ more than 0.2 dB and the mean gain was +0.3 dB (the plain average with the same 
 down to -0.48 dB for one neighbour). Wider TV or difference bounds keep more of the gains but
 let in losses of up to 3 dB (a 20-degree kernel error on a texture changed TV by only 5 %).
 `benchmarks/fusion.py` measures the result on sequences restored with estimated kernels.
+
+**Held-out validation** (`benchmarks/fusion.py --gate`, `benchmarks/results/fusion_gate.md`:
+10 sequences, 570 fusions of a reference with two neighbours): no fusion lost more than
+0.2 dB (worst +0.00 dB; the plain average without the gate lost more than 0.2 dB in 252,
+down to -45 dB); a neighbour was used in 63 of them, gaining +1.67 dB on average there (best
++3.96 dB). The bound holds off the calibration scenes, but the gate is too
+conservative there: with both neighbours restored with their TRUE kernels it rejected them on
+most of these scenes, where the plain average gained 1.2 to 2 dB. The checks that rejected
+true-kernel neighbours (measured): fewer than `min_inliers` SIFT matches on a smooth noisy
+scene (moon: 2 and 4 matches); the difference ratio on noisy frames (cat, noise 0.01: 0.70
+and 0.85 against 0.55; the frame noise is not in its scale); the TV ratio on a spiral, whose
+frames have different blur lengths (page: 1.08 and 1.16 against 1.05); the consensus check
+(rocket: 1.82x against 1.6x). Not recalibrated yet: loosening any of these must be checked
+against the wrong-kernel cases that the calibration saw them stop.
 
 This is the imperative layer (OpenCV, host-side numpy); the event part calls the jitted
 kernel-estimation core.
@@ -266,7 +282,18 @@ def interframe_motion(
        median / max error 0.21 / 1.5 px with counts, 1.5 / 45 px with polarities, 0.8 / 4.1 px
        with one image per polarity).
 
-    The shift only centres the SIFT search in `fuse`, whose gate checks it against the images.
+    Measured against the simulator's truth (3-frame sequences, 50 ms between mid-exposures,
+    default `KernelConfig()`; `benchmarks/fusion.py --shifts`, results in
+    `benchmarks/results/fusion_shifts_*.md`): on the 8 sequences the settings were chosen on
+    (160x120, ~25 px of path) the error went from median 0.57 / max 2.56 px (the per-window
+    estimate over the two mid-exposures alone) to 0.11 / 0.73 px; on 10 held-out pairs (other
+    images, another seed) from 0.59 / 2.25 px to 0.13 / 0.32 px; at 320x240 (~50 px of path)
+    on 8 held-out pairs from 0.34 / 0.77 px to 0.09 / 0.19 px. Known failures: a span the
+    estimator's motion test calls still gets a zero shift (two held-out spirals: 3.6 px off);
+    on a scene of large uniform regions with few events (colorwheel, 41k events in 3 frames)
+    the per-window estimate was already 45 to 77 px off and the refinement left 35 to 62 px
+    (the gate kept the unfused frames). The shift only centres the SIFT search in `fuse`, whose gate
+    checks it against the images.
 
     Args:
         events: the packet, t in s; must cover `[lo, hi]` (ideally one window more on each
@@ -325,6 +352,11 @@ def interframe_motion(
     u, refined, gain = u0, False, 0.0
     t0 = time.perf_counter()
     if refine and est.motion:
+        # Only where the estimator saw motion. Started from the windows' own solves where it
+        # saw none, the refinement also "found" motion in the background noise of a still
+        # scene (measured: a 15 px shift at 11 % more contrast than zero motion), though it
+        # also recovered a real spiral span the motion test had called still (0.12 px from
+        # its 3.6 px shift): no threshold on that gain is measured to be safe yet.
         u, refined, gain = _refine(events, begin, end, D, u0, seed)
     timings["refine"] = time.perf_counter() - t0
     d = interval_displacements(u, 1.0)  # px per interval (u is in px per interval)

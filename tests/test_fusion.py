@@ -189,17 +189,22 @@ def test_interframe_shift_matches_true_shift(seq, motion):
         assert len(m.window_times) == 12 and m.motion and m.refined
         assert all(r in ("successful", "max_steps_reached", "re_solved") for r in m.result_names)
         true = seq.shift(i, i + 1)
-        # ~21 px of motion; the prediction only centres fuse's 10 px SIFT search, so 2 px is
-        # what fusion needs (measured 0.3 to 1.7 px as the estimator evolved).
-        assert np.hypot(*(np.asarray(m.shift) - true)) < 2.0, (m.shift, true)
-        # The windows' velocities follow the true mean velocity (px/s) over each window.
-        half = 0.5 * (m.window_times[1] - m.window_times[0])
-        v_true = (seq.displacement(m.window_times + half, 0.0)
-                  - seq.displacement(m.window_times - half, 0.0)) / (2 * half)
-        # (measured: median error 6 to 13 % of the speed with 4096 events per window)
-        assert np.median(np.linalg.norm(m.velocities - v_true, axis=1)) < 0.2 * np.median(
-            np.linalg.norm(v_true, axis=1)
-        )
+        err = np.hypot(*(np.asarray(m.shift) - true))
+        # ~21 px of motion. Measured here 0.07 and 0.17 px. Held out (other images and seed,
+        # default config; benchmarks/results/fusion_shifts_160x120*.md): at most 0.32 and
+        # 0.18 px in two runs, except where the per-window estimator failed (motion test
+        # "still", or a scene with few events: 3.6 to 62 px, the previous method too); on
+        # the tuned sequences at most 0.73 px (a brick texture's circle).
+        assert err < 0.5, (m.shift, true)
+        # The span refinement is what makes it accurate: the per-window estimate alone was
+        # 0.43 and 1.18 px off here.
+        assert err < 0.5 * np.hypot(*(np.asarray(m.initial_shift) - true))
+        # The velocity samples follow the true velocity (px/s) at the window centres
+        # (measured: median error 2.4 and 3.6 % of the speed; before the span refinement
+        # 6 to 13 % against the window means).
+        v_true = seq.velocity(m.window_times)
+        speed = np.median(np.linalg.norm(v_true, axis=1))
+        assert np.median(np.linalg.norm(m.velocities - v_true, axis=1)) < 0.08 * speed
     # Composition across frames, and the reverse direction is the negative.
     steps = motion
     np.testing.assert_allclose(fusion.neighbour_shift(steps, 0, 2),
@@ -357,11 +362,17 @@ def test_fuse_bad_input(restored):
                if n not in ("reference", "neighbours", "predicted_shifts"))
 
 
-def test_fuse_sequence_end_to_end(restored, seq):
+@pytest.fixture(scope="module")
+def fused_sequence(restored):
+    q, R = restored
+    return fusion.fuse_sequence(R, [f.t_mid for f in q.frames], q.events, k=1,
+                                config=KernelConfig(max_events=4096))
+
+
+def test_fuse_sequence_end_to_end(restored, fused_sequence):
     # Restored frames + events -> the k = 1 neighbours of every frame, shifts from the events.
     q, R = restored
-    cfg = KernelConfig(max_events=4096)
-    out = fusion.fuse_sequence(R, [f.t_mid for f in q.frames], q.events, k=1, config=cfg)
+    out = fused_sequence
     assert [r.neighbour_frames for r in out] == [(1,), (0, 2), (1,)]
     for i, r in enumerate(out):
         sharp = q.frames[i].sharp
@@ -370,6 +381,36 @@ def test_fuse_sequence_end_to_end(restored, seq):
     assert _psnr(out[1].image, q.frames[1].sharp) > _psnr(R[1], q.frames[1].sharp) + 0.5
     rep = out[1].to_report()
     assert rep["neighbour_frames"] == [0, 2] and rep["used_frames"] == [0, 2]
+
+
+def test_fuse_frame_from_its_window_equals_the_whole_sequence(restored, fused_sequence):
+    # Streaming: frame i fused from a rolling window (its k = 1 neighbours and the events from
+    # the window's first exposure start to its last exposure end) is the sequence's result.
+    q, R = restored
+    mids = [f.t_mid for f in q.frames]
+    cache = {}
+    for i, (a, b) in ((0, (0, 2)), (2, (1, 3))):
+        ev = q.events.time_slice(q.frames[a].t_begin, q.frames[b - 1].t_end)
+        assert len(ev) < len(q.events)
+        res = fusion.fuse_frame(i - a, R[a:b], mids[a:b], ev, k=1,
+                                config=KernelConfig(max_events=4096), motions=cache, frame_offset=a)
+        want = fused_sequence[i]
+        assert res.neighbour_frames == want.neighbour_frames and res.used == want.used
+        np.testing.assert_array_equal(res.image, want.image)
+        np.testing.assert_array_equal(res.count, want.count)
+        for r, w in zip(res.neighbours, want.neighbours):
+            assert r.predicted_shift == w.predicted_shift and r.reason == w.reason
+    # The cache holds each consecutive pair once (keyed by its mid-exposure times), so the
+    # rolling loop estimates every pair once; a cached entry is used as given.
+    assert sorted(cache) == [(mids[0], mids[1]), (mids[1], mids[2])]
+    fake = dataclasses.replace(cache[(mids[0], mids[1])], shift=(0.0, 0.0))
+    cache[(mids[0], mids[1])] = fake
+    res = fusion.fuse_frame(0, R[:2], mids[:2], q.events, k=1, motions=cache)
+    assert res.neighbours[0].predicted_shift == (0.0, 0.0)
+    with pytest.raises(InputError, match="index"):
+        fusion.fuse_frame(2, R[:2], mids[:2], q.events)
+    with pytest.raises(InputError, match="skip"):
+        fusion.fuse_frame(0, R[:2], mids[:2], q.events, skip=[False])
 
 
 def test_public_names():
