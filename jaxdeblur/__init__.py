@@ -54,5 +54,12 @@ from .pipeline import (
     deblur as deblur,
     deblur_recording as deblur_recording,
 )
+# --- many frames: batches sharded over devices (_batch.py), Dask clusters (cluster.py) ---
+from ._batch import (
+    deblur_batch as deblur_batch,
+    deconvolve_batch as deconvolve_batch,
+    estimate_kernels as estimate_kernels,
+)
+from .cluster import deblur_recordings as deblur_recordings
 
 __version__ = "0.1.0"

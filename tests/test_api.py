@@ -9,7 +9,9 @@ import jaxdeblur
 PUBLIC = [
     "Events", "read_events", "read_frames", "write_events", "read_image", "write_image",
     "estimate_kernel", "KernelConfig", "KernelEstimate", "deconvolve", "deblur", "DeblurConfig",
-    "DeblurResult", "simulate", "psnr", "ssim", "InputError",
+    "DeblurResult", "simulate", "psnr", "ssim", "InputError", "fuse", "open_recording", "write_recording",
+    "simulate_sequence", "deblur_recording", "deblur_batch", "estimate_kernels", "deconvolve_batch",
+    "deblur_recordings",
 ]
 
 
