@@ -228,6 +228,7 @@ def deblur_recording(
     Returns:
         The per-frame report entries.
     """
+    import jax
     from tqdm import tqdm
 
     from ._recording import open_recording
@@ -235,8 +236,6 @@ def deblur_recording(
 
     path = pathlib.Path(path)
     out = pathlib.Path(out_dir)
-    import jax
-
     devices = tuple(jax.devices() if devices is None else devices)
     batched = len(devices) > 1 or batch_size is not None
     batch_size = len(devices) if batch_size is None else int(batch_size)
@@ -264,7 +263,7 @@ def deblur_recording(
         out.mkdir(parents=True, exist_ok=True)
         like = ImageInfo(8, rec.channels)
         # One padded window length for every batch of the recording: one compiled program.
-        min_length = _recording_min_length(rec, start, stop, config) if batched else None
+        min_length = _recording_min_length(rec, start, stop, config, margin) if batched else None
         items = _restore(rec.iter_frames(start, stop, margin=margin), config, batch_size, devices,
                          batched, min_length)
         items = _fuse_stream(items, fuse, config, window) if fuse > 0 else ((r.entry, r.image) for r in items)
@@ -280,15 +279,14 @@ def deblur_recording(
     return entries
 
 
-def _recording_min_length(rec, start: int, stop: int, config: DeblurConfig) -> int:
+def _recording_min_length(rec, start: int, stop: int, config: DeblurConfig, margin: float) -> int:
     """The padded window length that holds the busiest window of frames `start..stop-1`: from
     one pass over the frames' event counts (`iter_frames` without keeping anything)."""
     from ._windows import bucket_length, window_times
 
     k = config.kernel
     most = 1
-    for fr in rec.iter_frames(start, stop, margin=0.5 * float(np.max(np.diff(rec.exposures, axis=1)))
-                              + abs(config.time_offset)):
+    for fr in rec.iter_frames(start, stop, margin=margin):
         t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
         centres = window_times(t0, t1, k.n_windows)
         half = 0.5 * float(k.window_length) * (t1 - t0) / k.n_windows
@@ -338,7 +336,7 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
         entry = entries[i]
         images[i], entry["status"] = result.image, result.status
         entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
-        if result.kernel is not None:
+        if result.status == "deblurred" and result.kernel is not None:  # the PSF deconvolved with
             entry["kernel_size"] = int(result.kernel.shape[0])
         if result.kernel_estimate is not None:
             est = result.kernel_estimate
