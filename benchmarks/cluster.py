@@ -17,15 +17,14 @@ match the serial run's. Writes benchmarks/results/cluster{,_quick}.{json,md}.
 import argparse
 import csv
 import json
-import os
 import pathlib
-import platform
 import shutil
-import subprocess
 import tempfile
 import time
 
 import numpy as np
+
+import _common  # benchmarks/ (the script's folder)
 
 from jaxdeblur import cluster
 from jaxdeblur.pipeline import DeblurConfig, deblur_recording, versions
@@ -114,20 +113,14 @@ def main() -> None:
                          "compile_s_estimate": times[0] - times[1],
                          "frames_per_s_warm": n_frames / times[1], "frames_per_s_cold": n_frames / times[0],
                          "accuracy": acc, "worker_env": cluster.worker_environment(n)})
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=pathlib.Path(__file__).parent).stdout.strip()
-    except OSError:
-        commit = ""
+    commit = _common.commit()
     result = {
         "command": "python benchmarks/cluster.py" + (" --quick" if args.quick else ""),
         "set": {"recordings": len(paths), "frames": n_frames, "deblurred_frames": n_deblurred,
                 "real_copies": copies, "simulated": {"frames": sim_frames, "sensor_size": list(size)}},
         "serial": {"cold_s": serial_cold, "warm_s": serial_warm, "frames_per_s_warm": n_frames / serial_warm},
         "cluster": runs,
-        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-                    "load_average": list(os.getloadavg()),
-                    "note": "2 cores shared with other jobs while measured: noisy"},
+        "machine": _common.machine(),
         "versions": versions(), "commit": commit,
     }
     RESULTS.mkdir(exist_ok=True)
@@ -138,8 +131,7 @@ def main() -> None:
         "",
         f"Command: `{result['command']}` (commit {commit}). Set: {len(paths)} recordings, {n_frames} frames "
         f"({n_deblurred} with motion, deblurred; the rest are the still real recordings, no_motion). "
-        f"Load average at the end: " + ", ".join(f"{v:.1f}" for v in result["machine"]["load_average"])
-        + f" on {os.cpu_count()} cores, shared with other jobs: timings are noisy.",
+        + _common.load_sentence(result["machine"]) + " (At the end of the run.)",
         "",
         "| | cold run, s (compiles) | steady run, s | frames/s steady | compile, s (cold - steady) |",
         "|---|---|---|---|---|",

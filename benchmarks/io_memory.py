@@ -26,24 +26,10 @@ import time
 
 import numpy as np
 
+from _common import reset_peak, status_bytes  # benchmarks/ (the script's folder)
+
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 SENSOR = (640, 480)
-
-
-def _status_bytes(field: str) -> int:
-    with open("/proc/self/status") as f:
-        line = next(line for line in f if line.startswith(field + ":"))
-    return int(line.split()[1]) * 1024  # kB
-
-
-def _reset_peak() -> bool:
-    """Reset the process's peak RSS (VmHWM) to its current RSS (Linux >= 4.0)."""
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
 
 
 def _child(mode: str, path: str, expect: dict) -> None:
@@ -57,8 +43,8 @@ def _child(mode: str, path: str, expect: dict) -> None:
         arrays = (src.x.copy(), src.y.copy(), src.t.copy(), ((src.p + 1) // 2).astype(np.int8))
         del src
     # The imports' own peak (jax, h5py) would hide the read's: reset the high-water mark first.
-    reset = _reset_peak()
-    rss0 = _status_bytes("VmRSS")
+    reset = reset_peak()
+    rss0 = status_bytes("VmRSS")
     start = time.perf_counter()
     if mode == "loadtxt":
         rows = np.loadtxt(path)
@@ -73,7 +59,7 @@ def _child(mode: str, path: str, expect: dict) -> None:
         seconds = time.perf_counter() - start
         n, x_sum, t_first, t_last = len(ev), int(ev.x.sum(dtype=np.int64)), ev.t[0], ev.t[-1]
         nbytes = ev.x.nbytes + ev.y.nbytes + ev.t.nbytes + ev.p.nbytes
-    peak = _status_bytes("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = status_bytes("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     key = "slice" if mode == "slice" else "whole"
     ok = (n, x_sum) == tuple(expect[key][:2]) and t_first == expect[key][2] and t_last == expect[key][3]
     print(json.dumps(dict(seconds=seconds, peak_rss_increase=peak - rss0, nbytes=nbytes, n=n, correct=bool(ok))))

@@ -36,6 +36,8 @@ import time
 
 import numpy as np
 
+from _common import reset_peak, status_bytes  # benchmarks/ (the script's folder)
+
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 W, H = 346, 260
 T0_US = 1_600_000_000_000_000  # an absolute clock, as DV writes
@@ -44,24 +46,8 @@ SPEED = float(np.hypot(*VELOCITY))
 TRAFFIC = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "davis346_traffic_static.aedat4"
 
 
-def _status_bytes(field: str) -> int:
-    with open("/proc/self/status") as f:
-        line = next(line for line in f if line.startswith(field + ":"))
-    return int(line.split()[1]) * 1024  # kB
-
-
-def _reset_peak() -> bool:
-    """Reset the process's peak RSS (VmHWM) to its current RSS (Linux >= 4.0)."""
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
-
-
 def _peak_since(reset: bool) -> int:
-    return _status_bytes("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return status_bytes("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
 # ------------------------------------------------------------------------------------------
@@ -156,8 +142,8 @@ def _child_stream(path: str, expect: dict) -> dict:
     import jaxdeblur
 
     margin = expect["margin"]
-    reset = _reset_peak()
-    rss0 = _status_bytes("VmRSS")
+    reset = reset_peak()
+    rss0 = status_bytes("VmRSS")
     start = time.perf_counter()
     rec = jaxdeblur.open_recording(path)
     open_s = time.perf_counter() - start
@@ -169,7 +155,7 @@ def _child_stream(path: str, expect: dict) -> dict:
         x_sums.append(int(f.events.x.sum(dtype=np.int64)))
         n_events += len(f.events)
         if f.index % every == every - 1:  # resident memory along the way: flat, not growing
-            samples.append((f.index + 1, _status_bytes("VmRSS") - rss0))
+            samples.append((f.index + 1, status_bytes("VmRSS") - rss0))
     iter_s = time.perf_counter() - start
     rec.close()
     peak = _peak_since(reset) - rss0
@@ -199,8 +185,8 @@ def _child_whole(path: str, expect: dict) -> dict:
 
     import jaxdeblur
 
-    reset = _reset_peak()
-    rss0 = _status_bytes("VmRSS")
+    reset = reset_peak()
+    rss0 = status_bytes("VmRSS")
     start = time.perf_counter()
     events, frames = jaxdeblur.read_recording(path)
     seconds = time.perf_counter() - start

@@ -12,13 +12,12 @@ inside both paths). Writes benchmarks/results/sweep{,_quick}.{json,md}.
 
 import argparse
 import json
-import os
 import pathlib
-import platform
-import subprocess
 import time
 
 import numpy as np
+
+import _common  # benchmarks/ (the script's folder)
 
 from jaxdeblur import KernelConfig, estimate_kernel, simulate
 from jaxdeblur.pipeline import versions
@@ -81,11 +80,7 @@ def main() -> None:
             estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=c)
         t_separate.append(time.perf_counter() - t)
     med_v, med_s, med_m = float(np.median(t_vmapped)), float(np.median(t_separate)), float(np.median(t_map))
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=pathlib.Path(__file__).parent).stdout.strip()
-    except OSError:
-        commit = ""
+    commit = _common.commit()
     result = {
         "command": "python benchmarks/sweep.py" + (" --quick" if args.quick else ""),
         "scene": {"image": "camera", "pattern": "circle", "sensor_size": list(size), "events": len(sim.events)},
@@ -106,9 +101,7 @@ def main() -> None:
                          "separate": 1e3 * med_s / len(combos)},
         "speedup": med_s / med_v,
         "speedup_map": med_s / med_m,
-        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-                    "load_average": list(os.getloadavg()),
-                    "note": "2 cores shared with other jobs while measured: noisy"},
+        "machine": _common.machine(),
         "versions": versions(), "commit": commit,
     }
     RESULTS.mkdir(exist_ok=True)
@@ -119,9 +112,7 @@ def main() -> None:
         f"# Sweep: {len(combos)} points (sigma x grid_sigma) vmapped vs separate calls",
         "",
         f"Command: `{result['command']}` (commit {commit}). Scene: camera/circle {size[0]}x{size[1]}, "
-        f"{len(sim.events):,} events. Load average while measured: "
-        + ", ".join(f"{v:.1f}" for v in result["machine"]["load_average"])
-        + f" on {os.cpu_count()} cores (shared machine: timings are noisy).",
+        f"{len(sim.events):,} events. " + _common.load_sentence(result["machine"]),
         "",
         "| | vmapped (one solve) | lax.map (one program) | separate calls |",
         "|---|---|---|---|",
