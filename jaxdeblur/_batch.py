@@ -22,18 +22,12 @@ solver loops run until the slowest of all `B N` windows stops, and padding to th
 bucket adds work); its gain is one compile for a recording instead of one per bucket, and the
 frames axis to shard (benchmarks/results/devices.md).
 
-Equal to the per-frame functions: each frame gets the PRNG key `estimate_kernel` uses, and a
-frame whose own bucket is the batch's `L` gives the per-frame result to float32 rounding (tested).
-A frame padded beyond its own bucket does NOT give bit-for-bit its per-frame result, for two
-reasons inside `estimate_windows`, both functions of `L`: the sub-pixel jitter is drawn with shape
-`[N, L]` (the threefry counter of event `j` of window `i` is `i L + j`, so every window but the
-first gets other jitter values), and the strided subsets of the start (`L // grid_events`) and of
-the coarse solve (`L // coarse_events`) take every k-th slot, padding included, so a frame
-padded to twice its bucket starts, scales and judges motion from half as many real events.
-Measured (benchmarks/devices.py, 16 frames of 100-250 k events, buckets 8192 to 32768 padded to
-32768): median velocity error 3.1 % batched against 3.4 % per frame, but the sparsest frame
-(110 k events, bucket 16384) came out "no motion" batched (20.6 % error per frame). Keep
-`min_length` near the recording's usual bucket rather than far above it.
+Equal to the per-frame functions: each frame gets the PRNG key `estimate_kernel` uses, and its
+sub-pixel jitter and event subsets depend only on its own windows (one key per window, subsets
+spread over each window's own count), so a frame padded into a batch beyond its own bucket gives
+its per-frame result (bitwise on the tested frames; in general to float32 rounding of the vmapped
+sums). (Before: jitter drawn with shape `[N, L]` and strides of `L`; measured then, 16 frames
+padded to 32768: the sparsest frame came out "no motion" batched, 20.6 % error per frame.)
 
 `deconvolve_batch` vmaps one method's solve over frames of one shape, each with its own
 noise-adaptive `lam`/`sigma` (resolved on the host per frame, then stacked so the config leaves

@@ -46,12 +46,14 @@ class Canvas(eqx.Module):
         height, width: canvas size in canvas px, border included.
         pad: border in canvas px on each side.
         scale: sensor px per canvas px (1 = full resolution).
+        sensor_size: `(width, height)` of the sensor, sensor px.
     """
 
     height: int = eqx.field(static=True)
     width: int = eqx.field(static=True)
     pad: int = eqx.field(static=True)
     scale: int = eqx.field(static=True)
+    sensor_size: tuple[int, int] = eqx.field(static=True)
 
 
 def make_canvas(sensor_size: tuple[int, int], *, margin: float, scale: int = 1) -> Canvas:
@@ -62,7 +64,8 @@ def make_canvas(sensor_size: tuple[int, int], *, margin: float, scale: int = 1) 
     w, h = sensor_size
     pad = int(-(-float(margin) // scale)) + 4
     return Canvas(
-        height=-(-h // scale) + 2 * pad, width=-(-w // scale) + 2 * pad, pad=pad, scale=int(scale)
+        height=-(-h // scale) + 2 * pad, width=-(-w // scale) + 2 * pad, pad=pad, scale=int(scale),
+        sensor_size=(int(w), int(h)),
     )
 
 
@@ -212,6 +215,33 @@ def iwe(
     )
 
 
+def fov_weights(
+    xw: Float[Array, " n"], yw: Float[Array, " n"], sensor_size: tuple[int, int], taper: float
+) -> Float[Array, " n"]:
+    """Weights of warped events that fade to 0 at the sensor's border, over `taper` px.
+
+    The sensor's field of view is a structure that does not move with the content: warped by
+    `u`, the events of a window fill the sensor rectangle shifted by `-s u` at each time `s`,
+    so the IWE has an edge at the border that is sharpest at `u = 0`. On scenes whose texture
+    constrains one direction weakly that edge pulls the estimate towards zero along it (brick,
+    a straight path at 30 degrees: the weak component 6 % short; with an 8 px taper 1 %).
+    Weighting each event by where it lands (warped position, so the weight is fixed in the
+    IWE's frame) hides the edge: `sin^2` ramps over `taper` px inside the border, 1 beyond.
+
+    Arguments:
+        xw, yw: `[n]` warped positions, sensor px.
+        sensor_size: `(width, height)` px.
+        taper: ramp width, px (> 0).
+    """
+    w, h = sensor_size
+
+    def ramp(d):
+        return jnp.sin(0.5 * math.pi * jnp.clip(d / taper, 0.0, 1.0)) ** 2
+
+    # Pixel centres are at integers: the sensor covers [-1/2, w - 1/2] x [-1/2, h - 1/2].
+    return ramp(xw + 0.5) * ramp(w - 0.5 - xw) * ramp(yw + 0.5) * ramp(h - 0.5 - yw)
+
+
 def contrast(img: Float[Array, "h w"], objective: str) -> Float[Array, ""]:
     """Unnormalised contrast of a smoothed IWE, computed directly (the reference form):
     sum of squared deviations from the mean (`"variance"`, the paper's) or sum of squared
@@ -316,6 +346,7 @@ def loss(
     *,
     radius: int,
     objective: str = "variance",
+    fov_taper: float = 0.0,
 ) -> Float[Array, ""]:
     """Negative contrast of the smoothed IWE, normalised by the summed squared weights.
 
@@ -331,28 +362,35 @@ def loss(
         canvas: the canvas geometry (static).
         radius: half-width of the smoothing kernel, canvas px (static).
         objective: `"variance"` or `"gradient"` (static).
+        fov_taper: > 0: weight events by `fov_weights` over this many px (static); the
+            normalisation keeps the unweighted sum, so values stay comparable across `u`.
     """
     xw, yw = warp(x, y, s, u)
+    norm = jnp.maximum(jnp.sum(w * w), 1.0)
+    if fov_taper > 0:
+        w = w * fov_weights(xw, yw, canvas.sensor_size, fov_taper)
     inv = 1.0 / canvas.scale
     taps = gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius)
     q = quadratic_contrast(
         xw * inv + canvas.pad, yw * inv + canvas.pad, w, taps, canvas.height, canvas.width,
         objective,
     )
-    norm = jnp.maximum(jnp.sum(w * w), 1.0)
     return -q / norm
 
 
-def loss_reference(u, x, y, s, w, sigma, canvas, *, radius, objective="variance"):
+def loss_reference(u, x, y, s, w, sigma, canvas, *, radius, objective="variance", fov_taper=0.0):
     """`loss` computed directly (IWE, smoothing, `contrast`) with autodiff through a plain
     scatter: the reference the fused form is tested against."""
     xw, yw = warp(x, y, s, u)
+    norm = jnp.maximum(jnp.sum(w * w), 1.0)
+    if fov_taper > 0:
+        w = w * fov_weights(xw, yw, canvas.sensor_size, fov_taper)
     inv = 1.0 / canvas.scale
     img = splat_bilinear_reference(
         xw * inv + canvas.pad, yw * inv + canvas.pad, w, canvas.height, canvas.width
     )
     img = smooth(img, gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius))
-    return -contrast(img, objective) / jnp.maximum(jnp.sum(w * w), 1.0)
+    return -contrast(img, objective) / norm
 
 
 # --------------------------------------------------------------------------------------------

@@ -12,17 +12,26 @@ Paper sections 3.1.1 to 3.1.3. For one frame:
       coarse canvas scores every displacement `u = v T` px on the grid at once (from zero a
       local solver lands in the wrong basin); `init="grid"` evaluates the contrast on a grid;
    c. per window, `optx.minimise` (BFGS by default) of the negative contrast: on a 1/2
-      resolution canvas with a strided subset of the events, then a short refinement at full
+      resolution canvas with an evenly spread subset of the events, then a short refinement at full
       resolution with all of them. The loss is divided by a curvature probe at the start so
       that the solver's unit initial Hessian is about right (steps and tolerances in px);
    d. a consistency pass: the windows furthest from what their neighbours predict (a cubic
       through the two on each side) are re-solved from that prediction, and the re-solve is
       kept only where it reaches a better contrast;
+   d'. an acceleration pass: every window re-solved with a quadratic warp whose acceleration
+      comes from the velocity curve through its neighbours (a turning path's events cannot be
+      aligned by a constant velocity, and the contrast then favours a tangent of the curve);
    e. per-window result codes; windows with too few events, or whose solve failed, are filled
-      by linear interpolation from the good ones;
-3. host: velocities `u / T` corrected to the window centres (`point_velocities`), the quadratic
-   fit and integration of eq. 5 (`_trajectory.py`), the dense position curve and the kernel
-   (`_kernel.py`); a delta kernel when the windows show no measurable motion.
+      by linear interpolation from the good ones; each window's 2x2 curvature at its solution;
+   Every loss weights the warped events down near the sensor border (`fov_taper`): the field
+   of view's edge does not move with the content and would pull weakly constrained components
+   towards zero motion.
+3. host: the displacements refitted with the curvatures as weights and a cubic smoothness
+   penalty (`curvature_weighted_fit`: a direction a window barely determines, the aperture
+   problem on anisotropic texture, follows its neighbours), velocities `u / T` corrected to the
+   window centres (`point_velocities`), the quadratic fit and integration of eq. 5
+   (`_trajectory.py`), the dense position curve and the kernel (`_kernel.py`); a delta kernel
+   when the windows show no measurable motion.
 
 All `N` windows go through one `vmap`; `optx.minimise` runs with `throw=False` so one bad
 window never aborts the frame. The compiled entry point is `estimate_windows_jit` (it passes
@@ -52,6 +61,7 @@ from ._trajectory import (
     dense_trajectory,
     interval_displacements,
     point_velocities,
+    quadratic_coefficients,
     samples_for,
     taper_weights,
 )
@@ -107,6 +117,9 @@ class KernelConfig(eqx.Module):
             coarse solve is BFGS) (static).
         sigma: Gaussian smoothing of the IWE, px.
         smoothing_radius: half-width of the smoothing kernel, px (static).
+        fov_taper: warped events are weighted down to 0 over this many px at the sensor's
+            border (`_contrast.fov_weights`: the field of view's edge does not move with the
+            content and pulls weakly constrained components towards zero); 0 = off (static).
         jitter: seeded uniform sub-pixel jitter of +-0.5 px on event coordinates (static).
         max_displacement: largest displacement per window the initialisation covers, px per
             axis (static: it sets the search range and the canvas border).
@@ -117,12 +130,12 @@ class KernelConfig(eqx.Module):
             solve runs on that coarser canvas (up to `max_steps`) and a full-resolution
             refinement of up to `refine_steps` follows; 1 = one full-resolution solve.
         refine_steps: step budget of the full-resolution refinement (static; 0 = none).
-        coarse_events: events per window (a strided subset) in the coarse solve (static); the
-            refinement uses them all.
+        coarse_events: events per window (a subset spread over the window) in the coarse
+            solve (static); the refinement uses them all.
         grid_scale: sensor px per px of the canvas of the start (either init) (static).
         grid_step: spacing of the candidate displacements of `init="grid"`, px (static).
-        grid_events: events per window (a strided subset) for the start, the curvature probe
-            and the motion evidence (static).
+        grid_events: events per window (a subset spread over the window) for the start, the
+            curvature probe and the motion evidence (static).
         grid_sigma: smoothing of the start's IWE, sensor px.
         grid_smoothing_radius: half-width of that smoothing kernel, grid px (static).
         max_steps: step budget of the first (coarse) solve per window (static); a vmapped
@@ -132,6 +145,13 @@ class KernelConfig(eqx.Module):
             makes the objective noisy below about 0.01 px, where a tighter tolerance only
             spends steps backtracking).
         consistency: run the consistency pass (static).
+        acceleration_passes: re-solves of every window with a quadratic warp `x - u s -
+            a s^2 / 2` whose `a` comes from the neighbouring windows' estimates (static; 0 =
+            the paper's constant-velocity warp only). On a turning path a linear warp cannot
+            align a window's events. Off by default: on the Table 1 scenes it changed PSNR by
+            -0.6 to +0.6 dB per scene and +0.15 / -0.02 / -0.02 dB on average (circle / wave /
+            spiral) for a second solve of every window; the worst spiral windows on brick are
+            off even with the true acceleration in the warp (table1_estimator.md).
         taper: time weighting of the events in a window, `"none"`, `"triangle"` or `"hann"`
             (static); with `window_length` above 1 it keeps windows long (more events, more of
             the motion) while weighting the centre.
@@ -144,6 +164,18 @@ class KernelConfig(eqx.Module):
             interpolation of its neighbours.
         consistency_relative: see `consistency_tolerance`.
         min_events: windows with fewer valid events are `too_few_events`.
+        trajectory_stiffness: `lambda` of the curvature-weighted fit of the windows'
+            displacements (host side, `curvature_weighted_fit`): minimise `sum_i (u_i - e_i)'
+            W_i (u_i - e_i) + lambda |fourth differences of u|^2`, `e_i` the window's
+            estimate, `W_i` its `curvature` divided by the largest eigenvalue (1 along the
+            best-determined direction). An inner window sits in up to five fourth differences
+            (squared coefficients summing to 70), so a direction its events determine `r`
+            times worse than the best follows the cubic through its neighbours once `r` is
+            above about `1 / (70 lambda)` (7 at the default), and a well-determined one
+            moves `70 lambda / (1 + 70 lambda)` (12 %) of its distance to that cubic. 0 = off.
+            Chosen on the Table 1 scenes (benchmarks/results/table1_estimator.md section 4):
+            it lifts the anisotropic brick scenes (wave +1.8 dB) and costs the others at most
+            0.3 dB; larger values pull turning paths (spirals) towards a biased cubic.
         min_improvement, max_inconsistency: the frame shows measurable motion when the
             median over windows of the relative contrast gain of the solution over zero
             motion exceeds `min_improvement`, or when that gain is positive and the windows
@@ -165,6 +197,7 @@ class KernelConfig(eqx.Module):
     solver: str = eqx.field(static=True, default="bfgs")
     sigma: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
     smoothing_radius: int = eqx.field(static=True, default=3)
+    fov_taper: float = eqx.field(static=True, default=8.0)
     jitter: bool = eqx.field(static=True, default=True)
     max_displacement: float = eqx.field(static=True, default=24.0)
     grid_scale: int = eqx.field(static=True, default=4)
@@ -180,9 +213,11 @@ class KernelConfig(eqx.Module):
     rtol: float = eqx.field(static=True, default=1e-4)
     atol: float = eqx.field(static=True, default=1e-2)
     consistency: bool = eqx.field(static=True, default=True)
+    acceleration_passes: int = eqx.field(static=True, default=0)
     midpoint_correction: bool = eqx.field(static=True, default=True)
     taper: str = eqx.field(static=True, default="hann")
     max_resolve: int = eqx.field(static=True, default=2)
+    trajectory_stiffness: Float[Array, ""] = eqx.field(default=0.002, converter=_f32)
     consistency_tolerance: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
     consistency_relative: Float[Array, ""] = eqx.field(default=0.25, converter=_f32)
     min_events: Float[Array, ""] = eqx.field(default=64.0, converter=_f32)
@@ -217,10 +252,13 @@ class WindowSolution(eqx.Module):
         displacement: `[N, 2]` displacement of the content over each window, px
             (`v = displacement / T`).
         loss: `[N]` objective at the solution (negative normalised contrast, on the coarse
-            solve canvas and a strided subset of the events: it ranks solutions).
+            solve canvas and a subset of the events: it ranks solutions).
         improvement: `[N]` relative contrast gain of the solution over zero motion.
         result: `[N]` `WindowResult`.
         steps: `[N]` solver steps (both passes).
+        curvature: `[N, 2, 2]` Hessian of the full-resolution loss at the solution, per px^2
+            (central differences of its gradient, 0.5 px): how well the events determine
+            each direction (on anisotropic texture one eigenvalue is 10 to 50 times the other).
     """
 
     displacement: Float[Array, "n 2"]
@@ -228,6 +266,7 @@ class WindowSolution(eqx.Module):
     improvement: Float[Array, " n"]
     result: WindowResult
     steps: Int[Array, " n"]
+    curvature: Float[Array, "n 2 2"]
 
 
 def _grid(config: KernelConfig) -> np.ndarray:
@@ -352,9 +391,16 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
     count = jnp.asarray(windows.count)
     n, L = x.shape
     if config.jitter:
-        kx, ky = jr.split(key)
-        x = x + jr.uniform(kx, x.shape, jnp.float32, -0.5, 0.5)
-        y = y + jr.uniform(ky, y.shape, jnp.float32, -0.5, 0.5)
+        # One key per window and 1-D draws: an event's jitter depends on its window and its
+        # place in it, not on the padded length or the number of windows (so a frame gives the
+        # same result alone or padded into a batch).
+        def jitter(k):
+            kx, ky = jr.split(k)
+            return (jr.uniform(kx, (L,), jnp.float32, -0.5, 0.5),
+                    jr.uniform(ky, (L,), jnp.float32, -0.5, 0.5))
+
+        jx, jy = jax.vmap(jitter)(jr.split(key, n))
+        x, y = x + jx, y + jy
     w = p if config.image == "polarity" else jnp.abs(p)
     if config.taper != "none":
         w = w * taper_weights(s, config.taper)
@@ -372,13 +418,25 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         scale=config.grid_scale,
     )
     cands = jnp.asarray(_grid(config))
-    stride = max(1, L // config.grid_events)
+
+    def spread(size):
+        # `[N, size]` indices of a subset spanning each window's valid events evenly in time
+        # (not the first events), or all of them (then padding) when it has at most `size`:
+        # it depends on the window's own count, not on the padded length.
+        size = min(size, L)
+        j = jnp.arange(size, dtype=jnp.float32)
+        c = count[:, None].astype(jnp.float32)
+        spaced = jnp.floor(j * (c / size)).astype(jnp.int32)
+        return jnp.where(c > size, spaced, j.astype(jnp.int32))
+
+    g_idx, c_idx = spread(config.grid_events), spread(config.coarse_events)
 
     def scaled_loss(canvas):
         def fn(u, a):
             xa, ya, sa, wa, sigma, scale = a
             return _contrast.loss(
-                u, xa, ya, sa, wa, sigma, canvas, radius=radius, objective=config.objective
+                u, xa, ya, sa, wa, sigma, canvas, radius=radius, objective=config.objective,
+                fov_taper=config.fov_taper,
             ) / scale
 
         return fn
@@ -392,18 +450,17 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
             objective=config.objective,
         )
 
-    def subset(xw, yw, sw, ww):
-        # A strided subset (not the first events: it must span the window in time) is enough
-        # for a start, a scale and comparisons.
-        return xw[::stride], yw[::stride], sw[::stride], ww[::stride]
+    def subset(xw, yw, sw, ww, idx):
+        # A subset spanning the window (`spread`) is enough for a start, a scale, comparisons.
+        return xw[idx], yw[idx], sw[idx], ww[idx]
 
-    def quick_loss(u, xw, yw, sw, ww):
+    def quick_loss(u, xw, yw, sw, ww, gi):
         """Unscaled loss on the coarse canvas and the subset: cheap, for comparisons."""
-        return coarse_loss(u, (*subset(xw, yw, sw, ww), config.sigma, 1.0))
+        return coarse_loss(u, (*subset(xw, yw, sw, ww, gi), config.sigma, 1.0))
 
-    def initialise(xw, yw, sw, ww):
+    def initialise(xw, yw, sw, ww, gi):
         # (b) Robust start.
-        xg, yg, sg, wg = subset(xw, yw, sw, ww)
+        xg, yg, sg, wg = subset(xw, yw, sw, ww, gi)
         if config.init == "correlation":
             u0, _ = _contrast.half_window_correlation(
                 xg, yg, sg, wg, config.grid_sigma, g_canvas, radius=g_radius,
@@ -413,28 +470,26 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         losses = jax.lax.map(lambda u: grid_loss(u, xg, yg, sg, wg), cands, batch_size=64)
         return cands[jnp.argmin(losses)]
 
-    def curvature_scale(u0, xw, yw, sw, ww):
+    def curvature_scale(u0, xw, yw, sw, ww, gi):
         # (c) Divide the loss by its curvature at the start so that the solver's unit initial
         # Hessian is about right (quasi-Newton steps in px from the first one).
         h = 1.0
         probes = u0 + jnp.array([[0, 0], [h, 0], [-h, 0], [0, h], [0, -h]], jnp.float32)
-        pv = jax.vmap(lambda u: quick_loss(u, xw, yw, sw, ww))(probes)
+        pv = jax.vmap(lambda u: quick_loss(u, xw, yw, sw, ww, gi))(probes)
         curv = 0.5 * (pv[1] + pv[2] + pv[3] + pv[4] - 4 * pv[0]) / h**2
         curv = jnp.maximum(jnp.abs(curv), 1e-3 * jnp.abs(pv[0]) + 1e-12)
         # The probe ran on a subset holding a fraction f of the weight: its u-dependent part
         # (event pairs, ~f^2, over the normalisation, ~f) is f times the full loss's.
-        _, _, _, wg = subset(xw, yw, sw, ww)
+        _, _, _, wg = subset(xw, yw, sw, ww, gi)
         return curv * jnp.sum(ww * ww) / jnp.maximum(jnp.sum(wg * wg), 1e-12)
 
-    c_stride = max(1, L // config.coarse_events)
-
-    def local_solve(u0, xw, yw, sw, ww, scale):
-        """Coarse solve (coarse canvas, strided subset of `coarse_events` per window), then a
+    def local_solve(u0, xw, yw, sw, ww, ci, scale):
+        """Coarse solve (coarse canvas, a `spread` subset of `coarse_events` per window), then a
         short full-resolution refinement with every event (`refine_steps`)."""
         args = (xw, yw, sw, ww, config.sigma, scale)
         u, ok, oos, steps = u0, jnp.array(True), jnp.array(False), jnp.array(0)
         if config.solve_scale > 1:
-            xc, yc, sc, wc = xw[::c_stride], yw[::c_stride], sw[::c_stride], ww[::c_stride]
+            xc, yc, sc, wc = subset(xw, yw, sw, ww, ci)
             # The subset's loss varies f times as much as the full one's (see the scale).
             f = jnp.sum(wc * wc) / jnp.maximum(jnp.sum(ww * ww), 1e-12)
             c_args = (xc, yc, sc, wc, config.sigma, scale * f)
@@ -453,17 +508,24 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
             steps = steps + steps2
         return u, ok, oos, steps
 
-    def one_window(xw, yw, sw, ww):
-        u0 = jax.lax.stop_gradient(initialise(xw, yw, sw, ww))
-        scale = jax.lax.stop_gradient(curvature_scale(u0, xw, yw, sw, ww))
-        u, ok, out_of_steps, steps = local_solve(u0, xw, yw, sw, ww, scale)
+    def solve_and_rank(u0, xw, yw, sw, ww, gi, ci, sc):
+        """A re-solve from `u0` and its `quick_loss` (to rank it against the first solve)."""
+        u2, ok2, oos2, st2 = local_solve(u0, xw, yw, sw, ww, ci, sc)
+        return u2, ok2, oos2, st2, quick_loss(jax.lax.stop_gradient(u2), xw, yw, sw, ww, gi)
+
+    def one_window(xw, yw, sw, ww, gi, ci):
+        u0 = jax.lax.stop_gradient(initialise(xw, yw, sw, ww, gi))
+        scale = jax.lax.stop_gradient(curvature_scale(u0, xw, yw, sw, ww, gi))
+        u, ok, out_of_steps, steps = local_solve(u0, xw, yw, sw, ww, ci, scale)
         # Motion evidence: relative contrast gain of the solution over zero motion.
-        at_zero = quick_loss(jnp.zeros(2, jnp.float32), xw, yw, sw, ww)
-        f = quick_loss(jax.lax.stop_gradient(u), xw, yw, sw, ww)
+        at_zero = quick_loss(jnp.zeros(2, jnp.float32), xw, yw, sw, ww, gi)
+        f = quick_loss(jax.lax.stop_gradient(u), xw, yw, sw, ww, gi)
         improvement = f / jnp.minimum(at_zero, -1e-12) - 1.0
         return u, ok, out_of_steps, steps, improvement, scale, f
 
-    u, ok, out_of_steps, steps, improvement, scale, f = jax.vmap(one_window)(x, y, s, w)
+    u, ok, out_of_steps, steps, improvement, scale, f = jax.vmap(one_window)(
+        x, y, s, w, g_idx, c_idx
+    )
 
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(u), axis=-1)
     enough = count >= config.min_events
@@ -489,12 +551,9 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         picked = flag[pick]
 
         def resolve(_):
-            def again(u0, xw, yw, sw, ww, sc):
-                u2, ok2, oos2, st2 = local_solve(u0, xw, yw, sw, ww, sc)
-                return u2, ok2, oos2, st2, quick_loss(jax.lax.stop_gradient(u2), xw, yw, sw, ww)
-
-            out = jax.vmap(again)(
-                jax.lax.stop_gradient(pred[pick]), x[pick], y[pick], s[pick], w[pick], scale[pick]
+            out = jax.vmap(solve_and_rank)(
+                jax.lax.stop_gradient(pred[pick]), x[pick], y[pick], s[pick], w[pick],
+                g_idx[pick], c_idx[pick], scale[pick],
             )
             u2, ok2, oos2, st2, f2 = out
             # Back to all windows; windows not picked keep their first solve.
@@ -517,12 +576,45 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         own = own | better
         re_solved = better
 
+    xa, ya = x, y
+    for _ in range(config.acceleration_passes if n >= 3 else 0):
+        # (d') Quadratic warp: `a = du/ds` per window from the velocity curve through the
+        # windows (the eq. 5 quadratics' slope, per D, times T / D); the events are moved by
+        # `-a s^2 / 2` and the window re-solved from its estimate. A window keeps the re-solve
+        # where it is usable (the two warps' contrasts are not comparable).
+        filled = jax.lax.stop_gradient(_interpolate(u, own))
+        _, slope, _ = quadratic_coefficients(filled)
+        acc = slope * config.window_length  # [N, 2] px per window per window
+        xa = x - 0.5 * acc[:, None, 0] * s * s
+        ya = y - 0.5 * acc[:, None, 1] * s * s
+
+        u2, ok2, oos2, st2, f2 = jax.vmap(solve_and_rank)(
+            filled, xa, ya, s, w, g_idx, c_idx, scale
+        )
+        usable = own & jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1) & (ok2 | oos2)
+        u = jnp.where(usable[:, None], u2, u)
+        f = jnp.where(usable, f2, f)
+        ok = jnp.where(usable, ok2, ok)
+        out_of_steps = jnp.where(usable, oos2, out_of_steps)
+        steps = steps + st2
+
+    def hessian(uw, xw, yw, sw, ww, sc):
+        h = 0.5
+        g = jax.grad(fine_loss)
+        args = (xw, yw, sw, ww, config.sigma, sc)
+        cols = [(g(uw + h * e, args) - g(uw - h * e, args)) / (2 * h) for e in jnp.eye(2)]
+        hm = jnp.stack(cols, axis=1) * sc  # undo the solver's scale: the loss's own units
+        return 0.5 * (hm + hm.T)
+
+    curvature = jax.vmap(hessian)(jax.lax.stop_gradient(u), xa, ya, s, w, scale)
+
     # (e) Result codes; fill the windows without a usable solve of their own.
     result = jax.vmap(_result_code)(out_of_steps, re_solved, ok | out_of_steps, finite, enough)
     u = _interpolate(jnp.where(own[:, None], u, 0.0), own)
     f = jnp.where(own, f, jnp.nan)
     return WindowSolution(
-        displacement=u, loss=f, improvement=improvement, result=result, steps=steps
+        displacement=u, loss=f, improvement=improvement, result=result, steps=steps,
+        curvature=curvature,
     )
 
 
@@ -561,6 +653,9 @@ class KernelEstimate:
         improvement: `[N]` contrast gain of the grid optimum over zero motion.
         event_counts: `[N]` events in each window (before the cap); `events_used` after it.
         steps: `[N]` solver steps.
+        curvature: `[N, 2, 2]` Hessian of each window's loss at its solution, per px^2
+            (`WindowSolution.curvature`); its eigenvalue ratio says how much worse the events
+            determine one direction of the motion than the other.
         motion: False when the windows show no measurable motion (the kernel is then a
             delta); `motion_evidence` holds the two statistics it was decided on.
         timings: seconds per stage (`windows`, `solve` (includes any compile), `kernel`).
@@ -580,6 +675,7 @@ class KernelEstimate:
     event_counts: np.ndarray
     events_used: np.ndarray
     steps: np.ndarray
+    curvature: np.ndarray
     motion: bool
     motion_evidence: dict[str, float]
     t_begin: float
@@ -613,6 +709,7 @@ class KernelEstimate:
             "event_counts": [int(c) for c in self.event_counts],
             "events_used": [int(c) for c in self.events_used],
             "solver_steps": [int(c) for c in self.steps],
+            "curvature_anisotropy": fl(curvature_anisotropy(self.curvature)),
             "motion": bool(self.motion),
             "motion_evidence": {k: (float(v) if np.isfinite(v) else None)
                                 for k, v in self.motion_evidence.items()},
@@ -620,6 +717,45 @@ class KernelEstimate:
             "kernel_centre_of_mass_px": fl(kernel_centre(self.kernel)),
             "timings_s": {k: float(v) for k, v in self.timings.items()},
         }
+
+
+def curvature_anisotropy(curvature: np.ndarray) -> np.ndarray:
+    """`[N]` ratio of the largest to the smallest eigenvalue of each window's `[2, 2]`
+    curvature (inf where the smallest is not positive: a direction the events do not fix;
+    NaN where the curvature is not finite)."""
+    c = np.asarray(curvature, np.float64)
+    finite = np.all(np.isfinite(c), axis=(1, 2))
+    ev = np.linalg.eigvalsh(np.where(finite[:, None, None], c, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(ev[:, 0] > 0, ev[:, 1] / ev[:, 0], np.inf)
+    return np.where(finite, ratio, np.nan)
+
+
+def curvature_weighted_fit(
+    u: np.ndarray, curvature: np.ndarray, own: np.ndarray, stiffness: float
+) -> np.ndarray:
+    """Window displacements `[N, 2]` px refitted with each window's `[N, 2, 2]` curvature
+    as its weight and a penalty `stiffness |fourth differences|^2` (see
+    `KernelConfig.trajectory_stiffness`); windows not in `own` get weight 0 (the penalty
+    fills them). Returns `u` unchanged for `N < 4` or `stiffness <= 0`."""
+    n = len(u)
+    if n < 4 or stiffness <= 0 or own.sum() < 2:
+        return u
+    weight = np.zeros((2 * n, 2 * n))
+    for i in np.flatnonzero(own & np.all(np.isfinite(curvature), axis=(1, 2))):
+        vals, vecs = np.linalg.eigh(np.asarray(curvature[i], np.float64))
+        top = vals.max()
+        if not np.isfinite(top) or top <= 0:
+            continue
+        # A negative or tiny eigenvalue: a direction the window does not determine.
+        vals = np.clip(vals, 1e-3 * top, top) / top
+        weight[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = (vecs * vals) @ vecs.T
+    # Fourth differences vanish on cubic motion (the consistency pass's prediction is exact
+    # for it too); with 4 windows, third differences (exact for quadratic motion).
+    diff = np.diff(np.eye(n), min(4, n - 1), axis=0)
+    penalty = np.kron(diff.T @ diff, np.eye(2))
+    system = weight + stiffness * penalty + 1e-9 * np.eye(2 * n)
+    return np.linalg.solve(system, weight @ np.ravel(u)).reshape(n, 2)
 
 
 def kernel_centre(kernel: np.ndarray) -> np.ndarray:
@@ -731,6 +867,8 @@ def _finish(
     motion = gain > float(config.min_improvement) or (
         gain > 0.0 and inconsistency < float(config.max_inconsistency)
     )
+    curvature = np.asarray(sol.curvature, np.float64)
+    u = curvature_weighted_fit(u, curvature, own, float(config.trajectory_stiffness))
     window_velocities = u / info.length
     v = window_velocities
     if config.midpoint_correction:
@@ -759,6 +897,7 @@ def _finish(
         event_counts=np.asarray(info.available),
         events_used=np.asarray(windows.count),
         steps=np.asarray(sol.steps),
+        curvature=curvature,
         motion=motion,
         motion_evidence={"median_gain": gain, "inconsistency": inconsistency},
         t_begin=t_begin,

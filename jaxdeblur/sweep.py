@@ -71,7 +71,7 @@ from ._errors import InputError
 #: Fields of `KernelConfig` swept by `jax.vmap` inside a task (its array fields; window_length
 #: is one too, but it sets the host-side window slicing, so it is treated as static).
 CONTINUOUS = ("sigma", "grid_sigma", "consistency_tolerance", "consistency_relative",
-              "min_events", "min_improvement", "max_inconsistency")
+              "min_events", "min_improvement", "max_inconsistency", "trajectory_stiffness")
 _SIMULATED_KEYS = {"images", "patterns", "blur_length", "sensor_size", "exposure", "threshold",
                    "noise", "frame_noise", "seed"}
 _RECORDINGS_KEYS = {"pattern", "chunk_frames"}

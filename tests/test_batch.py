@@ -188,9 +188,11 @@ def test_one_trace_across_batches_with_min_length(batched, sims):
     assert len(a) == 3 and len(b) == 1
     # The lone frame in a padded batch equals its result in the full batch of the fixture.
     np.testing.assert_allclose(b[0].velocities, batched[1].velocities, rtol=1e-5, atol=1e-3)
-    for key, est in zip(SMALLER, a):
+    # Padded to L in a batch of 4, each frame gives exactly its own per-frame estimate (the
+    # jitter and the event subsets do not depend on the padded length).
+    for key, it, est in zip(SMALLER, first, a):
         assert est.motion, key
-        assert kernel_ncc(est.kernel, sims[key].kernel) >= 0.8
+        np.testing.assert_array_equal(est.velocities, estimate_kernel(*it, config=CONFIG).velocities)
 
 
 def test_input_errors(items):

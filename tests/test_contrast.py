@@ -95,6 +95,40 @@ def test_fused_objective_matches_direct_form(canvas, objective):
         np.testing.assert_allclose(a, b, rtol=2e-4, atol=1e-7)
 
 
+@pytest.mark.parametrize("objective", C.OBJECTIVES)
+def test_fov_tapered_objective_matches_direct_form(canvas, objective):
+    """With the field-of-view taper the fused loss and its gradients still equal the direct
+    form's (the weights depend on the warped positions, so on `u`)."""
+    x, y, s, p = (jnp.asarray(a, jnp.float32) for a in _events())
+    u = jnp.array([2.2, -0.7], jnp.float32)
+
+    def fused(u):
+        return C.loss(u, x, y, s, p, 1.0, canvas, radius=3, objective=objective, fov_taper=6.0)
+
+    def direct(u):
+        return C.loss_reference(
+            u, x, y, s, p, 1.0, canvas, radius=3, objective=objective, fov_taper=6.0
+        )
+
+    np.testing.assert_allclose(jax.jit(fused)(u), jax.jit(direct)(u), rtol=1e-5)
+    np.testing.assert_allclose(
+        jax.jit(jax.grad(fused))(u), jax.jit(jax.grad(direct))(u), rtol=2e-4, atol=1e-7
+    )
+    # It changes the objective (events near the border count less) ...
+    plain = C.loss(u, x, y, s, p, 1.0, canvas, radius=3, objective=objective)
+    assert abs(float(plain) - float(fused(u))) > 1e-3 * abs(float(plain))
+
+
+def test_fov_weights_against_numpy():
+    xw = np.array([-0.5, 0.0, 3.5, 7.5, 20.0, 47.5, 47.0], np.float32)
+    yw = np.full_like(xw, 18.0)
+    got = np.asarray(C.fov_weights(jnp.asarray(xw), jnp.asarray(yw), (W, H), 8.0))
+    d = np.minimum(xw + 0.5, W - 0.5 - xw)  # distance to the nearer vertical border
+    ref = np.sin(0.5 * np.pi * np.clip(d / 8.0, 0, 1)) ** 2
+    np.testing.assert_allclose(got, ref, atol=1e-6)
+    assert got[0] == 0.0 and got[4] == 1.0
+
+
 def test_direct_form_matches_numpy_variance(canvas):
     """The reference itself: variance of the Gaussian-smoothed np.add.at IWE (scipy)."""
     x, y, s, p = _events(seed=3)

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.signal
 
 from jaxdeblur import simulate
@@ -23,6 +24,7 @@ from jaxdeblur._estimate import (
     KernelEstimate,
     WindowResult,
     estimate_kernel,
+    curvature_weighted_fit,
     estimate_windows,
     kernel_centre,
 )
@@ -62,6 +64,17 @@ def test_accuracy_clean(clean, pattern):
     assert kernel_ncc(est.kernel, sim.kernel) >= 0.9
     assert _centre_error(est, sim) <= 0.5
     assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
+
+
+def test_acceleration_pass(clean):
+    """The opt-in quadratic warp (acceleration from the neighbouring windows) on the spiral:
+    still within the clean-scene target, and a different estimate from the default's."""
+    sim, est = clean["spiral"]
+    cfg = KernelConfig(acceleration_passes=1)
+    acc = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=cfg)
+    assert np.median(_velocity_errors(acc, sim)) <= 0.02
+    assert not np.allclose(acc.velocities, est.velocities)
+    assert np.all(acc.steps > est.steps)  # every window solved twice
 
 
 def test_accuracy_long_blur():
@@ -170,11 +183,13 @@ def test_too_few_events_is_flagged_and_filled():
     ],
 )
 def test_other_solvers_objectives_and_images(kw):
-    ev, v = _dots()
+    # 120x90 with 40k events: the 80x60 default scene sits at its own noise floor (3 to 4.4 %
+    # per window, whichever estimator settings); here the errors are 0.4 to 2.1 %.
+    ev, v = _dots(n=40000, size=(120, 90))
     cfg = KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none", **kw)
     est = estimate_kernel(ev, 0.0, 0.04, config=cfg)
     err = np.linalg.norm(est.velocities - v, axis=1) / np.linalg.norm(v)
-    assert np.all(err < 0.04), err
+    assert np.all(err < 0.03), err
     assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
 
 
@@ -199,6 +214,55 @@ def test_bad_input():
         estimate_kernel(np.zeros((3, 4)), 0.0, 0.04)
     with pytest.raises(ValueError, match="objective"):
         KernelConfig(objective="entropy")
+
+
+def test_curvature_weighted_fit():
+    """Cubic motion passes unchanged whatever the weights; a window whose error lies along a
+    direction it barely determines follows the cubic, one along its strong direction keeps
+    most of its own estimate (numpy least squares as the reference)."""
+    t = np.arange(8.0)
+    cubic = np.stack([1 + 0.5 * t - 0.1 * t**2 + 0.01 * t**3, 3 - 0.2 * t + 0.02 * t**3], -1)
+    rng = np.random.default_rng(0)
+    curv = np.array([np.diag(rng.uniform(0.1, 1.0, 2)) for _ in t])
+    own = np.ones(8, bool)
+    np.testing.assert_allclose(curvature_weighted_fit(cubic, curv, own, 0.005), cubic, atol=1e-6)
+
+    curv = np.array([np.eye(2)] * 8)
+    curv[4] = np.diag([1e-3, 1.0])  # window 4: x barely determined
+    bad = cubic.copy()
+    bad[4] += [1.5, 0.0]
+    fit = curvature_weighted_fit(bad, curv, own, 0.005)
+    assert abs(fit[4, 0] - cubic[4, 0]) < 0.1 * 1.5
+    bad = cubic.copy()
+    bad[4] += [0.0, 1.5]  # the same error along its strong direction
+    fit = curvature_weighted_fit(bad, curv, own, 0.005)
+    assert fit[4, 1] - cubic[4, 1] > 0.8 * 1.5
+    # The closed form: minimise sum_i |u_i - e_i|^2_W + lambda |D4 u|^2 (numpy lstsq).
+    d4 = np.diff(np.eye(8), 4, axis=0)
+    root = scipy.linalg.block_diag(*[np.sqrt(c) for c in curv])  # diagonal weights here
+    a = np.vstack([root, np.sqrt(0.005) * np.kron(d4, np.eye(2))])
+    b = np.concatenate([root @ bad.ravel(), np.zeros(2 * 4)])
+    np.testing.assert_allclose(fit.ravel(), np.linalg.lstsq(a, b, rcond=None)[0], atol=1e-6)
+    # Windows without a solve of their own are filled by the cubic.
+    own[2] = False
+    bad = cubic.copy()
+    bad[2] += 5.0
+    np.testing.assert_allclose(curvature_weighted_fit(bad, curv, own, 0.005)[2], cubic[2],
+                               atol=1e-4)
+
+
+def test_field_of_view_does_not_pull_a_weak_direction():
+    """Brick's texture barely constrains y (its x gradients hold 4x the energy): along a
+    straight 30 degree path the sensor border's edge (fixed in the IWE at zero motion)
+    pulled vy 6 % short (`fov_taper=0`); with the taper the median error is about 1 %."""
+    sim = simulate("brick", "line", blur_length=40.0, seed=2, render="bandlimited",
+                   optical_blur=0.5)
+    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+    err = _velocity_errors(est, sim)
+    assert np.median(err) <= 0.015, err
+    truth = sim.velocity(est.window_times)
+    bias = np.mean(est.velocities[:, 1] - truth[:, 1]) / abs(truth[0, 1])
+    assert abs(bias) < 0.02, bias
 
 
 def test_neighbour_prediction_is_exact_for_cubic_motion():

@@ -75,11 +75,12 @@ def test_sweep_matches_separate_deblur_calls(swept, references):
         assert int(r["kernel_size"]) == ref.kernel.shape[0]
         assert float(r["psnr_blurred"]) == pytest.approx(psnr(sim.blurred, sim.sharp), abs=1e-9)
         # Not bit-identical: the vmapped program sums the IWEs in another float order, and BFGS
-        # carries that to a few hundredths of a px per window (measured on these scenes: at most
-        # 0.03 px, PSNR within 0.06 dB). With a 2048-event cap per window the objective is noisier and the gap grew
-        # to 0.16 px and 0.5 dB: keep the full event set here.
+        # carries that to a few hundredths of a px per window (measured on these scenes: 0.008
+        # to 0.08 px, PSNR within 0.06 dB, SSIM within 0.007: Wiener on a 16 px blur at 96x72
+        # is that sensitive). With a 2048-event cap per window the objective is noisier and the
+        # gap grew to 0.16 px and 0.5 dB: keep the full event set here.
         assert float(r["psnr"]) == pytest.approx(psnr(ref.image, sim.sharp), abs=0.2)
-        assert float(r["ssim"]) == pytest.approx(ssim(ref.image, sim.sharp), abs=0.005)
+        assert float(r["ssim"]) == pytest.approx(ssim(ref.image, sim.sharp), abs=0.01)
         assert float(r["kernel_ncc"]) == pytest.approx(kernel_ncc(ref.kernel, sim.kernel), abs=0.02)
         truth = sim.velocity(ref.kernel_estimate.window_times)
         err = np.median(np.linalg.norm(ref.kernel_estimate.velocities - truth, axis=1) / np.linalg.norm(truth, axis=1))
