@@ -226,7 +226,10 @@ def fov_weights(
     constrains one direction weakly that edge pulls the estimate towards zero along it (brick,
     a straight path at 30 degrees: the weak component 6 % short; with an 8 px taper 1 %).
     Weighting each event by where it lands (warped position, so the weight is fixed in the
-    IWE's frame) hides the edge: `sin^2` ramps over `taper` px inside the border, 1 beyond.
+    IWE's frame) hides the edge: a smoothstep `3 t^2 - 2 t^3` (`t` the distance to the nearest
+    border over `taper`, clipped to [0, 1]) in x times one in y; 1 beyond `taper` px. (A
+    `sin^2` ramp of each of the four distances cost 65 % more time per estimate than no taper,
+    measured at 250 k events; this form 22 %.)
 
     Arguments:
         xw, yw: `[n]` warped positions, sensor px.
@@ -236,10 +239,11 @@ def fov_weights(
     w, h = sensor_size
 
     def ramp(d):
-        return jnp.sin(0.5 * math.pi * jnp.clip(d / taper, 0.0, 1.0)) ** 2
+        t = jnp.clip(d / taper, 0.0, 1.0)
+        return t * t * (3.0 - 2.0 * t)
 
     # Pixel centres are at integers: the sensor covers [-1/2, w - 1/2] x [-1/2, h - 1/2].
-    return ramp(xw + 0.5) * ramp(w - 0.5 - xw) * ramp(yw + 0.5) * ramp(h - 0.5 - yw)
+    return ramp(jnp.minimum(xw + 0.5, w - 0.5 - xw)) * ramp(jnp.minimum(yw + 0.5, h - 0.5 - yw))
 
 
 def contrast(img: Float[Array, "h w"], objective: str) -> Float[Array, ""]:

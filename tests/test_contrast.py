@@ -124,7 +124,8 @@ def test_fov_weights_against_numpy():
     yw = np.full_like(xw, 18.0)
     got = np.asarray(C.fov_weights(jnp.asarray(xw), jnp.asarray(yw), (W, H), 8.0))
     d = np.minimum(xw + 0.5, W - 0.5 - xw)  # distance to the nearer vertical border
-    ref = np.sin(0.5 * np.pi * np.clip(d / 8.0, 0, 1)) ** 2
+    t = np.clip(d / 8.0, 0, 1)
+    ref = t * t * (3 - 2 * t)
     np.testing.assert_allclose(got, ref, atol=1e-6)
     assert got[0] == 0.0 and got[4] == 1.0
 
