@@ -256,9 +256,10 @@ class WindowSolution(eqx.Module):
         improvement: `[N]` relative contrast gain of the solution over zero motion.
         result: `[N]` `WindowResult`.
         steps: `[N]` solver steps (both passes).
-        curvature: `[N, 2, 2]` Hessian of the full-resolution loss at the solution, per px^2
-            (central differences of its gradient, 0.5 px): how well the events determine
-            each direction (on anisotropic texture one eigenvalue is 10 to 50 times the other).
+        curvature: `[N, 2, 2]` Hessian of the loss at the solution, per px^2 (central
+            differences of its gradient, 0.5 px, on the coarse solve's canvas and events,
+            scaled to the full loss): how well the events determine each direction (on
+            anisotropic texture one eigenvalue is 10 to 50 times the other).
     """
 
     displacement: Float[Array, "n 2"]
@@ -598,15 +599,20 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         out_of_steps = jnp.where(usable, oos2, out_of_steps)
         steps = steps + st2
 
-    def hessian(uw, xw, yw, sw, ww, sc):
+    def hessian(uw, xw, yw, sw, ww, ci):
+        # On the coarse solve's canvas and subset (an eighth of the cost of the full loss at
+        # 65k events per window; the fit only needs the directions and their ratio), divided
+        # by the subset's weight fraction to approximate the full loss's curvature.
         h = 0.5
-        g = jax.grad(fine_loss)
-        args = (xw, yw, sw, ww, config.sigma, sc)
+        xc, yc, sc, wc = subset(xw, yw, sw, ww, ci)
+        f = jnp.sum(wc * wc) / jnp.maximum(jnp.sum(ww * ww), 1e-12)
+        args = (xc, yc, sc, wc, config.sigma, 1.0)
+        g = jax.grad(coarse_loss)
         cols = [(g(uw + h * e, args) - g(uw - h * e, args)) / (2 * h) for e in jnp.eye(2)]
-        hm = jnp.stack(cols, axis=1) * sc  # undo the solver's scale: the loss's own units
+        hm = jnp.stack(cols, axis=1) / jnp.maximum(f, 1e-12)
         return 0.5 * (hm + hm.T)
 
-    curvature = jax.vmap(hessian)(jax.lax.stop_gradient(u), xa, ya, s, w, scale)
+    curvature = jax.vmap(hessian)(jax.lax.stop_gradient(u), xa, ya, s, w, c_idx)
 
     # (e) Result codes; fill the windows without a usable solve of their own.
     result = jax.vmap(_result_code)(out_of_steps, re_solved, ok | out_of_steps, finite, enough)
