@@ -229,7 +229,7 @@ def fov_weights(
     IWE's frame) hides the edge: a smoothstep `3 t^2 - 2 t^3` (`t` the distance to the nearest
     border over `taper`, clipped to [0, 1]) in x times one in y; 1 beyond `taper` px. (A
     `sin^2` ramp of each of the four distances cost 65 % more time per estimate than no taper,
-    measured at 250 k events; this form 22 %.)
+    measured at 250 k events; this form 22 to 41 % in three one-off timings.)
 
     Arguments:
         xw, yw: `[n]` warped positions, sensor px.

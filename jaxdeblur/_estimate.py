@@ -743,19 +743,24 @@ def curvature_weighted_fit(
     """Window displacements `[N, 2]` px refitted with each window's `[N, 2, 2]` curvature
     as its weight and a penalty `stiffness |fourth differences|^2` (see
     `KernelConfig.trajectory_stiffness`); windows not in `own` get weight 0 (the penalty
-    fills them). Returns `u` unchanged for `N < 4` or `stiffness <= 0`."""
+    fills them). Returns `u` unchanged for `N < 4`, `stiffness <= 0`, or fewer than 4
+    windows with a usable curvature (the penalty's null space, cubics, needs 4 to be fixed)."""
     n = len(u)
-    if n < 4 or stiffness <= 0 or own.sum() < 2:
+    if n < 4 or stiffness <= 0:
         return u
     weight = np.zeros((2 * n, 2 * n))
+    weighted = 0
     for i in np.flatnonzero(own & np.all(np.isfinite(curvature), axis=(1, 2))):
         vals, vecs = np.linalg.eigh(np.asarray(curvature[i], np.float64))
         top = vals.max()
-        if not np.isfinite(top) or top <= 0:
+        if top <= 0:
             continue
         # A negative or tiny eigenvalue: a direction the window does not determine.
         vals = np.clip(vals, 1e-3 * top, top) / top
         weight[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = (vecs * vals) @ vecs.T
+        weighted += 1
+    if weighted < 4:
+        return u
     # Fourth differences vanish on cubic motion (the consistency pass's prediction is exact
     # for it too); with 4 windows, third differences (exact for quadratic motion).
     diff = np.diff(np.eye(n), min(4, n - 1), axis=0)

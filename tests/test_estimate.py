@@ -249,6 +249,14 @@ def test_curvature_weighted_fit():
     bad[2] += 5.0
     np.testing.assert_allclose(curvature_weighted_fit(bad, curv, own, 0.005)[2], cubic[2],
                                atol=1e-4)
+    # Too few windows with a usable curvature to fix a cubic: unchanged.
+    few = np.zeros(8, bool)
+    few[[0, 3, 7]] = True
+    np.testing.assert_array_equal(curvature_weighted_fit(bad, curv, few, 0.005), bad)
+    curv[1] = -np.eye(2)  # not a maximum in any direction: no weight
+    own[:] = True
+    own[[2, 4, 5, 6]] = False
+    np.testing.assert_array_equal(curvature_weighted_fit(bad, curv, own, 0.005), bad)
 
 
 def test_field_of_view_does_not_pull_a_weak_direction():
