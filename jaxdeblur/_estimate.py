@@ -455,6 +455,12 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         # A subset spanning the window (`spread`) is enough for a start, a scale, comparisons.
         return xw[idx], yw[idx], sw[idx], ww[idx]
 
+    def coarse_subset(xw, yw, sw, ww, ci):
+        """The coarse solve's subset and its weight fraction `f`: the subset's loss varies
+        about `f` times as much as the full one's (see `curvature_scale`)."""
+        xc, yc, sc, wc = subset(xw, yw, sw, ww, ci)
+        return (xc, yc, sc, wc), jnp.sum(wc * wc) / jnp.maximum(jnp.sum(ww * ww), 1e-12)
+
     def quick_loss(u, xw, yw, sw, ww, gi):
         """Unscaled loss on the coarse canvas and the subset: cheap, for comparisons."""
         return coarse_loss(u, (*subset(xw, yw, sw, ww, gi), config.sigma, 1.0))
@@ -490,10 +496,8 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         args = (xw, yw, sw, ww, config.sigma, scale)
         u, ok, oos, steps = u0, jnp.array(True), jnp.array(False), jnp.array(0)
         if config.solve_scale > 1:
-            xc, yc, sc, wc = subset(xw, yw, sw, ww, ci)
-            # The subset's loss varies f times as much as the full one's (see the scale).
-            f = jnp.sum(wc * wc) / jnp.maximum(jnp.sum(ww * ww), 1e-12)
-            c_args = (xc, yc, sc, wc, config.sigma, scale * f)
+            events, f = coarse_subset(xw, yw, sw, ww, ci)
+            c_args = (*events, config.sigma, scale * f)
             # The least-squares form is a Newton method: it needs a start inside the peak's
             # concave region, so the coarse stage stays BFGS and it polishes (refinement).
             kind = "bfgs" if config.solver == "least_squares" else config.solver
@@ -604,9 +608,8 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         # 65k events per window; the fit only needs the directions and their ratio), divided
         # by the subset's weight fraction to approximate the full loss's curvature.
         h = 0.5
-        xc, yc, sc, wc = subset(xw, yw, sw, ww, ci)
-        f = jnp.sum(wc * wc) / jnp.maximum(jnp.sum(ww * ww), 1e-12)
-        args = (xc, yc, sc, wc, config.sigma, 1.0)
+        events, f = coarse_subset(xw, yw, sw, ww, ci)
+        args = (*events, config.sigma, 1.0)
         g = jax.grad(coarse_loss)
         cols = [(g(uw + h * e, args) - g(uw - h * e, args)) / (2 * h) for e in jnp.eye(2)]
         hm = jnp.stack(cols, axis=1) / jnp.maximum(f, 1e-12)

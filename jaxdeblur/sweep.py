@@ -308,18 +308,12 @@ def _batched(windows, config, key, values, names: tuple[str, ...], batch: str = 
     """`estimate_windows` for every row of `values` `[M, P]` (the fields `names` of `config`
     set to that row): in one `jax.vmap` (`batch="vmap"`), or one row after another inside one
     program (`jax.lax.map`, `batch="map"`)."""
-    import equinox as eqx
     import jax
-    import jax.numpy as jnp
 
     from ._estimate import estimate_windows
 
     def one(row):
-        cfg = config
-        if names:
-            cfg = eqx.tree_at(lambda c: tuple(getattr(c, n) for n in names), config,
-                              tuple(row[i].astype(jnp.float32) for i in range(len(names))))
-        return estimate_windows(windows, cfg, key)
+        return estimate_windows(windows, with_values(config, names, list(row)), key)
 
     if batch == "map":
         return jax.lax.map(one, values)
@@ -369,10 +363,9 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
     """
     import jax
     import jax.numpy as jnp
-    import jax.random as jr
     import jax.tree_util as jtu
 
-    from ._estimate import _finish
+    from ._estimate import _finish, frame_key
     from ._windows import make_windows
 
     t_begin, t_end = float(t_begin), float(t_end)
@@ -382,7 +375,7 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
     )
     values = jnp.asarray(np.asarray(combos, np.float32).reshape(len(combos), len(names)))
     start = time.perf_counter()
-    sol = _batched_jit()(windows, config, jr.PRNGKey(config.seed), values, tuple(names), batch)
+    sol = _batched_jit()(windows, config, frame_key(config), values, tuple(names), batch)
     sol = jax.block_until_ready(sol)
     seconds = time.perf_counter() - start
     out = []
