@@ -26,10 +26,10 @@ Paper sections 3.1.1 to 3.1.3. For one frame:
    Every loss weights the warped events down near the sensor border (`fov_taper`): the field
    of view's edge does not move with the content and would pull weakly constrained components
    towards zero motion.
-3. host: the displacements refitted with the curvatures as weights and a cubic smoothness
+3. host: the displacements refitted with the curvatures as weights and a turning-motion
    penalty (`curvature_weighted_fit`: a direction a window barely determines, the aperture
-   problem on anisotropic texture, follows its neighbours), velocities `u / T` corrected to the
-   window centres (`point_velocities`), the quadratic fit and integration of eq. 5
+   problem on anisotropic texture, follows its neighbours along a path that may turn at a
+   fitted rate), velocities `u / T` corrected to the window centres (`point_velocities`), the quadratic fit and integration of eq. 5
    (`_trajectory.py`), the dense position curve and the kernel (`_kernel.py`); a delta kernel
    when the windows show no measurable motion.
 
@@ -166,16 +166,20 @@ class KernelConfig(eqx.Module):
         min_events: windows with fewer valid events are `too_few_events`.
         trajectory_stiffness: `lambda` of the curvature-weighted fit of the windows'
             displacements (host side, `curvature_weighted_fit`): minimise `sum_i (u_i - e_i)'
-            W_i (u_i - e_i) + lambda |fourth differences of u|^2`, `e_i` the window's
-            estimate, `W_i` its `curvature` divided by the largest eigenvalue (1 along the
-            best-determined direction). An inner window sits in up to five fourth differences
-            (squared coefficients summing to 70), so a direction its events determine `r`
-            times worse than the best follows the cubic through its neighbours once `r` is
-            above about `1 / (70 lambda)` (7 at the default), and a well-determined one
-            moves `70 lambda / (1 + 70 lambda)` (12 %) of its distance to that cubic. 0 = off.
-            Chosen on the Table 1 scenes (benchmarks/results/table1_estimator.md section 4):
-            it lifts the anisotropic brick scenes (wave +1.8 dB) and costs the others at most
-            0.3 dB; larger values pull turning paths (spirals) towards a biased cubic.
+            W_i (u_i - e_i) + lambda sum_k |F(c_k) u_k|^2`, `e_i` the window's estimate, `W_i`
+            its `curvature` divided by the largest eigenvalue (1 along the best-determined
+            direction), `F(c_k)` the turning-motion filter of axis `k` (zero on circles,
+            linearly growing spirals and sinusoids turning `arccos c_k` per window; the
+            fourth difference at no turn), `c_k` fitted too. An inner window sits in up to
+            five filter rows (squared coefficients summing to 70 at no turn, 34 at 45
+            degrees), so a direction its events determine `r` times worse than the best
+            follows the model through its neighbours once `r` is above about `1 / (34 lambda)`
+            (0.6 at the default: the model carries every direction about as much as the
+            window's own events). 0 = off. Chosen on simulated circles, waves, spirals, lines
+            and random sums of sinusoids (hand-shake-like, 5 to 20 Hz; table1_estimator.md
+            section 5): 0.05 (of 0.01, 0.02, 0.05, 0.1) against the fourth-difference
+            penalty at 0.002 it replaces lifted the Table 1 spirals by 0.8 dB and the shake
+            paths by 1.2 dB on average, and lowered no pattern's mean.
         min_improvement, max_inconsistency: the frame shows measurable motion when the
             median over windows of the relative contrast gain of the solution over zero
             motion exceeds `min_improvement`, or when that gain is positive and the windows
@@ -217,7 +221,7 @@ class KernelConfig(eqx.Module):
     midpoint_correction: bool = eqx.field(static=True, default=True)
     taper: str = eqx.field(static=True, default="hann")
     max_resolve: int = eqx.field(static=True, default=2)
-    trajectory_stiffness: Float[Array, ""] = eqx.field(default=0.002, converter=_f32)
+    trajectory_stiffness: Float[Array, ""] = eqx.field(default=0.05, converter=_f32)
     consistency_tolerance: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
     consistency_relative: Float[Array, ""] = eqx.field(default=0.25, converter=_f32)
     min_events: Float[Array, ""] = eqx.field(default=64.0, converter=_f32)
@@ -665,6 +669,8 @@ class KernelEstimate:
         curvature: `[N, 2, 2]` Hessian of each window's loss at its solution, per px^2
             (`WindowSolution.curvature`); its eigenvalue ratio says how much worse the events
             determine one direction of the motion than the other.
+        turn_deg: `[2]` turn per window spacing of the refit's motion model, degrees, x and y
+            (`curvature_weighted_fit`; 0 = polynomial motion).
         motion: False when the windows show no measurable motion (the kernel is then a
             delta); `motion_evidence` holds the two statistics it was decided on.
         timings: seconds per stage (`windows`, `solve` (includes any compile), `kernel`).
@@ -685,6 +691,7 @@ class KernelEstimate:
     events_used: np.ndarray
     steps: np.ndarray
     curvature: np.ndarray
+    turn_deg: np.ndarray
     motion: bool
     motion_evidence: dict[str, float]
     t_begin: float
@@ -719,6 +726,7 @@ class KernelEstimate:
             "events_used": [int(c) for c in self.events_used],
             "solver_steps": [int(c) for c in self.steps],
             "curvature_anisotropy": fl(curvature_anisotropy(self.curvature)),
+            "turn_per_window_deg": fl(self.turn_deg),
             "motion": bool(self.motion),
             "motion_evidence": {k: (float(v) if np.isfinite(v) else None)
                                 for k, v in self.motion_evidence.items()},
@@ -740,17 +748,47 @@ def curvature_anisotropy(curvature: np.ndarray) -> np.ndarray:
     return np.where(finite, ratio, np.nan)
 
 
+#: Turn per window spacing the refit's motion model considers, degrees (grid of the profile).
+TURN_GRID_DEG = np.linspace(0.0, 90.0, 21)
+
+
+def turning_differences(n: int, cos_turn: float) -> np.ndarray:
+    """`[n - 4, n]` filter `(1 - 2 c L + L^2)^2` along a window sequence (`c = cos_turn`, `L`
+    the shift by one window): zero on `(a + b i) cos(theta i) + (c + d i) sin(theta i)` for the
+    turn `theta = arccos c` per window (circles, spirals with a linearly growing radius, one
+    sinusoid per axis); at `c = 1` the fourth difference (zero on cubics)."""
+    c = float(cos_turn)
+    taps = np.array([1.0, -4 * c, 4 * c * c + 2, -4 * c, 1.0])
+    rows = np.zeros((n - 4, n))
+    for r in range(n - 4):
+        rows[r, r : r + 5] = taps
+    return rows
+
+
 def curvature_weighted_fit(
     u: np.ndarray, curvature: np.ndarray, own: np.ndarray, stiffness: float
-) -> np.ndarray:
-    """Window displacements `[N, 2]` px refitted with each window's `[N, 2, 2]` curvature
-    as its weight and a penalty `stiffness |fourth differences|^2` (see
-    `KernelConfig.trajectory_stiffness`); windows not in `own` get weight 0 (the penalty
-    fills them). Returns `u` unchanged for `N < 4`, `stiffness <= 0`, or fewer than 4
-    windows with a usable curvature (the penalty's null space, cubics, needs 4 to be fixed)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Window displacements `[N, 2]` px refitted with each window's `[N, 2, 2]` curvature as
+    its weight and a turning-motion penalty (see `KernelConfig.trajectory_stiffness`); windows
+    not in `own` get weight 0 (the penalty fills them).
+
+    Minimises `J = sum_i (u_i - e_i)' W_i (u_i - e_i) + stiffness sum_k |F(c_k) u_k|^2` over
+    the displacements and, per axis `k`, the cosine `c_k` of the turn per window
+    (`turning_differences`; the profile of `J` over `TURN_GRID_DEG`, two rounds of one axis at
+    a time). A polynomial penalty is biased on turning paths (the fourth differences of a
+    circle sampled every 45 degrees are a third of its amplitude); this one is zero on them
+    and is the fourth difference for straight and gently curved motion.
+
+    Returns:
+        `(u, cos_turn)`: the refitted `[N, 2]` displacements and the `[2]` cosines (1 = no
+        turn). `u` unchanged and cosines 1 for `N < 4`, `stiffness <= 0`, or fewer than 4
+        windows with a usable curvature (the penalty's null space, four motions per axis,
+        needs 4); `N = 4` uses third differences (exact for quadratic motion).
+    """
     n = len(u)
+    flat = np.ones(2)
     if n < 4 or stiffness <= 0:
-        return u
+        return u, flat
     weight = np.zeros((2 * n, 2 * n))
     weighted = 0
     for i in np.flatnonzero(own & np.all(np.isfinite(curvature), axis=(1, 2))):
@@ -763,13 +801,35 @@ def curvature_weighted_fit(
         weight[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = (vecs * vals) @ vecs.T
         weighted += 1
     if weighted < 4:
-        return u
-    # Fourth differences vanish on cubic motion (the consistency pass's prediction is exact
-    # for it too); with 4 windows, third differences (exact for quadratic motion).
-    diff = np.diff(np.eye(n), min(4, n - 1), axis=0)
-    penalty = np.kron(diff.T @ diff, np.eye(2))
-    system = weight + stiffness * penalty + 1e-9 * np.eye(2 * n)
-    return np.linalg.solve(system, weight @ np.ravel(u)).reshape(n, 2)
+        return u, flat
+    e = np.ravel(np.asarray(u, np.float64))
+    axis_block = np.eye(2)[:, :, None] * np.eye(2)[:, None, :]  # [2, 2, 2]: e_k e_k'
+
+    def penalty(cos_turn):  # [2n, 2n]
+        if n == 4:
+            rows = [np.diff(np.eye(n), 3, axis=0)] * 2
+        else:
+            rows = [turning_differences(n, c) for c in cos_turn]
+        return sum(np.kron(r.T @ r, axis_block[k]) for k, r in enumerate(rows))
+
+    def solve(cos_turns):  # [G, 2] -> objective [G] and displacements [G, 2n]
+        pen = np.stack([penalty(c) for c in cos_turns])
+        system = weight + stiffness * pen + 1e-9 * np.eye(2 * n)
+        x = np.linalg.solve(system, np.broadcast_to(weight @ e, (len(pen), 2 * n))[..., None])[..., 0]
+        r = x - e
+        data = np.einsum("gi,ij,gj->g", r, weight, r)
+        return data + stiffness * np.einsum("gi,gij,gj->g", x, pen, x), x
+
+    cos_turn = flat.copy()
+    if n > 4:
+        grid = np.cos(np.radians(TURN_GRID_DEG))
+        for _ in range(2):
+            for k in range(2):
+                cands = np.repeat(cos_turn[None], len(grid), axis=0)
+                cands[:, k] = grid
+                cos_turn[k] = grid[np.argmin(solve(cands)[0])]
+    x = solve(cos_turn[None])[1][0]
+    return x.reshape(n, 2), cos_turn
 
 
 def kernel_centre(kernel: np.ndarray) -> np.ndarray:
@@ -882,11 +942,12 @@ def _finish(
         gain > 0.0 and inconsistency < float(config.max_inconsistency)
     )
     curvature = np.asarray(sol.curvature, np.float64)
-    u = curvature_weighted_fit(u, curvature, own, float(config.trajectory_stiffness))
+    u, cos_turn = curvature_weighted_fit(u, curvature, own, float(config.trajectory_stiffness))
     window_velocities = u / info.length
     v = window_velocities
     if config.midpoint_correction:
-        v = point_velocities(v, float(info.length / info.spacing), taper=config.taper)
+        v = point_velocities(v, float(info.length / info.spacing), taper=config.taper,
+                             cos_turn=cos_turn)
     if not motion:
         v = np.zeros_like(v)
     S = samples_for(v, info.spacing)
@@ -912,6 +973,7 @@ def _finish(
         events_used=np.asarray(windows.count),
         steps=np.asarray(sol.steps),
         curvature=curvature,
+        turn_deg=np.degrees(np.arccos(np.clip(cos_turn, -1.0, 1.0))),
         motion=motion,
         motion_evidence={"median_gain": gain, "inconsistency": inconsistency},
         t_begin=t_begin,

@@ -105,6 +105,7 @@ def point_velocities(
     length_ratio: Float[ArrayLike, ""],
     *,
     taper: str = "none",
+    cos_turn: Float[ArrayLike, "2"] = (1.0, 1.0),
 ) -> Float[Array, "n 2"]:
     """Velocities at the window centres from the windows' linear-warp estimates.
 
@@ -113,28 +114,36 @@ def point_velocities(
     `v(t_i)`: on curved paths a relative bias of `kappa (omega T)^2` for a turn rate `omega`
     (untapered, 1 % at 36 degrees of turn per window). The paper's quadratic fit (eq. 5)
     treats `v_i` as samples at `t_i`, so this removes the bias with the second difference across
-    windows: `v(t_i) = v_i - kappa (T / D)^2 (v_{i-1} - 2 v_i + v_{i+1})`; at the end windows the
-    second difference is extrapolated linearly from the inner ones (`N >= 4`) or copied from the
-    neighbour (`N = 3`). `N < 3` returns the input.
+    windows: `v(t_i) = v_i - kappa (T / D)^2 (v_{i-1} - 2 v_i + v_{i+1})`. At the end windows
+    (`N >= 4`) the sequence is extended by one sample each side with the recurrence of
+    `_estimate.turning_differences` for the per-axis turn cosines `cos_turn` (the refit's
+    motion model; 1 = cubic extrapolation, the same as extrapolating the second difference
+    linearly); `N = 3` copies the neighbour's second difference; `N < 3` returns the input.
 
     Arguments:
         window_velocities: `[N, 2]` px/s, one per window.
         length_ratio: `T / D`.
         taper: the event time weighting used by the estimate (static).
+        cos_turn: `[2]` cosine of the turn per window, x and y.
     """
     xp = _xp(window_velocities, length_ratio)
     v = xp.asarray(window_velocities)
     n = v.shape[0]
     if n < 3:
         return v
-    d2 = v[:-2] - 2 * v[1:-1] + v[2:]  # [N-2], at windows 1..N-2
     if n >= 4:
-        # Linear extrapolation to the end windows (measured on simulated spirals: halves the
-        # worst end-window error of copying the neighbour's value).
-        first, last = 2 * d2[:1] - d2[1:2], 2 * d2[-1:] - d2[-2:-1]
+        # (1 - 2 c L + L^2)^2 v = 0 solved for the sample before the first (and after the last).
+        c = xp.asarray(cos_turn, dtype=v.dtype)
+
+        def ghost(a, b, d, f):
+            return 4 * c * a - (4 * c * c + 2) * b + 4 * c * d - f
+
+        v_ext = xp.concatenate([ghost(v[0], v[1], v[2], v[3])[None], v,
+                                ghost(v[-1], v[-2], v[-3], v[-4])[None]])
+        d2 = v_ext[:-2] - 2 * v_ext[1:-1] + v_ext[2:]
     else:
-        first, last = d2[:1], d2[-1:]
-    d2 = xp.concatenate([first, d2, last])
+        d2 = v[:-2] - 2 * v[1:-1] + v[2:]
+        d2 = xp.concatenate([d2[:1], d2, d2[-1:]])
     return v - regression_factor(taper) * xp.asarray(length_ratio) ** 2 * d2
 
 

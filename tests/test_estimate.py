@@ -25,6 +25,7 @@ from jaxdeblur._estimate import (
     WindowResult,
     estimate_kernel,
     curvature_weighted_fit,
+    turning_differences,
     estimate_windows,
     kernel_centre,
 )
@@ -225,39 +226,69 @@ def test_curvature_weighted_fit():
     rng = np.random.default_rng(0)
     curv = np.array([np.diag(rng.uniform(0.1, 1.0, 2)) for _ in t])
     own = np.ones(8, bool)
-    np.testing.assert_allclose(curvature_weighted_fit(cubic, curv, own, 0.005), cubic, atol=1e-6)
+    fit, cos_turn = curvature_weighted_fit(cubic, curv, own, 0.05)
+    np.testing.assert_allclose(fit, cubic, atol=1e-6)
+    np.testing.assert_array_equal(cos_turn, [1.0, 1.0])  # no turn explains a cubic best
 
     curv = np.array([np.eye(2)] * 8)
     curv[4] = np.diag([1e-3, 1.0])  # window 4: x barely determined
     bad = cubic.copy()
     bad[4] += [1.5, 0.0]
-    fit = curvature_weighted_fit(bad, curv, own, 0.005)
+    fit, cos_turn = curvature_weighted_fit(bad, curv, own, 0.05)
     assert abs(fit[4, 0] - cubic[4, 0]) < 0.1 * 1.5
     bad = cubic.copy()
     bad[4] += [0.0, 1.5]  # the same error along its strong direction
-    fit = curvature_weighted_fit(bad, curv, own, 0.005)
-    assert fit[4, 1] - cubic[4, 1] > 0.8 * 1.5
-    # The closed form: minimise sum_i |u_i - e_i|^2_W + lambda |D4 u|^2 (numpy lstsq).
-    d4 = np.diff(np.eye(8), 4, axis=0)
+    fit, cos_turn = curvature_weighted_fit(bad, curv, own, 0.05)
+    assert fit[4, 1] - cubic[4, 1] > 0.6 * 1.5
+    # The closed form at the chosen turns: minimise sum_i |u_i - e_i|^2_W + lambda sum_k
+    # |F(c_k) u_k|^2 (numpy lstsq, x and y stacked by axis).
     root = scipy.linalg.block_diag(*[np.sqrt(c) for c in curv])  # diagonal weights here
-    a = np.vstack([root, np.sqrt(0.005) * np.kron(d4, np.eye(2))])
-    b = np.concatenate([root @ bad.ravel(), np.zeros(2 * 4)])
+    filt = [turning_differences(8, c) for c in cos_turn]
+    pen = np.vstack([np.kron(filt[0], [[1.0, 0.0]]), np.kron(filt[1], [[0.0, 1.0]])])
+    a = np.vstack([root, np.sqrt(0.05) * pen])
+    b = np.concatenate([root @ bad.ravel(), np.zeros(len(pen))])
     np.testing.assert_allclose(fit.ravel(), np.linalg.lstsq(a, b, rcond=None)[0], atol=1e-6)
     # Windows without a solve of their own are filled by the cubic.
     own[2] = False
     bad = cubic.copy()
     bad[2] += 5.0
-    np.testing.assert_allclose(curvature_weighted_fit(bad, curv, own, 0.005)[2], cubic[2],
+    np.testing.assert_allclose(curvature_weighted_fit(bad, curv, own, 0.05)[0][2], cubic[2],
                                atol=1e-4)
     # Too few windows with a usable curvature to fix a cubic: unchanged.
     few = np.zeros(8, bool)
     few[[0, 3, 7]] = True
-    np.testing.assert_array_equal(curvature_weighted_fit(bad, curv, few, 0.005), bad)
+    np.testing.assert_array_equal(curvature_weighted_fit(bad, curv, few, 0.05)[0], bad)
     curv[1] = -np.eye(2)  # not a maximum in any direction: no weight
     own[:] = True
     own[[2, 4, 5, 6]] = False
-    np.testing.assert_array_equal(curvature_weighted_fit(bad, curv, own, 0.005), bad)
+    np.testing.assert_array_equal(curvature_weighted_fit(bad, curv, own, 0.05)[0], bad)
 
+
+def test_curvature_weighted_fit_follows_a_turning_path():
+    """A spiral sampled every 36 degrees (radius growing linearly, x and y sharing the turn)
+    and a wave (x drifts, y one sinusoid): each passes unchanged and the profile finds the
+    turn of every axis on the grid; an error along a window's weak direction is removed, where
+    the fourth-difference penalty (`turn = 0`) leaves a bias at the same stiffness."""
+    i = np.arange(8.0)
+    th = np.radians(36.0) * i
+    spiral = (2.0 + 0.4 * i)[:, None] * np.stack([np.cos(th + 0.3), np.sin(th + 0.3)], -1)
+    wave = np.stack([5.0 + 0 * i, 3.0 * np.sin(np.radians(45.0) * i)], -1)
+    own = np.ones(8, bool)
+    curv = np.array([np.eye(2)] * 8)
+    for path, turn in ((spiral, [36.0, 36.0]), (wave, [0.0, 45.0])):
+        fit, cos_turn = curvature_weighted_fit(path, curv, own, 0.05)
+        np.testing.assert_allclose(fit, path, atol=1e-6)
+        np.testing.assert_allclose(np.degrees(np.arccos(cos_turn)), turn, atol=1e-6)
+    curv[3] = np.diag([1e-3, 1.0])
+    bad = spiral.copy()
+    bad[3, 0] += 1.0
+    fit, _ = curvature_weighted_fit(bad, curv, own, 0.05)
+    assert abs(fit[3, 0] - spiral[3, 0]) < 0.05
+    # The same refit with the turn held at zero (fourth differences).
+    weight = scipy.linalg.block_diag(*curv)
+    pen = np.kron(turning_differences(8, 1.0).T @ turning_differences(8, 1.0), np.eye(2))
+    poly = np.linalg.solve(weight + 0.05 * pen, weight @ bad.ravel()).reshape(8, 2)
+    assert abs(poly[3, 0] - spiral[3, 0]) > 4 * abs(fit[3, 0] - spiral[3, 0])
 
 def test_field_of_view_does_not_pull_a_weak_direction():
     """Brick's texture barely constrains y (its x gradients hold 4x the energy): along a

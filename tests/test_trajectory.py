@@ -125,6 +125,24 @@ def test_point_velocities_undo_the_regression_bias_of_a_window(taper):
     np.testing.assert_allclose(got, truth, rtol=1e-4, atol=1e-2)
 
 
+def test_point_velocities_extend_the_ends_along_the_turn():
+    """The end windows' second difference comes from one sample beyond each end on the motion
+    model: for velocities on a growing spiral turning 30 degrees per window it equals the one
+    through the true outer samples; with no turn it is the cubic extrapolation."""
+    i = np.arange(-1.0, 9.0)  # samples -1 and 8 lie outside the 8 windows
+    th = np.radians(30.0) * i
+    v = (100.0 + 20.0 * i)[:, None] * np.stack([np.cos(th), np.sin(th)], -1)
+    ratio, kappa = 1.25, regression_factor("hann")
+    want = v[1:-1] - kappa * ratio**2 * (v[:-2] - 2 * v[1:-1] + v[2:])
+    c = np.cos(np.radians(30.0))
+    got = np.asarray(point_velocities(v[1:-1], ratio, taper="hann", cos_turn=(c, c)))
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    cubic = np.stack([i**3 - 2 * i, 4 - i**2 + 0.5 * i**3], -1)
+    want = cubic[1:-1] - kappa * ratio**2 * (cubic[:-2] - 2 * cubic[1:-1] + cubic[2:])
+    np.testing.assert_allclose(np.asarray(point_velocities(cubic[1:-1], ratio, taper="hann")),
+                               want, rtol=1e-9, atol=1e-9)
+
+
 def test_kernel_conventions_shift():
     """Constant displacement (dx, dy) = (3, -2): K[c + dy, c + dx] = 1, and blurring moves
     content from x to x + d (CONTRACT blur model with scipy.signal.convolve2d)."""
