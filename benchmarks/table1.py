@@ -22,7 +22,6 @@ table1_examples.png.
 import argparse
 import json
 import pathlib
-import subprocess
 import sys
 import time
 
@@ -35,6 +34,7 @@ from jaxdeblur._baselines.edi import edi
 from jaxdeblur._estimate import KernelConfig
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import _common  # noqa: E402
 from fusion import stretched  # noqa: E402  (benchmarks/fusion.py: a kernel-length error)
 
 RESULTS = pathlib.Path(__file__).parent / "results"
@@ -153,7 +153,7 @@ def main() -> None:
         d = json.loads((RESULTS / f"{stem}.json").read_text())
         images = list(dict.fromkeys(c["image"] for c in d["cases"]))
         write_markdown(d["summary"], d["cases"], d["fusion_cases"], d["command"], d["commit"], images,
-                       stem, d["wall_s"])
+                       stem, d["wall_s"], d.get("machine"))
         return
     images = IMAGES[:1] if args.quick else IMAGES
     cases, examples, fusion_cases = [], {}, []
@@ -180,27 +180,28 @@ def main() -> None:
         if fsel:
             summary[pattern]["sequence_unfused"] = np.mean([c["unfused"] for c in fsel], axis=0).tolist()
             summary[pattern]["sequence_fused"] = np.mean([c["fused"] for c in fsel], axis=0).tolist()
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit, machine = _common.commit(), _common.machine()
     command = "python benchmarks/table1.py" + (" --quick" if args.quick else "") + (
         " --no-fusion" if args.no_fusion else "")
     stem = "table1_quick" if args.quick else "table1"
     RESULTS.mkdir(exist_ok=True)
     wall = time.perf_counter() - t_start
     (RESULTS / f"{stem}.json").write_text(json.dumps(
-        {"command": command, "commit": commit, "wall_s": wall, "cases": cases,
+        {"command": command, "commit": commit, "machine": machine, "wall_s": wall, "cases": cases,
          "fusion_cases": fusion_cases, "summary": summary}, indent=2) + "\n")
-    write_markdown(summary, cases, fusion_cases, command, commit, images, stem, wall)
+    write_markdown(summary, cases, fusion_cases, command, commit, images, stem, wall, machine)
     if not args.quick:
         write_figure(examples)
 
 
-def write_markdown(summary, cases, fusion_cases, command, commit, images, stem, wall) -> None:
+def write_markdown(summary, cases, fusion_cases, command, commit, images, stem, wall, machine) -> None:
     names = {"input": "Input", "edi": "EDI (Pan 2019)", "rl_ours": "skimage RL + our kernel",
              "ours_wiener": "ours, Wiener", "ours_cho": "ours, Cho", "oracle_cho": "true kernel, Cho (oracle)"}
     lines = [
         "# Table 1 reproduction (simulated 320x240, blur path 40 px)", "",
-        f"Command: `{command}` (commit {commit}; {wall / 60:.1f} min on a 2-core machine shared "
-        f"with other helpers). Source images: {', '.join(images)}; mean over them.",
+        f"Command: `{command}` (commit {commit}; {wall / 60:.1f} min). "
+        + (_common.load_sentence(machine) if machine else "Machine load not recorded.")
+        + f" Source images: {', '.join(images)}; mean over them.",
         f"Simulator: `{CAMERA}` (band-limited camera: Gaussian optics, pixel-area integration, sampled",
         "exactly at sub-pixel positions), ESIM events, C = 0.2. PSNR dB / SSIM against the sharp",
         "mid-exposure frame, full frame, grey. Why brick lags: table1_estimator.md.", "",
@@ -271,7 +272,6 @@ def write_markdown(summary, cases, fusion_cases, command, commit, images, stem, 
                                  f"{r[mode]['used_frames']} | {why} |")
                 lines += ["", "benchmarks/results/fusion.md has more such cases (K = 1, 9 sequences, "
                           "naive and paper fusion beside the gate)."]
-    lines += ["", "The machine has 2 cores shared with other helpers working at the same time: timings are noisy."]
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
 

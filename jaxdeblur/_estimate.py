@@ -18,9 +18,6 @@ Paper sections 3.1.1 to 3.1.3. For one frame:
    d. a consistency pass: the windows furthest from what their neighbours predict (a cubic
       through the two on each side) are re-solved from that prediction, and the re-solve is
       kept only where it reaches a better contrast;
-   d'. an acceleration pass: every window re-solved with a quadratic warp whose acceleration
-      comes from the velocity curve through its neighbours (a turning path's events cannot be
-      aligned by a constant velocity, and the contrast then favours a tangent of the curve);
    e. per-window result codes; windows with too few events, or whose solve failed, are filled
       by linear interpolation from the good ones; each window's 2x2 curvature at its solution;
    Every loss weights the warped events down near the sensor border (`fov_taper`): the field
@@ -61,7 +58,6 @@ from ._trajectory import (
     dense_trajectory,
     interval_displacements,
     point_velocities,
-    quadratic_coefficients,
     samples_for,
     taper_weights,
 )
@@ -145,13 +141,6 @@ class KernelConfig(eqx.Module):
             makes the objective noisy below about 0.01 px, where a tighter tolerance only
             spends steps backtracking).
         consistency: run the consistency pass (static).
-        acceleration_passes: re-solves of every window with a quadratic warp `x - u s -
-            a s^2 / 2` whose `a` comes from the neighbouring windows' estimates (static; 0 =
-            the paper's constant-velocity warp only). On a turning path a linear warp cannot
-            align a window's events. Off by default: on the Table 1 scenes it changed PSNR by
-            -0.6 to +0.6 dB per scene and +0.15 / -0.02 / -0.02 dB on average (circle / wave /
-            spiral) for a second solve of every window; the worst spiral windows on brick are
-            off even with the true acceleration in the warp (table1_estimator.md).
         taper: time weighting of the events in a window, `"none"`, `"triangle"` or `"hann"`
             (static); with `window_length` above 1 it keeps windows long (more events, more of
             the motion) while weighting the centre.
@@ -217,7 +206,6 @@ class KernelConfig(eqx.Module):
     rtol: float = eqx.field(static=True, default=1e-4)
     atol: float = eqx.field(static=True, default=1e-2)
     consistency: bool = eqx.field(static=True, default=True)
-    acceleration_passes: int = eqx.field(static=True, default=0)
     midpoint_correction: bool = eqx.field(static=True, default=True)
     taper: str = eqx.field(static=True, default="hann")
     max_resolve: int = eqx.field(static=True, default=2)
@@ -585,28 +573,6 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         own = own | better
         re_solved = better
 
-    xa, ya = x, y
-    for _ in range(config.acceleration_passes if n >= 3 else 0):
-        # (d') Quadratic warp: `a = du/ds` per window from the velocity curve through the
-        # windows (the eq. 5 quadratics' slope, per D, times T / D); the events are moved by
-        # `-a s^2 / 2` and the window re-solved from its estimate. A window keeps the re-solve
-        # where it is usable (the two warps' contrasts are not comparable).
-        filled = jax.lax.stop_gradient(_interpolate(u, own))
-        _, slope, _ = quadratic_coefficients(filled)
-        acc = slope * config.window_length  # [N, 2] px per window per window
-        xa = x - 0.5 * acc[:, None, 0] * s * s
-        ya = y - 0.5 * acc[:, None, 1] * s * s
-
-        u2, ok2, oos2, st2, f2 = jax.vmap(solve_and_rank)(
-            filled, xa, ya, s, w, g_idx, c_idx, scale
-        )
-        usable = own & jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1) & (ok2 | oos2)
-        u = jnp.where(usable[:, None], u2, u)
-        f = jnp.where(usable, f2, f)
-        ok = jnp.where(usable, ok2, ok)
-        out_of_steps = jnp.where(usable, oos2, out_of_steps)
-        steps = steps + st2
-
     def hessian(uw, xw, yw, sw, ww, ci):
         # On the coarse solve's canvas and subset (an eighth of the cost of the full loss at
         # 65k events per window; the fit only needs the directions and their ratio), divided
@@ -619,7 +585,7 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         hm = jnp.stack(cols, axis=1) / jnp.maximum(f, 1e-12)
         return 0.5 * (hm + hm.T)
 
-    curvature = jax.vmap(hessian)(jax.lax.stop_gradient(u), xa, ya, s, w, c_idx)
+    curvature = jax.vmap(hessian)(jax.lax.stop_gradient(u), x, y, s, w, c_idx)
 
     # (e) Result codes; fill the windows without a usable solve of their own.
     result = jax.vmap(_result_code)(out_of_steps, re_solved, ok | out_of_steps, finite, enough)

@@ -67,17 +67,6 @@ def test_accuracy_clean(clean, pattern):
     assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
 
 
-def test_acceleration_pass(clean):
-    """The opt-in quadratic warp (acceleration from the neighbouring windows) on the spiral:
-    still within the clean-scene target, and a different estimate from the default's."""
-    sim, est = clean["spiral"]
-    cfg = KernelConfig(acceleration_passes=1)
-    acc = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=cfg)
-    assert np.median(_velocity_errors(acc, sim)) <= 0.02
-    assert not np.allclose(acc.velocities, est.velocities)
-    assert np.all(acc.steps > est.steps)  # every window solved twice
-
-
 def test_accuracy_long_blur():
     sim = simulate("camera", "spiral", blur_length=60.0, seed=3)
     est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
