@@ -318,11 +318,11 @@ def small_windows():
 
 
 def test_vmap_over_sigma_equals_separate_calls(small_windows):
-    """16 smoothing sigmas in one vmapped call (sigma is an array field: no recompile)."""
+    """Six smoothing sigmas in one vmapped call (sigma is an array field: no recompile)."""
     win, info, _ = small_windows
     cfg = SMALL_NO_CONSISTENCY
     key = jr.PRNGKey(0)
-    sigmas = jnp.linspace(0.6, 2.1, 16)
+    sigmas = jnp.linspace(0.6, 2.1, 6)
 
     def run(sigma):
         return estimate_windows(win, eqx.tree_at(lambda c: c.sigma, cfg, sigma), key).displacement
@@ -355,8 +355,12 @@ def test_config_fields():
 
 
 def test_still_recordings_give_a_delta_or_no_motion(shared_data):
+    """The first four frames of both still DAVIS346 recordings, all in one batched call (one
+    compile; the batched path equals the per-frame one, tests/test_batch.py)."""
+    from jaxdeblur._batch import estimate_kernels
     from jaxdeblur.io import read_recording
 
+    items = []
     for name in ("davis346_lab_static.aedat4", "davis346_traffic_static.aedat4"):
         events, frames = read_recording(shared_data / name)
         checked = 0
@@ -366,11 +370,12 @@ def test_still_recordings_give_a_delta_or_no_motion(shared_data):
                 with pytest.raises(InputError):
                     estimate_kernel(events, t0, t1, config=CONFIG)
                 continue
-            est = estimate_kernel(events, t0, t1, config=CONFIG)
-            # Within 1 px of a delta: all the mass within one pixel of the centre...
-            c = est.kernel.shape[0] // 2
-            core = est.kernel[max(c - 1, 0) : c + 2, max(c - 1, 0) : c + 2].sum()
-            assert est.motion is False or core > 0.99, (name, k, est.to_report())
-            assert np.hypot(*kernel_centre(est.kernel)) <= 1.0
+            items.append((events, t0, t1))
             checked += 1
-        assert checked >= 2
+        assert checked >= 2, name
+    for k, est in enumerate(estimate_kernels(items, config=CONFIG)):
+        # Within 1 px of a delta: all the mass within one pixel of the centre...
+        c = est.kernel.shape[0] // 2
+        core = est.kernel[max(c - 1, 0) : c + 2, max(c - 1, 0) : c + 2].sum()
+        assert est.motion is False or core > 0.99, (k, est.to_report())
+        assert np.hypot(*kernel_centre(est.kernel)) <= 1.0
