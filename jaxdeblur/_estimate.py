@@ -731,6 +731,12 @@ def turning_differences(n: int, cos_turn: float) -> np.ndarray:
     return rows
 
 
+#: Reweighting passes of the refit, the Cauchy scale in median residuals, and the residual
+#: (px along a window's best-determined direction) below which nothing counts as an outlier:
+#: about the per-window noise of the contrast maximum on simulated scenes.
+ROBUST_PASSES, OUTLIER_SCALE, RESIDUAL_FLOOR = 2, 3.0, 0.05
+
+
 def curvature_weighted_fit(
     u: np.ndarray, curvature: np.ndarray, own: np.ndarray, stiffness: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -738,12 +744,16 @@ def curvature_weighted_fit(
     its weight and a turning-motion penalty (see `KernelConfig.trajectory_stiffness`); windows
     not in `own` get weight 0 (the penalty fills them).
 
-    Minimises `J = sum_i (u_i - e_i)' W_i (u_i - e_i) + stiffness sum_k |F(c_k) u_k|^2` over
-    the displacements and, per axis `k`, the cosine `c_k` of the turn per window
+    Minimises `J = sum_i t_i (u_i - e_i)' W_i (u_i - e_i) + stiffness sum_k |F(c_k) u_k|^2`
+    over the displacements and, per axis `k`, the cosine `c_k` of the turn per window
     (`turning_differences`; the profile of `J` over `TURN_GRID_DEG`, two rounds of one axis at
     a time). A polynomial penalty is biased on turning paths (the fourth differences of a
     circle sampled every 45 degrees are a third of its amplitude); this one is zero on them
-    and is the fourth difference for straight and gently curved motion.
+    and is the fourth difference for straight and gently curved motion. The trust `t_i` starts
+    at 1 and is reweighted `ROBUST_PASSES` times by a Cauchy weight of the window's residual
+    `|u_i - e_i|_W` (scale `OUTLIER_SCALE` median residuals, at least `RESIDUAL_FLOOR` px): a
+    window whose estimate the motion model cannot follow (a velocity that reverses inside
+    it, a wrong basin) loses its say instead of bending its neighbours.
 
     Returns:
         `(u, cos_turn)`: the refitted `[N, 2]` displacements and the `[2]` cosines (1 = no
@@ -755,8 +765,7 @@ def curvature_weighted_fit(
     flat = np.ones(2)
     if n < 4 or stiffness <= 0:
         return u, flat
-    weight = np.zeros((2 * n, 2 * n))
-    weighted = 0
+    blocks = np.zeros((n, 2, 2))  # W_i, 0 for windows without a usable curvature
     for i in np.flatnonzero(own & np.all(np.isfinite(curvature), axis=(1, 2))):
         vals, vecs = np.linalg.eigh(np.asarray(curvature[i], np.float64))
         top = vals.max()
@@ -764,38 +773,53 @@ def curvature_weighted_fit(
             continue
         # A negative or tiny eigenvalue: a direction the window does not determine.
         vals = np.clip(vals, 1e-3 * top, top) / top
-        weight[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = (vecs * vals) @ vecs.T
-        weighted += 1
-    if weighted < 4:
+        blocks[i] = (vecs * vals) @ vecs.T
+    weighted = np.any(blocks != 0, axis=(1, 2))
+    if weighted.sum() < 4:
         return u, flat
-    e = np.ravel(np.asarray(u, np.float64))
-    axis_block = np.eye(2)[:, :, None] * np.eye(2)[:, None, :]  # [2, 2, 2]: e_k e_k'
-
-    def penalty(cos_turn):  # [2n, 2n]
-        if n == 4:
-            rows = [np.diff(np.eye(n), 3, axis=0)] * 2
-        else:
-            rows = [turning_differences(n, c) for c in cos_turn]
-        return sum(np.kron(r.T @ r, axis_block[k]) for k, r in enumerate(rows))
-
-    def solve(cos_turns):  # [G, 2] -> objective [G] and displacements [G, 2n]
-        pen = np.stack([penalty(c) for c in cos_turns])
-        system = weight + stiffness * pen + 1e-9 * np.eye(2 * n)
-        x = np.linalg.solve(system, np.broadcast_to(weight @ e, (len(pen), 2 * n))[..., None])[..., 0]
-        r = x - e
-        data = np.einsum("gi,ij,gj->g", r, weight, r)
-        return data + stiffness * np.einsum("gi,gij,gj->g", x, pen, x), x
-
-    cos_turn = flat.copy()
-    if n > 4:
+    e = np.asarray(u, np.float64)
+    if n == 4:
+        grams = np.diff(np.eye(n), 3, axis=0)[None]
+        grid = np.ones(1)
+    else:
         grid = np.cos(np.radians(TURN_GRID_DEG))
-        for _ in range(2):
-            for k in range(2):
-                cands = np.repeat(cos_turn[None], len(grid), axis=0)
-                cands[:, k] = grid
-                cos_turn[k] = grid[np.argmin(solve(cands)[0])]
-    x = solve(cos_turn[None])[1][0]
-    return x.reshape(n, 2), cos_turn
+        grams = np.stack([turning_differences(n, c) for c in grid])
+    grams = np.einsum("gri,grj->gij", grams, grams)  # [G, n, n] per-axis penalty per candidate
+
+    def solve(trust, pick):  # pick: [C, 2] grid indices -> objective [C], displacements [C, n, 2]
+        weight = np.zeros((2 * n, 2 * n))
+        for i in range(n):
+            weight[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = trust[i] * blocks[i]
+        pen = np.zeros((len(pick), 2 * n, 2 * n))
+        pen[:, 0::2, 0::2] = grams[pick[:, 0]]
+        pen[:, 1::2, 1::2] = grams[pick[:, 1]]
+        system = weight + stiffness * pen + 1e-9 * np.eye(2 * n)
+        rhs = np.broadcast_to(weight @ e.ravel(), (len(pick), 2 * n))
+        x = np.linalg.solve(system, rhs[..., None])[..., 0]
+        r = x - e.ravel()
+        cost = np.einsum("ci,ij,cj->c", r, weight, r) + stiffness * np.einsum(
+            "ci,cij,cj->c", x, pen, x)
+        return cost, x.reshape(-1, n, 2)
+
+    def fit(trust):
+        pick = np.zeros(2, int)  # the grid's first candidate: no turn
+        if len(grid) > 1:
+            for _ in range(2):
+                for k in range(2):
+                    cands = np.repeat(pick[None], len(grid), axis=0)
+                    cands[:, k] = np.arange(len(grid))
+                    pick[k] = np.argmin(solve(trust, cands)[0])
+        return solve(trust, pick[None])[1][0], grid[pick]
+
+    trust = np.ones(n)
+    x, cos_turn = fit(trust)
+    for _ in range(ROBUST_PASSES):
+        d = x - e
+        residual = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", d, blocks, d), 0.0))
+        scale = max(OUTLIER_SCALE * float(np.median(residual[weighted])), RESIDUAL_FLOOR)
+        trust = 1.0 / (1.0 + (residual / scale) ** 2)
+        x, cos_turn = fit(trust)
+    return x, cos_turn
 
 
 def kernel_centre(kernel: np.ndarray) -> np.ndarray:

@@ -206,10 +206,13 @@ def test_bad_input():
         KernelConfig(objective="entropy")
 
 
-def test_curvature_weighted_fit():
+def test_curvature_weighted_fit(monkeypatch):
     """Cubic motion passes unchanged whatever the weights; a window whose error lies along a
-    direction it barely determines follows the cubic, one along its strong direction keeps
-    most of its own estimate (numpy least squares as the reference)."""
+    direction it barely determines follows the cubic; one along its strong direction keeps
+    most of its own estimate in the weighted least squares (numpy lstsq as the reference) and
+    loses its say in the robust passes when every other window fits the model."""
+    from jaxdeblur import _estimate
+
     t = np.arange(8.0)
     cubic = np.stack([1 + 0.5 * t - 0.1 * t**2 + 0.01 * t**3, 3 - 0.2 * t + 0.02 * t**3], -1)
     rng = np.random.default_rng(0)
@@ -226,7 +229,10 @@ def test_curvature_weighted_fit():
     fit, cos_turn = curvature_weighted_fit(bad, curv, own, 0.05)
     assert abs(fit[4, 0] - cubic[4, 0]) < 0.1 * 1.5
     bad = cubic.copy()
-    bad[4] += [0.0, 1.5]  # the same error along its strong direction
+    bad[4] += [0.0, 1.5]  # the same error along its strong direction: an outlier
+    fit, _ = curvature_weighted_fit(bad, curv, own, 0.05)
+    assert abs(fit[4, 1] - cubic[4, 1]) < 0.1 * 1.5
+    monkeypatch.setattr(_estimate, "ROBUST_PASSES", 0)  # the weighted least squares alone
     fit, cos_turn = curvature_weighted_fit(bad, curv, own, 0.05)
     assert fit[4, 1] - cubic[4, 1] > 0.6 * 1.5
     # The closed form at the chosen turns: minimise sum_i |u_i - e_i|^2_W + lambda sum_k
@@ -237,6 +243,7 @@ def test_curvature_weighted_fit():
     a = np.vstack([root, np.sqrt(0.05) * pen])
     b = np.concatenate([root @ bad.ravel(), np.zeros(len(pen))])
     np.testing.assert_allclose(fit.ravel(), np.linalg.lstsq(a, b, rcond=None)[0], atol=1e-6)
+    monkeypatch.undo()
     # Windows without a solve of their own are filled by the cubic.
     own[2] = False
     bad = cubic.copy()
