@@ -157,6 +157,7 @@ def main() -> None:
         return
     images = IMAGES[:1] if args.quick else IMAGES
     cases, examples, fusion_cases = [], {}, []
+    machine = _common.machine()  # before the run: its own load is not another job's
     t_start = time.perf_counter()
     for pattern in PATTERNS:
         for k, image in enumerate(images):
@@ -180,7 +181,7 @@ def main() -> None:
         if fsel:
             summary[pattern]["sequence_unfused"] = np.mean([c["unfused"] for c in fsel], axis=0).tolist()
             summary[pattern]["sequence_fused"] = np.mean([c["fused"] for c in fsel], axis=0).tolist()
-    commit, machine = _common.commit(), _common.machine()
+    commit = _common.commit()
     command = "python benchmarks/table1.py" + (" --quick" if args.quick else "") + (
         " --no-fusion" if args.no_fusion else "")
     stem = "table1_quick" if args.quick else "table1"

@@ -26,9 +26,10 @@ Paper sections 3.1.1 to 3.1.3. For one frame:
 3. host: the displacements refitted with the curvatures as weights and a turning-motion
    penalty (`curvature_weighted_fit`: a direction a window barely determines, the aperture
    problem on anisotropic texture, follows its neighbours along a path that may turn at a
-   fitted rate), velocities `u / T` corrected to the window centres (`point_velocities`), the quadratic fit and integration of eq. 5
-   (`_trajectory.py`), the dense position curve and the kernel (`_kernel.py`); a delta kernel
-   when the windows show no measurable motion.
+   fitted rate; windows the model cannot follow are down-weighted), velocities `u / T`
+   corrected to the window centres (`point_velocities`), the quadratic fit and integration
+   of eq. 5 (`_trajectory.py`), the dense position curve and the kernel (`_kernel.py`); a
+   delta kernel when the windows show no measurable motion.
 
 All `N` windows go through one `vmap`; `optx.minimise` runs with `throw=False` so one bad
 window never aborts the frame. The compiled entry point is `estimate_windows_jit` (it passes
@@ -159,7 +160,8 @@ class KernelConfig(eqx.Module):
             its `curvature` divided by the largest eigenvalue (1 along the best-determined
             direction), `F(c_k)` the turning-motion filter of axis `k` (zero on circles,
             linearly growing spirals and sinusoids turning `arccos c_k` per window; the
-            fourth difference at no turn), `c_k` fitted too. An inner window sits in up to
+            fourth difference at no turn), `c_k` fitted too (then each window reweighted by
+            how far the model leaves it: `ROBUST_PASSES`). An inner window sits in up to
             five filter rows (squared coefficients summing to 70 at no turn, 34 at 45
             degrees), so a direction its events determine `r` times worse than the best
             follows the model through its neighbours once `r` is above about `1 / (34 lambda)`
@@ -168,7 +170,8 @@ class KernelConfig(eqx.Module):
             and random sums of sinusoids (hand-shake-like, 5 to 20 Hz; table1_estimator.md
             section 5): 0.05 (of 0.01, 0.02, 0.05, 0.1) against the fourth-difference
             penalty at 0.002 it replaces lifted the Table 1 spirals by 0.8 dB and the shake
-            paths by 1.2 dB on average, and lowered no pattern's mean.
+            paths by 1.2 dB on average (1.0 and 2.0 dB with the robust passes), and lowered
+            no pattern's mean.
         min_improvement, max_inconsistency: the frame shows measurable motion when the
             median over windows of the relative contrast gain of the solution over zero
             motion exceeds `min_improvement`, or when that gain is positive and the windows

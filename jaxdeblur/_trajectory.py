@@ -135,8 +135,8 @@ def point_velocities(
         # (1 - 2 c L + L^2)^2 v = 0 solved for the sample before the first (and after the last).
         c = xp.asarray(cos_turn, dtype=v.dtype)
 
-        def ghost(a, b, d, f):
-            return 4 * c * a - (4 * c * c + 2) * b + 4 * c * d - f
+        def ghost(v0, v1, v2, v3):  # the sample one step beyond v0, from v0 inwards
+            return 4 * c * v0 - (4 * c * c + 2) * v1 + 4 * c * v2 - v3
 
         v_ext = xp.concatenate([ghost(v[0], v[1], v[2], v[3])[None], v,
                                 ghost(v[-1], v[-2], v[-3], v[-4])[None]])
