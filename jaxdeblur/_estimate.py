@@ -738,6 +738,10 @@ def turning_differences(n: int, cos_turn: float) -> np.ndarray:
 #: (px along a window's best-determined direction) below which nothing counts as an outlier:
 #: about the per-window noise of the contrast maximum on simulated scenes.
 ROBUST_PASSES, OUTLIER_SCALE, RESIDUAL_FLOOR = 2, 3.0, 0.05
+#: A window whose curvature has an eigenvalue below `-SADDLE_RATIO` times its largest is not at
+#: a maximum and gets no weight (measured: -0.002 on flat directions of brick that are
+#: noise, -0.41 on a solve that failed).
+SADDLE_RATIO = 0.05
 
 
 def curvature_weighted_fit(
@@ -745,7 +749,8 @@ def curvature_weighted_fit(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Window displacements `[N, 2]` px refitted with each window's `[N, 2, 2]` curvature as
     its weight and a turning-motion penalty (see `KernelConfig.trajectory_stiffness`); windows
-    not in `own` get weight 0 (the penalty fills them).
+    not in `own`, or whose curvature is not a maximum (`SADDLE_RATIO`), get weight 0 (the
+    penalty fills them).
 
     Minimises `J = sum_i t_i (u_i - e_i)' W_i (u_i - e_i) + stiffness sum_k |F(c_k) u_k|^2`
     over the displacements and, per axis `k`, the cosine `c_k` of the turn per window
@@ -772,9 +777,11 @@ def curvature_weighted_fit(
     for i in np.flatnonzero(own & np.all(np.isfinite(curvature), axis=(1, 2))):
         vals, vecs = np.linalg.eigh(np.asarray(curvature[i], np.float64))
         top = vals.max()
-        if top <= 0:
+        if top <= 0 or vals.min() < -SADDLE_RATIO * top:
+            # Not a maximum: the solve stopped on a saddle or a slope (a failed window).
             continue
-        # A negative or tiny eigenvalue: a direction the window does not determine.
+        # A tiny (or slightly negative: flat within noise) eigenvalue: a direction the window
+        # does not determine.
         vals = np.clip(vals, 1e-3 * top, top) / top
         blocks[i] = (vecs * vals) @ vecs.T
     weighted = np.any(blocks != 0, axis=(1, 2))

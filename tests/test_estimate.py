@@ -285,6 +285,14 @@ def test_curvature_weighted_fit_follows_a_turning_path():
     pen = np.kron(turning_differences(8, 1.0).T @ turning_differences(8, 1.0), np.eye(2))
     poly = np.linalg.solve(weight + 0.05 * pen, weight @ bad.ravel()).reshape(8, 2)
     assert abs(poly[3, 0] - spiral[3, 0]) > 4 * abs(fit[3, 0] - spiral[3, 0])
+    # A failed window, its solve stopped on a saddle (an eigenvalue of -0.4 against 1), with a
+    # wild estimate: no weight, the model through the others fills it.
+    curv = np.array([np.eye(2)] * 8)
+    curv[5] = np.diag([-0.4, 1.0])
+    bad = spiral.copy()
+    bad[5] = [-23.5, 9.8]
+    fit, _ = curvature_weighted_fit(bad, curv, own, 0.05)
+    np.testing.assert_allclose(fit, spiral, atol=1e-3)
 
 def test_field_of_view_does_not_pull_a_weak_direction():
     """Brick's texture barely constrains y (its x gradients hold 4x the energy): along a
