@@ -294,6 +294,7 @@ def test_curvature_weighted_fit_follows_a_turning_path():
     fit, _ = curvature_weighted_fit(bad, curv, own, 0.05)
     np.testing.assert_allclose(fit, spiral, atol=1e-3)
 
+
 def test_field_of_view_does_not_pull_a_weak_direction():
     """Brick's texture barely constrains y (its x gradients hold 4x the energy): along a
     straight 30 degree path the sensor border's edge (fixed in the IWE at zero motion)
