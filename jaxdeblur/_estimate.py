@@ -37,6 +37,7 @@ window never aborts the frame. The compiled entry point is `estimate_windows_jit
 """
 
 import dataclasses
+import functools
 import math
 import time
 import typing
@@ -48,6 +49,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import optimistix as optx
+import scipy.linalg
 
 from . import _contrast
 from ._custom_types import Array, Float, Int, float32_scalar
@@ -734,6 +736,21 @@ def turning_differences(n: int, cos_turn: float) -> np.ndarray:
     return rows
 
 
+@functools.lru_cache(maxsize=16)
+def _turning_grams(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The refit's candidate turns for `n` windows: `[G]` cosines (`TURN_GRID_DEG`; one, no
+    turn, for `n = 4`, where third differences stand in) and `[G, n, n]` per-axis penalty
+    Gram matrices `F' F` (read-only: cached per `n`, every frame of a config shares them)."""
+    if n == 4:
+        grid, rows = np.ones(1), np.diff(np.eye(n), 3, axis=0)[None]
+    else:
+        grid = np.cos(np.radians(TURN_GRID_DEG))
+        rows = np.stack([turning_differences(n, c) for c in grid])
+    grams = np.einsum("gri,grj->gij", rows, rows)
+    grid.flags.writeable = grams.flags.writeable = False
+    return grid, grams
+
+
 #: Reweighting passes of the refit, the Cauchy scale in median residuals, and the residual
 #: (px along a window's best-determined direction) below which nothing counts as an outlier:
 #: about the per-window noise of the contrast maximum on simulated scenes.
@@ -787,44 +804,36 @@ def curvature_weighted_fit(
     weighted = np.any(blocks != 0, axis=(1, 2))
     if weighted.sum() < 4:
         return u, flat
-    e = np.asarray(u, np.float64)
-    if n == 4:
-        grams = np.diff(np.eye(n), 3, axis=0)[None]
-        grid = np.ones(1)
-    else:
-        grid = np.cos(np.radians(TURN_GRID_DEG))
-        grams = np.stack([turning_differences(n, c) for c in grid])
-    grams = np.einsum("gri,grj->gij", grams, grams)  # [G, n, n] per-axis penalty per candidate
+    e = np.asarray(u, np.float64).ravel()
+    grid, grams = _turning_grams(n)
 
-    def solve(trust, pick):  # pick: [C, 2] grid indices -> objective [C], displacements [C, n, 2]
-        weight = np.zeros((2 * n, 2 * n))
-        for i in range(n):
-            weight[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = trust[i] * blocks[i]
+    def solve(weight, pick):  # pick: [C, 2] grid indices -> objective [C], displacements [C, 2n]
         pen = np.zeros((len(pick), 2 * n, 2 * n))
         pen[:, 0::2, 0::2] = grams[pick[:, 0]]
         pen[:, 1::2, 1::2] = grams[pick[:, 1]]
         system = weight + stiffness * pen + 1e-9 * np.eye(2 * n)
-        rhs = np.broadcast_to(weight @ e.ravel(), (len(pick), 2 * n))
+        rhs = np.broadcast_to(weight @ e, (len(pick), 2 * n))
         x = np.linalg.solve(system, rhs[..., None])[..., 0]
-        r = x - e.ravel()
+        r = x - e
         cost = np.einsum("ci,ij,cj->c", r, weight, r) + stiffness * np.einsum(
             "ci,cij,cj->c", x, pen, x)
-        return cost, x.reshape(-1, n, 2)
+        return cost, x
 
     def fit(trust):
+        weight = scipy.linalg.block_diag(*(trust[:, None, None] * blocks))
         pick = np.zeros(2, int)  # the grid's first candidate: no turn
         if len(grid) > 1:
             for _ in range(2):
                 for k in range(2):
                     cands = np.repeat(pick[None], len(grid), axis=0)
                     cands[:, k] = np.arange(len(grid))
-                    pick[k] = np.argmin(solve(trust, cands)[0])
-        return solve(trust, pick[None])[1][0], grid[pick]
+                    pick[k] = np.argmin(solve(weight, cands)[0])
+        return solve(weight, pick[None])[1][0].reshape(n, 2), grid[pick]
 
     trust = np.ones(n)
     x, cos_turn = fit(trust)
     for _ in range(ROBUST_PASSES):
-        d = x - e
+        d = x - e.reshape(n, 2)
         residual = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", d, blocks, d), 0.0))
         scale = max(OUTLIER_SCALE * float(np.median(residual[weighted])), RESIDUAL_FLOOR)
         trust = 1.0 / (1.0 + (residual / scale) ** 2)
