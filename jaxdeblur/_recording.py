@@ -40,27 +40,49 @@ from collections import deque
 from collections.abc import Iterator
 from typing import NamedTuple
 
+import equinox as eqx
 import numpy as np
 from jaxtyping import Float
 
 from ._errors import InputError
 from ._events import Events
-from .io import (
+from ._files import (
     PathLike,
-    _aedat_image,
-    _check_readable,
-    _format_of,
-    _h5_layout,
-    _h5_slice,
-    _time_unit,
-    _to_seconds,
-    _wrap_errors,
+    aedat_image,
     atomic_write,
+    check_readable,
+    choose_time_unit,
+    format_of,
+    h5_layout,
+    h5_slice,
+    to_seconds,
+    wrap_errors,
 )
 
 
 _RECORDING_FORMATS = {".aedat4": "aedat4", ".h5": "hdf5", ".hdf5": "hdf5"}
 _IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
+
+
+class Frames(eqx.Module):
+    """APS frames of a recording, in time order.
+
+    Attributes:
+        images: `[n, height, width]` (grey) or `[n, height, width, 3]` (RGB) float32 in `[0, 1]`.
+        exposure_begin: `[n]` float64, start of each frame's exposure, s.
+        exposure_end: `[n]` float64, end of each frame's exposure, s.
+        timestamps: `[n]` float64, the frame's own timestamp as the camera reports it, s.
+        sensor_size: `(width, height)` in px.
+    """
+
+    images: Float[np.ndarray, "n h w *c"]
+    exposure_begin: Float[np.ndarray, " n"]
+    exposure_end: Float[np.ndarray, " n"]
+    timestamps: Float[np.ndarray, " n"]
+    sensor_size: tuple[int, int] = eqx.field(static=True)
+
+    def __len__(self) -> int:
+        return int(self.images.shape[0])
 
 
 class RecordingFrame(NamedTuple):
@@ -187,8 +209,6 @@ class Recording:
 
     def read_all(self):
         """`(Events, Frames)`: the whole recording in memory (what `read_recording` returns)."""
-        from .io import Frames
-
         self._check_open()
         events = self._between(-math.inf, math.inf)
         images = np.empty((self.n_frames, *self.frame_shape), np.float32)  # filled in place: no stacked copy
@@ -229,7 +249,10 @@ def _aedat_streams(decoder):
     return (ev_ids[0] if ev_ids else None), (fr_ids[0] if fr_ids else None), size(ev_ids), size(fr_ids)
 
 
-class _Aedat4Recording(Recording):
+class Aedat4Recording(Recording):
+    """A `Recording` of an `.aedat4` file: one forward pass of the `aedat` decoder to open
+    (frame headers only), one more per `iter_frames` (see the module docstring)."""
+
     def __init__(self, path: pathlib.Path, sensor_size):
         import aedat
 
@@ -255,10 +278,10 @@ class _Aedat4Recording(Recording):
                 fr = packet["frame"]
                 pix = fr["pixels"]
                 if raw_shape is None:
-                    self.frame_shape = _aedat_image(path, 0, pix, None).shape
+                    self.frame_shape = aedat_image(path, 0, pix, None).shape
                     raw_shape = pix.shape
                 elif pix.shape != raw_shape:  # the same message as read_frames
-                    _aedat_image(path, len(stamps), pix, self.frame_shape)
+                    aedat_image(path, len(stamps), pix, self.frame_shape)
                 stamps.append((fr["t"], fr["exposure_begin_t"], fr["exposure_end_t"]))
         if not stamps:
             raise InputError(f"{path}: the recording contains no APS frames")
@@ -289,7 +312,7 @@ class _Aedat4Recording(Recording):
                 k += 1
 
     def _iter(self, start, stop, margin, with_events=True):
-        with _wrap_errors(self.path, "aedat4"):
+        with wrap_errors(self.path, "aedat4"):
             yield from self._iter_inner(start, stop, margin, with_events)
 
     def _iter_inner(self, start, stop, margin, with_events):
@@ -321,7 +344,7 @@ class _Aedat4Recording(Recording):
                 k, pixels = item
                 i = int(self._rank[k])
                 if start <= i < stop:
-                    pending[i] = _aedat_image(self.path, k, pixels, self.frame_shape)
+                    pending[i] = aedat_image(self.path, k, pixels, self.frame_shape)
             elif with_events:
                 t, x, y, on = item
                 t_min, t_max = t.min(), t.max()
@@ -370,7 +393,7 @@ class _Aedat4Recording(Recording):
 
     def _between(self, t0, t1):
         parts = deque()
-        with _wrap_errors(self.path, "aedat4"):
+        with wrap_errors(self.path, "aedat4"):
             for kind, item in self._packets():
                 if kind != "events":
                     continue
@@ -386,7 +409,10 @@ class _Aedat4Recording(Recording):
 # HDF5
 
 
-class _Hdf5Recording(Recording):
+class Hdf5Recording(Recording):
+    """A `Recording` of an HDF5 recording (the layout in the module docstring): event slices
+    by binary search on `events/t`, images read one at a time."""
+
     def __init__(self, path: pathlib.Path, sensor_size):
         import h5py
 
@@ -408,8 +434,8 @@ class _Hdf5Recording(Recording):
                 f"{path}: not a recording: no frames/images dataset (found {found}); "
                 f"an event file is read with read_events"
             )
-        self._lay = lay = _h5_layout(f, path)
-        self._unit = _time_unit(None, lay.stored_unit, path)
+        self._lay = lay = h5_layout(f, path)
+        self._unit = choose_time_unit(None, lay.stored_unit, path)
         self._images = images = frames["images"]
         if not (images.ndim == 3 or (images.ndim == 4 and images.shape[3] == 3)) or images.shape[0] == 0:
             raise InputError(f"{path}: frames/images must be [n, h, w] or [n, h, w, 3] with n >= 1, got {images.shape}")
@@ -442,7 +468,7 @@ class _Hdf5Recording(Recording):
         self.n_events = int(lay.t.shape[0])
         if self.n_events == 0:
             raise InputError(f"{path}: contains no events")
-        ends = _to_seconds(np.array([lay.t[0], lay.t[-1]], np.float64), self._unit, lay.offset)
+        ends = to_seconds(np.array([lay.t[0], lay.t[-1]], np.float64), self._unit, lay.offset)
         self.event_time_range = (float(ends[0]), float(ends[1]))
         h, w = self.frame_shape[:2]
         self.sensor_size = tuple(sensor_size or lay.sensor_size or (w, h))
@@ -463,7 +489,7 @@ class _Hdf5Recording(Recording):
         return pix
 
     def _iter(self, start, stop, margin, with_events=True):
-        with _wrap_errors(self.path, "hdf5"):
+        with wrap_errors(self.path, "hdf5"):
             hint = 0  # begins are sorted and the margin fixed: slices only move forward
             for i in range(start, stop):
                 self._check_open()
@@ -476,7 +502,7 @@ class _Hdf5Recording(Recording):
     def _read(self, t0, t1, hint=0) -> tuple[Events, int]:
         """Events in `[t0, t1)` s and the dataset index of the first (a lower bound for later slices)."""
         if math.isinf(t0) and math.isinf(t1):
-            raw, first = _h5_slice(self.path, self._lay, self._unit, None)
+            raw, first = h5_slice(self.path, self._lay, self._unit, None)
             return self._events(raw.x, raw.y, raw.t, raw.p), first
         # infinite bounds are clamped to the events' own range (the search needs numbers)
         t0 = max(t0, self.event_time_range[0])
@@ -484,11 +510,11 @@ class _Hdf5Recording(Recording):
         if t1 <= t0:
             empty = np.empty(0, np.int32)
             return self._events(empty, empty, np.empty(0), np.empty(0, np.int8)), hint
-        raw, first = _h5_slice(self.path, self._lay, self._unit, (t0, t1), hint)
+        raw, first = h5_slice(self.path, self._lay, self._unit, (t0, t1), hint)
         return self._events(raw.x, raw.y, raw.t, raw.p), first
 
     def _between(self, t0, t1):
-        with _wrap_errors(self.path, "hdf5"):
+        with wrap_errors(self.path, "hdf5"):
             return self._read(t0, t1)[0]
 
 
@@ -513,12 +539,12 @@ def open_recording(path: PathLike, *, sensor_size: tuple[int, int] | None = None
         InputError: missing, unreadable, truncated or unknown file; no frames (not a
             recording); no events; inconsistent frame datasets.
     """
-    path = _check_readable(path)
-    fmt = _format_of(path, None, _RECORDING_FORMATS, "recording")
-    with _wrap_errors(path, fmt):
+    path = check_readable(path)
+    fmt = format_of(path, None, _RECORDING_FORMATS, "recording")
+    with wrap_errors(path, fmt):
         if fmt == "aedat4":
-            return _Aedat4Recording(path, sensor_size)
-        return _Hdf5Recording(path, sensor_size)
+            return Aedat4Recording(path, sensor_size)
+        return Hdf5Recording(path, sensor_size)
 
 
 # ------------------------------------------------------------------------------------------
@@ -553,7 +579,7 @@ class RecordingWriter:
     def __init__(self, path: PathLike, sensor_size: tuple[int, int], *, t_offset: int | None = None,
                  compression: str | None = None):
         self.path = pathlib.Path(path)
-        _format_of(self.path, None, {".h5": "hdf5", ".hdf5": "hdf5"}, "recording output")
+        format_of(self.path, None, {".h5": "hdf5", ".hdf5": "hdf5"}, "recording output")
         w, h = (int(s) for s in sensor_size)
         if not (0 < w <= 65536 and 0 < h <= 65536):
             raise InputError(f"{self.path}: sensor size must be positive and fit uint16, got {sensor_size}")

@@ -23,30 +23,34 @@ are atomic (`atomic_write`): a temporary file in the target's directory, renamed
 success and removed on failure, so a failed write leaves neither a partial nor a stale file.
 """
 
-import contextlib
 import itertools
-import math
-import os
 import pathlib
 import re
-import secrets
 import warnings
-import zipfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import NamedTuple
 
-import equinox as eqx
 import numpy as np
-from jaxtyping import Float
 
 from ._errors import InputError
 from ._events import Events
+from ._files import (
+    PER_SECOND,
+    PathLike as PathLike,
+    RawEvents,
+    aedat_image,
+    atomic_write as atomic_write,
+    check_readable,
+    choose_time_unit,
+    clip_to_range,
+    format_of,
+    h5_layout,
+    h5_slice,
+    to_seconds,
+    wrap_errors,
+)
+from ._recording import Frames as Frames, open_recording
 
-
-PathLike = str | os.PathLike
-
-# Divisors, not factors: `t / 1e6` is correctly rounded, `t * 1e-6` is not (1e-6 is inexact).
-_PER_SECOND = {"s": 1.0, "ms": 1e3, "us": 1e6, "ns": 1e9}
 
 _EVENT_FORMATS = {
     ".txt": "txt",
@@ -59,117 +63,11 @@ _EVENT_FORMATS = {
 
 
 # ------------------------------------------------------------------------------------------
-# Shared helpers
-
-
-def _check_readable(path: PathLike) -> pathlib.Path:
-    """The path, once it is known to be a readable regular file."""
-    path = pathlib.Path(path)
-    try:
-        with open(path, "rb"):
-            pass
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a file") from None
-    except PermissionError:
-        raise InputError(f"{path}: permission denied (cannot read the file)") from None
-    except OSError as err:
-        raise InputError(f"{path}: cannot open the file ({err.strerror or err})") from None
-    return path
-
-
-def _format_of(path: pathlib.Path, format: str | None, table: dict[str, str], what: str) -> str:
-    """The format name, from `format=` (with or without a dot) or the file's extension."""
-    key = ("." + format.lower().lstrip(".")) if format is not None else path.suffix.lower()
-    if key not in table:
-        known = ", ".join(sorted(table))
-        given = f"format {format!r}" if format is not None else f"extension {path.suffix!r}"
-        raise InputError(f"{path}: unknown {what} {given}; known: {known}")
-    return table[key]
-
-
-def _time_unit(time_unit: str | None, stored: str, path: pathlib.Path) -> str:
-    unit = stored if time_unit is None else time_unit
-    if unit not in _PER_SECOND:
-        raise InputError(
-            f"{path}: time unit must be one of s, ms, us, ns, got {unit!r}"
-            + ("" if time_unit is not None else " (stored in the file)")
-        )
-    return unit
-
-
-@contextlib.contextmanager
-def atomic_write(path: PathLike) -> Iterator[pathlib.Path]:
-    """Write a file atomically: yields a temporary path beside `path`, renamed onto it on success.
-
-    The temporary name keeps `path`'s suffix (numpy, OpenCV and h5py choose formats by it) and
-    starts with a dot. On any exception the temporary file is removed and the target is left
-    as it was (absent, or its previous content). Usage:
-
-        with atomic_write("out.png") as tmp:
-            cv2.imwrite(str(tmp), image)
-    """
-    path = pathlib.Path(path)
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, cannot write a file there")
-    while True:
-        tmp = path.with_name(f".{path.stem}.tmp-{secrets.token_hex(4)}{path.suffix}")
-        try:
-            # os.open with 0o666 lets the umask set the mode a plain open() would give
-            # (tempfile.mkstemp would leave the final file at 0o600).
-            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-            break
-        except FileExistsError:
-            continue
-        except FileNotFoundError:
-            raise InputError(f"{path}: output directory {path.parent} does not exist") from None
-        except PermissionError:
-            raise InputError(f"{path}: permission denied (cannot write in {path.parent})") from None
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        raise
-
-
-class _Raw(NamedTuple):
-    """Arrays as a reader produced them: t already float64 seconds, p in its file encoding."""
-
-    x: np.ndarray
-    y: np.ndarray
-    t: np.ndarray
-    p: np.ndarray
-    sensor_size: tuple[int, int] | None
-
-
-def _clip_to_range(raw: _Raw, t_range: tuple[float, float] | None) -> _Raw:
-    """Events with `t0 <= t < t1` (s); a boolean mask, so unsorted files work too."""
-    if t_range is None:
-        return raw
-    keep = (raw.t >= t_range[0]) & (raw.t < t_range[1])
-    if keep.all():
-        return raw
-    return _Raw(raw.x[keep], raw.y[keep], raw.t[keep], raw.p[keep], raw.sensor_size)
-
-
-def _to_seconds(t: np.ndarray, unit: str, offset: float = 0.0) -> np.ndarray:
-    """`(t + offset) / per_second` as float64, in place where `t` is already a float64 copy."""
-    t = np.asarray(t, dtype=np.float64)
-    if offset:
-        t += offset
-    if unit != "s":
-        t /= _PER_SECOND[unit]
-    return t
-
-
-# ------------------------------------------------------------------------------------------
 # Event Camera Dataset text: `t x y p` per line
 
 
-_TEXT_LINES = 1 << 18  # lines parsed at once (~7 MB of text): bounds the temporaries
+#: Text lines parsed at once (~7 MB of text): bounds the temporaries.
+TEXT_LINES = 1 << 18
 _SENSOR_HEADER = re.compile(rb"^\s*#.*?sensor[_ ]size[^\d]*(\d+)[^\d]+(\d+)")
 _FIELDS = ("t", "x", "y", "p")
 
@@ -237,8 +135,8 @@ def _parse_text_lines(path: pathlib.Path, lines: list[bytes], line_no: int, comm
     )
 
 
-def _read_text(path, time_unit, t_range) -> _Raw:
-    unit = _time_unit(time_unit, "s", path)
+def _read_text(path, time_unit, t_range) -> RawEvents:
+    unit = choose_time_unit(time_unit, "s", path)
     # Count lines first so the final arrays are allocated once: peak memory is the arrays plus
     # one block's temporaries, not a list of parts plus their concatenation.
     n_max = 1
@@ -251,7 +149,7 @@ def _read_text(path, time_unit, t_range) -> _Raw:
     p = np.empty(n_max, np.int8)
     n, line_no, sensor_size, comma = 0, 1, None, None
     with open(path, "rb") as f:
-        while lines := list(itertools.islice(f, _TEXT_LINES)):
+        while lines := list(itertools.islice(f, TEXT_LINES)):
             if comma is None:  # the first data line decides: comma or whitespace separated
                 for line in lines:
                     if line.lstrip().startswith(b"#"):
@@ -268,8 +166,8 @@ def _read_text(path, time_unit, t_range) -> _Raw:
             p[n : n + m_rows] = rows[:, 3]
             n += m_rows
             line_no += len(lines)
-    t = _to_seconds(t[:n], unit)
-    return _clip_to_range(_Raw(x[:n], y[:n], t, p[:n], sensor_size), t_range)
+    t = to_seconds(t[:n], unit)
+    return clip_to_range(RawEvents(x[:n], y[:n], t, p[:n], sensor_size), t_range)
 
 
 def _write_text(path: pathlib.Path, events: Events) -> None:
@@ -314,19 +212,19 @@ def _open_npz(path: pathlib.Path):
     return z
 
 
-def _read_npz(path, time_unit, t_range) -> _Raw:
+def _read_npz(path, time_unit, t_range) -> RawEvents:
     with _open_npz(path) as z:
         missing = [k for k in ("x", "y", "t", "p") if k not in z.files]
         if missing:
             raise InputError(
                 f"{path}: npz archive lacks arrays {', '.join(missing)} (has {', '.join(z.files)})"
             )
-        unit = _time_unit(time_unit, _npz_stored_unit(z), path)
+        unit = choose_time_unit(time_unit, _npz_stored_unit(z), path)
         t = z["t"]
         if t.dtype.kind not in "iuf":
             raise InputError(f"{path}: t must be numeric, got dtype {t.dtype}")
-        raw = _Raw(z["x"], z["y"], _to_seconds(t.astype(np.float64), unit), z["p"], _npz_sensor_size(z))
-    return _clip_to_range(raw, t_range)
+        raw = RawEvents(z["x"], z["y"], to_seconds(t.astype(np.float64), unit), z["p"], _npz_sensor_size(z))
+    return clip_to_range(raw, t_range)
 
 
 def _write_npz(path: pathlib.Path, events: Events) -> None:
@@ -345,151 +243,12 @@ def _write_npz(path: pathlib.Path, events: Events) -> None:
 # HDF5: DSEC `events/{x,y,t,p}` (+ t_offset, ms_to_idx) and flat `xs, ys, ts, ps`
 
 
-_BISECT_BLOCK = 4096  # below this many candidates, read the block and search in memory
-
-
-class _H5Layout(NamedTuple):
-    x: "h5py.Dataset"  # noqa: F821
-    y: "h5py.Dataset"  # noqa: F821
-    t: "h5py.Dataset"  # noqa: F821
-    p: "h5py.Dataset"  # noqa: F821
-    stored_unit: str
-    offset: float  # added to the stored t, in the stored unit
-    sensor_size: tuple[int, int] | None
-    ms_to_idx: "h5py.Dataset | None" = None  # noqa: F821  (DSEC: first event with t >= k ms)
-
-
-def _h5_layout(f, path: pathlib.Path) -> _H5Layout:
-    import h5py
-
-    events = f.get("events")
-    events = events if isinstance(events, h5py.Group) else None
-    if events is not None and all(k in events for k in ("x", "y", "t", "p")):
-        ds = [events[k] for k in ("x", "y", "t", "p")]
-        default_unit = "us"
-        offset = float(f["t_offset"][()]) if "t_offset" in f else 0.0
-    else:
-        group = next(
-            (g for g in (f, events) if g is not None and all(k in g for k in ("xs", "ys", "ts", "ps"))),
-            None,
-        )
-        if group is None:
-            found = ", ".join(sorted(f.keys())) or "nothing"
-            raise InputError(
-                f"{path}: no event datasets: expected events/{{x,y,t,p}} (DSEC) or xs, ys, ts, ps; "
-                f"found {found}"
-            )
-        ds = [group[k] for k in ("xs", "ys", "ts", "ps")]
-        default_unit, offset = "s", 0.0
-    lengths = {d.shape for d in ds}
-    if len(lengths) != 1 or len(next(iter(lengths))) != 1:
-        shapes = ", ".join(f"{d.name} {d.shape}" for d in ds)
-        raise InputError(f"{path}: event datasets must be 1-D and of one length, got {shapes}")
-    stored = ds[2].attrs.get("time_unit", ds[2].attrs.get("units", default_unit))
-    stored = stored.decode() if isinstance(stored, bytes) else str(stored)
-    ms = f.get("ms_to_idx") if default_unit == "us" else None
-    ms = ms if isinstance(ms, h5py.Dataset) and ms.ndim == 1 and ms.shape[0] >= 2 else None
-    return _H5Layout(*ds, stored, offset, _h5_sensor_size(f, events), ms)
-
-
-def _h5_sensor_size(f, events) -> tuple[int, int] | None:
-    for attrs in (f.attrs, events.attrs if events is not None else {}):
-        if "width" in attrs and "height" in attrs:
-            return int(attrs["width"]), int(attrs["height"])
-        if "sensor_resolution" in attrs:
-            # The convention of the xs/ys/ts/ps tools (event_cnn_minimal and kin): (height, width).
-            h, w = np.asarray(attrs["sensor_resolution"]).ravel()[:2]
-            return int(w), int(h)
-    return None
-
-
-def _h5_first_at_least(ds, value: float, lo: int, hi: int) -> int:
-    """Smallest `i` in `[lo, hi]` with `ds[i] >= value`, for a sorted dataset.
-
-    Bisects on single elements (h5py reads just those, decompressing at most one chunk each)
-    until a small block remains, then reads that block once. O(log n) reads, no full load.
-    """
-    while hi - lo > _BISECT_BLOCK:
-        mid = (lo + hi) // 2
-        if ds[mid] < value:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo + int(np.searchsorted(ds[lo:hi], value, side="left"))
-
-
-def _h5_first_at_least_indexed(lay: _H5Layout, value: float, lo: int, n: int) -> int:
-    """`_h5_first_at_least` on `lay.t`, narrowed by DSEC's `ms_to_idx` where it has one.
-
-    The index gives the answer's millisecond bracket in two reads, instead of ~2 log2(n / 4096)
-    for the bisection. It is checked against the times it brackets; where it disagrees (a
-    foreign file with a stale index) the plain bisection answers.
-    """
-    ms = lay.ms_to_idx
-    k = math.floor(value / 1000.0) if math.isfinite(value) else -1
-    if ms is not None and 0 <= k < ms.shape[0] - 1:
-        a, b = (int(v) for v in ms[k : k + 2])
-        a = max(a, lo)
-        if a <= b <= n and b - a <= 16 * _BISECT_BLOCK:
-            i0 = max(a - 1, 0)
-            block = lay.t[i0 : min(b + 1, n)]
-            i = i0 + int(np.searchsorted(block, value, side="left"))
-            # the answer iff it lies in the bracket and the times on either side agree
-            if (
-                a <= i <= b
-                and (i == 0 or block[i - 1 - i0] < value)
-                and (i == n or block[i - i0] >= value)
-            ):
-                return i
-    return _h5_first_at_least(lay.t, value, lo, n)
-
-
-def _h5_slice(path: pathlib.Path, lay: _H5Layout, unit: str, t_range, lo: int = 0) -> tuple[_Raw, int]:
-    """The events of an open HDF5 layout with `t0 <= t < t1` (s), or all of them (`t_range=None`),
-    and the index of the first one in the datasets.
-
-    `lo` is a known lower bound on the slice's first index (a recording read in time order
-    passes the previous frame's start, so the bisection covers only what lies ahead).
-    """
-    n = lay.t.shape[0]
-    lo, hi = (lo, n) if t_range is not None else (0, n)
-    if t_range is not None and n:
-        per_s = _PER_SECOND[unit]
-        # Search in the stored unit, widened by a few ulps on each side, then cut exactly
-        # in seconds below: the rounding to the stored unit and back need not agree.
-        stored = []
-        for t_s in t_range:
-            slack = 8 * (np.spacing(abs(t_s * per_s)) + np.spacing(abs(lay.offset)))
-            stored.append((t_s * per_s - lay.offset, slack))
-        if lay.ms_to_idx is not None and unit == lay.stored_unit == "us":
-            lo = _h5_first_at_least_indexed(lay, stored[0][0] - stored[0][1], lo, n)
-            hi = _h5_first_at_least_indexed(lay, stored[1][0] + stored[1][1], lo, n)
-        else:
-            lo = _h5_first_at_least(lay.t, stored[0][0] - stored[0][1], lo, n)
-            hi = _h5_first_at_least(lay.t, stored[1][0] + stored[1][1], lo, n)
-    t = _to_seconds(lay.t[lo:hi].astype(np.float64), unit, lay.offset) if hi > lo else np.empty(0)
-    if t_range is not None:
-        if np.any(t[1:] < t[:-1]):
-            raise InputError(
-                f"{path}: timestamps are not sorted, so a t_range cannot be found by binary "
-                f"search; read the whole file (it will be sorted) and slice it"
-            )
-        i0, i1 = np.searchsorted(t, t_range, side="left")
-        lo, hi, t = lo + i0, lo + i1, t[i0:i1]
-    if hi <= lo:  # nothing to read
-        return _Raw(np.empty(0, np.int32), np.empty(0, np.int32), t, np.empty(0, np.int8), lay.sensor_size), lo
-    x = lay.x[lo:hi].astype(np.int32)
-    y = lay.y[lo:hi].astype(np.int32)
-    p = lay.p[lo:hi]
-    return _Raw(x, y, t, p, lay.sensor_size), lo
-
-
-def _read_hdf5(path, time_unit, t_range) -> _Raw:
+def _read_hdf5(path, time_unit, t_range) -> RawEvents:
     import h5py
 
     with h5py.File(path, "r") as f:
-        lay = _h5_layout(f, path)
-        return _h5_slice(path, lay, _time_unit(time_unit, lay.stored_unit, path), t_range)[0]
+        lay = h5_layout(f, path)
+        return h5_slice(path, lay, choose_time_unit(time_unit, lay.stored_unit, path), t_range)[0]
 
 
 def _write_hdf5(path: pathlib.Path, events: Events) -> None:
@@ -515,27 +274,6 @@ def _write_hdf5(path: pathlib.Path, events: Events) -> None:
 
 # ------------------------------------------------------------------------------------------
 # AEDAT4 (iniVation DV): events and APS frames, via the `aedat` decoder
-
-
-class Frames(eqx.Module):
-    """APS frames of a recording, in time order.
-
-    Attributes:
-        images: `[n, height, width]` (grey) or `[n, height, width, 3]` (RGB) float32 in `[0, 1]`.
-        exposure_begin: `[n]` float64, start of each frame's exposure, s.
-        exposure_end: `[n]` float64, end of each frame's exposure, s.
-        timestamps: `[n]` float64, the frame's own timestamp as the camera reports it, s.
-        sensor_size: `(width, height)` in px.
-    """
-
-    images: Float[np.ndarray, "n h w *c"]
-    exposure_begin: Float[np.ndarray, " n"]
-    exposure_end: Float[np.ndarray, " n"]
-    timestamps: Float[np.ndarray, " n"]
-    sensor_size: tuple[int, int] = eqx.field(static=True)
-
-    def __len__(self) -> int:
-        return int(self.images.shape[0])
 
 
 def _decode_aedat4(path: pathlib.Path, *, want_events: bool, want_frames: bool, t_range_us=None):
@@ -572,8 +310,8 @@ def _decode_aedat4(path: pathlib.Path, *, want_events: bool, want_frames: bool, 
     return packets, size(ev_id), frames, size(fr_id)
 
 
-def _aedat_events(path, packets, sensor_size, time_unit) -> _Raw:
-    unit = _time_unit(time_unit, "us", path)
+def _aedat_events(path, packets, sensor_size, time_unit) -> RawEvents:
+    unit = choose_time_unit(time_unit, "us", path)
     n = sum(len(ev) for ev in packets)
     # Fill preallocated arrays packet by packet: no second full-size copy from concatenation.
     x = np.empty(n, np.int32)
@@ -585,24 +323,7 @@ def _aedat_events(path, packets, sensor_size, time_unit) -> _Raw:
         j = i + len(ev)
         x[i:j], y[i:j], t[i:j], p[i:j] = ev["x"], ev["y"], ev["t"], ev["on"]
         i = j
-    return _Raw(x, y, _to_seconds(t, unit), p, sensor_size)
-
-
-def _aedat_image(path: pathlib.Path, k: int, pixels, shape: tuple[int, ...] | None) -> np.ndarray:
-    """Frame `k`'s pixels as float32 `[h, w]` or `[h, w, 3]` in [0, 1] (`shape`: frame 0's, to match)."""
-    pix = np.asarray(pixels)
-    if pix.ndim == 3 and pix.shape[2] == 4:  # RGBA: the alpha of an APS frame carries nothing
-        pix = pix[..., :3]
-    if pix.ndim == 3 and pix.shape[2] == 1:
-        pix = pix[..., 0]
-    if not (pix.ndim == 2 or (pix.ndim == 3 and pix.shape[2] == 3)):
-        raise InputError(f"{path}: frame {k} has unsupported pixel shape {pix.shape}")
-    if shape is not None and pix.shape != shape:
-        raise InputError(
-            f"{path}: frame {k} is {pix.shape}, frame 0 is {shape} (ROI frames are not supported)"
-        )
-    scale = np.float32(np.iinfo(pix.dtype).max) if pix.dtype.kind in "ui" else np.float32(1.0)
-    return pix.astype(np.float32) / scale
+    return RawEvents(x, y, to_seconds(t, unit), p, sensor_size)
 
 
 def _aedat_frames(path: pathlib.Path, frames: list, sensor_size) -> Frames:
@@ -610,10 +331,10 @@ def _aedat_frames(path: pathlib.Path, frames: list, sensor_size) -> Frames:
         raise InputError(f"{path}: the recording contains no APS frames")
     images = []
     for k, fr in enumerate(frames):
-        images.append(_aedat_image(path, k, fr["pixels"], images[0].shape if images else None))
+        images.append(aedat_image(path, k, fr["pixels"], images[0].shape if images else None))
     stamps = np.array(
         [(fr["t"], fr["exposure_begin_t"], fr["exposure_end_t"]) for fr in frames], np.float64
-    ) / _PER_SECOND["us"]
+    ) / PER_SECOND["us"]
     # Frames come in file order; order them by time so callers can rely on it.
     order = np.argsort(stamps[:, 1], kind="stable")
     h, w = images[0].shape[:2]
@@ -626,14 +347,14 @@ def _aedat_frames(path: pathlib.Path, frames: list, sensor_size) -> Frames:
     )
 
 
-def _read_aedat4(path, time_unit, t_range) -> _Raw:
+def _read_aedat4(path, time_unit, t_range) -> RawEvents:
     t_range_us = None
     if t_range is not None:
-        per_s = _PER_SECOND[_time_unit(time_unit, "us", path)]
+        per_s = PER_SECOND[choose_time_unit(time_unit, "us", path)]
         # Packet skipping only: the exact cut is made in seconds afterwards (1 us of slack).
         t_range_us = (t_range[0] * per_s - 1, t_range[1] * per_s + 1)
     packets, ev_size, _, _ = _decode_aedat4(path, want_events=True, want_frames=False, t_range_us=t_range_us)
-    return _clip_to_range(_aedat_events(path, packets, ev_size, time_unit), t_range)
+    return clip_to_range(_aedat_events(path, packets, ev_size, time_unit), t_range)
 
 
 def _write_aedat4(path: pathlib.Path, events: Events) -> None:
@@ -646,34 +367,20 @@ def _write_aedat4(path: pathlib.Path, events: Events) -> None:
 # Public event API
 
 
-_READERS: dict[str, Callable[..., _Raw]] = {
+#: Event format -> reader `(path, time_unit, t_range) -> RawEvents`.
+READERS: dict[str, Callable[..., RawEvents]] = {
     "txt": _read_text,
     "npz": _read_npz,
     "hdf5": _read_hdf5,
     "aedat4": _read_aedat4,
 }
-_WRITERS: dict[str, Callable[[pathlib.Path, Events], None]] = {
+#: Event format -> writer `(path, events)`, called on `atomic_write`'s temporary path.
+WRITERS: dict[str, Callable[[pathlib.Path, Events], None]] = {
     "txt": _write_text,
     "npz": _write_npz,
     "hdf5": _write_hdf5,
     "aedat4": _write_aedat4,
 }
-_FORMAT_NAMES = {"txt": "text", "npz": "npz", "hdf5": "HDF5", "aedat4": "AEDAT4"}
-
-
-@contextlib.contextmanager
-def _wrap_errors(path: pathlib.Path, fmt: str, doing: str = "read"):
-    """Turn library exceptions into a one-line InputError naming the file."""
-    try:
-        yield
-    except InputError:
-        raise
-    except (OSError, RuntimeError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
-        detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        kind = _FORMAT_NAMES[fmt]
-        raise InputError(f"{path}: cannot {doing} as {kind} ({detail}); truncated or corrupt?") from err
-
-
 def _check_t_range(path, t_range):
     if t_range is None:
         return None
@@ -714,11 +421,11 @@ def read_events(
         InputError: missing, unreadable, truncated or unknown file; no events (in `t_range`);
             NaN/inf; polarity not 0/1, -1/+1 or bool; events outside `sensor_size`.
     """
-    path = _check_readable(path)
-    fmt = _format_of(path, format, _EVENT_FORMATS, "event file")
+    path = check_readable(path)
+    fmt = format_of(path, format, _EVENT_FORMATS, "event file")
     t_range = _check_t_range(path, t_range)
-    with _wrap_errors(path, fmt):
-        raw = _READERS[fmt](path, time_unit, t_range)
+    with wrap_errors(path, fmt):
+        raw = READERS[fmt](path, time_unit, t_range)
     if raw.t.shape[0] == 0:
         where = "" if t_range is None else f" with {t_range[0]!r} <= t < {t_range[1]!r} s"
         raise InputError(f"{path}: contains no events{where}")
@@ -739,15 +446,15 @@ def write_events(path: PathLike, events: Events, *, format: str | None = None) -
     - AEDAT4: refused (`InputError`): the `aedat` package can decode but not encode.
     """
     path = pathlib.Path(path)
-    fmt = _format_of(path, format, _EVENT_FORMATS, "event file")
+    fmt = format_of(path, format, _EVENT_FORMATS, "event file")
     if not isinstance(events, Events):
         raise InputError(f"{path}: write_events needs an Events packet, got {type(events).__name__}")
     if fmt == "aedat4":
         _write_aedat4(path, events)
     if len(events) == 0:
         raise InputError(f"{path}: no events to write (an empty event file cannot be read back)")
-    with atomic_write(path) as tmp, _wrap_errors(path, fmt, "write"):
-        _WRITERS[fmt](tmp, events)
+    with atomic_write(path) as tmp, wrap_errors(path, fmt, "write"):
+        WRITERS[fmt](tmp, events)
 
 
 def stored_time_unit(path: PathLike, *, format: str | None = None) -> str:
@@ -756,25 +463,25 @@ def stored_time_unit(path: PathLike, *, format: str | None = None) -> str:
     For a CLI that takes times in the file's own unit (e.g. `--exposure` in us for DSEC and
     AEDAT4, s for text). DSEC times count from `t_offset`; `read_events` adds it back.
     """
-    path = _check_readable(path)
-    fmt = _format_of(path, format, _EVENT_FORMATS, "event file")
-    with _wrap_errors(path, fmt):
+    path = check_readable(path)
+    fmt = format_of(path, format, _EVENT_FORMATS, "event file")
+    with wrap_errors(path, fmt):
         if fmt == "npz":
             with _open_npz(path) as z:
-                return _time_unit(None, _npz_stored_unit(z), path)
+                return choose_time_unit(None, _npz_stored_unit(z), path)
         if fmt == "hdf5":
             import h5py
 
             with h5py.File(path, "r") as f:
-                return _time_unit(None, _h5_layout(f, path).stored_unit, path)
+                return choose_time_unit(None, h5_layout(f, path).stored_unit, path)
     return {"txt": "s", "aedat4": "us"}[fmt]
 
 
 def read_frames(path: PathLike) -> Frames:
     """APS frames of an AEDAT4 recording, with exposure begin/end (s), in time order."""
-    path = _check_readable(path)
-    fmt = _format_of(path, None, {".aedat4": "aedat4"}, "frame file")
-    with _wrap_errors(path, fmt):
+    path = check_readable(path)
+    fmt = format_of(path, None, {".aedat4": "aedat4"}, "frame file")
+    with wrap_errors(path, fmt):
         _, _, frames, fr_size = _decode_aedat4(path, want_events=False, want_frames=True)
         return _aedat_frames(path, frames, fr_size)
 
@@ -783,14 +490,12 @@ def read_recording(path: PathLike, *, sensor_size: tuple[int, int] | None = None
     """Events and frames of a whole recording in memory: AEDAT4 (one pass over the file) or an
     HDF5 recording (`jaxdeblur.open_recording`'s layout). For long recordings, stream them
     instead: `open_recording(path).iter_frames()` holds a few frames' events at a time."""
-    path = _check_readable(path)
-    fmt = _format_of(path, None, {".aedat4": "aedat4", ".h5": "hdf5", ".hdf5": "hdf5"}, "recording")
+    path = check_readable(path)
+    fmt = format_of(path, None, {".aedat4": "aedat4", ".h5": "hdf5", ".hdf5": "hdf5"}, "recording")
     if fmt == "hdf5":
-        from ._recording import open_recording
-
         with open_recording(path, sensor_size=sensor_size) as rec:
             return rec.read_all()
-    with _wrap_errors(path, fmt):
+    with wrap_errors(path, fmt):
         packets, ev_size, frames, fr_size = _decode_aedat4(path, want_events=True, want_frames=True)
         raw = _aedat_events(path, packets, ev_size, None)
         fr = _aedat_frames(path, frames, fr_size)
@@ -861,8 +566,8 @@ def read_image(path: PathLike) -> tuple[np.ndarray, ImageInfo]:
     converted from OpenCV's BGR to RGB; `.npy` arrays (float in [0, 1], or uint8/uint16).
     An alpha channel is dropped (RGBA -> RGB, grey+alpha -> grey).
     """
-    path = _check_readable(path)
-    kind = _format_of(path, None, _IMAGE_READ, "image")
+    path = check_readable(path)
+    kind = format_of(path, None, _IMAGE_READ, "image")
     if kind == "npy":
         try:
             arr = np.load(path, allow_pickle=False)
@@ -889,7 +594,7 @@ def write_image(path: PathLike, image, *, like: ImageInfo | None = None) -> None
     output is always float32 (keeping `like`'s channels). JPEG/BMP are 8-bit only.
     """
     path = pathlib.Path(path)
-    _format_of(path, None, _IMAGE_READ, "image")
+    format_of(path, None, _IMAGE_READ, "image")
     ext = path.suffix.lower()
     img = np.asarray(image, dtype=np.float32)
     if img.ndim == 3 and img.shape[2] == 1:

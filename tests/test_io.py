@@ -12,6 +12,7 @@ import pytest
 
 import jaxdeblur
 from jaxdeblur import Events, InputError, UnsortedEventsWarning
+from jaxdeblur import _files
 from jaxdeblur import io as jio
 
 LAB = "davis346_lab_static.aedat4"
@@ -216,7 +217,7 @@ def test_text_blocks_match_loadtxt(tmp_path, monkeypatch):
     )
     path = tmp_path / "ev.txt"
     np.savetxt(path, rows, fmt=["%.9f", "%d", "%d", "%d"], header="t x y p")
-    monkeypatch.setattr(jio, "_TEXT_LINES", 64)  # many blocks
+    monkeypatch.setattr(jio, "TEXT_LINES", 64)  # many blocks
     ev = jio.read_events(path)
     ref = np.loadtxt(path)
     np.testing.assert_array_equal(ev.t, ref[:, 0])
@@ -413,7 +414,7 @@ def test_permission_denied(tmp_path, monkeypatch):
         raise PermissionError(13, "Permission denied")
 
     # As root, chmod cannot make a file unreadable; simulate the OS refusing instead.
-    monkeypatch.setattr(jio, "open", refuse, raising=False)
+    monkeypatch.setattr(_files, "open", refuse, raising=False)
     _raises(path, r"permission denied \(cannot read the file\)$")
 
 
@@ -504,7 +505,7 @@ def test_failed_write_keeps_previous_file(tmp_path, synthetic, monkeypatch):
         tmp.write_bytes(b"partial")
         raise OSError("disk full")
 
-    monkeypatch.setitem(jio._WRITERS, "npz", failing)
+    monkeypatch.setitem(jio.WRITERS, "npz", failing)
     with pytest.raises(InputError, match=r"ev\.npz: cannot write as npz \(disk full\)"):
         jio.write_events(path, synthetic)
     assert [q.name for q in tmp_path.iterdir()] == ["ev.npz"] and path.read_bytes() == b"previous"

@@ -11,7 +11,8 @@ import pytest
 import jaxdeblur
 from jaxdeblur import Events, InputError
 from jaxdeblur import io as jio
-from jaxdeblur._recording import _Aedat4Recording
+from jaxdeblur import _files
+from jaxdeblur._recording import Aedat4Recording
 
 LAB = "davis346_lab_static.aedat4"
 TRAFFIC = "davis346_traffic_static.aedat4"
@@ -228,8 +229,8 @@ def test_aedat4_rolling_buffer_stays_small(shared_data, traffic):
 # The AEDAT4 streaming logic on a scrambled synthetic packet stream
 
 
-class _FakeAedat(_Aedat4Recording):
-    """`_Aedat4Recording` fed from a list of packets instead of a file."""
+class _FakeAedat(Aedat4Recording):
+    """`Aedat4Recording` fed from a list of packets instead of a file."""
 
     def __init__(self, stream, stamps_us, sensor_size):
         self.path, self.format, self._closed = "fake.aedat4", "aedat4", False
@@ -428,8 +429,8 @@ def test_hdf5_slices_use_and_check_the_ms_index(tmp_path, synthetic_path, monkey
     with jaxdeblur.open_recording(synthetic_path) as rec:
         reference = [f.events for f in rec.iter_frames(margin=0.002)]
     bisections = []
-    plain = jio._h5_first_at_least
-    monkeypatch.setattr(jio, "_h5_first_at_least", lambda *a: bisections.append(a[1]) or plain(*a))
+    plain = _files.h5_first_at_least
+    monkeypatch.setattr(_files, "h5_first_at_least", lambda *a: bisections.append(a[1]) or plain(*a))
 
     def stale(f):
         f["ms_to_idx"][...] = f["ms_to_idx"][:] // 2
