@@ -82,7 +82,8 @@ def fuse_all(images, neighbours_of, shifts_of, sharp, *, modes=MODES):
         for i in range(n):
             js = [j for j in (i - 1, i + 1) if 0 <= j < n]
             nbs = [neighbours_of(j) for j in js]
-            res = fusion.fuse(images[i], nbs, [shifts_of(j, i) for j in js], **opts)
+            res = fusion.fuse(images[i], nbs, [shifts_of(j, i) for j in js],
+                              config=fusion.FusionConfig(**opts))
             frames.append({
                 "frame": i,
                 "neighbour_frames": js,
@@ -248,7 +249,7 @@ def gate_main(commit: str, resume: bool = False) -> None:
                     row = {"case": f"{image}/{pattern}", "reference": ref_name, "neighbours": [n0, n2],
                            "unfused_psnr": p_ref}
                     for mode, opts in (("gated", {}), ("naive", MODES["naive"])):
-                        res = fusion.fuse(ref, nbs, shifts, **opts)
+                        res = fusion.fuse(ref, nbs, shifts, config=fusion.FusionConfig(**opts))
                         row[f"{mode}_gain"] = psnr(res.image, sharp) - p_ref
                         row[f"{mode}_used"] = list(res.used)
                     fusions.append(row)

@@ -132,7 +132,7 @@ def run_fusion_case(image: str, pattern: str, seed: int, ringing: bool = False) 
         shifts = [r.predicted_shift for r in res.neighbours]
         for mode, opts in {"gated": {}, "paper": {"gate": False, "refine": False,
                                                    "reference_weight": 1.0}}.items():
-            r = fusion.fuse(bad[mid], [bad[j] for j in js], shifts, **opts)
+            r = fusion.fuse(bad[mid], [bad[j] for j in js], shifts, config=fusion.FusionConfig(**opts))
             ring[mode] = {"psnr": float(psnr(sharp, r.image)), "ssim": float(ssim(sharp, r.image)),
                           "used_frames": [js[i] for i in r.used],
                           "reasons": {int(js[q.index]): q.reason for q in r.neighbours}}

@@ -26,8 +26,9 @@ from ._recording import open_recording as open_recording, write_recording as wri
 # --- simulator (_simulate.py) ---
 from ._simulate import Simulation as Simulation, simulate as simulate, write_simulation as write_simulation
 from ._simulate import SimulatedSequence as SimulatedSequence, simulate_sequence as simulate_sequence
-# --- fusion (fusion.py) ---
-from .fusion import FusionResult as FusionResult, fuse as fuse, interframe_shift as interframe_shift
+# --- fusion (fusion.py; _interframe.py, _align.py) ---
+from .fusion import FusionConfig as FusionConfig, FusionResult as FusionResult, fuse as fuse
+from .fusion import interframe_shift as interframe_shift
 # --- metrics (_metrics.py) ---
 from ._metrics import kernel_ncc as kernel_ncc, psnr as psnr, ssim as ssim
 # --- kernel estimation (_estimate.py, _contrast.py, _trajectory.py, _kernel.py) ---

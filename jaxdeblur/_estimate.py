@@ -327,7 +327,7 @@ def _interpolate(values: Float[Array, "n 2"], good: Float[Array, " n"]) -> Float
     return jnp.where(good[:, None], values, out)
 
 
-def _neighbour_prediction(u: Float[Array, "n 2"]) -> Float[Array, "n 2"]:
+def neighbour_prediction(u: Float[Array, "n 2"]) -> Float[Array, "n 2"]:
     """What the neighbours say window `i` should be, leaving `i` out (velocity is smooth in
     time): the cubic through `i-2, i-1, i+1, i+2` inside, `(-u_{i-2} + 4 u_{i-1} + 4 u_{i+1} -
     u_{i+2}) / 6` (exact for cubic motion, so a turning path is not flagged), the mean of the
@@ -538,7 +538,7 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         # (d) Consistency: re-solve windows far from what their (good) neighbours predict,
         # from that prediction; keep the re-solve where it reaches a better contrast.
         filled = _interpolate(u, own)
-        pred = _neighbour_prediction(filled)
+        pred = neighbour_prediction(filled)
         dist = jnp.linalg.norm(u - pred, axis=-1)
         tol = config.consistency_tolerance + config.consistency_relative * jnp.linalg.norm(
             pred, axis=-1
@@ -942,7 +942,7 @@ def _finish(
     if own.sum() >= 3 and len(u) >= 3:
         idx = np.arange(len(u))
         filled = np.stack([np.interp(idx, idx[own], u[own, k]) for k in range(2)], axis=-1)
-        pred = _neighbour_prediction(filled)
+        pred = neighbour_prediction(filled)
         ratio = np.linalg.norm(filled - pred, axis=1) / np.maximum(
             np.linalg.norm(filled, axis=1), 1e-6
         )

@@ -350,7 +350,7 @@ def _fuse_stream(items, k: int, config: DeblurConfig, window: float):
     `_Restored` (`fusion.fuse_frame`); yields `(entry, image)` in order, holding `2 k + 1`
     frames. Each consecutive pair's motion is estimated once, from the earlier frame's events
     (its slice reaches past the next mid-exposure), into the cache `fuse_frame` reads."""
-    from .fusion import _pair_motion, fuse_frame
+    from .fusion import fuse_frame, pair_motion
 
     buffer: list[_Restored] = []
     motions: dict = {}
@@ -370,7 +370,7 @@ def _fuse_stream(items, k: int, config: DeblurConfig, window: float):
     for item in items:
         if buffer:
             prev = buffer[-1]
-            _pair_motion(prev.frame.events, mid(prev), mid(item), motions, config.kernel, window)
+            pair_motion(prev.frame.events, mid(prev), mid(item), motions, config.kernel, window)
         buffer.append(item)
         if len(buffer) > k:
             yield fused(len(buffer) - 1 - k)

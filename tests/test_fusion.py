@@ -245,7 +245,7 @@ def test_fusing_good_neighbours_improves_psnr(restored):
     # `reference_weight` (default 2), each used neighbour 1: the neighbours' sum recovered
     # from the result does not depend on that weight.
     assert res.count.max() == 3 and res.count.min() >= 1 and (res.count < 3).any()
-    plain = fusion.fuse(ref, [R[0], R[2]], shifts, reference_weight=1.0)
+    plain = fusion.fuse(ref, [R[0], R[2]], shifts, config=fusion.FusionConfig(reference_weight=1.0))
     inner = (res.count == 3) & (res.image > 0.01) & (res.image < 0.99)  # not clipped
     sum2 = res.image * (res.count + 1.0) - 2.0 * ref
     sum1 = plain.image * res.count - ref
@@ -263,13 +263,14 @@ def test_paper_alignment_alone_is_not_accurate_enough(restored):
     q, R = restored
     ref, sharp = R[1], q.frames[1].sharp
     shifts = [q.shift(0, 1), q.shift(2, 1)]
-    paper = fusion.fuse(ref, [R[0], R[2]], shifts, refine=False, gate=False, reference_weight=1.0)
-    ours = fusion.fuse(ref, [R[0], R[2]], shifts, gate=False, reference_weight=1.0)
+    paper = fusion.fuse(ref, [R[0], R[2]], shifts,
+                        config=fusion.FusionConfig(refine=False, gate=False, reference_weight=1.0))
+    ours = fusion.fuse(ref, [R[0], R[2]], shifts, config=fusion.FusionConfig(gate=False, reference_weight=1.0))
     h, w = ref.shape
     pts = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
 
     def worst(H, j):  # largest distance from the true (integer) shift at the frame corners, px
-        return np.max(np.hypot(*(fusion._apply(H, pts) - pts - q.shift(j, 1)).T))
+        return np.max(np.hypot(*(fusion.apply_homography(H, pts) - pts - q.shift(j, 1)).T))
 
     for rp, ro, j in zip(paper.neighbours, ours.neighbours, (0, 2)):
         assert np.isnan(rp.refinement) and rp.refined_homography is None
@@ -309,7 +310,7 @@ def test_gate_rejects_bad_neighbour_and_keeps_unfused(restored, bad_neighbours, 
     bad = bad_neighbours[name]
     shift = q.shift(2, 1)
     # Naive fusion (no gate, as in the paper) would make the frame worse ...
-    naive = fusion.fuse(ref, [bad], [shift], gate=False, reference_weight=1.0)
+    naive = fusion.fuse(ref, [bad], [shift], config=fusion.FusionConfig(gate=False, reference_weight=1.0))
     if naive.used:
         assert _psnr(naive.image, sharp) < _psnr(ref, sharp) - 0.3
     # ... the gate keeps the unfused frame, and says why.
@@ -413,9 +414,23 @@ def test_fuse_frame_from_its_window_equals_the_whole_sequence(restored, fused_se
         fusion.fuse_frame(0, R[:2], mids[:2], q.events, skip=[False])
 
 
+def test_fusion_config_defaults_and_frozen():
+    # The gate's settings are one frozen value with the documented defaults.
+    want = {"radius": 10.0, "min_inliers": 10, "max_reprojection_error": 1.5,
+            "max_prediction_error": None, "max_refinement": 2.0, "min_overlap": 0.25,
+            "tv_range": (0.95, 1.05), "max_difference": 0.55, "consensus": 1.6, "ratio": 0.8,
+            "ransac_threshold": 2.0, "refine": True, "gate": True, "reference_weight": 2.0,
+            "seed": 0}
+    cfg = jaxdeblur.FusionConfig()
+    assert {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)} == want
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.radius = 5.0
+    assert inspect.signature(fusion.fuse).parameters["config"].default == cfg
+
+
 def test_public_names():
     for name in ("simulate_sequence", "SimulatedSequence", "fuse", "FusionResult",
-                 "interframe_shift"):
+                 "FusionConfig", "interframe_shift"):
         assert hasattr(jaxdeblur, name), name
     assert dataclasses.is_dataclass(fusion.NeighbourReport)
 
