@@ -44,6 +44,8 @@ from typing import Any
 import numpy as np
 
 from ._errors import InputError
+from ._recording import open_recording
+from .io import atomic_write
 from .pipeline import DeblurConfig
 
 #: Columns of `results.csv`, in order.
@@ -175,12 +177,6 @@ def _names(paths: Sequence[pathlib.Path]) -> list[str]:
 
 def count_frames(path) -> int:
     """Frames in a recording (AEDAT4 or HDF5), without decoding them where the reader allows."""
-    try:
-        from ._recording import open_recording
-    except ImportError:  # an older jaxdeblur: decode the frames to count them
-        from .io import read_frames
-
-        return len(read_frames(path))
     with open_recording(path) as rec:
         return len(rec)
 
@@ -315,8 +311,6 @@ def _failed_row(unit: Unit, error: str) -> dict:
 
 def write_csv(path, rows: Sequence[dict], columns: Sequence[str]) -> None:
     """Write `rows` (dicts) as CSV with a header, atomically."""
-    from .io import atomic_write
-
     with atomic_write(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
         writer.writeheader()

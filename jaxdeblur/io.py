@@ -1,4 +1,5 @@
-"""Reading and writing events, APS frames and images: the package's only file I/O.
+"""Reading and writing events, APS frames and images (recordings streamed frame by frame:
+`_recording.py`; helpers shared with it: `_files.py`).
 
 Event formats (chosen by extension, or by `format=`):
 
@@ -107,11 +108,9 @@ def _is_number(field: bytes) -> bool:
 
 def _parse_text_lines(path: pathlib.Path, lines: list[bytes], line_no: int, comma: bool) -> np.ndarray:
     """`[m, 4]` float64 rows `t x y p` of a block of lines (comments and blank lines skipped)."""
-    # np.loadtxt has had a C parser since numpy 1.23. Measured per million lines (2 shared
-    # cores, noisy): loadtxt on a whole path ~0.3-0.4 s but it holds an [n, 4] float64 (1.9x
-    # the final arrays); loadtxt on blocks of lines ~0.5-0.9 s; np.fromstring ~0.45 s with no
-    # per-line column check; float(split()) ~0.9 s. Blocks keep memory flat, and loadtxt
-    # refuses a line whose column count differs, so a short line cannot borrow from the next.
+    # np.loadtxt (a C parser) on blocks of lines: blocks keep memory flat (a whole file would
+    # hold an [n, 4] float64), and loadtxt refuses a line whose column count differs, so a
+    # short line cannot borrow from the next (timings: `docs/calibration.md`).
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "loadtxt: input contained no data")
         try:
