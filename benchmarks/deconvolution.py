@@ -9,7 +9,7 @@ deconvolution_saturation.png and deconvolution_robustness.png (deconvolution_qui
 --quick). Frames: scikit-image sample images, 320x240 (346x260 and 1000x1000 for speed), blurred
 by valid-mode convolution of a LARGER sharp image (the border carries real scene content) with
 circle, wave and spiral path kernels of 30-60 px path length (the shapes of
-`jaxdeblur.simulate`, rasterised by `jaxdeblur._deconv._synthetic`). PSNR is
+`jaxdeblur.simulate`, rasterised by `tests/helpers/synthetic.py`). PSNR is
 on the full frame (no border crop) against the sharp crop, unless a column says otherwise.
 """
 
@@ -26,6 +26,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the synthetic frames the tests use
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -38,7 +39,8 @@ import skimage.transform  # noqa: E402
 
 import jaxdeblur  # noqa: E402
 from jaxdeblur import _deconv  # noqa: E402
-from jaxdeblur._deconv import _noise, _synthetic as syn  # noqa: E402
+from helpers import synthetic as syn  # noqa: E402
+from jaxdeblur._deconv import _noise  # noqa: E402
 from jaxdeblur._metrics import psnr, ssim  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
@@ -163,7 +165,7 @@ def calibrate(scenes, levels, methods):
             rule = float(np.mean([gain(np.asarray(jaxdeblur.deconvolve(b, k, method=m)), s, b)
                                   for b, s, k in fr]))
             best = max(gains, key=gains.get)
-            rule_lam = _noise._loglinear(est, _noise.LAM_TABLES[m])
+            rule_lam = _noise.loglinear(est, _noise.LAM_TABLES[m])
             out[m].append({"noise": label, "noise_estimate": est, "gains": gains, "best_lam": best,
                            "best_gain": gains[best], "rule_lam": rule_lam, "rule_gain": rule})
             print(f"  {m:14s} {label:13s} est {est:.4f} best lam {best:g} ({gains[best]:.2f} dB) "
@@ -195,7 +197,7 @@ def iterations():
     for label, noise, bits in (NOISE_LEVELS[0], NOISE_LEVELS[4]):
         for i, (sc, p, e) in enumerate(TEST_FRAMES):
             b, s, k = frame(sc, p, e, noise, bits, seed=300 + i)
-            lam = _noise._loglinear(_deconv.estimate_noise(b, k), _noise.CHO_LAM)
+            lam = _noise.loglinear(_deconv.estimate_noise(b, k), _noise.CHO_LAM)
             row = {"noise": label, "frame": f"{sc} {p} {e:g} px", "input": psnr(b, s)}
             for name, cfg in (("default", _deconv.ChoConfig()), ("paper 15x25", _deconv.ChoConfig.paper(lam))):
                 jaxdeblur.deconvolve(b, k, config=cfg).block_until_ready()

@@ -40,9 +40,14 @@ from ._estimate import (
 from ._kernel import rasterise_kernel as rasterise_kernel
 # --- deconvolution (_deconv/) ---
 from ._deconv import (
+    AbstractDeconvolver as AbstractDeconvolver,
+    Cho as Cho,
     ChoConfig as ChoConfig,
+    HyperLaplacian as HyperLaplacian,
     HyperLaplacianConfig as HyperLaplacianConfig,
+    RichardsonLucy as RichardsonLucy,
     RichardsonLucyConfig as RichardsonLucyConfig,
+    Wiener as Wiener,
     WienerConfig as WienerConfig,
     deconvolve as deconvolve,
     estimate_noise as estimate_noise,

@@ -30,8 +30,8 @@ sums). (Before: jitter drawn with shape `[N, L]` and strides of `L`; measured th
 padded to 32768: the sparsest frame came out "no motion" batched, 20.6 % error per frame.)
 
 `deconvolve_batch` vmaps one method's solve over frames of one shape, each with its own
-noise-adaptive `lam`/`sigma` (resolved on the host per frame, then stacked so the config leaves
-carry a frames axis); kernels are zero-padded to the batch's largest odd size (the same PSF,
+noise-adaptive `lam`/`sigma` (resolved on the host per frame, then stacked so the method's array
+leaves carry a frames axis; its static fields stay in the program); kernels are zero-padded to the batch's largest odd size (the same PSF,
 centred) and then to the size their FFT grid allows, as `deconvolve` does for one.
 """
 
@@ -47,16 +47,16 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import _contrast
 from ._deconv import (
+    AbstractDeconvolver,
     DeconvConfig,
-    _apply,
-    _check_image,
-    _check_kernel,
-    _check_method,
-    _pad_kernel,
-    _resolve,
-    _solve,
+    apply_method,
+    as_method,
+    check_kernel,
     estimate_noise,
+    pad_kernel,
+    solve_frame,
 )
+from ._image import as_float_image
 from ._custom_types import ArrayLike, Float
 from ._errors import InputError
 from ._estimate import (
@@ -250,10 +250,10 @@ def estimate_kernels(
 
 
 @eqx.debug.assert_max_traces(max_traces=None)
-def _deconvolve_frames(method: str, images, kernels, configs):
+def _deconvolve_frames(images, kernels, methods: AbstractDeconvolver):
     """One method's solve vmapped over frames: `[B, h, w(, c)]` images, `[B, k, k]` kernels,
-    configs whose array leaves have a leading `[B]` axis."""
-    return jax.vmap(lambda im, k, c: _apply(method, im, k, c))(images, kernels, configs)
+    the method with a leading `[B]` axis on its array leaves (one resolved method per frame)."""
+    return jax.vmap(lambda im, k, m: apply_method(m, im, k))(images, kernels, methods)
 
 
 def num_deconv_traces() -> int:
@@ -262,8 +262,8 @@ def num_deconv_traces() -> int:
 
 
 @functools.lru_cache(maxsize=None)
-def _deconvolver(devices: tuple, method: str):
-    fn = functools.partial(_deconvolve_frames, method)
+def _deconvolver(devices: tuple):
+    fn = _deconvolve_frames
     if len(devices) > 1:
         # Each device runs the vmapped solve on its own frames (the partitioner would gather
         # the batched FFTs onto every device instead: it does not split an FFT's batch axis).
@@ -274,15 +274,16 @@ def _deconvolver(devices: tuple, method: str):
 
 def prepare_deconvolution(
     images: Sequence[Float[ArrayLike, "h w *c"]], kernels: Sequence[Float[ArrayLike, "k k"]],
-    method: str, config,
-) -> tuple[Float[np.ndarray, "b h w *c"], Float[np.ndarray, "b k k"], list]:
+    method: AbstractDeconvolver | str | None, config: DeconvConfig | None = None,
+) -> tuple[Float[np.ndarray, "b h w *c"], Float[np.ndarray, "b k k"], list[AbstractDeconvolver]]:
     """Host step of `deconvolve_batch`: checked float32 images `[B, h, w(, c)]`, kernels padded
-    to one size `[B, k, k]`, and each frame's resolved config (noise-adaptive fields set)."""
-    config = _check_method(method, config)
+    to one size `[B, k, k]`, and each frame's resolved method (noise-adaptive fields set).
+    `method`, `config`: as `deconvolve` (a method object, or a name and its config)."""
+    method = as_method(method, config, where="deconvolve_batch")
     imgs = []
     for i, im in enumerate(images):
         try:
-            imgs.append(_check_image(im))
+            imgs.append(as_float_image(im, "image"))
         except InputError as e:
             raise InputError(f"frame {i}: {e}") from None
     if len(kernels) != len(imgs):
@@ -297,7 +298,7 @@ def prepare_deconvolution(
     ks = []
     for i, k in enumerate(kernels):
         try:
-            ks.append(_check_kernel(k))
+            ks.append(check_kernel(k))
         except InputError as e:
             raise InputError(f"frame {i}: {e}") from None
     # Zero padding around a centred kernel is the same PSF: pad all to the largest odd side,
@@ -307,19 +308,16 @@ def prepare_deconvolution(
     padded = []
     for k in ks:
         pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
-        padded.append(_pad_kernel(np.pad(k, ((pr, pr), (pc, pc))), shape))
-    configs = [
-        _resolve(method, config, functools.partial(estimate_noise, im, k))
-        for im, k in zip(imgs, padded)
-    ]
-    return np.stack(imgs), np.stack(padded), configs
+        padded.append(pad_kernel(np.pad(k, ((pr, pr), (pc, pc))), shape))
+    methods = [method.resolve(functools.partial(estimate_noise, im, k)) for im, k in zip(imgs, padded)]
+    return np.stack(imgs), np.stack(padded), methods
 
 
 def deconvolve_batch(
     images: Float[ArrayLike, "b h w *c"] | Sequence[Float[ArrayLike, "h w *c"]],
     kernels: Sequence[Float[ArrayLike, "k k"]],
     *,
-    method: str = "cho",
+    method: AbstractDeconvolver | str | None = None,
     config: DeconvConfig | None = None,
     devices=None,
     batch_size: int | None = None,
@@ -331,8 +329,9 @@ def deconvolve_batch(
         images: `[B, h, w]` or `[B, h, w, c]` (or a sequence of frames), float in `[0, 1]`
             (uint8/uint16 scaled), as `deconvolve`.
         kernels: `B` kernels (odd sides, any sizes).
-        method, config: as `deconvolve`; `None` fields (`lam`, `sigma`) are set per frame from
-            its own noise level.
+        method, config: as `deconvolve` (a method object such as `Cho(...)`, `None` for
+            `Cho()`, or the compatibility form: a name and its config); settings left `None` (`lam`, `sigma`)
+            are set per frame from its own noise level.
         devices: devices to shard the frames over (default `jax.devices()`).
         batch_size: frames per call (rounded up to a multiple of the device count; the last
             call is padded with copies of its first frame). `None`: all in one.
@@ -345,25 +344,25 @@ def deconvolve_batch(
         `[B, h, w(, c)]` float32 numpy array in `[0, 1]`, equal to `deconvolve` of each frame
         with its kernel zero-padded to the batch's largest kernel side.
     """
-    imgs, ks, configs = prepare_deconvolution(list(images), list(kernels), method, config)
+    imgs, ks, methods = prepare_deconvolution(list(images), list(kernels), method, config)
     devs = _device_tuple(devices)
     n = imgs.shape[0]
     if len(devs) == 1 and not vmap:
         dev = devs[0]
         out = [
-            _solve(method, jax.device_put(imgs[i], dev), jax.device_put(ks[i], dev),
-                   jax.device_put(configs[i], dev))
+            solve_frame(jax.device_put(imgs[i], dev), jax.device_put(ks[i], dev),
+                        jax.device_put(methods[i], dev))
             for i in range(n)
         ]
         return np.stack(jax.device_get(jax.block_until_ready(out)))
     batch = _batch_size(n, batch_size, len(devs))
-    fn = _deconvolver(devs, method)
+    fn = _deconvolver(devs)
     out = []
     for start in range(0, n, batch):
         idx = list(range(start, min(start + batch, n)))
         idx = idx + [idx[0]] * (batch - len(idx))
-        cfg = jax.tree.map(lambda *a: jnp.stack(a), *[configs[i] for i in idx])
-        args = place((imgs[idx], ks[idx], cfg), devs)
+        stacked = jax.tree.map(lambda *a: jnp.stack(a), *[methods[i] for i in idx])
+        args = place((imgs[idx], ks[idx], stacked), devs)
         res = jax.device_get(jax.block_until_ready(fn(*args)))
         out.append(np.asarray(res)[: min(batch, n - start)])
     return np.concatenate(out)
@@ -433,7 +432,7 @@ def deblur_batch(
             t0 = time.perf_counter()
             images = deconvolve_batch(
                 [frames[i] for i in part], [kernels[i][0] for i in part],
-                method=config.deconv, config=config.deconv_config, devices=devices,
+                method=config.deconv, devices=devices,
                 batch_size=batch_size,
             )
             elapsed = time.perf_counter() - t0

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ._deconv import deconvolve
+from ._deconv import AbstractDeconvolver, as_method, deconvolve
 from ._estimate import KernelConfig, estimate_kernel
 from ._events import Events
 from ._metrics import psnr
@@ -75,12 +75,17 @@ def run_bench(
     sensor_size: tuple[int, int] = (346, 260),
     blur_length: float = 40.0,
     n_windows: int = 8,
-    deconv: str = "cho",
+    deconv: AbstractDeconvolver | str = "cho",
     repeats: int = 5,
     peers: bool = True,
     seed: int = 0,
 ) -> dict:
-    """Measure accuracy and speed per event count; returns a JSON-ready dict."""
+    """Measure accuracy and speed per event count; returns a JSON-ready dict.
+
+    `deconv`: the deconvolution method (an `AbstractDeconvolver`, or a name of the CLI's
+    `--deconv`); the report names it (`"deconv": "cho"`, ...).
+    """
+    method = as_method(deconv, where="bench")
     # at 0.1 contrast threshold the default scene has a few million events to thin from
     sim = simulate(image, pattern, sensor_size=sensor_size, blur_length=blur_length,
                    contrast_threshold=0.1, seed=seed)
@@ -92,7 +97,7 @@ def run_bench(
         truth = sim.velocity(est.window_times)
         error = np.linalg.norm(est.velocities - truth, axis=1) / np.linalg.norm(truth, axis=1)
         image_out, t_dec = _timed(
-            lambda: np.asarray(deconvolve(sim.blurred, est.kernel, method=deconv)), repeats)
+            lambda: np.asarray(deconvolve(sim.blurred, est.kernel, method=method)), repeats)
         row = {
             "events": len(events),
             "velocity_error_median": float(np.median(error)),
@@ -116,7 +121,7 @@ def run_bench(
         "scene": {"image": image, "pattern": pattern, "sensor_size": list(sensor_size),
                   "blur_length_px": blur_length, "simulated_events": len(sim.events)},
         "n_windows": n_windows,
-        "deconv": deconv,
+        "deconv": method.name,
         "repeats": repeats,
         "machine": {"cpus": os.cpu_count(), "jax_backend": jax.default_backend(),
                     "devices": len(jax.devices())},

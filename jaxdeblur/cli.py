@@ -37,6 +37,13 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--windows", type=int, metavar="N", help="number of velocity windows N in the exposure")
 
 
+def _deconv_method(name: str):
+    """The deconvolution method object for a `--deconv` name (`Cho()` for "cho", ...)."""
+    from ._deconv import METHODS
+
+    return METHODS[name]()
+
+
 def _add_deconv_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--deconv", choices=DECONV_METHODS, default="cho",
                    help="non-blind deconvolution method (default: cho, Cho et al. 2011)")
@@ -228,8 +235,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         if args.batch is not None and args.batch < 1:
             raise InputError(f"--batch must be at least 1, got {args.batch}")
         # recordings (AEDAT4, HDF5) store microseconds: --time-offset is in that unit
-        config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method,
-                              frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
+        config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
+                              method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
         entries = deblur_recording(args.recording, args.out_dir, config=config, fuse=args.fuse,
                                    devices=devices, batch_size=args.batch)
         counts: dict[str, int] = {}
@@ -247,8 +254,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     events, t0, t1, unit = _events_and_exposure(args)
     frame, info = read_image(args.frame)
     offset = args.time_offset * _UNIT_SECONDS[unit]
-    config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method,
-                          frame_scale=args.frame_scale, time_offset=offset)
+    config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
+                          method=args.method, frame_scale=args.frame_scale, time_offset=offset)
     try:
         check_frame(frame, events, args.frame_scale)
     except InputError as err:
@@ -309,8 +316,8 @@ def _deblur_recordings(args: argparse.Namespace) -> int:
     if args.chunk_frames is not None and args.chunk_frames < 1:
         raise InputError(f"--chunk-frames must be at least 1, got {args.chunk_frames}")
     # as for --recording: AEDAT4 stores microseconds, --time-offset is in that unit
-    config = DeblurConfig(kernel=_kernel_config(args), deconv=args.deconv, method=args.method,
-                          frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
+    config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
+                          method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
     path = cluster.deblur_recordings(args.recordings, args.out_dir, config=config, scheduler=args.scheduler,
                                      n_workers=args.workers, chunk_frames=args.chunk_frames, fuse=args.fuse)
     run = cluster.last_run
@@ -370,7 +377,7 @@ def _cmd_deconvolve(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as err:
         raise InputError(f"{args.kernel}: cannot read as a .npy kernel ({_one_line(err)})") from None
     try:
-        image = deconvolve(frame, kernel, method=args.deconv)
+        image = deconvolve(frame, kernel, method=_deconv_method(args.deconv))
     except InputError as err:
         raise InputError(f"{args.kernel}: {err}") from err
     write_image(args.out, np.asarray(image), like=info)
@@ -426,7 +433,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise InputError("--events must be at least 1000 each, --repeats and --windows at least 1")
     print("simulating the scene and measuring (the first call of each stage includes compilation) ...")
     result = run_bench(event_counts=args.events, image=args.image, pattern=args.pattern,
-                       sensor_size=tuple(args.sensor_size), n_windows=args.windows, deconv=args.deconv,
+                       sensor_size=tuple(args.sensor_size), n_windows=args.windows,
+                       deconv=_deconv_method(args.deconv),
                        repeats=args.repeats, peers=not args.no_peers)
     print(format_bench(result))
     if args.json is not None:

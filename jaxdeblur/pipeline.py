@@ -17,10 +17,11 @@ from typing import Any
 import equinox as eqx
 import numpy as np
 
-from ._deconv import METHODS as DECONV_METHODS, deconvolve
+from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, as_method, deconvolve
 from ._errors import InputError
 from ._estimate import KernelConfig, KernelEstimate, estimate_kernel
 from ._events import Events
+from ._image import as_float_image
 from ._kernel import rasterise_kernel
 
 
@@ -29,24 +30,42 @@ class DeblurConfig(eqx.Module):
 
     Attributes:
         kernel: kernel estimator settings (`KernelConfig`).
-        deconv: non-blind method, "cho" (default), "wiener", "hyperlaplacian" or "rl".
-        deconv_config: that method's config; None for its noise-adaptive defaults.
+        deconv: the non-blind deconvolution method with its settings, an `AbstractDeconvolver`:
+            `Cho()` (the default, noise-adaptive), `Wiener(...)`, `HyperLaplacian(...)`,
+            `RichardsonLucy(...)` or a user's own. Compatibility form, converted here as
+            `deconvolve` does: a name, "cho", "wiener", "hyperlaplacian" or "rl" (or `None` for
+            "cho"), with `deconv_config` its settings (`ChoConfig(...)`, ...; `None` for the
+            defaults). The stored `deconv` is always the method object.
         method: "ours" (kernel from events + deconvolution) or "edi" (the EDI baseline).
         frame_scale: frame pixels per event pixel (hybrid rigs); the kernel is resampled by it.
         time_offset: frame clock minus event clock, s (added to the event clock to get the
             frame's).
     """
 
-    kernel: KernelConfig = KernelConfig()
-    deconv: str = eqx.field(static=True, default="cho")
-    deconv_config: Any = None
-    method: str = eqx.field(static=True, default="ours")
-    frame_scale: float = eqx.field(static=True, default=1.0)
-    time_offset: float = eqx.field(static=True, default=0.0)
+    kernel: KernelConfig
+    deconv: AbstractDeconvolver
+    method: str = eqx.field(static=True)
+    frame_scale: float = eqx.field(static=True)
+    time_offset: float = eqx.field(static=True)
+
+    def __init__(
+        self,
+        kernel: KernelConfig = KernelConfig(),
+        deconv: AbstractDeconvolver | str | None = None,
+        deconv_config: AbstractDeconvolver | None = None,
+        method: str = "ours",
+        frame_scale: float = 1.0,
+        time_offset: float = 0.0,
+    ):
+        if isinstance(deconv, str) and deconv not in DECONV_METHODS:
+            raise InputError(f"unknown deconvolution method {deconv!r}; choose one of {sorted(DECONV_METHODS)}")
+        self.kernel = kernel
+        self.deconv = as_method(deconv, deconv_config, where="DeblurConfig")
+        self.method = method
+        self.frame_scale = frame_scale
+        self.time_offset = time_offset
 
     def __check_init__(self):
-        if self.deconv not in DECONV_METHODS:
-            raise InputError(f"unknown deconvolution method {self.deconv!r}; choose one of {sorted(DECONV_METHODS)}")
         if self.method not in ("ours", "edi"):
             raise InputError(f"unknown method {self.method!r}; choose 'ours' or 'edi'")
         if not (np.isfinite(self.frame_scale) and self.frame_scale > 0):
@@ -76,13 +95,9 @@ class DeblurResult:
 
 
 def check_frame(frame, events: Events, scale: float) -> np.ndarray:
-    frame = np.asarray(frame)
-    if frame.dtype == np.uint8 or frame.dtype == np.uint16:
-        frame = frame.astype(np.float32) / np.iinfo(frame.dtype).max
-    if frame.dtype.kind != "f" or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
-        raise InputError(f"frame must be [h, w] or [h, w, 3] float, uint8 or uint16, got {frame.dtype} {frame.shape}")
-    if not np.all(np.isfinite(frame)):
-        raise InputError("frame contains NaN or inf")
+    """The frame as float32 `[h, w]` or `[h, w, 3]` (`as_float_image`: uint8/uint16 scaled to
+    `[0, 1]`), checked against the event sensor's size times `scale`; `InputError` otherwise."""
+    frame = as_float_image(frame, "frame", channels=(3,), min_side=1, check_range=False)
     expected = (round(events.height * scale), round(events.width * scale))
     if frame.shape[:2] != expected:
         hint = "" if scale != 1.0 else " (pass --frame-scale / frame_scale for a separate frame camera)"
@@ -90,7 +105,7 @@ def check_frame(frame, events: Events, scale: float) -> np.ndarray:
             f"frame is {frame.shape[1]}x{frame.shape[0]} but the event sensor is "
             f"{events.width}x{events.height} at frame scale {scale:g}{hint}"
         )
-    return frame.astype(np.float32)
+    return frame
 
 
 def deblur(
@@ -129,7 +144,7 @@ def deblur(
     if config.frame_scale != 1.0:
         kernel = rasterise_kernel(estimate.trajectory.displacements * config.frame_scale)
     start = time.perf_counter()
-    image = np.asarray(deconvolve(frame, kernel, method=config.deconv, config=config.deconv_config))
+    image = np.asarray(deconvolve(frame, kernel, method=config.deconv))
     timings["deconvolve"] = time.perf_counter() - start
     return DeblurResult(image, estimate, kernel, "deblurred", timings)
 
@@ -154,7 +169,7 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
         "exposure_s": [float(t_begin), float(t_end)],
         "parameters": {
             "method": config.method,
-            "deconv": config.deconv,
+            "deconv": config.deconv.name,
             "n_windows": config.kernel.n_windows,
             "window_length_fraction": float(config.kernel.window_length),
             "frame_scale": config.frame_scale,

@@ -116,7 +116,7 @@ deconvolved = _batch.deconvolve_batch(images, kernels, config=cho, devices=devic
 imgs, ks, cfgs = _batch.prepare_deconvolution(images, kernels, "cho", cho)
 cfg = jax.tree.map(lambda *a: jax.numpy.stack(a), *[cfgs[i] for i in (0, 1, 0, 0)])
 args = _batch.place((imgs[[0, 1, 0, 0]], ks[[0, 1, 0, 0]], cfg), devices)
-deconv_out = _batch._deconvolver(tuple(devices), "cho")(*args)
+deconv_out = _batch._deconvolver(tuple(devices))(*args)
 
 info = {}
 for name, arr in (("input_x", placed.x), ("output_displacement", sol.displacement),

@@ -21,11 +21,18 @@ import jax
 import jax.numpy as jnp
 
 import jaxdeblur
+from helpers import synthetic as syn
 from jaxdeblur import (
+    AbstractDeconvolver,
+    Cho,
     ChoConfig,
+    DeblurConfig,
+    HyperLaplacian,
     HyperLaplacianConfig,
     InputError,
+    RichardsonLucy,
     RichardsonLucyConfig,
+    Wiener,
     WienerConfig,
     deconvolve,
     estimate_noise,
@@ -33,7 +40,6 @@ from jaxdeblur import (
 )
 from jaxdeblur import _deconv
 from jaxdeblur._deconv import _fft, _hyperlaplacian, _linalg, _noise, _wiener
-from jaxdeblur._deconv import _synthetic as syn
 
 # (scene, path, path length px): the three path shapes of `jaxdeblur.simulate`, 45-60 px long.
 SCENES = (("astronaut", "circle", 60.0), ("camera", "wave", 45.0), ("brick", "spiral", 60.0))
@@ -207,7 +213,8 @@ def test_public_names_and_signature():
     import inspect
 
     for name in ("deconvolve", "ChoConfig", "HyperLaplacianConfig", "WienerConfig",
-                 "RichardsonLucyConfig", "estimate_noise"):
+                 "RichardsonLucyConfig", "estimate_noise", "AbstractDeconvolver", "Cho",
+                 "HyperLaplacian", "Wiener", "RichardsonLucy"):
         assert hasattr(jaxdeblur, name)
     params = inspect.signature(deconvolve).parameters
     assert [p for p in params if params[p].kind is inspect.Parameter.KEYWORD_ONLY] == ["method", "config"]
@@ -234,6 +241,103 @@ def test_bad_inputs():
         deconvolve(y, k, method="magic")
     with pytest.raises(InputError, match="WienerConfig"):
         deconvolve(y, k, method="wiener", config=ChoConfig())
+    with pytest.raises(InputError, match="ChoConfig, got Wiener"):
+        deconvolve(y, k, config=WienerConfig())  # no method: the name "cho"
+
+
+@pytest.mark.parametrize(
+    "method, message",
+    [(42, "must be a deconvolution method .* got int"), (Cho, "an instance, e.g. Cho()"),
+     (ChoConfig, "an instance"), (jnp.zeros(3), "got ArrayImpl")],
+)
+def test_a_wrong_method_type_is_an_input_error(method, message):
+    y = np.full((20, 20), 0.5, np.float32)
+    with pytest.raises(InputError, match=message):
+        deconvolve(y, np.ones((3, 3)), method=method)
+    with pytest.raises(InputError, match=message):
+        DeblurConfig(deconv=method)
+    with pytest.raises(InputError, match="a config goes only with a method name"):
+        deconvolve(y, np.ones((3, 3)), method=Wiener(), config=WienerConfig())
+    with pytest.raises(InputError, match="unknown deconvolution method 'magic'"):
+        DeblurConfig(deconv="magic")
+
+
+CLASSES = {"cho": Cho, "hyperlaplacian": HyperLaplacian, "wiener": Wiener, "rl": RichardsonLucy}
+
+
+@pytest.mark.parametrize("name", sorted(CLASSES))
+def test_object_and_string_forms_are_identical(frames, name):
+    """`method=Cho()` and the compatibility forms (`method="cho"`, `config=ChoConfig()`) run one
+    program and give the same image, bit for bit, noise-adaptive defaults and set values alike;
+    `DeblurConfig` converts a name to the same object."""
+    b, _, k = frames["camera", 0.0]
+    cls = CLASSES[name]
+    obj = np.asarray(deconvolve(b, k, method=cls()))
+    traces = _deconv.num_traces()
+    for kwargs in ({"method": name}, {"method": name, "config": cls()}):
+        np.testing.assert_array_equal(np.asarray(deconvolve(b, k, **kwargs)), obj)
+    if name == "cho":
+        np.testing.assert_array_equal(np.asarray(deconvolve(b, k)), obj)
+        np.testing.assert_array_equal(np.asarray(deconvolve(b, k, config=ChoConfig())), obj)
+    assert _deconv.num_traces() == traces
+    assert DeblurConfig(deconv=name).deconv == cls() and DeblurConfig(deconv=name).deconv.name == name
+    assert DeblurConfig(deconv=name, deconv_config=cls()).deconv == cls()
+    # The compatibility names are the classes themselves.
+    assert {"cho": ChoConfig, "hyperlaplacian": HyperLaplacianConfig, "wiener": WienerConfig,
+            "rl": RichardsonLucyConfig}[name] is cls
+    if name == "wiener":  # set values: both forms again
+        a = np.asarray(deconvolve(b, k, method=Wiener(lam=1e-3)))
+        np.testing.assert_array_equal(np.asarray(deconvolve(b, k, method="wiener", config=WienerConfig(lam=1e-3))), a)
+
+
+class Tikhonov(AbstractDeconvolver):
+    """A user's method: the circular closed form `conj(H) Y / (|H|^2 + lam)` on the frame's own
+    grid (no enlarged latent), `lam` an array so that a sweep reuses the program."""
+
+    name = "tikhonov"
+    lam: jax.Array = eqx.field(converter=lambda v: np.asarray(v, np.float32))
+
+    def solve(self, image, kernel):
+        otf = _fft.psf_to_otf(kernel, image.shape)
+        spec = jnp.conj(otf) * jnp.fft.rfft2(image) / (jnp.abs(otf) ** 2 + self.lam)
+        return jnp.clip(jnp.fft.irfft2(spec, s=image.shape), 0.0, 1.0)
+
+
+class Identity(AbstractDeconvolver):
+    name = "identity"
+
+    def solve(self, image, kernel):
+        return image
+
+
+def test_a_user_method_subclass_works_like_the_built_in_ones():
+    """A subclass needs `name` and `solve`: it runs through `deconvolve` (against
+    scikit-image's `wiener` with an identity regulariser), per colour channel, through
+    `deconvolve_batch` (one frames axis on its `lam`), and `DeblurConfig` keeps it."""
+    from jaxdeblur import deconvolve_batch
+
+    rng = np.random.default_rng(11)
+    k = syn.path_kernel("line", 12)
+    y = rng.random((40, 60)).astype(np.float32)
+    before = _deconv.num_traces()
+    for lam in (0.01, 0.05):
+        got = np.asarray(deconvolve(y, k, method=Tikhonov(lam)))
+        ref = skimage.restoration.wiener(y.astype(np.float64), k.astype(np.float64), lam,
+                                         reg=np.ones((40, 31)), clip=False)
+        np.testing.assert_allclose(got, np.clip(ref, 0, 1), atol=1e-4)
+    assert _deconv.num_traces() == before + 1  # lam is an array: one program for both
+    rgb = np.stack([y, y[::-1], y[:, ::-1]], -1)
+    out = np.asarray(deconvolve(rgb, k, method=Tikhonov(0.01)))
+    for i in range(3):
+        np.testing.assert_array_equal(out[..., i], np.asarray(deconvolve(rgb[..., i].copy(), k, method=Tikhonov(0.01))))
+    batch = deconvolve_batch([y, y[::-1].copy()], [k, k], method=Tikhonov(0.01), vmap=True)
+    for i, frame in enumerate((y, y[::-1].copy())):
+        np.testing.assert_allclose(batch[i], np.asarray(deconvolve(frame, k, method=Tikhonov(0.01))), atol=1e-6)
+    y8 = (y * 255).astype(np.uint8)
+    np.testing.assert_array_equal(np.asarray(deconvolve(y8, k, method=Identity())), y8 / np.float32(255))
+    config = DeblurConfig(deconv=Tikhonov(0.02))
+    assert isinstance(config.deconv, Tikhonov) and float(config.deconv.lam) == np.float32(0.02)
+    assert config.deconv.name == "tikhonov"
 
 
 def test_uint8_input_is_scaled():
@@ -260,15 +364,15 @@ def test_estimate_noise_on_blurred_frames(frames):
 
 def test_rules_grow_with_noise():
     for m, table in _noise.LAM_TABLES.items():
-        lams = [_noise._loglinear(n, table) for n in (0.0005, 0.002, 0.005, 0.01, 0.03)]
+        lams = [_noise.loglinear(n, table) for n in (0.0005, 0.002, 0.005, 0.01, 0.03)]
         assert all(a <= b for a, b in zip(lams, lams[1:])), m
     assert _noise.cho_sigma(0.001) == pytest.approx(5 / 255)
     assert _noise.cho_sigma(0.03) == pytest.approx(0.06)
 
 
 def test_resolve_fills_only_unset_fields():
-    clean = _noise.resolve("cho", ChoConfig(), lambda: 0.0005)
-    noisy = _noise.resolve("cho", ChoConfig(), lambda: 0.01)
+    clean = Cho().resolve(lambda: 0.0005)
+    noisy = Cho().resolve(lambda: 0.01)
     assert float(noisy.lam) > 10 * float(clean.lam)
     assert float(noisy.sigma) == pytest.approx(0.02)  # 2 x noise, above 5/255
     assert float(clean.sigma) == pytest.approx(5 / 255)
@@ -276,11 +380,14 @@ def test_resolve_fills_only_unset_fields():
     def must_not_run():
         raise AssertionError("noise estimated although the config sets every value")
 
-    user = _noise.resolve("cho", ChoConfig(lam=0.02, sigma=0.1), must_not_run)
+    user = Cho(lam=0.02, sigma=0.1).resolve(must_not_run)
     assert float(user.lam) == pytest.approx(0.02) and float(user.sigma) == pytest.approx(0.1)
-    assert _noise.resolve("rl", RichardsonLucyConfig(), must_not_run) == RichardsonLucyConfig()
-    part = _noise.resolve("hyperlaplacian", HyperLaplacianConfig(lam=1e-4), must_not_run)
+    assert RichardsonLucy().resolve(must_not_run) == RichardsonLucy()
+    part = HyperLaplacian(lam=1e-4).resolve(must_not_run)
     assert float(part.lam) == pytest.approx(1e-4)
+    # Each method's rule is its own table: Wiener's and the hyper-Laplacian's lam at one noise.
+    for cls, table in ((Wiener, _noise.WIENER_LAM), (HyperLaplacian, _noise.HL_LAM)):
+        assert float(cls().resolve(lambda: 0.005).lam) == pytest.approx(_noise.loglinear(0.005, table))
 
 
 # ------------------------------------------------------------------------------ accuracy

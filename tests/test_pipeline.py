@@ -56,6 +56,29 @@ def test_frame_scale_resamples_the_kernel(scene, result):
     assert spread(out.kernel) == pytest.approx(2.0 * spread(result.kernel), rel=0.03)
 
 
+def test_a_user_method_runs_through_deblur(scene, result):
+    """`DeblurConfig(deconv=...)` takes any `AbstractDeconvolver`: one that returns its input
+    gives the frame back with the estimated kernel, and the report names it."""
+    from jaxdeblur import AbstractDeconvolver
+    from jaxdeblur.pipeline import report
+
+    class Identity(AbstractDeconvolver):
+        name = "identity"
+
+        def solve(self, image, kernel):
+            return image
+
+    config = DeblurConfig(deconv=Identity())
+    out = deblur(scene.events, scene.blurred, scene.t_begin, scene.t_end, config=config)
+    assert out.status == "deblurred"
+    np.testing.assert_array_equal(out.image, scene.blurred.astype(np.float32))
+    np.testing.assert_array_equal(out.kernel, result.kernel)
+    rep = report(out, t_begin=scene.t_begin, t_end=scene.t_end, config=config, inputs={})
+    assert rep["parameters"]["deconv"] == "identity"
+    assert report(result, t_begin=scene.t_begin, t_end=scene.t_end, config=DeblurConfig(),
+                  inputs={})["parameters"]["deconv"] == "cho"
+
+
 @pytest.fixture(scope="module")
 def scene_files(scene, tmp_path_factory):
     d = tmp_path_factory.mktemp("e2e")

@@ -1,20 +1,24 @@
-"""Non-blind deconvolution: `deconvolve(image, kernel, *, method=..., config=...)`.
+"""Non-blind deconvolution: `deconvolve(image, kernel, *, method=Cho(...))`.
 
-Methods (all on the enlarged latent grid with an unknown boundary, `_fft.py`; grey or colour,
-one kernel for all channels):
+Methods are equinox Modules holding their own settings, subclasses of `AbstractDeconvolver`
+(`_method.py`); all four built-in ones solve on the enlarged latent grid with an unknown
+boundary (`_fft.py`), grey or colour, one kernel for all channels:
 
-- `"cho"`: Cho, Wang, Lee 2011, outlier-robust EM with a hyper-Laplacian prior (`ChoConfig`).
-- `"hyperlaplacian"`: Krishnan and Fergus 2009, half-quadratic splitting
-  (`HyperLaplacianConfig`).
-- `"wiener"`: Tikhonov-gradient Wiener filter (`WienerConfig`).
-- `"rl"`: Richardson-Lucy (`RichardsonLucyConfig`).
+- `Cho`: Cho, Wang, Lee 2011, outlier-robust EM with a hyper-Laplacian prior.
+- `HyperLaplacian`: Krishnan and Fergus 2009, half-quadratic splitting.
+- `Wiener`: Tikhonov-gradient Wiener filter.
+- `RichardsonLucy`: Richardson-Lucy.
 
-Host-side steps (validation, the noise estimate that sets `lam`/`sigma` when the config leaves
+The compatibility form names a method by string plus a matching config,
+`deconvolve(image, kernel, method="cho", config=ChoConfig(...))`; `ChoConfig`,
+`HyperLaplacianConfig`, `WienerConfig` and `RichardsonLucyConfig` are the same classes as
+`Cho`, ... under their older names, so both forms run the same program and give the same image.
+
+Host-side steps (validation, the noise estimate that sets `lam`/`sigma` when the method leaves
 them `None`, zero-padding the kernel to the largest size its FFT grid allows) happen in
-`deconvolve`; the solve itself is one jitted program per (method, frame shape, FFT grid, static
-config fields), reused across the frames of a recording.
+`deconvolve`; the solve itself is one jitted program per (method class, static fields, frame
+shape, FFT grid), reused across the frames of a recording.
 """
-
 
 import equinox as eqx
 import jax
@@ -23,66 +27,123 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._errors import InputError
+from .._image import as_float_image
 from . import _fft
-from ._cho import ChoConfig as ChoConfig, cho
-from ._hyperlaplacian import HyperLaplacianConfig as HyperLaplacianConfig, hyper_laplacian
-from ._noise import estimate_noise as estimate_noise, resolve as _resolve
-from ._rl import RichardsonLucyConfig as RichardsonLucyConfig, richardson_lucy
-from ._wiener import WienerConfig as WienerConfig, wiener
+from ._cho import Cho as Cho, ChoConfig as ChoConfig, cho
+from ._hyperlaplacian import (
+    HyperLaplacian as HyperLaplacian,
+    HyperLaplacianConfig as HyperLaplacianConfig,
+    hyper_laplacian,
+)
+from ._method import AbstractDeconvolver as AbstractDeconvolver
+from ._noise import estimate_noise as estimate_noise
+from ._rl import RichardsonLucy as RichardsonLucy, RichardsonLucyConfig as RichardsonLucyConfig, richardson_lucy
+from ._wiener import Wiener as Wiener, WienerConfig as WienerConfig, wiener
 
-METHODS = {
-    "cho": (ChoConfig, cho),
-    "hyperlaplacian": (HyperLaplacianConfig, hyper_laplacian),
-    "wiener": (WienerConfig, wiener),
-    "rl": (RichardsonLucyConfig, richardson_lucy),
+# The names of the string form (CLI `--deconv`, sweep grids, JSON reports) -> method classes.
+METHODS: dict[str, type[AbstractDeconvolver]] = {
+    "cho": Cho,
+    "hyperlaplacian": HyperLaplacian,
+    "wiener": Wiener,
+    "rl": RichardsonLucy,
+}
+# The compatibility names of the classes, as the string form's error messages say them.
+CONFIG_NAMES = {
+    "cho": "ChoConfig",
+    "hyperlaplacian": "HyperLaplacianConfig",
+    "wiener": "WienerConfig",
+    "rl": "RichardsonLucyConfig",
 }
 
-DeconvConfig = ChoConfig | HyperLaplacianConfig | WienerConfig | RichardsonLucyConfig
+DeconvConfig = Cho | HyperLaplacian | Wiener | RichardsonLucy
+
+__all__ = [
+    "AbstractDeconvolver",
+    "Cho",
+    "ChoConfig",
+    "HyperLaplacian",
+    "HyperLaplacianConfig",
+    "RichardsonLucy",
+    "RichardsonLucyConfig",
+    "Wiener",
+    "WienerConfig",
+    "as_method",
+    "deconvolve",
+    "estimate_noise",
+]
 
 
-def _apply(method: str, image, kernel, config):
-    """One frame's solve (traceable; `_solve` is its jitted form, `_batch` vmaps it)."""
-    fn = METHODS[method][1]
+def as_method(
+    method: AbstractDeconvolver | str | None,
+    config: AbstractDeconvolver | None = None,
+    *,
+    where: str = "deconvolve",
+) -> AbstractDeconvolver:
+    """The method object for `method`: an `AbstractDeconvolver` as it is; a name of `METHODS`
+    with an optional matching `config` (the compatibility form: `config`, or the class's
+    defaults); `None` as the name `"cho"` (so `config=ChoConfig(...)` alone still works).
+
+    Raises:
+        InputError: an unknown name, a config of another method, a config beside a method
+            object, or something that is neither a name nor a method object; the message starts
+            with `where`.
+    """
+    if method is None:
+        method = "cho"
+    if isinstance(method, AbstractDeconvolver):
+        if config is not None:
+            raise InputError(
+                f"{where}: a config goes only with a method name (the compatibility form, e.g. "
+                f"'cho' with ChoConfig()); a method object such as {type(method).__name__}(...) "
+                f"holds its own settings"
+            )
+        return method
+    if isinstance(method, str):
+        if method not in METHODS:
+            raise InputError(f"{where}: unknown method {method!r}; choose one of {sorted(METHODS)}")
+        cls = METHODS[method]
+        if config is None:
+            return cls()
+        if not isinstance(config, cls):
+            raise InputError(
+                f"{where}: method {method!r} takes a {CONFIG_NAMES[method]}, got {type(config).__name__}"
+            )
+        return config
+    if isinstance(method, type) and issubclass(method, AbstractDeconvolver):
+        raise InputError(f"{where}: method must be an instance, e.g. {method.__name__}(), not the class")
+    raise InputError(
+        f"{where}: method must be a deconvolution method (an AbstractDeconvolver such as Cho()) "
+        f"or one of {sorted(METHODS)}, got {type(method).__name__}"
+    )
+
+
+def apply_method(
+    method: AbstractDeconvolver, image: Float[Array, "h w *c"], kernel: Float[Array, "k k"]
+) -> Float[Array, "h w *c"]:
+    """One frame's solve, every channel with the same kernel (traceable: `solve_frame` is its
+    jitted form, `_batch` vmaps it over frames)."""
     if image.ndim == 2:
-        return fn(image, kernel, config)
-    return jax.vmap(fn, in_axes=(2, None, None), out_axes=2)(image, kernel, config)
+        return method.solve(image, kernel)
+    return jax.vmap(lambda y: method.solve(y, kernel), in_axes=2, out_axes=2)(image)
 
 
 @eqx.filter_jit
 @eqx.debug.assert_max_traces(max_traces=None)  # counts traces (tests guard retracing)
-def _solve(method: str, image, kernel, config):
-    return _apply(method, image, kernel, config)
+def solve_frame(
+    image: Float[Array, "h w *c"], kernel: Float[Array, "k k"], method: AbstractDeconvolver
+) -> Float[Array, "h w *c"]:
+    """`apply_method` jitted: one program per method class, static fields and shapes."""
+    return apply_method(method, image, kernel)
 
 
 def num_traces() -> int:
-    """How many times the jitted solve has been traced (one per new shape or static config)."""
-    return eqx.debug.get_num_traces(_solve)
+    """How many times the jitted solve has been traced (one per new shape or static setting)."""
+    return eqx.debug.get_num_traces(solve_frame)
 
 
-def _check_image(image) -> np.ndarray:
-    try:
-        a = np.asarray(image)
-    except Exception as e:  # e.g. a ragged list
-        raise InputError(f"image: cannot be read as an array ({e})") from None
-    if a.dtype == np.uint8 or a.dtype == np.uint16:
-        a = a.astype(np.float32) / np.iinfo(a.dtype).max
-    elif a.dtype.kind != "f":
-        raise InputError(f"image: expected a float array in [0, 1] (or uint8/uint16), got dtype {a.dtype}")
-    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (1, 3, 4)):
-        raise InputError(f"image: expected shape [h, w] or [h, w, 3], got {a.shape}")
-    if min(a.shape[:2]) < 2:
-        raise InputError(f"image: too small ({a.shape})")
-    if not np.all(np.isfinite(a)):
-        raise InputError("image: contains NaN or inf")
-    lo, hi = float(a.min()), float(a.max())
-    # Float frames are in [0, 1] (CONTRACT.md); a little noise below 0 or above 1 is fine, a
-    # 0..255 frame passed as float is not.
-    if lo < -0.5 or hi > 1.5:
-        raise InputError(f"image: float values must be in [0, 1], found [{lo:.3g}, {hi:.3g}]")
-    return a.astype(np.float32)
-
-
-def _check_kernel(kernel) -> np.ndarray:
+def check_kernel(kernel) -> np.ndarray:
+    """The kernel as float64, clipped at 0 and normalised to sum 1; `InputError` if it is not
+    2-D with odd sides, finite, non-negative with a positive sum."""
     try:
         k = np.asarray(kernel, dtype=np.float64)
     except Exception as e:
@@ -103,22 +164,9 @@ def _check_kernel(kernel) -> np.ndarray:
     return np.maximum(k, 0.0) / total
 
 
-def _check_method(method: str, config):
-    """The method's config (its defaults for `None`); `InputError` for a bad method/config."""
-    if method not in METHODS:
-        raise InputError(f"deconvolve: unknown method {method!r}; choose one of {sorted(METHODS)}")
-    cls = METHODS[method][0]
-    if config is None:
-        return cls()
-    if not isinstance(config, cls):
-        raise InputError(
-            f"deconvolve: method {method!r} takes a {cls.__name__}, got {type(config).__name__}"
-        )
-    return config
-
-
-def _pad_kernel(k: np.ndarray, frame_shape) -> np.ndarray:
-    """Square, odd, zero-padded (centred) to the largest size its FFT grid allows."""
+def pad_kernel(k: np.ndarray, frame_shape) -> np.ndarray:
+    """`[s, s]` float32: `k` zero-padded (centred) to the largest odd side `s` its FFT grid for
+    a `frame_shape = (h, w)` frame allows, so kernels of nearby sizes share one program."""
     side = _fft.padded_kernel_size(frame_shape, max(k.shape))
     pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
     return np.pad(k, ((pr, pr), (pc, pc))).astype(np.float32)
@@ -128,21 +176,25 @@ def deconvolve(
     image: Float[ArrayLike, "h w *c"],
     kernel: Float[ArrayLike, "k k"],
     *,
-    method: str = "cho",
+    method: AbstractDeconvolver | str | None = None,
     config: DeconvConfig | None = None,
 ) -> Float[Array, "h w *c"]:
     """Non-blind deconvolution of a blurred frame with a known blur kernel.
 
-    Args:
+    Arguments:
         image: `[h, w]` or `[h, w, c]` float in `[0, 1]` (uint8/uint16 are scaled to it): the
             blurred frame. Colour channels share the kernel.
-        kernel: `[k, k]` (odd sides) non-negative PSF in the CONTRACT.md convention
-            (`blurred = scipy.signal.convolve2d(sharp, kernel, "same")`, `K[k//2, k//2]` is zero
-            displacement); normalised to sum 1 here.
-        method: `"cho"`, `"hyperlaplacian"`, `"wiener"` or `"rl"`.
-        config: the method's config (`ChoConfig`, ...); `None` for the defaults. Fields left
-            `None` (`lam`, `sigma`) are set from `estimate_noise(image, kernel)` by the measured
-            rules.
+        kernel: `[k, k]` (odd sides) non-negative PSF in the convention of `docs/contract.md`
+            (`blurred = scipy.signal.convolve2d(sharp, kernel, "same")`, `K[k//2, k//2]` is
+            zero displacement); normalised to sum 1 here.
+        method: the method with its settings: `Cho(...)`, `HyperLaplacian(...)`,
+            `Wiener(...)`, `RichardsonLucy(...)` or any `AbstractDeconvolver`; `None`
+            (default) is `Cho()`. Settings left `None` (`lam`, `sigma`) are set from
+            `estimate_noise(image, kernel)` by the measured rules. Compatibility form: a name,
+            `"cho"`, `"hyperlaplacian"`, `"wiener"` or `"rl"` (or `None` for `"cho"`), with
+            `config` its settings.
+        config: with a method name (or `None`) only: that method's settings (`ChoConfig`,
+            ...: the same classes as `Cho`, ...); `None` for the defaults.
 
     Returns:
         `[h, w]` or `[h, w, c]` float32 in `[0, 1]`: the sharp frame at mid-exposure.
@@ -150,19 +202,8 @@ def deconvolve(
     Raises:
         InputError: a bad image, kernel, method or config.
     """
-    config = _check_method(method, config)
-    img = _check_image(image)
-    k = _pad_kernel(_check_kernel(kernel), img.shape[:2])
-    config = _resolve(method, config, lambda: estimate_noise(img, k))
-    return _solve(method, jnp.asarray(img), jnp.asarray(k), config)
-
-
-__all__ = [
-    "ChoConfig",
-    "HyperLaplacianConfig",
-    "RichardsonLucyConfig",
-    "WienerConfig",
-    "deconvolve",
-    "estimate_noise",
-]
-
+    method = as_method(method, config)
+    img = as_float_image(image, "image")
+    k = pad_kernel(check_kernel(kernel), img.shape[:2])
+    method = method.resolve(lambda: estimate_noise(img, k))
+    return solve_frame(jnp.asarray(img), jnp.asarray(k), method)

@@ -18,17 +18,22 @@ Re-implemented from the algorithm as the paper and ALGORITHMS.md section 4 descr
   data weight 0.
 """
 
+import dataclasses
+from collections.abc import Callable
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import _fft, _linalg
+from . import _fft, _linalg, _noise
 from ._config import as_optional_scalar, as_scalar
+from ._method import AbstractDeconvolver
 
 
-class ChoConfig(eqx.Module):
-    """Parameters of `deconvolve(..., method="cho")`.
+class Cho(AbstractDeconvolver):
+    """Cho, Wang and Lee's outlier-robust deconvolution: `deconvolve(..., method=Cho(...))`.
 
     Attributes:
         lam: prior weight (data weight 1); `None` sets it from the frame's noise level by the
@@ -43,16 +48,20 @@ class ChoConfig(eqx.Module):
         outer_iterations: EM rounds after the Gaussian-prior solve (static; paper: 15).
         cg_iterations: preconditioned CG steps per M-step (static; paper: 25 plain CG).
         init_cg_iterations: steps of the initial Gaussian-prior solve (static).
+        outliers: `False` turns the inlier/outlier model off (every frame pixel weight 1): the
+            same solver without outlier handling, for comparison (static).
 
     The default iteration counts (10 x 15 + 10 preconditioned CG steps) are a measured trade
     (benchmarks/results/deconvolution.md): on the 320x240 test frames they came 0.4 to 1.8 dB
     below the paper's 15 x 25 on clean frames and 0.0 to 0.5 dB below with noise 0.01, in
-    about 45 % of the time. `ChoConfig.paper()` gives the paper's settings, `ChoConfig.fast()`
+    about 45 % of the time. `Cho.paper()` gives the paper's settings, `Cho.fast()`
     fewer iterations for large frames.
-        outliers: `False` turns the inlier/outlier model off (every frame pixel weight 1): the
-            same solver without outlier handling, for comparison (static).
+
+    `ChoConfig` is the same class under its compatibility name (`method="cho",
+    config=ChoConfig(...)`).
     """
 
+    name: ClassVar[str] = "cho"
     lam: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
     sigma: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
     outlier_prob: Float[Array, ""] = eqx.field(default=0.1, converter=as_scalar)
@@ -66,16 +75,35 @@ class ChoConfig(eqx.Module):
     outliers: bool = eqx.field(default=True, static=True)
 
     @classmethod
-    def fast(cls) -> "ChoConfig":
+    def fast(cls) -> "Cho":
         """6 x 12 + 8 CG steps, noise-adaptive: half the default's work (1 MP frame: 0.5 dB
         below the default in 55 % of its time, measured)."""
         return cls(outer_iterations=6, cg_iterations=12, init_cg_iterations=8)
 
     @classmethod
-    def paper(cls, lam: float = 0.003) -> "ChoConfig":
+    def paper(cls, lam: float = 0.003) -> "Cho":
         """The paper's settings: sigma 5/255, `lam` (0.003 to 0.01), 15 x 25 CG iterations."""
         return cls(lam=lam, sigma=5.0 / 255.0, outer_iterations=15, cg_iterations=25,
                    init_cg_iterations=25)
+
+    def resolve(self, noise: Callable[[], float]) -> "Cho":
+        """`lam` and `sigma` left `None` set from the frame's noise (`_noise.CHO_LAM`,
+        `_noise.cho_sigma`)."""
+        if self.lam is not None and self.sigma is not None:
+            return self
+        n = noise()
+        values = {}
+        if self.lam is None:
+            values["lam"] = _noise.loglinear(n, _noise.CHO_LAM)
+        if self.sigma is None:
+            values["sigma"] = _noise.cho_sigma(n)
+        return dataclasses.replace(self, **values)
+
+    def solve(self, image: Float[Array, "h w"], kernel: Float[Array, "k k"]) -> Float[Array, "h w"]:
+        return cho(image, kernel, self)
+
+
+ChoConfig = Cho  # the compatibility name (`deconvolve(..., method="cho", config=ChoConfig())`)
 
 
 def inlier_weights(
@@ -98,7 +126,7 @@ def inlier_weights(
     return jnp.where(in_range, w, 0.0) * mask
 
 
-def _prior_terms(x, cfg: ChoConfig, gaussian: bool):
+def _prior_terms(x, cfg: Cho, gaussian: bool):
     """(filter, adjoint, weight map) for each derivative filter at the current latent `x`."""
     terms = []
     for order, filters in ((0, _linalg.FIRST), (1, _linalg.SECOND)):
@@ -139,7 +167,7 @@ def _m_step(b, data_w, otf, xf0, lam, terms, powers, weights, iterations, shape)
 
 
 def cho_latent(
-    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: ChoConfig
+    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: Cho
 ) -> Float[Array, "H W"]:
     """The enlarged latent grid (unclipped) for one channel; `cfg.lam`, `cfg.sigma` resolved."""
     geom = _fft.geometry(y.shape, kernel.shape[0])
@@ -169,7 +197,7 @@ def cho_latent(
     return jax.lax.fori_loop(0, cfg.outer_iterations, outer, x)
 
 
-def cho(y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: ChoConfig) -> Float[Array, "h w"]:
+def cho(y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: Cho) -> Float[Array, "h w"]:
     """Deconvolved frame of one channel, clipped to `[0, 1]`."""
     geom = _fft.geometry(y.shape, kernel.shape[0])
     return jnp.clip(_fft.crop(cho_latent(y, kernel, cfg), geom), 0.0, 1.0)

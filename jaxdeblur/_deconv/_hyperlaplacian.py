@@ -11,17 +11,23 @@ is a few warm-started preconditioned CG steps on the masked normal equations, wi
 unmasked closed form as preconditioner (`_linalg.pcg_fourier`, one FFT pair per step).
 """
 
+import dataclasses
+from collections.abc import Callable
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import _fft, _linalg
+from . import _fft, _linalg, _noise
 from ._config import as_optional_scalar, as_scalar
+from ._method import AbstractDeconvolver
 
 
-class HyperLaplacianConfig(eqx.Module):
-    """Parameters of `deconvolve(..., method="hyperlaplacian")`.
+class HyperLaplacian(AbstractDeconvolver):
+    """Krishnan and Fergus's hyper-Laplacian deconvolution:
+    `deconvolve(..., method=HyperLaplacian(...))`.
 
     Attributes:
         lam: prior weight (data weight 1/2); `None` sets it from the frame's noise. The
@@ -36,8 +42,11 @@ class HyperLaplacianConfig(eqx.Module):
         cg_iterations: preconditioned CG steps per x-step (static). The masked x-step is
             ill-conditioned where the kernel's spectrum is small (a wave path's near-straight
             stretch): 10 steps instead of 3 measured +2 to +4 dB on clean 320x240 frames.
+
+    `HyperLaplacianConfig` is the same class under its compatibility name.
     """
 
+    name: ClassVar[str] = "hyperlaplacian"
     lam: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
     alpha: Float[Array, ""] = eqx.field(default=0.8, converter=as_scalar)
     beta0: Float[Array, ""] = eqx.field(default=1.0, converter=as_scalar)
@@ -45,6 +54,18 @@ class HyperLaplacianConfig(eqx.Module):
     continuation_steps: int = eqx.field(default=8, static=True)
     inner_iterations: int = eqx.field(default=2, static=True)
     cg_iterations: int = eqx.field(default=8, static=True)
+
+    def resolve(self, noise: Callable[[], float]) -> "HyperLaplacian":
+        """`lam` left `None` set from the frame's noise (`_noise.HL_LAM`)."""
+        if self.lam is not None:
+            return self
+        return dataclasses.replace(self, lam=_noise.loglinear(noise(), _noise.HL_LAM))
+
+    def solve(self, image: Float[Array, "h w"], kernel: Float[Array, "k k"]) -> Float[Array, "h w"]:
+        return hyper_laplacian(image, kernel, self)
+
+
+HyperLaplacianConfig = HyperLaplacian  # the compatibility name
 
 
 def shrink(v: Float[Array, "*s"], beta, alpha, newton_steps: int = 4) -> Float[Array, "*s"]:
@@ -71,7 +92,7 @@ def shrink(v: Float[Array, "*s"], beta, alpha, newton_steps: int = 4) -> Float[A
 
 
 def hyper_laplacian(
-    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: HyperLaplacianConfig
+    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: HyperLaplacian
 ) -> Float[Array, "h w"]:
     """Deconvolved frame of one channel, clipped to `[0, 1]`; `cfg.lam` resolved."""
     geom = _fft.geometry(y.shape, kernel.shape[0])

@@ -1,12 +1,11 @@
-"""Frame noise level (host-side numpy) and the noise-adaptive parameter rules.
+"""Frame noise level (host-side numpy) and the noise-adaptive parameter rules (each method's
+`resolve` applies its rule to the settings left `None`).
 
 The rules map the estimated noise standard deviation of the BLURRED frame (read with the
 kernel's help, see `estimate_noise`) to the regularisation weight of each method. Their constants come from the sweep that
 `python benchmarks/deconvolution.py` runs and writes to `benchmarks/results/deconvolution.md`
 (section "Noise-adaptive defaults"): see there for the measurement behind each number.
 """
-
-import dataclasses
 
 import numpy as np
 import scipy.fft
@@ -101,7 +100,7 @@ WIENER_LAM = ((0.0012, 1e-3), (0.0028, 1.5e-3), (0.0052, 3e-3), (0.0101, 1e-2), 
 LAM_TABLES = {"cho": CHO_LAM, "hyperlaplacian": HL_LAM, "wiener": WIENER_LAM}
 
 
-def _loglinear(noise: float, table: tuple[tuple[float, float], ...]) -> float:
+def loglinear(noise: float, table: tuple[tuple[float, float], ...]) -> float:
     """Piecewise log-log interpolation of `table` ((noise, value), ...), clamped at the ends."""
     xs = np.log([max(n, 1e-12) for n, _ in table])
     ys = np.log([v for _, v in table])
@@ -116,17 +115,3 @@ def cho_sigma(noise: float) -> float:
     being called outliers once the noise exceeds 5/255 / 2.
     """
     return max(_PAPER_SIGMA, 2.0 * noise)
-
-
-def resolve(method: str, config, noise_fn):
-    """`config` with its `None` fields (`lam`, `sigma`) set from `noise_fn()` (called once)."""
-    names = [n for n in ("lam", "sigma") if hasattr(config, n) and getattr(config, n) is None]
-    if not names:
-        return config
-    noise = noise_fn()
-    values = {}
-    if "lam" in names:
-        values["lam"] = _loglinear(noise, LAM_TABLES[method])
-    if "sigma" in names:
-        values["sigma"] = cho_sigma(noise)
-    return dataclasses.replace(config, **values)

@@ -7,26 +7,38 @@ what lets the band's unknowns absorb the blur that crosses the frame's edge; gri
 frame pixel sees keep their starting value.
 """
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import _fft
+from ._method import AbstractDeconvolver
 
 
-class RichardsonLucyConfig(eqx.Module):
-    """Parameters of `deconvolve(..., method="rl")`.
+class RichardsonLucy(AbstractDeconvolver):
+    """Richardson-Lucy deconvolution: `deconvolve(..., method=RichardsonLucy(...))`.
 
     Attributes:
         iterations: multiplicative updates (static); the iteration count is the regulariser.
+
+    `RichardsonLucyConfig` is the same class under its compatibility name.
     """
 
+    name: ClassVar[str] = "rl"
     iterations: int = eqx.field(default=30, static=True)
+
+    def solve(self, image: Float[Array, "h w"], kernel: Float[Array, "k k"]) -> Float[Array, "h w"]:
+        return richardson_lucy(image, kernel, self)
+
+
+RichardsonLucyConfig = RichardsonLucy  # the compatibility name
 
 
 def richardson_lucy(
-    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: RichardsonLucyConfig
+    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: RichardsonLucy
 ) -> Float[Array, "h w"]:
     """Deconvolved frame of one channel, clipped to `[0, 1]`."""
     geom = _fft.geometry(y.shape, kernel.shape[0])

@@ -8,26 +8,46 @@ masked objective monotonically and has the masked solution as its fixed point. I
 the frame extended smoothly across the wrap, where a few steps suffice.
 """
 
+import dataclasses
+from collections.abc import Callable
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Complex, Float
 
-from . import _fft, _linalg
+from . import _fft, _linalg, _noise
 from ._config import as_optional_scalar
+from ._method import AbstractDeconvolver
 
 
-class WienerConfig(eqx.Module):
-    """Parameters of `deconvolve(..., method="wiener")`.
+class Wiener(AbstractDeconvolver):
+    """Wiener (Tikhonov-gradient) deconvolution: `deconvolve(..., method=Wiener(...))`.
 
     Attributes:
         lam: weight of `||grad l||^2` (data weight 1); `None` sets it from the frame's noise.
         iterations: preconditioned CG steps (static); 0 gives the plain closed form on the
             smoothly extended frame. Measured on a 346x260 frame (spiral 60 px, noise 0.005):
             0 / 3 / 5 / 8 steps gave +9.5 / +10.5 / +10.8 / +11.0 dB at about 2 ms per step.
+
+    `WienerConfig` is the same class under its compatibility name.
     """
 
+    name: ClassVar[str] = "wiener"
     lam: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
     iterations: int = eqx.field(default=6, static=True)
+
+    def resolve(self, noise: Callable[[], float]) -> "Wiener":
+        """`lam` left `None` set from the frame's noise (`_noise.WIENER_LAM`)."""
+        if self.lam is not None:
+            return self
+        return dataclasses.replace(self, lam=_noise.loglinear(noise(), _noise.WIENER_LAM))
+
+    def solve(self, image: Float[Array, "h w"], kernel: Float[Array, "k k"]) -> Float[Array, "h w"]:
+        return wiener(image, kernel, self)
+
+
+WienerConfig = Wiener  # the compatibility name
 
 
 def wiener_periodic(
@@ -40,7 +60,7 @@ def wiener_periodic(
 
 
 def wiener(
-    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: WienerConfig
+    y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: Wiener
 ) -> Float[Array, "h w"]:
     """Deconvolved frame of one channel, clipped to `[0, 1]`; `cfg.lam` resolved."""
     geom = _fft.geometry(y.shape, kernel.shape[0])

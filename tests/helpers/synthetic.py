@@ -1,9 +1,13 @@
 """Synthetic blurred frames for the deconvolution tests and benchmark (host-side numpy).
 
 A stand-in for the full simulator (`jaxdeblur.simulate`): motion kernels rasterised from
-circle, wave and spiral displacement paths in the CONTRACT.md convention, and frames blurred
-from a LARGER sharp image by valid-mode convolution, so that the frame's border carries real
-scene content (a camera sees the scene beyond the frame, not zeros).
+circle, wave and spiral displacement paths in the convention of `docs/contract.md`, and frames
+blurred from a LARGER sharp image by valid-mode convolution, so that the frame's border carries
+real scene content (a camera sees the scene beyond the frame, not zeros).
+
+`path_kernel` splats the path's time samples themselves (equal mass per sample), where
+`jaxdeblur.rasterise_kernel` splats segment midpoints: the two differ by up to 0.5 % of the
+kernel's peak, so the test frames and the benchmark's calibration keep this one.
 """
 
 import numpy as np
@@ -69,7 +73,7 @@ def blurred_frame(
 
     `blurred = convolve2d(big, K, "valid")` over a `(h + k - 1) x (w + k - 1)` window of `big`
     at `offset`, and `sharp` is the window's centre crop: exactly `convolve2d(sharp, K, "same")`
-    of the CONTRACT.md blur model, with the scene (not zeros) beyond the frame.
+    of the blur model of `docs/contract.md`, with the scene (not zeros) beyond the frame.
     """
     h, w = shape
     k = kernel.shape[0]
