@@ -31,8 +31,9 @@ padded to 32768: the sparsest frame came out "no motion" batched, 20.6 % error p
 
 `deconvolve_batch` vmaps one method's solve over frames of one shape, each with its own
 noise-adaptive `lam`/`sigma` (resolved on the host per frame, then stacked so the method's array
-leaves carry a frames axis; its static fields stay in the program); kernels are zero-padded to the batch's largest odd size (the same PSF,
-centred) and then to the size their FFT grid allows, as `deconvolve` does for one.
+leaves carry a frames axis; its static fields stay in the program); kernels are zero-padded to
+the batch's largest odd size (the same PSF, centred) and then to the size their FFT grid
+allows, as `deconvolve` does for one.
 """
 
 import functools

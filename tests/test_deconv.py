@@ -269,8 +269,12 @@ CLASSES = {"cho": Cho, "hyperlaplacian": HyperLaplacian, "wiener": Wiener, "rl":
 def test_object_and_string_forms_are_identical(frames, name):
     """`method=Cho()` and the compatibility forms (`method="cho"`, `config=ChoConfig()`) run one
     program and give the same image, bit for bit, noise-adaptive defaults and set values alike;
-    `DeblurConfig` converts a name to the same object."""
-    b, _, k = frames["camera", 0.0]
+    `DeblurConfig` converts a name to the same object. A 48x64 crop: on 320x240 frames XLA's
+    CPU reductions already differ from call to call in the last bits (up to 1.5e-4 after Cho's
+    150 CG steps), whatever the form."""
+    b, _, _ = frames["camera", 0.0]
+    b = b[100:148, 120:184].copy()
+    k = syn.path_kernel("circle", 6)
     cls = CLASSES[name]
     obj = np.asarray(deconvolve(b, k, method=cls()))
     traces = _deconv.num_traces()
@@ -323,7 +327,7 @@ def test_a_user_method_subclass_works_like_the_built_in_ones():
     for lam in (0.01, 0.05):
         got = np.asarray(deconvolve(y, k, method=Tikhonov(lam)))
         ref = skimage.restoration.wiener(y.astype(np.float64), k.astype(np.float64), lam,
-                                         reg=np.ones((40, 31)), clip=False)
+                                         reg=np.ones((40, 31), complex), clip=False)
         np.testing.assert_allclose(got, np.clip(ref, 0, 1), atol=1e-4)
     assert _deconv.num_traces() == before + 1  # lam is an array: one program for both
     rgb = np.stack([y, y[::-1], y[:, ::-1]], -1)
