@@ -58,6 +58,7 @@ import cv2
 import numpy as np
 
 from ._errors import InputError
+from ._image import as_float_image
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,19 +223,9 @@ class FusionResult:
         }
 
 
-def _as_image(img, what: str) -> np.ndarray:
-    a = np.asarray(img)
-    if a.dtype == np.uint8 or a.dtype == np.uint16:
-        a = a.astype(np.float32) / np.iinfo(a.dtype).max
-    elif a.dtype.kind != "f":
-        raise InputError(f"fuse: {what} must be a float image in [0, 1] (or uint8/uint16), got {a.dtype}")
-    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
-        raise InputError(f"fuse: {what} must be [h, w] or [h, w, 3], got shape {a.shape}")
-    if min(a.shape[:2]) < 8:
-        raise InputError(f"fuse: {what} is too small ({a.shape})")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"fuse: {what} contains NaN or inf")
-    return a.astype(np.float32)
+def _fusion_image(img, what: str) -> np.ndarray:
+    """`[h, w]` or `[h, w, 3]` float32 image for fusion (at least 8 px a side: SIFT needs room)."""
+    return as_float_image(img, f"fuse: {what}", channels=(3,), min_side=8, check_range=False)
 
 
 def _grey(img: np.ndarray) -> np.ndarray:
@@ -323,8 +314,8 @@ def fuse(
     reference_weight, seed = config.reference_weight, config.seed
     clock = time.perf_counter
     t_start = clock()
-    ref = _as_image(reference, "reference")
-    nbs = [_as_image(n, f"neighbour {i}") for i, n in enumerate(neighbours)]
+    ref = _fusion_image(reference, "reference")
+    nbs = [_fusion_image(n, f"neighbour {i}") for i, n in enumerate(neighbours)]
     shifts = np.asarray(predicted_shifts, np.float64).reshape(-1, 2) if len(nbs) else np.zeros((0, 2))
     if len(shifts) != len(nbs):
         raise InputError(f"fuse: {len(nbs)} neighbours but {len(shifts)} predicted shifts")
