@@ -38,6 +38,15 @@ from ._estimate import (
     estimate_kernel as estimate_kernel,
 )
 from ._kernel import rasterise_kernel as rasterise_kernel
+# --- the pure core (jit, vmap, grad): padded windows in, displacements and the kernel out ---
+from ._windows import WindowInfo as WindowInfo, Windows as Windows, make_windows as make_windows
+from ._estimate import WindowSolution as WindowSolution, estimate_windows as estimate_windows
+from ._kernel import kernel_from_displacements as kernel_from_displacements
+# --- compilation: compiler options per backend, persistent cache (_compile.py) ---
+from ._compile import compiler_options as compiler_options
+from ._compile import enable_compilation_cache as enable_compilation_cache
+# --- per-frame status of results, reports and tables (_status.py) ---
+from ._status import FrameStatus as FrameStatus
 # --- deconvolution (_deconv/) ---
 from ._deconv import (
     ChoConfig as ChoConfig,

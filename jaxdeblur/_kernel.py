@@ -5,13 +5,18 @@ it is the time density of the content displacement `d(t)` over the exposure, and
 `(dx, dy)` px lands at `K[k//2 + dy, k//2 + dx]`, so `K[k//2, k//2]` is zero displacement and
 `blurred = scipy.signal.convolve2d(sharp_mid, K, mode="same")`.
 
-Host-side numpy: the kernel's size depends on the trajectory's extent, a data-dependent shape.
+`rasterise_kernel` is host-side numpy: the kernel's size (and the number of splatted points)
+depends on the trajectory's extent, a data-dependent shape. `kernel_from_displacements` is the
+pure JAX route from the jitted core's per-window displacements to a kernel of a fixed (static)
+size: it works under `jax.jit`, `jax.vmap` and `jax.grad`.
 """
 
+import jax.numpy as jnp
 import numpy as np
 
-from ._custom_types import Float
+from ._custom_types import Array, ArrayLike, Float
 from ._errors import InputError
+from ._trajectory import dense_trajectory, point_velocities
 
 MAX_STEP = 0.25  # px between splatted points (ALGORITHMS.md section 3)
 
@@ -88,3 +93,107 @@ def rasterise_kernel(
     if total <= 0:
         raise InputError(f"the trajectory lies entirely outside a {size}x{size} kernel")
     return (k / total).astype(np.float32)
+
+
+def splat_kernel(
+    displacements: Float[ArrayLike, "m 2"], *, size: int
+) -> Float[Array, "size size"]:
+    """The PSF of a densely sampled trajectory, in JAX: equal mass per time step.
+
+    Each of the `M - 1` steps between consecutive samples gets mass `1 / (M - 1)`, splatted at
+    the step's midpoint with bilinear weights; mass outside the kernel is dropped and the rest
+    renormalised (a trajectory entirely outside gives NaN). When no step is longer than
+    0.25 px this is what `rasterise_kernel` computes (it cuts longer steps into pieces).
+
+    Arguments:
+        displacements: `[M, 2]`, `M >= 2`, content displacement `(dx, dy)` px at equal time
+            steps, relative to mid-exposure.
+        size: odd kernel size (static).
+
+    Returns:
+        `[size, size]` kernel in the input's float dtype, summing to 1, `K[size//2, size//2]`
+        zero displacement.
+    """
+    size = int(size)
+    if size < 1 or size % 2 == 0:
+        raise ValueError(f"kernel size must be odd and positive, got {size}")
+    d = jnp.asarray(displacements)
+    if d.ndim != 2 or d.shape[1] != 2 or d.shape[0] < 2:
+        raise ValueError(f"displacements must have shape [M, 2] with M >= 2, got {d.shape}")
+    pts = 0.5 * (d[1:] + d[:-1])
+    mass = 1.0 / (d.shape[0] - 1)
+    c = size // 2
+    col = pts[:, 0] + c
+    row = pts[:, 1] + c
+    c0 = jnp.floor(col)
+    r0 = jnp.floor(row)
+    fc = col - c0
+    fr = row - r0
+    c0 = c0.astype(jnp.int32)
+    r0 = r0.astype(jnp.int32)
+    k = jnp.zeros(size * size, d.dtype)
+    for dr, dc, wgt in (
+        (0, 0, (1 - fr) * (1 - fc)),
+        (0, 1, (1 - fr) * fc),
+        (1, 0, fr * (1 - fc)),
+        (1, 1, fr * fc),
+    ):
+        rr, cc = r0 + dr, c0 + dc
+        ok = (rr >= 0) & (rr < size) & (cc >= 0) & (cc < size)
+        idx = jnp.where(ok, rr * size + cc, 0)
+        k = k.at[idx].add(jnp.where(ok, mass * wgt, 0.0))
+    k = k.reshape(size, size)
+    return k / jnp.sum(k)
+
+
+def kernel_from_displacements(
+    displacements: Float[ArrayLike, "n 2"],
+    spacing: Float[ArrayLike, ""],
+    length: Float[ArrayLike, ""],
+    *,
+    size: int,
+    samples_per_interval: int | None = None,
+    midpoint_correction: bool = True,
+    taper: str = "hann",
+    cos_turn: Float[ArrayLike, "2"] = (1.0, 1.0),
+) -> Float[Array, "size size"]:
+    """The blur kernel of per-window displacements, pure JAX (jit, vmap, grad; static shapes).
+
+    The route of `estimate_kernel` after the solve (docs/algorithms.md), without its host-side
+    refit: velocities `v_i = u_i / T`; with `midpoint_correction` the velocity at each window
+    centre (`_trajectory.point_velocities`, for the estimator's `taper`); the quadratic fit and
+    its integral (eq. 5) as a dense position curve of `samples_per_interval` equal time steps
+    per interval, zero at mid-exposure (`_trajectory.dense_trajectory`); and equal mass per
+    time step splatted bilinearly (`splat_kernel`) onto a `size x size` kernel. It equals
+    `rasterise_kernel(dense_trajectory(...)[1], size=size)` to float32 rounding when no time
+    step is longer than 0.25 px (`_trajectory.samples_for` picks such a step count on the
+    host).
+
+    Arguments:
+        displacements: `[N, 2]` px, each window's displacement (`estimate_windows(...)`
+            `.displacement`).
+        spacing: `D`, the window spacing, s (`WindowInfo.spacing`).
+        length: `T`, the window length, s (`WindowInfo.length`).
+        size: odd kernel size (static); mass outside it is dropped and the rest renormalised.
+        samples_per_interval: time steps per interval (static); `None` takes `4 * size`, steps
+            of at most about a quarter of a pixel for a path that stays inside the kernel and
+            moves at most `size` px per interval.
+        midpoint_correction: apply the window-centre correction (`KernelConfig`'s default).
+        taper: the estimate's event time weighting, `KernelConfig.taper` (static).
+        cos_turn: `[2]` turn cosines of the correction's end extension (1 = cubic).
+
+    Returns:
+        `[size, size]` kernel, non-negative, summing to 1, `K[size//2, size//2]` at zero
+        displacement (CONTRACT conventions).
+    """
+    u = jnp.asarray(displacements)
+    if not jnp.issubdtype(u.dtype, jnp.floating):
+        u = u.astype(jnp.float32)
+    spacing = jnp.asarray(spacing, u.dtype)
+    length = jnp.asarray(length, u.dtype)
+    S = 4 * int(size) if samples_per_interval is None else int(samples_per_interval)
+    v = u / length
+    if midpoint_correction:
+        v = point_velocities(v, length / spacing, taper=taper, cos_turn=cos_turn)
+    _, pos = dense_trajectory(v, spacing, samples_per_interval=S)
+    return splat_kernel(pos, size=size)

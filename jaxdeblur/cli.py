@@ -12,6 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from ._errors import InputError, NotAvailableError
+from ._status import FrameStatus
 
 PATTERNS = ("circle", "wave", "spiral", "line")
 DECONV_METHODS = ("cho", "wiener", "hyperlaplacian", "rl")
@@ -237,7 +238,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
             counts[e["status"]] = counts.get(e["status"], 0) + 1
         print(f"{len(entries)} frames written to {args.out_dir}/: "
               + ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in sorted(counts.items())))
-        if counts.get("no_motion", 0) + counts.get("too_few_events", 0) == len(entries):
+        if counts.get(FrameStatus.NO_MOTION, 0) + counts.get(FrameStatus.TOO_FEW_EVENTS, 0) == len(entries):
             print("no measurable motion was found in any frame: outputs equal the inputs")
         return 0
 
@@ -267,7 +268,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         from .figures import deblur_figure
 
         deblur_figure(args.figure, frame, result, events)
-    if result.status == "no_motion":
+    if result.status == FrameStatus.NO_MOTION:
         print("no measurable motion in the exposure: the frame was written unchanged")
     print(f"wrote {args.out} ({result.status}; " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings.items()) + ")")
     return 0
@@ -447,6 +448,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help(sys.stderr)
         return 2
+    # Compiled programs persist between runs (JAXDEBLUR_CACHE_DIR moves the cache, "off"
+    # disables it): a second run skips the 20 to 60 s compiles of the first.
+    from ._compile import enable_compilation_cache
+
+    enable_compilation_cache()
     try:
         return handler(args)
     except (InputError, NotAvailableError) as err:

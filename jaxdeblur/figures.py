@@ -5,6 +5,7 @@ import pathlib
 import numpy as np
 
 from ._events import Events
+from ._status import FrameStatus
 
 
 def warped_event_image(events: Events, t_ref: float, velocity: np.ndarray) -> np.ndarray:
@@ -38,7 +39,7 @@ def deblur_figure(path, frame: np.ndarray, result, events: Events) -> None:
     axes[0, 0].imshow(frame, **grey)
     axes[0, 0].set_title("blurred input")
     axes[0, 1].imshow(np.clip(result.image, 0, 1), **grey)
-    axes[0, 1].set_title("deblurred" if result.status == "deblurred" else "passed through: no measurable motion")
+    axes[0, 1].set_title("deblurred" if result.status == FrameStatus.DEBLURRED else "passed through: no measurable motion")
     if result.kernel is not None:
         k = result.kernel
         r = k.shape[0] // 2

@@ -1,0 +1,127 @@
+"""Compilation: the project's XLA compiler options (one place) and JAX's persistent cache.
+
+`jit(fn)` is `equinox.filter_jit(fn, compiler_options=compiler_options())` with the options
+decided at the first call, not at import: choosing them asks JAX for its default backend, and
+importing jaxdeblur must not start a backend (a caller may still pick its devices). On CPU the
+options are `CPU_COMPILER_OPTIONS`; on any other backend none (they are XLA:CPU flags), so the
+same code runs unchanged on a GPU.
+
+`enable_compilation_cache()` points JAX's persistent compilation cache at a directory in the
+user's cache folder, so a second process reuses the compiled programs of the first instead of
+compiling them again (20 to 60 s per program on a CPU).
+"""
+
+import functools
+import os
+import pathlib
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+
+# XLA:CPU compile options of the jitted entry points. jaxlib 0.10's CPU backend hands reductions
+# to YNNPACK fusions that materialise every fused operand (each shifted slice of the smoothing,
+# each broadcast tap) as a full array; under `vmap` over windows that made the objective 10 to 30
+# times slower (8 windows of 278x358, smoothed-IWE contrast: 24 ms against 2.7 ms). An empty
+# list of YNN fusion types turns them off for our programs only (a per-compile option, not a
+# process-wide flag).
+CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+CACHE_ENV = "JAXDEBLUR_CACHE_DIR"
+
+
+def compiler_options() -> dict[str, Any]:
+    """The compiler options for JAX's default backend: a copy of `CPU_COMPILER_OPTIONS` on CPU,
+    `{}` elsewhere. It initialises the backend: call it when compiling, not at import.
+
+    Pass them to your own `jax.jit(..., compiler_options=compiler_options())` when you compose
+    the jaxdeblur core under your own transformations on a CPU (without them the results are the
+    same, the contrast objective up to 10 to 30 times slower)."""
+    return dict(CPU_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else {}
+
+
+class _LazyJit:
+    """`eqx.filter_jit(fn, compiler_options=compiler_options(), **kwargs)`, built at first call."""
+
+    def __init__(self, fn: Callable, kwargs: dict[str, Any]):
+        self._fn = fn
+        self._kwargs = kwargs
+        self._jitted = None
+        functools.update_wrapper(self, fn)
+
+    def _compiled(self):
+        if self._jitted is None:
+            options = compiler_options()
+            self._jitted = eqx.filter_jit(
+                self._fn, compiler_options=options or None, **self._kwargs
+            )
+        return self._jitted
+
+    def __call__(self, *args, **kwargs):
+        return self._compiled()(*args, **kwargs)
+
+    def lower(self, *args, **kwargs):
+        """`equinox.filter_jit(...).lower` of the wrapped function."""
+        return self._compiled().lower(*args, **kwargs)
+
+
+def jit(fn: Callable | None = None, **kwargs) -> Callable:
+    """`equinox.filter_jit` with the project's compiler options for the backend in use.
+
+    Use as `jit(fn, **kw)` or as a decorator (`@jit` or `@jit(donate="all")`); `kw` goes to
+    `equinox.filter_jit`. The options (`compiler_options()`) are decided at the first call, so
+    wrapping a function at import starts no JAX backend.
+    """
+    if "compiler_options" in kwargs:
+        raise TypeError("jit chooses compiler_options itself; use equinox.filter_jit directly")
+    if fn is None:
+        return functools.partial(jit, **kwargs)
+    return _LazyJit(fn, kwargs)
+
+
+def default_cache_dir() -> pathlib.Path:
+    """`$XDG_CACHE_HOME/jaxdeblur/jax`, or `~/.cache/jaxdeblur/jax` without `XDG_CACHE_HOME`."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(base) / "jaxdeblur" / "jax"
+
+
+def enable_compilation_cache(path: str | os.PathLike | None = None) -> pathlib.Path | None:
+    """Turn on JAX's persistent compilation cache for this process, in `path`.
+
+    Compiled XLA programs are written to the directory and read back by later processes with
+    the same program, JAX version and device, which skips their compilation (the estimator's
+    core takes 20 to 60 s to compile on a CPU). Every program JAX compiles from then on in this
+    process is cached (JAX's settings are process-wide), whatever its compile time.
+
+    Arguments:
+        path: the cache directory (created if missing). `None` takes the environment variable
+            `JAXDEBLUR_CACHE_DIR` when it is set (`off`, or empty, disables the cache: nothing
+            is changed and `None` returned), else `default_cache_dir()`
+            (`$XDG_CACHE_HOME/jaxdeblur/jax` or `~/.cache/jaxdeblur/jax`).
+
+    Returns:
+        The directory in use, or `None` when disabled. The command line calls this at start-up;
+        from Python it is opt-in.
+    """
+    if path is None:
+        env = os.environ.get(CACHE_ENV)
+        if env is not None:
+            if env.strip() == "" or env.strip().lower() == "off":
+                return None
+            path = env
+        else:
+            path = default_cache_dir()
+    path = pathlib.Path(path).expanduser().resolve()
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    # Cache every program, however quick its compile or small its executable: ours are few,
+    # and the many sub-second ones (FFT deconvolution, host-side steps) add up at start-up.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    # JAX decides once per process whether the cache is on (at its first compile): forget that
+    # decision so a cache enabled after earlier compiles takes effect.
+    from jax.experimental.compilation_cache import compilation_cache
+
+    compilation_cache.reset_cache()
+    return path
