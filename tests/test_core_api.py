@@ -136,8 +136,8 @@ def test_grad_of_the_kernel_wrt_the_displacements(solved):
             e = jnp.zeros_like(u).at[i, k].set(h)
             fd[i, k] = (float(f(u + e)) - float(f(u - e))) / (2 * h)
     # Bilinear splatting is piecewise linear in position: a central difference across a pixel
-    # edge averages two slopes. Measured: largest difference 2.1e-4 against gradients of
-    # about 1e-2 (h = 0.02 px).
+    # edge averages two slopes. Measured on a 6-window circle: largest difference 8e-4 to
+    # 1.4e-3 for h = 0.005 to 0.05 px, against gradients up to 0.12.
     np.testing.assert_allclose(grad, fd, atol=1e-3, rtol=0.05)
     assert np.abs(grad).max() > 5e-3
 
@@ -161,9 +161,9 @@ def test_grad_of_the_optimal_loss_wrt_sigma(frames, compiled):
 
     h = 0.05
     fd = (rerun(float(sigma) + h) - rerun(float(sigma) - h)) / (2 * h)
-    # Measured: grad MEASURED_GRAD, central difference MEASURED_FD.
-    print(grad, fd)
-    assert grad == pytest.approx(fd, rel=0.05)
+    # Measured: grad 12.514, central difference 12.501 (relative 1.1e-3; the re-solves move
+    # the solution, and the envelope theorem makes that a second-order change).
+    assert grad == pytest.approx(fd, rel=0.01)
     assert abs(grad) > 1e-3
 
 
@@ -214,3 +214,18 @@ def test_frame_status_values_are_the_report_strings():
     assert FrameStatus.NO_MOTION == "no_motion" and f"{FrameStatus.DEBLURRED}" == "deblurred"
     assert json.dumps({"status": FrameStatus.TOO_FEW_EVENTS}) == '{"status": "too_few_events"}'
     assert FrameStatus("failed") is FrameStatus.FAILED
+
+
+def test_core_names_are_public():
+    for name in ("make_windows", "Windows", "WindowInfo", "estimate_windows", "WindowSolution",
+                 "kernel_from_displacements", "compiler_options", "enable_compilation_cache",
+                 "FrameStatus"):
+        assert hasattr(jaxdeblur, name), name
+    assert isinstance(jaxdeblur.make_windows(*_tiny_exposure(), n_windows=2)[0], jaxdeblur.Windows)
+
+
+def _tiny_exposure():
+    ev = jaxdeblur.Events(x=np.array([1, 2, 3]), y=np.array([1, 1, 1]),
+                          t=np.array([0.0, 0.01, 0.02]), p=np.array([1, -1, 1]),
+                          sensor_size=(8, 8))
+    return ev, 0.0, 0.02
