@@ -9,17 +9,16 @@ Accuracy and the calibration of its constants: `docs/calibration.md`.
 """
 
 import dataclasses
-import functools
 import math
 import time
 from typing import Any
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
 from . import _contrast
+from ._compile import jit
 from ._errors import InputError
 from ._estimate import KernelConfig, estimate_kernel, neighbour_prediction
 from ._events import Events
@@ -133,10 +132,10 @@ def _span_loss(u, x, y, tau, w, tau_ref, sigma, canvas: _contrast.Canvas):
     return -q / jnp.maximum(jnp.sum(w * w), 1.0)
 
 
-_span_loss_jit = eqx.filter_jit(_span_loss, compiler_options=_contrast.COMPILER_OPTIONS)
+_span_loss_jit = jit(_span_loss)
 
 
-@functools.partial(eqx.filter_jit, compiler_options=_contrast.COMPILER_OPTIONS)
+@jit
 def _refine_stage(u0, x, y, tau, w, tau_ref, sigma, canvas: _contrast.Canvas, max_steps: int):
     """One smoothing stage of the span refinement (BFGS over all velocity samples at once);
     `sigma` is an array, so every stage runs one compiled program. Returns `(u, steps)`; `u`

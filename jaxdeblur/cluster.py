@@ -45,6 +45,7 @@ import numpy as np
 
 from ._errors import InputError
 from ._recording import open_recording
+from ._status import FrameStatus
 from .io import atomic_write
 from .pipeline import DeblurConfig
 
@@ -305,7 +306,7 @@ def _deblur_unit_rows(unit: Unit, out_dir: str, config: DeblurConfig, fuse: int)
 
 def _failed_row(unit: Unit, error: str) -> dict:
     row = dict.fromkeys(RESULT_COLUMNS, "")
-    row.update(recording=unit.recording, unit=unit.label, status="failed", error=error)
+    row.update(recording=unit.recording, unit=unit.label, status=FrameStatus.FAILED, error=error)
     return row
 
 
@@ -403,6 +404,6 @@ def deblur_recordings(
     rows.sort(key=lambda r: (r["recording"], -1 if r["frame"] == "" else r["frame"]))
     path = out / "results.csv"
     write_csv(path, rows, RESULT_COLUMNS)
-    n_frames = sum(r["status"] != "failed" for r in rows)
+    n_frames = sum(r["status"] != FrameStatus.FAILED for r in rows)
     last_run = RunSummary(path, len(units), n_frames, tuple(failed), seconds, tuple(unit_seconds))
     return path

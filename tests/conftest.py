@@ -1,3 +1,4 @@
+import os
 import pathlib
 
 import pytest
@@ -11,3 +12,8 @@ def shared_data() -> pathlib.Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real recordings not present ({SHARED_DATA} is absent in this clone)")
     return SHARED_DATA
+
+
+# Tests run without the persistent compilation cache unless a test sets its own directory, so
+# the suite writes nothing to the user's cache folder (the CLI enables it by default).
+os.environ.setdefault("JAXDEBLUR_CACHE_DIR", "off")
