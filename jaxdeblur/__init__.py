@@ -52,11 +52,11 @@ from .pipeline import (
     DeblurConfig as DeblurConfig,
     DeblurResult as DeblurResult,
     deblur as deblur,
+    deblur_batch as deblur_batch,
     deblur_recording as deblur_recording,
 )
 # --- many frames: batches sharded over devices (_batch.py), Dask clusters (cluster.py) ---
 from ._batch import (
-    deblur_batch as deblur_batch,
     deconvolve_batch as deconvolve_batch,
     estimate_kernels as estimate_kernels,
 )

@@ -5,7 +5,7 @@ and sharded over devices.
 batch's bucket, or at least `min_length`, so that every batch of a recording can share one `L`
 and one compiled program) and solves them with one `jax.jit` of `jax.vmap(estimate_windows)`.
 `B` is padded up to a fixed `batch_size` with empty frames (count 0 in every window; they are
-dropped, never passed to `_finish`), so a final partial batch does not recompile.
+dropped, never passed to `finish_estimate`), so a final partial batch does not recompile.
 
 With more than one device the frames axis is sharded: the stacked arrays are placed with
 `NamedSharding(Mesh(devices, ("frames",)), PartitionSpec("frames"))`, one compiled program for
@@ -60,16 +60,16 @@ from ._deconv import (
 from ._custom_types import ArrayLike, Float
 from ._errors import InputError
 from ._estimate import (
+    Exposure,
     KernelConfig,
     KernelEstimate,
     WindowSolution,
-    _finish,
-    _prepare,
     estimate_windows,
+    finish_estimate,
     frame_key,
+    prepare_exposure,
 )
 from ._events import Events
-from ._kernel import rasterise_kernel
 from ._windows import Windows, bucket_length
 
 AXIS = "frames"
@@ -219,11 +219,11 @@ def estimate_kernels(
     if not items:
         return []
     devs = _device_tuple(devices)
-    prepared = []
+    prepared: list[Exposure] = []
     for i, item in enumerate(items):
         try:
             events, t_begin, t_end = item
-            prepared.append(_prepare(events, t_begin, t_end, config))
+            prepared.append(prepare_exposure(events, t_begin, t_end, config))
         except InputError as e:
             raise InputError(f"frame {i}: {e}") from None
         except (TypeError, ValueError) as e:
@@ -232,16 +232,16 @@ def estimate_kernels(
     out: list[KernelEstimate] = []
     for start in range(0, len(prepared), batch):
         chunk = prepared[start : start + batch]
-        length = max(w.length for w, *_ in chunk)
+        length = max(ex.windows.length for ex in chunk)
         length = bucket_length(max(length, int(min_length or 0)))
-        stacked = stack_windows([w for w, *_ in chunk], length, batch)
+        stacked = stack_windows([ex.windows for ex in chunk], length, batch)
         t0 = time.perf_counter()
         sol = jax.device_get(jax.block_until_ready(solve_frames(stacked, config, devices=devs)))
         elapsed = time.perf_counter() - t0
-        for j, (windows, info, t_begin, t_end, timings) in enumerate(chunk):
-            timings = dict(timings, solve=elapsed / len(chunk), solve_batch=elapsed)
+        for j, exposure in enumerate(chunk):
+            timings = dict(exposure.timings, solve=elapsed / len(chunk), solve_batch=elapsed)
             own = jax.tree.map(lambda a: a[j], sol)
-            out.append(_finish(own, info, windows, config, t_begin, t_end, timings))
+            out.append(finish_estimate(own, exposure, config, timings))
     return out
 
 
@@ -367,78 +367,3 @@ def deconvolve_batch(
         res = jax.device_get(jax.block_until_ready(fn(*args)))
         out.append(np.asarray(res)[: min(batch, n - start)])
     return np.concatenate(out)
-
-
-# --------------------------------------------------------------------------------------------
-# End to end.
-
-
-def deblur_batch(
-    items: Sequence[tuple[Events, object, float, float]],
-    *,
-    config=None,
-    devices=None,
-    batch_size: int | None = None,
-    min_length: int | None = None,
-) -> list:
-    """`pipeline.deblur` for many frames: kernels by `estimate_kernels`, then `deconvolve_batch`
-    of the frames that show motion (the others pass through unchanged, status "no_motion").
-
-    Arguments:
-        items: `(events, frame, t_begin, t_end)` per frame, as `deblur` (frame clock, s).
-        config: `DeblurConfig` (default: its defaults). `method="edi"` runs `deblur` per frame.
-        devices, batch_size, min_length: as `estimate_kernels` (deconvolution batches hold up
-            to `batch_size` motion frames of one shape).
-
-    Returns:
-        One `DeblurResult` per item, in order; `timings` hold the frame's share of its batches
-        (`kernel_solve`, `deconvolve`) and the batch totals (`kernel_solve_batch`,
-        `deconvolve_batch`).
-    """
-    from .pipeline import DeblurConfig, DeblurResult, check_frame, deblur
-
-    config = DeblurConfig() if config is None else config
-    items = list(items)
-    if config.method == "edi":
-        return [deblur(ev, fr, t0, t1, config=config) for ev, fr, t0, t1 in items]
-    frames = []
-    for i, (events, frame, _, _) in enumerate(items):
-        try:
-            frames.append(check_frame(frame, events, config.frame_scale))
-        except InputError as e:
-            raise InputError(f"frame {i}: {e}") from None
-    off = config.time_offset
-    estimates = estimate_kernels(
-        [(ev, float(t0) - off, float(t1) - off) for ev, _, t0, t1 in items],
-        config=config.kernel, devices=devices, batch_size=batch_size, min_length=min_length,
-    )
-    results: list = [None] * len(items)
-    kernels = {}
-    for i, est in enumerate(estimates):
-        timings = {f"kernel_{k}": v for k, v in est.timings.items()}
-        if not est.motion:
-            results[i] = DeblurResult(frames[i], est, est.kernel, "no_motion", timings)
-            continue
-        kernel = est.kernel
-        if config.frame_scale != 1.0:
-            kernel = rasterise_kernel(est.trajectory.displacements * config.frame_scale)
-        kernels[i] = (kernel, timings)
-    by_shape: dict[tuple, list[int]] = {}
-    for i in kernels:
-        by_shape.setdefault(frames[i].shape, []).append(i)
-    for idx in by_shape.values():
-        step = len(idx) if batch_size is None else int(batch_size)
-        for start in range(0, len(idx), step):
-            part = idx[start : start + step]
-            t0 = time.perf_counter()
-            images = deconvolve_batch(
-                [frames[i] for i in part], [kernels[i][0] for i in part],
-                method=config.deconv, config=config.deconv_config, devices=devices,
-                batch_size=batch_size,
-            )
-            elapsed = time.perf_counter() - t0
-            for j, i in enumerate(part):
-                kernel, timings = kernels[i]
-                timings.update(deconvolve=elapsed / len(part), deconvolve_batch=elapsed)
-                results[i] = DeblurResult(images[j], estimates[i], kernel, "deblurred", timings)
-    return results

@@ -370,6 +370,23 @@ def loss(
             normalisation keeps the unweighted sum, so values stay comparable across `u`.
     """
     xw, yw = warp(x, y, s, u)
+    return warped_loss(xw, yw, w, sigma, canvas, radius=radius, objective=objective,
+                       fov_taper=fov_taper)
+
+
+def warped_loss(
+    xw: Float[Array, " n"],
+    yw: Float[Array, " n"],
+    w: Float[Array, " n"],
+    sigma: Float[ArrayLike, ""],
+    canvas: Canvas,
+    *,
+    radius: int,
+    objective: str = "variance",
+    fov_taper: float = 0.0,
+) -> Float[Array, ""]:
+    """`loss` of events already warped to `xw, yw` `[n]` sensor px (any motion model's warp;
+    differentiable in the positions)."""
     norm = jnp.maximum(jnp.sum(w * w), 1.0)
     if fov_taper > 0:
         w = w * fov_weights(xw, yw, canvas.sensor_size, fov_taper)

@@ -161,7 +161,7 @@ def interval_displacements(
     return xp.asarray(spacing) * (a + c / 12.0)
 
 
-def _position_in_interval(a, b, c, tau, spacing):
+def position_in_interval(a, b, c, tau, spacing):
     """Integral of the quadratic from `tau = -1/2` to `tau`, px (`tau` broadcasts)."""
     return spacing * (a * (tau + 0.5) + b * (tau**2 - 0.25) / 2 + c * (tau**3 + 0.125) / 3)
 
@@ -191,14 +191,14 @@ def dense_trajectory(
     d = spacing * (a + c / 12.0)
     start = xp.concatenate([xp.zeros((1, 2), d.dtype), xp.cumsum(d, axis=0)[:-1]])
     tau = -0.5 + xp.arange(S, dtype=a.dtype) / S  # [S]
-    pos = start[:, None, :] + _position_in_interval(
+    pos = start[:, None, :] + position_in_interval(
         a[:, None, :], b[:, None, :], c[:, None, :], tau[None, :, None], spacing
     )  # [N, S, 2]
     pos = xp.concatenate([pos.reshape(n * S, 2), (start[-1] + d[-1])[None]], axis=0)
     # Mid-exposure: t = N D / 2 lies in interval k at tau_mid (k = N//2, tau = -1/2, for even N).
     k = n // 2
     tau_mid = 0.0 if n % 2 else -0.5
-    mid = start[k] + _position_in_interval(a[k], b[k], c[k], tau_mid, spacing)
+    mid = start[k] + position_in_interval(a[k], b[k], c[k], tau_mid, spacing)
     times = spacing * xp.arange(n * S + 1, dtype=a.dtype) / S
     return times, pos - mid
 

@@ -92,9 +92,9 @@ import optimistix as optx
 
 from . import _contrast
 from ._errors import InputError
-from ._estimate import KernelConfig, _neighbour_prediction, estimate_kernel
+from ._estimate import KernelConfig, neighbour_prediction, estimate_kernel
 from ._events import Events
-from ._trajectory import _position_in_interval, interval_displacements, quadratic_coefficients
+from ._trajectory import position_in_interval, interval_displacements, quadratic_coefficients
 from ._windows import bucket_length
 
 #: Default window length of the inter-frame motion estimate, s: the kernel estimator's 8
@@ -193,7 +193,7 @@ def _span_positions(u, tau):
     start = jnp.concatenate([jnp.zeros((1, 2), u.dtype), jnp.cumsum(d, axis=0)[:-1]])
     k = jnp.clip(jnp.floor(tau), 0, n - 1).astype(jnp.int32)
     t = (tau - k - 0.5)[:, None]
-    return start[k] + _position_in_interval(a[k], b[k], c[k], t, 1.0)
+    return start[k] + position_in_interval(a[k], b[k], c[k], t, 1.0)
 
 
 def _span_loss(u, x, y, tau, w, tau_ref, sigma, canvas: _contrast.Canvas):
@@ -236,13 +236,13 @@ def _refine_stage(u0, x, y, tau, w, tau_ref, sigma, canvas: _contrast.Canvas, ma
 
 def _replace_outliers(u: np.ndarray, *, tolerance: float = 1.5, relative: float = 0.5):
     """Per-window displacements far from what their neighbours predict (the estimator's
-    cubic `_neighbour_prediction`), replaced one at a time, the furthest first, by that
+    cubic `neighbour_prediction`), replaced one at a time, the furthest first, by that
     prediction (a wrong-basin window, e.g. a repetitive texture's period, would otherwise
     start the span refinement far off). Returns `(u, replaced)`."""
     u = np.array(u, np.float64)
     replaced = np.zeros(len(u), bool)
     for _ in range(len(u) // 3):
-        pred = _neighbour_prediction(u)
+        pred = neighbour_prediction(u)
         score = np.linalg.norm(u - pred, axis=1) / (tolerance + relative * np.linalg.norm(pred, axis=1))
         i = int(np.argmax(score))
         if score[i] <= 1.0:

@@ -12,14 +12,16 @@ import pathlib
 import platform
 import time
 import typing
+from collections.abc import Sequence
 from typing import Any
 
 import equinox as eqx
 import numpy as np
 
+from ._batch import deconvolve_batch, estimate_kernels
 from ._deconv import METHODS as DECONV_METHODS, deconvolve
 from ._errors import InputError
-from ._estimate import KernelConfig, KernelEstimate, estimate_kernel
+from ._estimate import KernelConfig, KernelEstimate, estimate_kernel, prepare_exposure
 from ._events import Events
 from ._kernel import rasterise_kernel
 
@@ -134,6 +136,75 @@ def deblur(
     return DeblurResult(image, estimate, kernel, "deblurred", timings)
 
 
+def deblur_batch(
+    items: Sequence[tuple[Events, object, float, float]],
+    *,
+    config: DeblurConfig | None = None,
+    devices=None,
+    batch_size: int | None = None,
+    min_length: int | None = None,
+) -> list[DeblurResult]:
+    """`deblur` for many frames: kernels by `estimate_kernels`, then `deconvolve_batch`
+    of the frames that show motion (the others pass through unchanged, status "no_motion").
+
+    Arguments:
+        items: `(events, frame, t_begin, t_end)` per frame, as `deblur` (frame clock, s).
+        config: `DeblurConfig` (default: its defaults). `method="edi"` runs `deblur` per frame.
+        devices, batch_size, min_length: as `estimate_kernels` (deconvolution batches hold up
+            to `batch_size` motion frames of one shape).
+
+    Returns:
+        One `DeblurResult` per item, in order; `timings` hold the frame's share of its batches
+        (`kernel_solve`, `deconvolve`) and the batch totals (`kernel_solve_batch`,
+        `deconvolve_batch`).
+    """
+    config = DeblurConfig() if config is None else config
+    items = list(items)
+    if config.method == "edi":
+        return [deblur(ev, fr, t0, t1, config=config) for ev, fr, t0, t1 in items]
+    frames = []
+    for i, (events, frame, _, _) in enumerate(items):
+        try:
+            frames.append(check_frame(frame, events, config.frame_scale))
+        except InputError as e:
+            raise InputError(f"frame {i}: {e}") from None
+    off = config.time_offset
+    estimates = estimate_kernels(
+        [(ev, float(t0) - off, float(t1) - off) for ev, _, t0, t1 in items],
+        config=config.kernel, devices=devices, batch_size=batch_size, min_length=min_length,
+    )
+    results: list[DeblurResult | None] = [None] * len(items)
+    kernels = {}
+    for i, est in enumerate(estimates):
+        timings = {f"kernel_{k}": v for k, v in est.timings.items()}
+        if not est.motion:
+            results[i] = DeblurResult(frames[i], est, est.kernel, "no_motion", timings)
+            continue
+        kernel = est.kernel
+        if config.frame_scale != 1.0:
+            kernel = rasterise_kernel(est.trajectory.displacements * config.frame_scale)
+        kernels[i] = (kernel, timings)
+    by_shape: dict[tuple, list[int]] = {}
+    for i in kernels:
+        by_shape.setdefault(frames[i].shape, []).append(i)
+    for idx in by_shape.values():
+        step = len(idx) if batch_size is None else int(batch_size)
+        for start in range(0, len(idx), step):
+            part = idx[start : start + step]
+            t0 = time.perf_counter()
+            images = deconvolve_batch(
+                [frames[i] for i in part], [kernels[i][0] for i in part],
+                method=config.deconv, config=config.deconv_config, devices=devices,
+                batch_size=batch_size,
+            )
+            elapsed = time.perf_counter() - t0
+            for j, i in enumerate(part):
+                kernel, timings = kernels[i]
+                timings.update(deconvolve=elapsed / len(part), deconvolve_batch=elapsed)
+                results[i] = DeblurResult(images[j], estimates[i], kernel, "deblurred", timings)
+    return results
+
+
 def versions() -> dict[str, str]:
     """Versions of the pieces that decide the numbers (for reports)."""
     import importlib.metadata as md
@@ -215,7 +286,7 @@ def deblur_recording(
     `devices` (default `jax.devices()`): with one device and no `batch_size`, frames are
     deblurred one at a time (`deblur`; on a CPU this is faster than a batch, which pads every
     frame's windows to the busiest one's length: `benchmarks/results/devices.md`); otherwise
-    `batch_size` frames (default: one per device) at a time go through `_batch.deblur_batch`,
+    `batch_size` frames (default: one per device) at a time go through `deblur_batch`,
     sharded over the devices, with one compiled program for the whole recording (every frame's
     windows are padded to the recording's busiest window).
 
@@ -280,18 +351,19 @@ def deblur_recording(
 
 
 def _recording_min_length(rec, start: int, stop: int, config: DeblurConfig, margin: float) -> int:
-    """The padded window length that holds the busiest window of frames `start..stop-1`: from
-    one pass over the frames' event counts (`iter_frames` without keeping anything)."""
-    from ._windows import bucket_length, window_times
+    """The padded window length that holds the busiest window of frames `start..stop-1` that
+    hold events in their exposure (the others are never estimated): one pass over the frames
+    (`iter_frames` without keeping anything), each sliced by `prepare_exposure`."""
+    from ._windows import bucket_length
 
     k = config.kernel
     most = 1
     for fr in rec.iter_frames(start, stop, margin=margin):
         t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
-        centres = window_times(t0, t1, k.n_windows)
-        half = 0.5 * float(k.window_length) * (t1 - t0) / k.n_windows
-        counts = np.diff(np.searchsorted(fr.events.t, np.stack([centres - half, centres + half])), axis=0)
-        most = max(most, int(counts.max()))
+        if not np.diff(np.searchsorted(fr.events.t, [t0, t1]))[0]:
+            continue
+        exposure = prepare_exposure(fr.events, t0, t1, k)
+        most = max(most, int(exposure.info.available.max()))
     if k.max_events is not None:
         most = min(most, k.max_events)
     return bucket_length(most)
@@ -325,8 +397,6 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
             todo.append(len(entries) - 1)
     items = [(frames[i].events, frames[i].image, frames[i].t_begin, frames[i].t_end) for i in todo]
     if batched:
-        from ._batch import deblur_batch
-
         results = deblur_batch(items, config=config, devices=devices, batch_size=batch_size,
                                min_length=min_length)
     else:

@@ -34,7 +34,7 @@ GRID.json::
 Scenes are images x patterns x blur lengths. How the grid runs: the continuous parameters of
 `KernelConfig` (`CONTINUOUS`: sigma, grid_sigma, min_improvement, ...; array fields, so a new
 value does not recompile) are swept inside one task with ONE `jax.vmap` of
-`_estimate.estimate_windows` over their Cartesian product; the static ones (n_windows,
+`_solve.estimate_windows` over their Cartesian product; the static ones (n_windows,
 window_length -- it sets the host-side slicing --, max_events, solver, ...) are looped, one Dask
 task per (scene or recording chunk, static combination); `deconv` is looped inside the task,
 after the estimate it does not change (so the kernels are not estimated once per method).
@@ -310,7 +310,7 @@ def _batched(windows, config, key, values, names: tuple[str, ...], batch: str = 
     program (`jax.lax.map`, `batch="map"`)."""
     import jax
 
-    from ._estimate import estimate_windows
+    from ._solve import estimate_windows
 
     def one(row):
         return estimate_windows(windows, with_values(config, names, list(row)), key)
@@ -360,29 +360,28 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
     Returns:
         `(estimates, seconds)`: a `KernelEstimate` per combo, and the batched solve's time
         (compilation included on the first call per shape).
+
+    Raises:
+        InputError: as `estimate_kernel` (`prepare_exposure` validates the exposure).
     """
     import jax
     import jax.numpy as jnp
     import jax.tree_util as jtu
 
-    from ._estimate import _finish, frame_key
-    from ._windows import make_windows
+    from ._estimate import finish_estimate, frame_key, prepare_exposure
 
-    t_begin, t_end = float(t_begin), float(t_end)
-    windows, info = make_windows(
-        events, t_begin, t_end, n_windows=config.n_windows, window_length=float(config.window_length),
-        max_events=config.max_events, seed=config.seed, round_down=config.round_down,
-    )
+    exposure = prepare_exposure(events, t_begin, t_end, config)
     values = jnp.asarray(np.asarray(combos, np.float32).reshape(len(combos), len(names)))
     start = time.perf_counter()
-    sol = _batched_jit()(windows, config, frame_key(config), values, tuple(names), batch)
+    sol = _batched_jit()(exposure.windows, config, frame_key(config), values, tuple(names), batch)
     sol = jax.block_until_ready(sol)
     seconds = time.perf_counter() - start
     out = []
     for m, row in enumerate(combos):
         sol_m = jtu.tree_map(lambda a: a[m], sol)
         cfg = with_values(config, names, row)
-        out.append(_finish(sol_m, info, windows, cfg, t_begin, t_end, {"solve": seconds / len(combos)}))
+        timings = dict(exposure.timings, solve=seconds / len(combos))
+        out.append(finish_estimate(sol_m, exposure, cfg, timings))
     return out, seconds
 
 

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from jaxdeblur import ChoConfig, Events, InputError, deconvolve, kernel_ncc, simulate
-from jaxdeblur import _batch
-from jaxdeblur._estimate import KernelConfig, WindowResult, _prepare, estimate_kernel
+from jaxdeblur import _batch, pipeline
+from jaxdeblur._estimate import KernelConfig, WindowResult, estimate_kernel, prepare_exposure
 from jaxdeblur.pipeline import DeblurConfig
 
 SENSOR = (96, 72)
@@ -71,7 +71,7 @@ def sharded_run(tmp_path_factory, items, blurred):
     """Start the 4-device subprocess early (it runs beside the tests in this process) on the
     exact stacked windows of `items`; the test collects it."""
     d = tmp_path_factory.mktemp("sharded")
-    windows = _batch.stack_windows([_prepare(*it, CONFIG)[0] for it in items], L, B)
+    windows = _batch.stack_windows([prepare_exposure(*it, CONFIG).windows for it in items], L, B)
     np.savez(d / "windows.npz", x=windows.x, y=windows.y, s=windows.s, p=windows.p,
              count=windows.count, sensor=np.array(windows.sensor_size))
     images, kernels = blurred
@@ -148,7 +148,7 @@ def per_frame(items):
 def test_same_bucket(items):
     """Pins the premise of the equality test: the motion frames pad to `L` on their own."""
     for it in items[: len(SAME_BUCKET)]:
-        assert _prepare(*it, CONFIG)[0].length == L
+        assert prepare_exposure(*it, CONFIG).windows.length == L
 
 
 def test_batched_equals_per_frame(batched, per_frame, sims):
@@ -180,7 +180,7 @@ def test_one_trace_across_batches_with_min_length(batched, sims):
     first = [(_thin(sims[k].events, THIN), sims[k].t_begin, sims[k].t_end) for k in SMALLER]
     w = sims[SAME_BUCKET[1]]
     second = [(w.events, w.t_begin, w.t_end)]
-    assert all(_prepare(*it, CONFIG)[0].length < L for it in first)
+    assert all(prepare_exposure(*it, CONFIG).windows.length < L for it in first)
     before = _batch.num_traces()
     a = _batch.estimate_kernels(first, config=CONFIG, batch_size=B, min_length=L)
     b = _batch.estimate_kernels(second, config=CONFIG, batch_size=B, min_length=L)
@@ -239,7 +239,7 @@ def test_deblur_batch(sims, items):
     frames.append(sims[SAME_BUCKET[0]].blurred.astype(np.float32))
     its = [(ev, fr, t0, t1) for (ev, t0, t1), fr in zip(items[:2] + items[3:], frames)]
     config = DeblurConfig(kernel=CONFIG, deconv="wiener")  # Cho's batch: tested above
-    res = _batch.deblur_batch(its, config=config, batch_size=B, min_length=L)
+    res = pipeline.deblur_batch(its, config=config, batch_size=B, min_length=L)
     assert [r.status for r in res] == ["deblurred", "deblurred", "no_motion"]
     np.testing.assert_array_equal(res[2].image, frames[2])
     _, ks, _ = _batch.prepare_deconvolution(frames[:2], [r.kernel for r in res[:2]], "wiener", None)

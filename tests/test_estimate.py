@@ -211,7 +211,7 @@ def test_curvature_weighted_fit(monkeypatch):
     direction it barely determines follows the cubic; one along its strong direction keeps
     most of its own estimate in the weighted least squares (numpy lstsq as the reference) and
     loses its say in the robust passes when every other window fits the model."""
-    from jaxdeblur import _estimate
+    from jaxdeblur import _refit
 
     t = np.arange(8.0)
     cubic = np.stack([1 + 0.5 * t - 0.1 * t**2 + 0.01 * t**3, 3 - 0.2 * t + 0.02 * t**3], -1)
@@ -232,7 +232,7 @@ def test_curvature_weighted_fit(monkeypatch):
     bad[4] += [0.0, 1.5]  # the same error along its strong direction: an outlier
     fit, _ = curvature_weighted_fit(bad, curv, own, 0.05)
     assert abs(fit[4, 1] - cubic[4, 1]) < 0.1 * 1.5
-    monkeypatch.setattr(_estimate, "ROBUST_PASSES", 0)  # the weighted least squares alone
+    monkeypatch.setattr(_refit, "ROBUST_PASSES", 0)  # the weighted least squares alone
     fit, cos_turn = curvature_weighted_fit(bad, curv, own, 0.05)
     assert fit[4, 1] - cubic[4, 1] > 0.6 * 1.5
     # The closed form at the chosen turns: minimise sum_i |u_i - e_i|^2_W + lambda sum_k
@@ -312,15 +312,15 @@ def test_field_of_view_does_not_pull_a_weak_direction():
 def test_neighbour_prediction_is_exact_for_cubic_motion():
     """The consistency pass's prediction leaves the window out and is exact for cubic motion
     inside (quadratic next to the ends), in numpy and in JAX alike."""
-    from jaxdeblur._estimate import _neighbour_prediction
+    from jaxdeblur._estimate import neighbour_prediction
 
     i = np.arange(9.0)
     u = np.stack([0.02 * i**3 - 0.3 * i**2 + i, -0.01 * i**3 + 0.2 * i**2 + 2.0], axis=-1)
-    got = _neighbour_prediction(u)
+    got = neighbour_prediction(u)
     np.testing.assert_allclose(got[2:-2], u[2:-2], atol=1e-9)
-    np.testing.assert_allclose(np.asarray(_neighbour_prediction(jnp.asarray(u))), got, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(neighbour_prediction(jnp.asarray(u))), got, atol=1e-4)
     q = np.stack([i**2, 3 - 0.5 * i**2], axis=-1)  # quadratic: the ends extrapolate exactly
-    np.testing.assert_allclose(_neighbour_prediction(q)[[0, -1]], q[[0, -1]], atol=1e-9)
+    np.testing.assert_allclose(neighbour_prediction(q)[[0, -1]], q[[0, -1]], atol=1e-9)
 
 
 # ------------------------------------------------------------------------------ transforms

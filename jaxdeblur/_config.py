@@ -1,0 +1,177 @@
+"""Settings of the kernel estimator (`KernelConfig`), shared by every estimation stage."""
+
+import typing
+
+import equinox as eqx
+
+from . import _contrast
+from ._custom_types import Array, Float, float32_scalar
+from ._motion import AbstractMotionModel, Translation
+from ._trajectory import TAPERS
+
+SOLVERS = ("bfgs", "nonlinear_cg", "least_squares")
+IMAGES = ("polarity", "count")
+INITS = ("correlation", "grid")
+
+
+_f32 = float32_scalar
+
+
+@typing.final
+class KernelConfig(eqx.Module):
+    """Settings of the kernel estimator (a final module: do not subclass).
+
+    Shape-setting and discrete fields are static (a change recompiles); continuous ones are
+    float32 arrays (they can be swept under `vmap` or differentiated without recompiling).
+
+    Attributes:
+        n_windows: `N`, number of windows per exposure (static).
+        window_length: `T / D` (1 = windows tile the exposure; > 1 overlap). The default,
+            1.25 with the Hann taper, was the most accurate of 1 to 2 on simulated circles,
+            waves, spirals and lines (longer windows average sub-pixel artefacts better but
+            bend more on turning paths).
+        max_events: cap on events per window, seeded uniform subsample; `None` = no cap
+            (static: it bounds the padded length).
+        round_down: pad windows to the bucket length at or below the busiest window's count,
+            subsampling the windows above it (`make_windows`), rather than up to the next
+            bucket (static).
+        seed: seed of the subsample and of the sub-pixel jitter (static).
+        image: `"polarity"` (the paper's eq. 2) or `"count"` (static).
+        objective: `"variance"` (the paper's) or `"gradient"` (gradient magnitude) (static).
+        solver: `"bfgs"`, `"nonlinear_cg"` or `"least_squares"` (Levenberg-Marquardt with the
+            loss's gradient as residual: a damped Newton method, which heads for the nearest
+            stationary point, so with `solve_scale > 1` it only does the refinement and the
+            coarse solve is BFGS) (static).
+        sigma: Gaussian smoothing of the IWE, px.
+        smoothing_radius: half-width of the smoothing kernel, px (static).
+        fov_taper: warped events are weighted down to 0 over this many px at the sensor's
+            border (`_contrast.fov_weights`: the field of view's edge does not move with the
+            content and pulls weakly constrained components towards zero); 0 = off (static).
+        jitter: seeded uniform sub-pixel jitter of +-0.5 px on event coordinates (static).
+        max_displacement: largest displacement per window the initialisation covers, px per
+            axis (static: it sets the search range and the canvas border).
+        init: `"correlation"` (FFT cross-correlation of the two half-windows: every candidate
+            on the grid-search canvas at once) or `"grid"` (the contrast evaluated on a grid
+            of `grid_step` px) (static).
+        solve_scale: sensor px per px of the canvas of the local solve (static). Above 1, the
+            solve runs on that coarser canvas (up to `max_steps`) and a full-resolution
+            refinement of up to `refine_steps` follows; 1 = one full-resolution solve.
+        refine_steps: step budget of the full-resolution refinement (static; 0 = none).
+        coarse_events: events per window (a subset spread over the window) in the coarse
+            solve (static); the refinement uses them all.
+        grid_scale: sensor px per px of the canvas of the start (either init) (static).
+        grid_step: spacing of the candidate displacements of `init="grid"`, px (static).
+        grid_events: events per window (a subset spread over the window) for the start, the
+            curvature probe and the motion evidence (static).
+        grid_sigma: smoothing of the start's IWE, sensor px.
+        grid_smoothing_radius: half-width of that smoothing kernel, grid px (static).
+        max_steps: step budget of the first (coarse) solve per window (static); a vmapped
+            solve runs until its slowest window stops.
+        rtol, atol: solver tolerances (static). `atol` is in px: a solve stops when an
+            accepted step moves less than about `atol` (float32 rounding of the contrast sum
+            makes the objective noisy below about 0.01 px, where a tighter tolerance only
+            spends steps backtracking).
+        consistency: run the consistency pass (static).
+        taper: time weighting of the events in a window, `"none"`, `"triangle"` or `"hann"`
+            (static); with `window_length` above 1 it keeps windows long (more events, more of
+            the motion) while weighting the centre.
+        midpoint_correction: turn each window's linear-warp estimate into the velocity at its
+            centre before the quadratic fit (`_trajectory.point_velocities`) (static).
+        max_resolve: most windows re-solved by the consistency pass (static; the furthest
+            from their neighbours' prediction first).
+        consistency_tolerance: a window is re-solved when it is further than
+            `consistency_tolerance + consistency_relative * |prediction|` px from the
+            interpolation of its neighbours.
+        consistency_relative: see `consistency_tolerance`.
+        min_events: windows with fewer valid events are `too_few_events`.
+        trajectory_stiffness: `lambda` of the curvature-weighted fit of the windows'
+            displacements (host side, `curvature_weighted_fit`): minimise `sum_i (u_i - e_i)'
+            W_i (u_i - e_i) + lambda sum_k |F(c_k) u_k|^2`, `e_i` the window's estimate, `W_i`
+            its `curvature` divided by the largest eigenvalue (1 along the best-determined
+            direction), `F(c_k)` the turning-motion filter of axis `k` (zero on circles,
+            linearly growing spirals and sinusoids turning `arccos c_k` per window; the
+            fourth difference at no turn), `c_k` fitted too (then each window reweighted by
+            how far the model leaves it: `ROBUST_PASSES`). An inner window sits in up to
+            five filter rows (squared coefficients summing to 70 at no turn, 34 at 45
+            degrees), so a direction its events determine `r` times worse than the best
+            follows the model through its neighbours once `r` is above about `1 / (34 lambda)`
+            (0.6 at the default: the model carries every direction about as much as the
+            window's own events). 0 = off. Chosen on simulated circles, waves, spirals, lines
+            and random sums of sinusoids (hand-shake-like, 5 to 20 Hz; table1_estimator.md
+            section 5): 0.05 (of 0.01, 0.02, 0.05, 0.1) against the fourth-difference
+            penalty at 0.002 it replaces lifted the Table 1 spirals by 0.8 dB and the shake
+            paths by 1.2 dB on average (1.0 and 2.0 dB with the robust passes), and lowered
+            no pattern's mean.
+        min_improvement, max_inconsistency: the frame shows measurable motion when the
+            median over windows of the relative contrast gain of the solution over zero
+            motion exceeds `min_improvement`, or when that gain is positive and the windows
+            agree: the median of `|u_i - prediction_i| / |u_i|` (prediction from the
+            neighbours, as in the consistency pass) is below `max_inconsistency`. Otherwise
+            the kernel is a delta and `motion` is False. Measured: gains 0.01 to 0.27 and
+            inconsistency 0.1 to 0.2 on simulated motion (0.6 at 32 windows of 1.5k events);
+            gains up to 0.044 and inconsistency 0.7 to 2.5 on the still DAVIS346 recording and
+            a still simulated scene.
+        motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
+            `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
+    """
+
+    n_windows: int = eqx.field(static=True, default=8)
+    window_length: Float[Array, ""] = eqx.field(default=1.25, converter=_f32)
+    max_events: int | None = eqx.field(static=True, default=None)
+    round_down: bool = eqx.field(static=True, default=True)
+    seed: int = eqx.field(static=True, default=0)
+    image: str = eqx.field(static=True, default="polarity")
+    objective: str = eqx.field(static=True, default="variance")
+    solver: str = eqx.field(static=True, default="bfgs")
+    sigma: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
+    smoothing_radius: int = eqx.field(static=True, default=3)
+    fov_taper: float = eqx.field(static=True, default=8.0)
+    jitter: bool = eqx.field(static=True, default=True)
+    max_displacement: float = eqx.field(static=True, default=24.0)
+    grid_scale: int = eqx.field(static=True, default=4)
+    grid_step: float = eqx.field(static=True, default=2.0)
+    grid_events: int = eqx.field(static=True, default=4096)
+    init: str = eqx.field(static=True, default="correlation")
+    solve_scale: int = eqx.field(static=True, default=2)
+    refine_steps: int = eqx.field(static=True, default=6)
+    coarse_events: int = eqx.field(static=True, default=8192)
+    grid_sigma: Float[Array, ""] = eqx.field(default=4.0, converter=_f32)
+    grid_smoothing_radius: int = eqx.field(static=True, default=3)
+    max_steps: int = eqx.field(static=True, default=16)
+    rtol: float = eqx.field(static=True, default=1e-4)
+    atol: float = eqx.field(static=True, default=1e-2)
+    consistency: bool = eqx.field(static=True, default=True)
+    midpoint_correction: bool = eqx.field(static=True, default=True)
+    taper: str = eqx.field(static=True, default="hann")
+    max_resolve: int = eqx.field(static=True, default=2)
+    trajectory_stiffness: Float[Array, ""] = eqx.field(default=0.05, converter=_f32)
+    consistency_tolerance: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
+    consistency_relative: Float[Array, ""] = eqx.field(default=0.25, converter=_f32)
+    min_events: Float[Array, ""] = eqx.field(default=64.0, converter=_f32)
+    min_improvement: Float[Array, ""] = eqx.field(default=0.05, converter=_f32)
+    max_inconsistency: Float[Array, ""] = eqx.field(default=0.4, converter=_f32)
+    motion_model: AbstractMotionModel = eqx.field(static=True, default=Translation())
+
+    def __check_init__(self):
+        if self.n_windows < 1:
+            raise ValueError(f"n_windows must be at least 1, got {self.n_windows}")
+        if self.image not in IMAGES:
+            raise ValueError(f"image must be one of {IMAGES}, got {self.image!r}")
+        if self.objective not in _contrast.OBJECTIVES:
+            raise ValueError(
+                f"objective must be one of {_contrast.OBJECTIVES}, got {self.objective!r}"
+            )
+        if self.taper not in TAPERS:
+            raise ValueError(f"taper must be one of {TAPERS}, got {self.taper!r}")
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.grid_scale < 1 or self.grid_step <= 0 or self.max_displacement <= 0:
+            raise ValueError("grid_scale, grid_step and max_displacement must be positive")
+        if not isinstance(self.motion_model, AbstractMotionModel):
+            raise ValueError(
+                f"motion_model must be an AbstractMotionModel, got {type(self.motion_model).__name__}"
+            )
+        if self.max_events is not None and self.max_events < 1:
+            raise ValueError(f"max_events must be None or at least 1, got {self.max_events}")

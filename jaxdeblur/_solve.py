@@ -1,0 +1,533 @@
+"""The jitted per-window core: contrast maximisation of every window of one exposure, vmapped.
+
+`estimate_windows(windows, config, key)` is a pure function of arrays (it composes with the
+caller's `jit`, `vmap` and `grad`). For the `N` padded windows of an exposure:
+
+1. `jitter_coordinates`: seeded sub-pixel jitter of the integer event coordinates (without it
+   the variance has a cusp at zero motion along either axis; docs/algorithms.md), and
+   `event_weights`: the votes, tapered in time (Hann by default: long windows, centre-weighted);
+2. `solve_window` per window (one `vmap`): a robust start (`initial_params`: the FFT
+   cross-correlation of the window's two halves scores every displacement on a coarse canvas at
+   once, or `init="grid"`: the contrast on a grid; from zero a local solver lands in the wrong
+   basin), the loss divided by its curvature at the start (`curvature_scale`: the solver's unit
+   initial Hessian is then about right, steps and tolerances in px), then `local_solve`: a solve
+   on a 1/2 resolution canvas with an evenly spread subset of the events and a short refinement
+   at full resolution with all of them;
+3. `consistency_pass`: the windows furthest from what their neighbours predict
+   (`neighbour_prediction`) are re-solved from that prediction; a re-solve is kept only where
+   it reaches a better contrast;
+4. `window_curvature`: each window's curvature at its solution; `result_code`: one
+   `WindowResult` per window; windows without a usable solve of their own are filled by
+   `interpolate` from the good ones.
+
+Every loss weights the warped events down near the sensor border (`KernelConfig.fov_taper`):
+the field of view's edge does not move with the content. The warp is `config.motion_model`'s
+(`_motion.AbstractMotionModel`, parameters `[N, P]`); the kernel stage gets its displacement at
+the frame centre. `optx.minimise` runs with `throw=False`, so one bad window never aborts the
+frame. The compiled entry point is `estimate_windows_jit`.
+"""
+
+import dataclasses
+import functools
+import typing
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import optimistix as optx
+
+from . import _contrast
+from ._config import KernelConfig
+from ._custom_types import Array, Float, Int
+from ._motion import frame_centre
+from ._trajectory import taper_weights
+from ._windows import Windows
+
+
+class WindowResult(eqx.Enumeration):
+    """Outcome of one window's solve."""
+
+    successful = "successful"
+    max_steps_reached = "the solver ran out of steps; the best point found is kept"
+    re_solved = "far from its neighbours; re-solved from their interpolation (better contrast)"
+    too_few_events = "too few events; displacement interpolated from the neighbouring windows"
+    solver_failed = "the solver failed; displacement interpolated from the neighbouring windows"
+    nonfinite = "non-finite objective; displacement interpolated from the neighbouring windows"
+
+
+#: Every `WindowResult` member's name, in declaration order.
+RESULT_NAMES = ("successful", "max_steps_reached", "re_solved", "too_few_events",
+                "solver_failed", "nonfinite")
+#: Results whose displacement is the window's own solve (the others are interpolated).
+OWN_RESULTS = ("successful", "max_steps_reached", "re_solved")
+
+
+def result_names(result: WindowResult) -> tuple[str, ...]:
+    """The member name of each window's code in a (host-side, `[N]`) `WindowResult`."""
+    hits = [np.asarray(result == getattr(WindowResult, name)) for name in RESULT_NAMES]
+    index = np.argmax(np.stack(hits), axis=0)
+    return tuple(RESULT_NAMES[int(i)] for i in np.ravel(index))
+
+
+class WindowSolution(eqx.Module):
+    """What the jitted core returns, per window (arrays only, so it vmaps).
+
+    Attributes:
+        params: `[N, P]` motion-model parameters of each window (`Translation`: the
+            displacement over the window, px).
+        displacement: `[N, 2]` displacement of the content at the frame centre over each
+            window, px (`v = displacement / T`).
+        loss: `[N]` objective at the solution (negative normalised contrast, on the coarse
+            solve canvas and a subset of the events: it ranks solutions).
+        improvement: `[N]` relative contrast gain of the solution over zero motion.
+        result: `[N]` `WindowResult`.
+        steps: `[N]` solver steps (both passes).
+        curvature: `[N, 2, 2]` Hessian of the loss in the displacement at the solution, per
+            px^2 (central differences of its gradient, 0.5 px, on the coarse solve's canvas
+            and events, scaled to the full loss): how well the events determine each direction
+            (on anisotropic texture one eigenvalue is 10 to 50 times the other).
+    """
+
+    params: Float[Array, "n p"]
+    displacement: Float[Array, "n 2"]
+    loss: Float[Array, " n"]
+    improvement: Float[Array, " n"]
+    result: WindowResult
+    steps: Int[Array, " n"]
+    curvature: Float[Array, "n 2 2"]
+
+
+class Canvases(typing.NamedTuple):
+    """The three IWE canvases of the solve: `fine` (full resolution: the refinement), `coarse`
+    (`solve_scale`: the first solve, the ranking and the curvature), `start` (`grid_scale`:
+    the initialisation)."""
+
+    fine: _contrast.Canvas
+    coarse: _contrast.Canvas
+    start: _contrast.Canvas
+
+
+#: One window's events: `(x, y, s, w)`, each `[L]` (positions px, normalised time, weights).
+WindowEvents = tuple[Array, Array, Array, Array]
+
+
+def make_canvases(sensor_size: tuple[int, int], config: KernelConfig) -> Canvases:
+    """The canvases for a `(width, height)` sensor, each with a border for half of
+    `max_displacement` of warp plus its smoothing radius."""
+    margin = 0.5 * config.max_displacement
+    radius = config.smoothing_radius
+    fine = _contrast.make_canvas(sensor_size, margin=margin + radius)
+    coarse = _contrast.make_canvas(
+        sensor_size, margin=margin + radius * config.solve_scale, scale=config.solve_scale,
+    )
+    g_radius = config.grid_smoothing_radius
+    start = _contrast.make_canvas(
+        sensor_size, margin=margin + g_radius * config.grid_scale, scale=config.grid_scale,
+    )
+    return Canvases(fine, coarse, start)
+
+
+def jitter_coordinates(
+    x: Float[Array, "n l"], y: Float[Array, "n l"], key: Array
+) -> tuple[Float[Array, "n l"], Float[Array, "n l"]]:
+    """`x, y` plus uniform jitter in `[-0.5, 0.5)` px. One key per window and 1-D draws: an
+    event's jitter depends on its window and its place in it, not on the padded length or the
+    number of windows (a frame gives the same result alone or padded into a batch)."""
+    n, length = x.shape
+
+    def jitter(k):
+        kx, ky = jr.split(k)
+        return (jr.uniform(kx, (length,), jnp.float32, -0.5, 0.5),
+                jr.uniform(ky, (length,), jnp.float32, -0.5, 0.5))
+
+    jx, jy = jax.vmap(jitter)(jr.split(key, n))
+    return x + jx, y + jy
+
+
+def event_weights(p: Float[Array, "n l"], s: Float[Array, "n l"], config: KernelConfig):
+    """`[N, L]` vote of each event: its polarity (`image="polarity"`) or 1 (`"count"`), 0 for
+    padding, times the time taper of `s`."""
+    w = p if config.image == "polarity" else jnp.abs(p)
+    if config.taper != "none":
+        w = w * taper_weights(s, config.taper)
+    return w
+
+
+def spread_indices(count: Int[Array, " n"], size: int, length: int) -> Int[Array, "n k"]:
+    """`[N, min(size, length)]` indices of a subset spanning each window's `count` valid
+    events evenly in time (not the first events), or all of them (then padding) when it has
+    at most `size`: it depends on the window's own count, not on the padded `length`."""
+    size = min(size, length)
+    j = jnp.arange(size, dtype=jnp.float32)
+    c = count[:, None].astype(jnp.float32)
+    spaced = jnp.floor(j * (c / size)).astype(jnp.int32)
+    return jnp.where(c > size, spaced, j.astype(jnp.int32))
+
+
+def subset(events: WindowEvents, idx: Int[Array, " k"]) -> WindowEvents:
+    """The events at `idx` (a `spread_indices` row: enough for a start, a scale, a ranking)."""
+    return tuple(a[idx] for a in events)
+
+
+def coarse_subset(events: WindowEvents, idx: Int[Array, " k"]) -> tuple[WindowEvents, Array]:
+    """The coarse solve's subset and its weight fraction `f`: the subset's loss varies about
+    `f` times as much as the full one's (see `curvature_scale`)."""
+    sub = subset(events, idx)
+    return sub, jnp.sum(sub[3] * sub[3]) / jnp.maximum(jnp.sum(events[3] * events[3]), 1e-12)
+
+
+def window_loss(params, args, *, canvas: _contrast.Canvas, config: KernelConfig):
+    """Negative contrast of the events `args = (x, y, s, w, sigma, scale)` warped by the
+    motion model's `params` `[P]`, on `canvas`, divided by `scale`."""
+    xa, ya, sa, wa, sigma, scale = args
+    xw, yw = config.motion_model.warp(params, xa, ya, sa)
+    return _contrast.warped_loss(
+        xw, yw, wa, sigma, canvas, radius=config.smoothing_radius, objective=config.objective,
+        fov_taper=config.fov_taper,
+    ) / scale
+
+
+def start_loss(params, events: WindowEvents, canvas: _contrast.Canvas, config: KernelConfig):
+    """The grid start's loss (`grid_sigma`, the start canvas, no border taper)."""
+    xa, ya, sa, wa = events
+    xw, yw = config.motion_model.warp(params, xa, ya, sa)
+    return _contrast.warped_loss(
+        xw, yw, wa, config.grid_sigma, canvas, radius=config.grid_smoothing_radius,
+        objective=config.objective,
+    )
+
+
+def quick_loss(params, events: WindowEvents, g_idx, canvases: Canvases, config: KernelConfig):
+    """Unscaled loss on the coarse canvas and the start's subset: cheap, for comparisons."""
+    return window_loss(params, (*subset(events, g_idx), config.sigma, 1.0),
+                       canvas=canvases.coarse, config=config)
+
+
+def initial_params(events: WindowEvents, g_idx, canvases: Canvases, config: KernelConfig):
+    """`[P]` robust start of one window: the half-window correlation's translation
+    (`init="correlation"`) or the best of the model's start grid (`init="grid"`)."""
+    model = config.motion_model
+    xg, yg, sg, wg = subset(events, g_idx)
+    if config.init == "correlation":
+        u0, _ = _contrast.half_window_correlation(
+            xg, yg, sg, wg, config.grid_sigma, canvases.start,
+            radius=config.grid_smoothing_radius, max_displacement=config.max_displacement,
+        )
+        return model.from_translation(u0)
+    cands = jnp.asarray(model.start_grid(config.max_displacement, config.grid_step))
+    losses = jax.lax.map(lambda q: start_loss(q, (xg, yg, sg, wg), canvases.start, config),
+                         cands, batch_size=64)
+    return cands[jnp.argmin(losses)]
+
+
+def curvature_scale(p0, events: WindowEvents, g_idx, canvases: Canvases, config: KernelConfig):
+    """The loss's mean curvature at the start `p0` (central differences of 1 px along each
+    parameter, on the start's subset, scaled to the full event set): dividing the loss by it
+    makes the solver's unit initial Hessian about right (quasi-Newton steps in px)."""
+    h = 1.0
+    n_params = p0.shape[0]
+    # Rows: 0, +h e_0, -h e_0, +h e_1, -h e_1, ...
+    steps = np.zeros((2 * n_params + 1, n_params), np.float32)
+    for i in range(n_params):
+        steps[2 * i + 1, i], steps[2 * i + 2, i] = h, -h
+    probes = p0 + jnp.asarray(steps)
+    pv = jax.vmap(lambda q: quick_loss(q, events, g_idx, canvases, config))(probes)
+    total = pv[1]
+    for i in range(2, 2 * n_params + 1):
+        total = total + pv[i]
+    curv = (1.0 / n_params) * (total - 2 * n_params * pv[0]) / h**2
+    curv = jnp.maximum(jnp.abs(curv), 1e-3 * jnp.abs(pv[0]) + 1e-12)
+    # The probe ran on a subset holding a fraction f of the weight: its parameter-dependent
+    # part (event pairs, ~f^2, over the normalisation, ~f) is f times the full loss's.
+    wg = subset(events, g_idx)[3]
+    ww = events[3]
+    return curv * jnp.sum(ww * ww) / jnp.maximum(jnp.sum(wg * wg), 1e-12)
+
+
+def _make_solver(config: KernelConfig):
+    if config.solver == "bfgs":
+        return optx.BFGS(rtol=config.rtol, atol=config.atol)
+    if config.solver == "nonlinear_cg":
+        return optx.NonlinearCG(rtol=config.rtol, atol=config.atol)
+    return optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
+
+
+def run_solver(loss_fn, p0, args, config: KernelConfig, max_steps: int, kind: str | None = None):
+    """One window's local solve of `loss_fn(params, args)` from `p0` with the solver `kind`
+    (default `config.solver`); returns arrays only: `(params, ok, out_of_steps, steps)`."""
+    kind = config.solver if kind is None else kind
+    config = dataclasses.replace(config, solver=kind)
+    solver = _make_solver(config)
+    if kind == "least_squares":
+        # Least-squares form: the residual is the loss's gradient, so Levenberg-Marquardt is a
+        # damped Newton method on the stationarity condition (its Jacobian is the Hessian, by
+        # reverse mode through the hand-written adjoint, hence jac="bwd"). It converges to the
+        # stationary point of the basin it starts in: the start must be good (it is).
+        def residual(u, a):
+            return jax.grad(loss_fn)(u, a)
+
+        sol = optx.least_squares(
+            residual, solver, p0, args, options={"jac": "bwd"}, max_steps=max_steps, throw=False,
+        )
+    else:
+        sol = optx.minimise(loss_fn, solver, p0, args, max_steps=max_steps, throw=False)
+    ok = sol.result == optx.RESULTS.successful
+    out_of_steps = sol.result == optx.RESULTS.nonlinear_max_steps_reached
+    return sol.value, ok, out_of_steps, sol.stats["num_steps"]
+
+
+def local_solve(p0, events: WindowEvents, c_idx, scale, canvases: Canvases, config: KernelConfig):
+    """Coarse solve (coarse canvas, the `c_idx` subset of `coarse_events`), then a short
+    full-resolution refinement with every event (`refine_steps`); `(params, ok,
+    out_of_steps, steps)`."""
+    coarse_loss = functools.partial(window_loss, canvas=canvases.coarse, config=config)
+    fine_loss = functools.partial(window_loss, canvas=canvases.fine, config=config)
+    args = (*events, config.sigma, scale)
+    u, ok, oos, steps = p0, jnp.array(True), jnp.array(False), jnp.array(0)
+    if config.solve_scale > 1:
+        sub, f = coarse_subset(events, c_idx)
+        c_args = (*sub, config.sigma, scale * f)
+        # The least-squares form is a Newton method: it needs a start inside the peak's
+        # concave region, so the coarse stage stays BFGS and it polishes (refinement).
+        kind = "bfgs" if config.solver == "least_squares" else config.solver
+        u, ok, oos, steps = run_solver(coarse_loss, u, c_args, config, config.max_steps, kind)
+    if config.solve_scale == 1 or config.refine_steps > 0:
+        n_fine = config.max_steps if config.solve_scale == 1 else config.refine_steps
+        u, ok2, oos2, steps2 = run_solver(fine_loss, u, args, config, n_fine)
+        if config.solve_scale > 1:
+            # Running out of refinement steps is expected (the start is already close).
+            ok, oos = ok & (ok2 | oos2), oos
+        else:
+            ok, oos = ok2, oos2
+        steps = steps + steps2
+    return u, ok, oos, steps
+
+
+def solve_and_rank(p0, events: WindowEvents, g_idx, c_idx, scale, canvases: Canvases,
+                   config: KernelConfig):
+    """A re-solve from `p0` and its `quick_loss` (to rank it against the first solve)."""
+    u2, ok2, oos2, st2 = local_solve(p0, events, c_idx, scale, canvases, config)
+    return u2, ok2, oos2, st2, quick_loss(jax.lax.stop_gradient(u2), events, g_idx, canvases,
+                                          config)
+
+
+def solve_window(x, y, s, w, g_idx, c_idx, *, canvases: Canvases, config: KernelConfig):
+    """One window, from its start to its solution: `(params, ok, out_of_steps, steps,
+    improvement, scale, loss)`; `improvement` is the relative contrast gain of the solution
+    over zero motion (the motion evidence), `scale` the loss's divisor."""
+    events = (x, y, s, w)
+    p0 = jax.lax.stop_gradient(initial_params(events, g_idx, canvases, config))
+    scale = jax.lax.stop_gradient(curvature_scale(p0, events, g_idx, canvases, config))
+    u, ok, out_of_steps, steps = local_solve(p0, events, c_idx, scale, canvases, config)
+    zero = jnp.zeros(config.motion_model.n_params, jnp.float32)
+    at_zero = quick_loss(zero, events, g_idx, canvases, config)
+    f = quick_loss(jax.lax.stop_gradient(u), events, g_idx, canvases, config)
+    improvement = f / jnp.minimum(at_zero, -1e-12) - 1.0
+    return u, ok, out_of_steps, steps, improvement, scale, f
+
+
+class SolveState(typing.NamedTuple):
+    """Per-window state between the stages: `[N, P]` parameters, `[N]` flags, steps, loss."""
+
+    params: Array
+    ok: Array
+    out_of_steps: Array
+    steps: Array
+    loss: Array
+    finite: Array
+    own: Array
+
+
+def consistency_pass(
+    state: SolveState, events: WindowEvents, g_idx, c_idx, scale, enough, canvases: Canvases,
+    config: KernelConfig,
+) -> tuple[SolveState, Array]:
+    """Re-solve the windows (`[N, L]` events) far from what their good neighbours predict,
+    from that prediction (at most `max_resolve`, the furthest first); keep a re-solve where it
+    reaches a better contrast (or the window had no solve of its own). Returns the new state
+    and the `[N]` re-solved flags."""
+    u, ok, out_of_steps, steps, f, finite, own = state
+    n = u.shape[0]
+    x, y, s, w = events
+    filled = interpolate(u, own)
+    pred = neighbour_prediction(filled)
+    dist = jnp.linalg.norm(u - pred, axis=-1)
+    tol = config.consistency_tolerance + config.consistency_relative * jnp.linalg.norm(
+        pred, axis=-1
+    )
+    flag = enough & ((dist > tol) | ~own)
+
+    # A vmapped solve costs the same for every window in the batch, so only the picked ones
+    # are gathered.
+    k = min(config.max_resolve, n)
+    score = jnp.where(flag, dist / tol, -1.0)
+    _, pick = jax.lax.top_k(score, k)
+    picked = flag[pick]
+    rank = functools.partial(solve_and_rank, canvases=canvases, config=config)
+
+    def resolve(_):
+        out = jax.vmap(rank)(
+            jax.lax.stop_gradient(pred[pick]), (x[pick], y[pick], s[pick], w[pick]),
+            g_idx[pick], c_idx[pick], scale[pick],
+        )
+        u2, ok2, oos2, st2, f2 = out
+        # Back to all windows; windows not picked keep their first solve.
+        return (u.at[pick].set(u2), ok.at[pick].set(ok2), out_of_steps.at[pick].set(oos2),
+                jnp.zeros_like(steps).at[pick].set(st2), f.at[pick].set(f2))
+
+    def keep(_):
+        return u, ok, out_of_steps, jnp.zeros_like(steps), f
+
+    u2, ok2, oos2, steps2, f2 = jax.lax.cond(jnp.any(flag), resolve, keep, None)
+    flag = jnp.zeros(n, bool).at[pick].set(picked)
+    finite2 = jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1)
+    better = flag & finite2 & (ok2 | oos2) & ((f2 < f) | ~own)
+    new = SolveState(
+        params=jnp.where(better[:, None], u2, u),
+        ok=jnp.where(better, ok2, ok),
+        out_of_steps=jnp.where(better, oos2, out_of_steps),
+        steps=steps + jnp.where(flag, steps2, 0),
+        loss=jnp.where(better, f2, f),
+        finite=jnp.where(better, finite2, finite),
+        own=own | better,
+    )
+    return new, better
+
+
+def window_curvature(params, x, y, s, w, c_idx, *, canvases: Canvases, config: KernelConfig):
+    """`[P, P]` Hessian of the loss at `params` (central differences of its gradient, 0.5 px),
+    on the coarse solve's canvas and subset (an eighth of the cost of the full loss at 65k
+    events per window; the refit only needs the directions and their ratio), divided by the
+    subset's weight fraction to approximate the full loss's curvature."""
+    h = 0.5
+    sub, f = coarse_subset((x, y, s, w), c_idx)
+    args = (*sub, config.sigma, 1.0)
+    g = jax.grad(functools.partial(window_loss, canvas=canvases.coarse, config=config))
+    cols = [(g(params + h * e, args) - g(params - h * e, args)) / (2 * h)
+            for e in jnp.eye(params.shape[0])]
+    hm = jnp.stack(cols, axis=1) / jnp.maximum(f, 1e-12)
+    return 0.5 * (hm + hm.T)
+
+
+def interpolate(values: Float[Array, "n p"], good: Float[Array, " n"]) -> Float[Array, "n p"]:
+    """Linear interpolation (in window index) of `values` at the windows where `good` is
+    False from the nearest good windows on each side; ends copy the nearest good window.
+    All windows bad: zeros."""
+    n = values.shape[0]
+    idx = jnp.arange(n)
+    left = jax.lax.cummax(jnp.where(good, idx, -1))
+    right = jax.lax.cummin(jnp.where(good, idx, n), reverse=True)
+    has_l = left >= 0
+    has_r = right < n
+    lv = values[jnp.clip(left, 0, n - 1)]
+    rv = values[jnp.clip(right, 0, n - 1)]
+    span = jnp.maximum(right - left, 1)
+    frac = ((idx - left) / span)[:, None]
+    both = lv + frac * (rv - lv)
+    out = jnp.where(
+        (has_l & has_r)[:, None], both,
+        jnp.where(has_l[:, None], lv, jnp.where(has_r[:, None], rv, 0.0)),
+    )
+    return jnp.where(good[:, None], values, out)
+
+
+def neighbour_prediction(u: Float[Array, "n p"]) -> Float[Array, "n p"]:
+    """What the neighbours say window `i` should be, leaving `i` out (motion is smooth in
+    time): the cubic through `i-2, i-1, i+1, i+2` inside, `(-u_{i-2} + 4 u_{i-1} + 4 u_{i+1} -
+    u_{i+2}) / 6` (exact for cubic motion, so a turning path is not flagged), the mean of the
+    two neighbours next to the ends, and the quadratic extrapolation from the three nearest at
+    the ends. Fewer windows fall back to lower orders. numpy in, numpy out; jax in, jax out."""
+    xp = np if isinstance(u, np.ndarray) else jnp
+    n = u.shape[0]
+    if n == 1:
+        return u
+    if n == 2:
+        return u[::-1]
+    if n == 3:
+        return xp.stack([2 * u[1] - u[2], 0.5 * (u[0] + u[2]), 2 * u[1] - u[0]])
+    first = (3 * u[1] - 3 * u[2] + u[3])[None]
+    last = (3 * u[-2] - 3 * u[-3] + u[-4])[None]
+    if n == 4:
+        return xp.concatenate([first, 0.5 * (u[:-2] + u[2:]), last])
+    cubic = (-u[:-4] + 4 * u[1:-3] + 4 * u[3:-1] - u[4:]) / 6.0  # windows 2..n-3
+    return xp.concatenate(
+        [first, 0.5 * (u[0:1] + u[2:3]), cubic, 0.5 * (u[-3:-2] + u[-1:]), last]
+    )
+
+
+def result_code(out_of_steps, re_solved, converged, finite, enough) -> WindowResult:
+    """One window's code from scalar flags (later checks take precedence)."""
+    R = WindowResult
+    result = R.where(out_of_steps, R.max_steps_reached, R.successful)
+    result = R.where(re_solved, R.re_solved, result)
+    result = R.where(converged, result, R.solver_failed)
+    result = R.where(finite, result, R.nonfinite)
+    return R.where(enough, result, R.too_few_events)
+
+
+def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
+    """Per-window motion by contrast maximisation, all windows in one `vmap`.
+
+    Pure function of arrays: works under the caller's `jax.jit` and `jax.vmap` (e.g. over a
+    config whose `sigma` is batched; tested). The objective itself (`_contrast.loss`) is
+    differentiable in the displacement and in `sigma` (tested against finite differences); the
+    returned `loss` and `improvement` are differentiable in the continuous config fields with
+    the solution held fixed. Derivatives of the solved displacements themselves are not
+    provided (the implicit-function adjoint would need forward mode through the hand-written
+    reverse-mode adjoint). Use `estimate_windows_jit` for the compiled entry point (it passes
+    `_contrast.COMPILER_OPTIONS`; pass them to your own `jax.jit` too).
+
+    Arguments:
+        windows: padded windows (`make_windows`): `[N, L]` positions px, normalised times,
+            polarities (0 = padding), `[N]` counts.
+        config: estimator settings (`config.motion_model` sets the warp).
+        key: PRNG key of the sub-pixel jitter.
+
+    Returns:
+        A `WindowSolution` (displacement per window in px; divide by `T` for px/s).
+    """
+    model = config.motion_model
+    x = jnp.asarray(windows.x, jnp.float32)
+    y = jnp.asarray(windows.y, jnp.float32)
+    s = jnp.asarray(windows.s, jnp.float32)
+    p = jnp.asarray(windows.p, jnp.float32)
+    count = jnp.asarray(windows.count)
+    n, length = x.shape
+    if config.jitter:
+        x, y = jitter_coordinates(x, y, key)
+    w = event_weights(p, s, config)
+    canvases = make_canvases(windows.sensor_size, config)
+    g_idx = spread_indices(count, config.grid_events, length)
+    c_idx = spread_indices(count, config.coarse_events, length)
+
+    solve = functools.partial(solve_window, canvases=canvases, config=config)
+    u, ok, out_of_steps, steps, improvement, scale, f = jax.vmap(solve)(x, y, s, w, g_idx, c_idx)
+    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(u), axis=-1)
+    enough = count >= config.min_events
+    own = enough & finite & (ok | out_of_steps)
+    state = SolveState(u, ok, out_of_steps, steps, f, finite, own)
+    re_solved = jnp.zeros(n, bool)
+    if config.consistency and n >= 3:
+        state, re_solved = consistency_pass(state, (x, y, s, w), g_idx, c_idx, scale, enough,
+                                            canvases, config)
+    u, ok, out_of_steps, steps, f, finite, own = state
+
+    curv = functools.partial(window_curvature, canvases=canvases, config=config)
+    curvature = jax.vmap(curv)(jax.lax.stop_gradient(u), x, y, s, w, c_idx)
+
+    # Result codes; fill the windows without a usable solve of their own.
+    result = jax.vmap(result_code)(out_of_steps, re_solved, ok | out_of_steps, finite, enough)
+    u = interpolate(jnp.where(own[:, None], u, 0.0), own)
+    f = jnp.where(own, f, jnp.nan)
+    centre = frame_centre(windows.sensor_size)
+    displacement = jax.vmap(lambda q: model.displacement(q, centre))(u)
+    curvature = jax.vmap(lambda q, c: model.displacement_curvature(q, c, centre))(u, curvature)
+    return WindowSolution(
+        params=u, displacement=displacement, loss=f, improvement=improvement, result=result,
+        steps=steps, curvature=curvature,
+    )
+
+
+estimate_windows_jit = eqx.filter_jit(estimate_windows, compiler_options=_contrast.COMPILER_OPTIONS)
