@@ -395,3 +395,126 @@ def test_still_recordings_give_a_delta_or_no_motion(shared_data):
         core = est.kernel[max(c - 1, 0) : c + 2, max(c - 1, 0) : c + 2].sum()
         assert est.motion is False or core > 0.99, (k, est.to_report())
         assert np.hypot(*kernel_centre(est.kernel)) <= 1.0
+
+
+# ------------------------------------------------------- the solver's stages, motion models
+
+
+def test_interpolate_matches_numpy():
+    """Bad windows are filled linearly from the nearest good ones (ends copy the nearest good
+    window), the reference being `np.interp` per column."""
+    from jaxdeblur._solve import interpolate
+
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(9, 3)).astype(np.float32)
+    good = np.array([False, True, True, False, False, True, False, True, False])
+    got = np.asarray(interpolate(jnp.asarray(values), jnp.asarray(good)))
+    idx = np.arange(9)
+    want = np.stack([np.interp(idx, idx[good], values[good, k]) for k in range(3)], axis=-1)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    np.testing.assert_array_equal(got[good], values[good])
+    assert np.all(np.asarray(interpolate(jnp.asarray(values), jnp.zeros(9, bool))) == 0.0)
+
+
+def test_jitter_does_not_depend_on_the_padded_length():
+    """Each event's jitter depends on its window and place only: padding a window longer
+    keeps the jitter of its events; it lies in [-0.5, 0.5) px and differs between windows."""
+    from jaxdeblur._solve import jitter_coordinates
+
+    key = jr.PRNGKey(7)
+    x = jnp.zeros((3, 100), jnp.float32)
+    jx, jy = jitter_coordinates(x, x, key)
+    lx, ly = jitter_coordinates(jnp.zeros((3, 300), jnp.float32), jnp.zeros((3, 300)), key)
+    np.testing.assert_array_equal(np.asarray(lx)[:, :100], np.asarray(jx))
+    np.testing.assert_array_equal(np.asarray(ly)[:, :100], np.asarray(jy))
+    assert float(jnp.min(lx)) >= -0.5 and float(jnp.max(lx)) < 0.5
+    assert abs(float(jnp.mean(lx))) < 0.05 and 0.25 < float(jnp.max(lx) - jnp.min(lx))
+    assert not np.array_equal(np.asarray(jx[0]), np.asarray(jx[1]))
+    assert not np.array_equal(np.asarray(jx), np.asarray(jy))
+
+
+def test_spread_indices_span_each_window():
+    """A subset of `size` events spread evenly over each window's own count; all the events
+    (then padding) when the window holds at most `size`."""
+    from jaxdeblur._solve import spread_indices
+
+    idx = np.asarray(spread_indices(jnp.asarray([1000, 10, 0]), 100, 4096))
+    np.testing.assert_array_equal(idx[0], np.arange(100) * 10)
+    np.testing.assert_array_equal(idx[1], np.arange(100))
+    assert np.asarray(spread_indices(jnp.asarray([5000]), 100, 64)).shape == (1, 64)
+
+
+def test_result_names_round_trip():
+    """`result_names` names each code by comparison with the members (public API), and the
+    report's int codes follow the members' order."""
+    from jaxdeblur._solve import RESULT_NAMES, result_names, result_code
+
+    for name in RESULT_NAMES:
+        assert result_names(getattr(WindowResult, name)) == (name,)
+    t, f = jnp.asarray(True), jnp.asarray(False)
+    codes = jax.vmap(result_code)(jnp.asarray([False, True, False, False, False]),
+                                  jnp.asarray([False, False, True, False, False]),
+                                  jnp.asarray([True, True, True, False, True]),
+                                  jnp.asarray([True, True, True, True, False]),
+                                  jnp.asarray([True, True, True, True, True]))
+    assert result_names(codes) == ("successful", "max_steps_reached", "re_solved",
+                                   "solver_failed", "nonfinite")
+    assert result_names(result_code(t, t, t, t, f)) == ("too_few_events",)
+
+
+def test_translation_warp_is_eq_1():
+    """`Translation` warps as `_contrast.warp` does, bit for bit, and its start grid covers
+    `max_displacement` in steps of `grid_step`."""
+    from jaxdeblur._contrast import warp
+    from jaxdeblur._motion import Translation
+
+    rng = np.random.default_rng(0)
+    x, y = (jnp.asarray(rng.uniform(0, 80, 50), jnp.float32) for _ in range(2))
+    s = jnp.asarray(rng.uniform(-0.5, 0.5, 50), jnp.float32)
+    u = jnp.asarray([3.25, -1.5], jnp.float32)
+    for a, b in zip(Translation().warp(u, x, y, s), warp(x, y, s, u)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    grid = Translation().start_grid(12.0, 2.0)
+    assert grid.shape == (13 * 13, 2) and grid.dtype == np.float32
+    np.testing.assert_array_equal(grid[:3], [[-12, -12], [-10, -12], [-8, -12]])
+
+
+def test_a_new_motion_model_runs_end_to_end():
+    """A toy model (a translation with its two parameters swapped) plugs into the config and
+    runs through `estimate_kernel` unchanged: the same motion as `Translation` within solver
+    noise, and the true one."""
+    from jaxdeblur._motion import AbstractMotionModel, translation_grid
+
+    class SwappedTranslation(AbstractMotionModel):
+        @property
+        def n_params(self):
+            return 2
+
+        def warp(self, params, x, y, s):
+            return x - s * params[1], y - s * params[0]
+
+        def from_translation(self, u):
+            return u[::-1]
+
+        def start_grid(self, max_displacement, step):
+            return translation_grid(max_displacement, step)[:, ::-1].copy()
+
+        def displacement(self, params, point):
+            return params[::-1]
+
+        def displacement_curvature(self, params, curvature, point):
+            return curvature[::-1, ::-1]
+
+    ev, v = _dots()
+    ref = estimate_kernel(ev, 0.0, 0.04, config=SMALL)
+    cfg = KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none",
+                       motion_model=SwappedTranslation())
+    est = estimate_kernel(ev, 0.0, 0.04, config=cfg)
+    np.testing.assert_allclose(est.window_velocities, ref.window_velocities, rtol=0, atol=2.0)
+    np.testing.assert_allclose(est.curvature, ref.curvature, rtol=0.02, atol=1e-3)
+    assert est.result_names == ref.result_names and est.motion
+    err = np.linalg.norm(est.velocities - v, axis=1) / np.linalg.norm(v)
+    assert np.all(err < 0.05), err
+    assert kernel_ncc(est.kernel, ref.kernel) > 0.99
+    with pytest.raises(ValueError, match="motion_model"):
+        KernelConfig(motion_model="translation")
