@@ -26,8 +26,7 @@ Equal to the per-frame functions: each frame gets the PRNG key `estimate_kernel`
 sub-pixel jitter and event subsets depend only on its own windows (one key per window, subsets
 spread over each window's own count), so a frame padded into a batch beyond its own bucket gives
 its per-frame result (bitwise on the tested frames; in general to float32 rounding of the vmapped
-sums). (Before: jitter drawn with shape `[N, L]` and strides of `L`; measured then, 16 frames
-padded to 32768: the sparsest frame came out "no motion" batched, 20.6 % error per frame.)
+sums).
 
 `deconvolve_batch` vmaps one method's solve over frames of one shape, each with its own
 noise-adaptive `lam`/`sigma` (resolved on the host per frame, then stacked so the config leaves

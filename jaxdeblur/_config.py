@@ -26,10 +26,9 @@ class KernelConfig(eqx.Module):
 
     Attributes:
         n_windows: `N`, number of windows per exposure (static).
-        window_length: `T / D` (1 = windows tile the exposure; > 1 overlap). The default,
-            1.25 with the Hann taper, was the most accurate of 1 to 2 on simulated circles,
-            waves, spirals and lines (longer windows average sub-pixel artefacts better but
-            bend more on turning paths).
+        window_length: `T / D` (1 = windows tile the exposure; > 1 overlap; longer windows
+            average sub-pixel artefacts better but bend more on turning paths; the default's
+            measurement: docs/calibration.md).
         max_events: cap on events per window, seeded uniform subsample; `None` = no cap
             (static: it bounds the padded length).
         round_down: pad windows to the bucket length at or below the busiest window's count,
@@ -96,21 +95,14 @@ class KernelConfig(eqx.Module):
             degrees), so a direction its events determine `r` times worse than the best
             follows the model through its neighbours once `r` is above about `1 / (34 lambda)`
             (0.6 at the default: the model carries every direction about as much as the
-            window's own events). 0 = off. Chosen on simulated circles, waves, spirals, lines
-            and random sums of sinusoids (hand-shake-like, 5 to 20 Hz; table1_estimator.md
-            section 5): 0.05 (of 0.01, 0.02, 0.05, 0.1) against the fourth-difference
-            penalty at 0.002 it replaces lifted the Table 1 spirals by 0.8 dB and the shake
-            paths by 1.2 dB on average (1.0 and 2.0 dB with the robust passes), and lowered
-            no pattern's mean.
+            window's own events). 0 = off. Why 0.05: docs/calibration.md.
         min_improvement, max_inconsistency: the frame shows measurable motion when the
             median over windows of the relative contrast gain of the solution over zero
             motion exceeds `min_improvement`, or when that gain is positive and the windows
             agree: the median of `|u_i - prediction_i| / |u_i|` (prediction from the
             neighbours, as in the consistency pass) is below `max_inconsistency`. Otherwise
-            the kernel is a delta and `motion` is False. Measured: gains 0.01 to 0.27 and
-            inconsistency 0.1 to 0.2 on simulated motion (0.6 at 32 windows of 1.5k events);
-            gains up to 0.044 and inconsistency 0.7 to 2.5 on the still DAVIS346 recording and
-            a still simulated scene.
+            the kernel is a delta and `motion` is False (the thresholds' measurements on moving
+            and still scenes: docs/calibration.md).
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
     """

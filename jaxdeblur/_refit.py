@@ -50,8 +50,8 @@ def _turning_grams(n: int) -> tuple[np.ndarray, np.ndarray]:
 #: about the per-window noise of the contrast maximum on simulated scenes.
 ROBUST_PASSES, OUTLIER_SCALE, RESIDUAL_FLOOR = 2, 3.0, 0.05
 #: A window whose curvature has an eigenvalue below `-SADDLE_RATIO` times its largest is not at
-#: a maximum and gets no weight (measured: -0.002 on flat directions of brick that are
-#: noise, -0.41 on a solve that failed).
+#: a maximum and gets no weight (flat directions within noise stay above it, a failed solve
+#: falls far below; docs/calibration.md).
 SADDLE_RATIO = 0.05
 
 

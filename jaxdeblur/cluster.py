@@ -214,7 +214,7 @@ def make_units(paths: Sequence[pathlib.Path], chunk_frames: int | None, fuse: in
 
 def _kernel_size(entry: dict, n_windows: int) -> int | None:
     """The kernel's side, px: from the engine's entry, or rebuilt from its velocities (the
-    kernel is a deterministic function of them and the window spacing, `_estimate._finish`)."""
+    kernel is a deterministic function of them and the window spacing, `_estimate.finish_estimate`)."""
     if "kernel_size" in entry:
         return int(entry["kernel_size"])
     v = entry.get("velocities_px_per_s")

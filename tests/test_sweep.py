@@ -174,3 +174,18 @@ def test_bad_grid_cli_exits_2(tmp_path, capsys):
     assert err.count("\n") == 1 and "sigmaa" in err
     assert cli.main(["sweep", "--config-grid", str(tmp_path / "missing.json"), "--out-dir", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_estimate_sweep_validates_the_exposure():
+    """`estimate_sweep` goes through `prepare_exposure`: a bad exposure is an `InputError`
+    before anything compiles."""
+    from jaxdeblur import Events
+
+    ev = Events(np.array([1.0, 2.0]), np.array([1.0, 2.0]), np.array([0.0, 0.01]),
+                np.array([1, -1]), (8, 8))
+    with pytest.raises(InputError, match="t_end > t_begin"):
+        sw.estimate_sweep(ev, 0.04, 0.04, KernelConfig(), ("sigma",), [(1.0,)])
+    with pytest.raises(InputError, match="outside the events' time range"):
+        sw.estimate_sweep(ev, 1.0, 1.04, KernelConfig(), ("sigma",), [(1.0,)])
+    with pytest.raises(InputError, match="Events packet"):
+        sw.estimate_sweep(np.zeros((3, 4)), 0.0, 0.04, KernelConfig(), ("sigma",), [(1.0,)])
