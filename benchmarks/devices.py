@@ -80,7 +80,7 @@ def worker(path: str, repeats: int) -> dict:
 
     from jaxdeblur import Events, kernel_ncc
     from jaxdeblur import _batch
-    from jaxdeblur._estimate import KernelConfig, _prepare, estimate_kernel
+    from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
 
     z = np.load(path)
     n = int(z["n"])
@@ -94,7 +94,7 @@ def worker(path: str, repeats: int) -> dict:
         true_kernels.append(z[f"{i}_kernel"])
     cfg = KernelConfig()
     devices = jax.devices()
-    own = [_prepare(*it, cfg)[0].length for it in items]
+    own = [prepare_exposure(*it, cfg).windows.length for it in items]
     length = max(own)
     out = {"devices": len(devices), "frames": n, "own_buckets": own, "batch_length": length,
            "load_start": _load()}
