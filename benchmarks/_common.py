@@ -45,3 +45,92 @@ def reset_peak() -> bool:
         return True
     except OSError:
         return False
+
+
+# --- honest records: what every results file states about how it was made ---
+
+PACKAGES = ("jaxdeblur", "jax", "jaxlib", "equinox", "optimistix", "numpy", "scipy",
+            "scikit-image", "opencv-python-headless", "h5py", "eventcv", "dask", "distributed")
+REPO = pathlib.Path(__file__).resolve().parent.parent
+RESULTS = REPO / "benchmarks" / "results"
+
+
+def _git(*args: str) -> str:
+    try:
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=REPO).stdout.strip()
+    except OSError:
+        return ""
+
+
+def versions() -> dict:
+    """Installed versions of Python and the packages a benchmark's figures depend on."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def record(argv: list[str] | None = None) -> dict:
+    """How a results file was made: the command (as typed, from the repository root), the commit
+    (full and short), whether the tree was clean (`git status --porcelain` empty; the changed
+    paths otherwise), the commit that last changed `jaxdeblur/`, package versions, the machine
+    and its load, and the UTC time. Call it before the run (the load then is the one that
+    matters) and pass it to `write_results`."""
+    import datetime
+    import sys
+
+    argv = sys.argv if argv is None else argv
+    script = pathlib.Path(argv[0])
+    try:
+        script = script.resolve().relative_to(REPO)
+    except ValueError:
+        pass
+    dirty = [line for line in _git("status", "--porcelain").splitlines() if line.strip()]
+    return {
+        "command": " ".join(["python", str(script), *argv[1:]]),
+        "commit": _git("rev-parse", "HEAD"),
+        "commit_short": _git("rev-parse", "--short", "HEAD"),
+        "clean": not dirty,
+        "changed_paths": [line[3:] for line in dirty][:50],
+        "package_commit": _git("log", "-1", "--format=%h", "--", "jaxdeblur"),
+        "versions": versions(),
+        "machine": machine(),
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def record_lines(rec: dict, wall_s: float | None = None) -> list[str]:
+    """The Markdown header lines that state a record (command, commit, clean, versions, load)."""
+    tree = "clean tree" if rec["clean"] else (
+        "uncommitted changes in " + ", ".join(rec["changed_paths"][:8])
+        + (" ..." if len(rec["changed_paths"]) > 8 else ""))
+    took = f"; {wall_s / 60:.1f} min" if wall_s is not None else ""
+    v = rec["versions"]
+    return [
+        f"Command: `{rec['command']}` (commit {rec['commit_short']}, {tree}{took}; "
+        f"{rec['date_utc']}).",
+        "Versions: " + ", ".join(f"{k} {val}" for k, val in v.items()) + ".",
+        load_sentence(rec["machine"]),
+    ]
+
+
+def write_results(stem: str, data: dict, markdown: list[str], rec: dict,
+                  wall_s: float | None = None) -> tuple[pathlib.Path, pathlib.Path]:
+    """Write `benchmarks/results/<stem>.json` (`data` with `record` and `wall_s` added) and
+    `<stem>.md` (`markdown`: its first line the title, the record's lines inserted after it).
+    The one writer of results files, so that none lacks its record."""
+    import json
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    data = {"record": rec, "wall_s": wall_s, **data}
+    js = RESULTS / f"{stem}.json"
+    js.write_text(json.dumps(data, indent=1, default=float) + "\n")
+    md = RESULTS / f"{stem}.md"
+    body = markdown[:1] + [""] + record_lines(rec, wall_s) + [""] + markdown[1:]
+    md.write_text("\n".join(body).rstrip() + "\n")
+    return js, md

@@ -1,0 +1,228 @@
+"""Kernel estimation against the true kernel on a fixed suite (`benchmarks/suites.py`).
+
+    python benchmarks/heldout.py                       # the held-out suite (32 scenes)
+    python benchmarks/heldout.py --suite tuning        # Table 1's 9 + the refit's 18
+    python benchmarks/heldout.py --quick               # a few scenes of the suite
+
+Per scene, through the public API (`jaxdeblur.estimate_kernel` with the default `KernelConfig`,
+then `jaxdeblur.deconvolve(..., method="cho")`): the input's PSNR, ours (PSNR dB / SSIM), the
+oracle (the same Cho deconvolution with the simulator's true kernel), ours minus the oracle, the
+kernel NCC against the true kernel and the median per-window velocity error. Summary: median gap,
+fraction of scenes within 1 dB of the oracle, largest gap, median NCC. Grey frames, full frame.
+
+Writes `benchmarks/results/heldout_<suite>[_quick].json` and `.md`.
+"""
+
+import argparse
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402
+import suites  # noqa: E402
+
+import jaxdeblur as jd  # noqa: E402
+
+# The camera Table 1 uses (band-limited, 0.5 px optics), so both suites share one camera.
+CAMERA = dict(render="bandlimited", optical_blur=0.5)
+MARGIN = 0.25  # simulated span beyond the exposure, in exposures (the simulator's default)
+
+
+def source(name: str) -> np.ndarray:
+    """A scikit-image sample as a grey float image in [0, 1]."""
+    import skimage.color
+    import skimage.data
+    import skimage.util
+
+    img = getattr(skimage.data, name)()
+    if img.ndim == 3:
+        img = skimage.color.rgb2gray(img[..., :3])
+    return skimage.util.img_as_float(img).astype(np.float32)
+
+
+def shake_path(shake: suites.Shake, blur_length: float, src_shape: tuple[int, int]):
+    """The window centre `f(s) -> (cx, cy)` (source px) of a `Shake`, path length `blur_length`
+    over `s` in [0, 1], centred in the source."""
+    rng = np.random.default_rng(shake.seed)
+    freq = rng.uniform(*shake.cycles, size=(2, shake.modes))
+    phase = rng.uniform(0, 2 * np.pi, size=(2, shake.modes))
+    amp = rng.uniform(0.3, 1.0, size=(2, shake.modes)) / freq  # similar speed per mode
+    drift = rng.normal(size=2)
+
+    def raw(s):
+        s = np.asarray(s, np.float64)[..., None]
+        wave = (amp * np.sin(2 * np.pi * freq * s[..., None, :] + phase)).sum(-1)  # [..., 2]
+        return wave + shake.drift * drift * np.sum(amp, 1) * s
+
+    grid = np.linspace(0.0, 1.0, 4001)
+    d = raw(grid)
+    length = np.sum(np.linalg.norm(np.diff(d, axis=0), axis=1))
+    scale = blur_length / length
+    centre = raw(0.5)
+    h, w = src_shape
+
+    def path(s):
+        p = (raw(s) - centre) * scale
+        return p[..., 0] + w / 2.0, p[..., 1] + h / 2.0
+
+    return path
+
+
+def fit_source(img: np.ndarray, scene: suites.Scene) -> np.ndarray:
+    """Upscale a source too small for the sensor and its path (a callable path is used as given)."""
+    import cv2
+
+    w, h = scene.sensor_size
+    need = max((w + 2.5 * scene.blur_length + 16) / img.shape[1],
+               (h + 2.5 * scene.blur_length + 16) / img.shape[0])
+    if need <= 1.0:
+        return img
+    return np.clip(cv2.resize(img, None, fx=need, fy=need, interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
+
+
+def thin(events: jd.Events, n: int, seed: int) -> jd.Events:
+    """A seeded uniform subset of `n` events (all when there are fewer)."""
+    if n >= len(events):
+        return events
+    keep = np.sort(np.random.default_rng(seed).choice(len(events), size=n, replace=False))
+    return jd.Events(events.x[keep], events.y[keep], events.t[keep], events.p[keep],
+                     events.sensor_size, source="thinned")
+
+
+def eventcv_events(sim, scene: suites.Scene) -> jd.Events:
+    """Events from `eventcv.simulate` (its default pixel model and noise) on the simulation's own
+    noise-free sub-frames over the simulated span, so that jaxdeblur's ground truth holds."""
+    import eventcv
+
+    t0 = sim.t_begin - MARGIN * scene.exposure
+    t1 = sim.t_end + MARGIN * scene.exposure
+    grid = np.linspace(t0, t1, 2001)
+    steps = np.linalg.norm(np.diff(sim.displacement(grid), axis=0), axis=1)
+    n = int(np.ceil(steps.sum() / 0.25)) + 1  # <= 0.25 px of motion between frames
+    times = np.linspace(t0 + 1e-9, t1 - 1e-9, max(n, 16))
+    frames = np.stack([np.clip(sim.frame_at(float(t)), 0, 1) for t in times])
+    stream = eventcv.simulate(frames, fps=1.0 / (times[1] - times[0]), seed=scene.seed)
+    a = stream.numpy()  # [n, 4] x, y, t (us from the first frame), p
+    return jd.Events(a[:, 0].astype(np.int32), a[:, 1].astype(np.int32), times[0] + a[:, 2] * 1e-6,
+                     np.where(a[:, 3] > 0, 1, -1).astype(np.int8), scene.sensor_size, source="eventcv")
+
+
+def build(scene: suites.Scene):
+    """`(sim, events)`: the jaxdeblur simulation (frames and truth) and the events to estimate from."""
+    img = source(scene.image)
+    path = scene.path
+    if isinstance(path, suites.Shake):
+        img = fit_source(img, scene)
+        path = shake_path(path, scene.blur_length, img.shape)
+    threshold = scene.contrast_threshold if scene.simulator == "jaxdeblur" else 2.0  # few ESIM events
+    sim = jd.simulate(img, path, sensor_size=scene.sensor_size, exposure=scene.exposure,
+                      blur_length=scene.blur_length, margin=MARGIN, contrast_threshold=threshold,
+                      threshold_sigma=scene.threshold_sigma, background_rate=scene.background_rate,
+                      seed=scene.seed, **CAMERA)
+    events = eventcv_events(sim, scene) if scene.simulator == "eventcv" else sim.events
+    if scene.events:  # the count is per exposure: scale it to the simulated span
+        n_exp = max(len(events.time_slice(sim.t_begin, sim.t_end)), 1)
+        events = thin(events, round(scene.events * len(events) / n_exp), scene.seed)
+    return sim, events
+
+
+def run_scene(scene: suites.Scene) -> dict:
+    start = time.perf_counter()
+    sim, events = build(scene)
+    t_sim = time.perf_counter() - start
+    start = time.perf_counter()
+    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
+    t_est = time.perf_counter() - start
+    ours = np.asarray(jd.deconvolve(sim.blurred, est.kernel, method="cho"))
+    oracle = np.asarray(jd.deconvolve(sim.blurred, sim.kernel, method="cho"))
+    truth = sim.velocity(est.window_times)
+    err = np.linalg.norm(est.velocities - truth, axis=1) / np.maximum(np.linalg.norm(truth, axis=1), 1e-9)
+    row = {
+        "scene": scene.name, "simulator": scene.simulator,
+        "sensor_size": list(scene.sensor_size), "exposure_s": scene.exposure,
+        "blur_length_px": scene.blur_length,
+        "events": int(len(events.time_slice(sim.t_begin, sim.t_end))),
+        "input_psnr": jd.psnr(sim.sharp, sim.blurred),
+        "ours_psnr": jd.psnr(sim.sharp, ours), "ours_ssim": jd.ssim(sim.sharp, ours),
+        "oracle_psnr": jd.psnr(sim.sharp, oracle), "oracle_ssim": jd.ssim(sim.sharp, oracle),
+        "kernel_ncc": jd.kernel_ncc(est.kernel, sim.kernel),
+        "velocity_error_median": float(np.median(err)),
+        "results": sorted(set(est.result_names)),
+        "simulate_s": t_sim, "estimate_s": t_est,
+    }
+    row["gap_db"] = row["ours_psnr"] - row["oracle_psnr"]
+    return row
+
+
+def summarise(rows: list[dict]) -> dict:
+    gap = np.array([r["gap_db"] for r in rows])
+    return {
+        "scenes": len(rows),
+        "median_gap_db": float(np.median(gap)),
+        "within_1db": float(np.mean(gap >= -1.0)),
+        "within_1db_count": int(np.sum(gap >= -1.0)),
+        "max_gap_db": float(-gap.min()),
+        "worst_scene": rows[int(np.argmin(gap))]["scene"],
+        "median_ncc": float(np.median([r["kernel_ncc"] for r in rows])),
+        "median_velocity_error": float(np.median([r["velocity_error_median"] for r in rows])),
+    }
+
+
+def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
+    title = {"held_out": "Held-out suite", "tuning": "Tuning suite"}[suite]
+    lines = [
+        f"# {title}: kernel estimation against the true kernel",
+        "Scenes: `benchmarks/suites.py` (`" + suite.upper() + "`). Default `KernelConfig()`, Cho "
+        "deconvolution; oracle = the same deconvolution with the true kernel; gap = ours minus "
+        "oracle (negative: ours is worse). Grey, full frame.",
+        "",
+        f"Median gap {summary['median_gap_db']:+.2f} dB; within 1 dB of the oracle on "
+        f"{summary['within_1db_count']} of {summary['scenes']} scenes ({100 * summary['within_1db']:.0f} %); "
+        f"largest gap {summary['max_gap_db']:.2f} dB ({summary['worst_scene']}); median kernel NCC "
+        f"{summary['median_ncc']:.3f}; median velocity error {100 * summary['median_velocity_error']:.1f} %.",
+        "",
+        "| scene | simulator | sensor | events | input dB | ours dB / SSIM | oracle dB | gap dB | kernel NCC | velocity error |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['scene']} | {r['simulator']} | {r['sensor_size'][0]}x{r['sensor_size'][1]} | "
+            f"{r['events']:,} | {r['input_psnr']:.2f} | {r['ours_psnr']:.2f} / {r['ours_ssim']:.3f} | "
+            f"{r['oracle_psnr']:.2f} | {r['gap_db']:+.2f} | {r['kernel_ncc']:.3f} | "
+            f"{100 * r['velocity_error_median']:.1f} % |")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="held_out")
+    ap.add_argument("--quick", action="store_true", help="a few scenes of the suite")
+    ap.add_argument("--scene", action="append", default=[], help="only these scenes (by name)")
+    args = ap.parse_args()
+    suites._check()
+    rec = _common.record()
+    chosen = suites.SUITES[args.suite]
+    names = set(args.scene) or (set(suites.QUICK[args.suite]) if args.quick else None)
+    if names:
+        chosen = tuple(s for s in chosen if s.name in names)
+    start = time.perf_counter()
+    rows = []
+    for scene in chosen:
+        row = run_scene(scene)
+        rows.append(row)
+        print(f"{row['scene']:34s} {row['events']:>9,} ev  input {row['input_psnr']:5.2f}  ours "
+              f"{row['ours_psnr']:5.2f}  oracle {row['oracle_psnr']:5.2f}  gap {row['gap_db']:+6.2f}  "
+              f"NCC {row['kernel_ncc']:.3f}  v.err {100 * row['velocity_error_median']:5.1f} %", flush=True)
+    summary = summarise(rows)
+    stem = f"heldout_{args.suite}" + ("_quick" if args.quick or args.scene else "")
+    paths = _common.write_results(stem, {"suite": args.suite, "summary": summary, "scenes": rows},
+                                  markdown(args.suite, rows, summary), rec, time.perf_counter() - start)
+    print(summary)
+    print("wrote", *paths)
+
+
+if __name__ == "__main__":
+    main()
