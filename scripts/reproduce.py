@@ -1,0 +1,386 @@
+"""Rerun the benchmarks the README quotes and regenerate its "How well it works" table.
+
+    python scripts/reproduce.py                    # every benchmark, full runs (hours), then the table
+    python scripts/reproduce.py --quick            # every benchmark's quick mode; table to
+                                                   #   benchmarks/results/readme_table_quick.md
+    python scripts/reproduce.py --only table1 heldout   # some benchmarks, then the table
+    python scripts/reproduce.py --table-only       # the table from the results files as they are
+    python scripts/reproduce.py --list             # the benchmarks and their commands
+
+Each benchmark writes its own results (JSON and Markdown) to `benchmarks/results/`; the README
+table is then written between `<!-- results:begin -->` and `<!-- results:end -->` from those
+files only, so no figure in it is typed by hand. Every row names the command and the commit its
+figures came from, and says "package changed since" when a commit after that one touched
+`jaxdeblur/` (the figure is then due for a rerun). A quick run never touches the README: its
+figures are smaller runs than the ones the README quotes.
+
+Run from the repository root, with the package importable (`pip install -e .` or
+`PYTHONPATH=.`); the benchmarks run one after another in child processes of this Python.
+"""
+
+import argparse
+import ast
+import json
+import pathlib
+import subprocess
+import sys
+import time
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+RESULTS = REPO / "benchmarks" / "results"
+README = REPO / "README.md"
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+# name -> (full command, quick command, results files read by the table). Commands are argv
+# after the Python interpreter (`jaxdeblur bench` runs as `-m jaxdeblur.cli bench`).
+BENCHMARKS = {
+    "table1": (["benchmarks/table1.py"], ["benchmarks/table1.py", "--quick"], ["table1.json"]),
+    "heldout": (["benchmarks/heldout.py", "--suite", "held_out"],
+                ["benchmarks/heldout.py", "--suite", "held_out", "--quick"], ["heldout_held_out.json"]),
+    "tuning": (["benchmarks/heldout.py", "--suite", "tuning"],
+               ["benchmarks/heldout.py", "--suite", "tuning", "--quick"], ["heldout_tuning.json"]),
+    "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
+                      ["deconvolution.json"]),
+    "bench": (["-m", "jaxdeblur.cli", "bench", "--json", "benchmarks/results/bench.json"],
+              ["-m", "jaxdeblur.cli", "bench", "--events", "20000", "50000", "--repeats", "2",
+               "--json", "benchmarks/results/bench_quick.json"], ["bench.json"]),
+    "kernel_estimation": (["benchmarks/kernel_estimation.py"], ["benchmarks/kernel_estimation.py", "--quick"],
+                          ["kernel_estimation.json"]),
+    "streaming": (["benchmarks/streaming.py"],
+                  ["benchmarks/streaming.py", "--events", "2000000", "--deblur-frames", "2"], ["streaming.json"]),
+    "devices": (["benchmarks/devices.py"], ["benchmarks/devices.py", "--quick"], ["devices.json"]),
+    "cluster": (["benchmarks/cluster.py", "--quick"], ["benchmarks/cluster.py", "--quick"], ["cluster_quick.json"]),
+    "sweep": (["benchmarks/sweep.py"], ["benchmarks/sweep.py", "--quick"], ["sweep.json"]),
+    "scale": (["benchmarks/scale.py"], ["benchmarks/scale.py"], []),  # scale.md from the four above
+    "sensitivity": (["benchmarks/sensitivity.py"], ["benchmarks/sensitivity.py", "--quick"], ["sensitivity.json"]),
+    "fusion": (["benchmarks/fusion.py", "--gate"], ["benchmarks/fusion.py", "--quick"], ["fusion_gate.json"]),
+}
+
+
+def git(*args: str) -> str:
+    return subprocess.run(["git", *args], capture_output=True, text=True, cwd=REPO).stdout.strip()
+
+
+def load(name: str, quick: bool = False) -> dict | None:
+    """A results JSON (its `_quick` twin when `quick` and one exists), or None when absent."""
+    path = RESULTS / name
+    if quick:
+        twin = path.with_name(path.stem + "_quick.json")
+        path = twin if twin.exists() else path
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def provenance(data: dict) -> tuple[str, str]:
+    """`(command, commit)` a results file states (its `record` when it has one)."""
+    rec = data.get("record") or {}
+    meta = data.get("meta") or data.get("metadata") or {}
+    command = rec.get("command") or data.get("command") or meta.get("command") or ""
+    commit = rec.get("commit_short") or data.get("commit") or meta.get("commit") or ""
+    if rec and not rec.get("clean", True):
+        commit += " (uncommitted changes)"
+    return command, commit[:7] + commit[40:] if len(commit) >= 40 else commit
+
+
+def staleness(commit: str) -> str:
+    """"package changed since" when a commit after `commit` touched jaxdeblur/; "" otherwise."""
+    sha = commit.split()[0] if commit else ""
+    if not sha:
+        return "commit not recorded"
+    if subprocess.run(["git", "cat-file", "-e", sha + "^{commit}"], cwd=REPO, capture_output=True).returncode:
+        return f"commit {sha} not in this history"
+    later = git("log", "--format=%h", f"{sha}..HEAD", "--", "jaxdeblur")
+    return "package changed since" if later else ""
+
+
+def source_cell(parts: list[tuple[str, str]]) -> str:
+    """The command-and-commit cell of a row, from `(command, commit)` pairs."""
+    cells = []
+    for command, commit in parts:
+        stale = staleness(commit)
+        note = f"commit {commit.split()[0]}" if commit else "commit not recorded"
+        if commit and " " in commit:
+            note += ", uncommitted changes"
+        if stale and stale != "commit not recorded":
+            note += f"; {stale}"
+        cells.append(f"`{command}` ({note})" if command else f"({note})")
+    return "<br>".join(cells)
+
+
+def paper_table1() -> dict:
+    """The paper's Table 1, the literal constant `PAPER` of benchmarks/table1.py."""
+    tree = ast.parse((REPO / "benchmarks" / "table1.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "PAPER" for t in node.targets):
+            return ast.literal_eval(node.value)
+    return {}
+
+
+# --- one function per README row: (benchmark, result text, [(command, commit)]) or None ---
+
+
+def row_table1(quick):
+    d = load("table1.json", quick)
+    if not d:
+        return None
+    s, pats = d["summary"], ("circle", "wave", "spiral")
+    ours = ", ".join(f"{s[p]['ours_cho'][0]:.2f} / {s[p]['ours_cho'][1]:.3f}" for p in pats)
+    gain = " / ".join(f"{s[p]['ours_cho'][0] - s[p]['input'][0]:+.1f}" for p in pats)
+    gap = " / ".join(f"{s[p]['oracle_cho'][0] - s[p]['ours_cho'][0]:.1f}" for p in pats)
+    paper = paper_table1()
+    paper_gain = " / ".join(f"{paper[p][2][0] - paper[p][0][0]:+.1f}" for p in pats) if paper else ""
+    worst = min(d["cases"], key=lambda c: c["scores"]["ours_cho"][0] - c["scores"]["oracle_cho"][0])
+    text = (f"ours (Cho) {ours} (PSNR dB / SSIM on circle / wave / spiral, mean of "
+            f"{len(d['cases']) // 3} images): {gain} dB over the input"
+            + (f" (paper: {paper_gain})" if paper_gain else "")
+            + f"; true-kernel Cho is {gap} dB higher (largest gap {worst['pattern']}/{worst['image']}, "
+            f"{worst['scores']['ours_cho'][0]:.1f} against {worst['scores']['oracle_cho'][0]:.1f} dB)")
+    if d.get("fusion_cases") and "sequence_fused" in s[pats[0]]:
+        fg = [s[p]["sequence_fused"][0] - s[p]["sequence_unfused"][0] for p in pats]
+        worst_f = min(c["fused"][0] - c["unfused"][0] for c in d["fusion_cases"])
+        text += (f"; fusing K = 2 neighbours adds {' / '.join(f'{g:+.1f}' for g in fg)} dB, worst "
+                 f"sequence {worst_f:+.2f} dB")
+    text += ". In-sample: these scenes were used to tune the estimator (see the held-out row)"
+    return "Table 1, simulated 320x240, 40 px blur (`table1.md`)", text, [provenance(d)]
+
+
+def suite_text(d) -> str:
+    s = d["summary"]
+    return (f"{s['scenes']} scenes: median gap to the true kernel {-s['median_gap_db']:.2f} dB, within "
+            f"1 dB on {s['within_1db_count']} of {s['scenes']}, largest gap {s['max_gap_db']:.1f} dB "
+            f"({s['worst_scene']}), median kernel NCC {s['median_ncc']:.3f}, median velocity error "
+            f"{100 * s['median_velocity_error']:.1f} %")
+
+
+def row_heldout(quick):
+    held, tuning = load("heldout_held_out.json", quick), load("heldout_tuning.json", quick)
+    if not held and not tuning:
+        return ("held-out suite (`benchmarks/suites.py`)",
+                "not run yet: `python benchmarks/heldout.py` (held out) and "
+                "`python benchmarks/heldout.py --suite tuning`", [])
+    parts, prov = [], []
+    for label, d in (("held out (never tuned on)", held), ("tuning set (Table 1's 9 + the refit's 18)", tuning)):
+        if d:
+            parts.append(f"{label}: {suite_text(d)}")
+            prov.append(provenance(d))
+        else:
+            parts.append(f"{label}: not run yet")
+    return ("kernel estimation against the true kernel, held-out and tuning suites (`heldout_*.md`)",
+            "; ".join(parts), prov)
+
+
+def row_deconvolution(quick):
+    d = load("deconvolution.json", quick)
+    if not d or not d.get("accuracy"):
+        return None
+    acc = d["accuracy"]
+    test = {"astronaut", "brick", "camera"}
+
+    def mean(sel, key):
+        return sum(a[key] - a["input"] for a in sel) / max(len(sel), 1)
+
+    parts, missed = [], []
+    for noise, target in (("clean 16-bit", 10.0), ("0.01 8-bit", 7.0)):
+        t = [a for a in acc if a["noise"] == noise and a["scene"] in test]
+        o = [a for a in acc if a["noise"] == noise and a["scene"] not in test]
+        parts.append(f"{noise}: Cho {mean(t, 'cho'):+.1f} dB mean on the test scenes, {mean(o, 'cho'):+.1f} on "
+                     f"others; scikit-image `wiener` {mean(t, 'skimage_wiener_oracle'):+.1f}, "
+                     f"`richardson_lucy` {mean(t, 'skimage_rl_best'):+.1f}")
+        miss = [a for a in acc if a["noise"] == noise and a["cho"] - a["input"] < target]
+        missed.append(f"input +{target:g} dB at {noise}: {len(acc) // 2 - len(miss)} of {len(acc) // 2} frames"
+                      + (" (missed: " + ", ".join(f"{a['scene']} {a['pattern']} {a['path_px']:g} px "
+                                                 f"{a['cho'] - a['input']:+.1f}" for a in miss) + ")" if miss else ""))
+    text = "; ".join(parts) + ". Targets: " + "; ".join(missed)
+    cmd, commit = provenance(d)
+    return "deconvolution with the true kernel (`deconvolution.md`)", text, [
+        (cmd or "python benchmarks/deconvolution.py", commit)]
+
+
+def row_kernel(quick):
+    b, k = load("bench.json", quick), load("kernel_estimation.json", quick)
+    if not b and not k:
+        return None
+    parts, prov = [], []
+    if b:
+        sc = b["scene"]
+        for r in b["rows"]:
+            ke = r["kernel_estimation"]
+            text = (f"{sc['sensor_size'][0]}x{sc['sensor_size'][1]} {sc['pattern']}, {r['events']:,} events: "
+                    f"{1e3 * ke['steady_s']:.0f} ms steady, {100 * r['velocity_error_median']:.1f} % median "
+                    f"velocity error")
+            peer = r.get("eventcv") or {}
+            if "steady_s" in peer:
+                text += (f"; eventcv {1e3 * peer['steady_s']:.0f} ms, {100 * peer['velocity_error_median']:.1f} % "
+                         f"({peer['steady_s'] / ke['steady_s']:.1f}x ours)")
+            elif "eventcv_over_ours" in r:
+                text += f"; eventcv {r['eventcv_over_ours']:.1f}x ours (its accuracy not recorded; not warmed up)"
+            parts.append(text)
+        prov.append(provenance(b) if provenance(b)[1] else ("jaxdeblur bench", ""))
+    if k:
+        rows = [r for r in k["rows"] if r["n_windows"] == 8]
+        err = [100 * r["velocity_error"] for r in rows]
+        if rows:
+            parts.append(f"peer table, N = 8, {min(r['events'] for r in rows):,} to "
+                         f"{max(r['events'] for r in rows):,} events: {min(err):.1f} to {max(err):.1f} % error")
+        for p in (p for p in k.get("peers", []) if p["method"] == "eventcv"):
+            t_peer = p.get("steady_s", p.get("time_s"))
+            parts.append(f"{p['method']} at N = {p['n_windows']}, {p['events']:,} events: "
+                         f"{t_peer / p['jaxdeblur_steady_s']:.1f}x our time, {100 * p['velocity_error']:.1f} % error "
+                         f"(ours {100 * p['jaxdeblur_velocity_error']:.1f} %)")
+        prov.append(provenance(k))
+    return ("kernel estimation speed, 2 cores (`bench.md`, `kernel_estimation_table.md`)", "; ".join(parts),
+            prov)
+
+
+def row_streaming(quick):
+    d = load("streaming.json", quick)
+    if not d:
+        return None
+    s = d["summary"]
+    text = (f"a {s['events'] / 1e6:.0f} M-event, {s['frames']}-frame recording streamed at "
+            f"+{s['stream_peak_rss_increase_mb']:.0f} MB resident memory")
+    if "whole" in s:
+        text += f" (reading it whole: +{s['whole']['peak_rss_increase_mb'] / 1e3:.2f} GB)"
+    cmd, commit = provenance(d)
+    return "streaming (`streaming.md`)", text, [(cmd, commit)]
+
+
+def row_scale(quick):
+    c, dv, sw = load("cluster_quick.json"), load("devices.json", quick), load("sweep.json", quick)
+    parts, prov = [], []
+    if c:
+        by = {r["workers"]: r["frames_per_s_warm"] for r in c["cluster"]}
+        if 1 in by and 2 in by:
+            parts.append(f"2 Dask workers {by[2] / by[1]:.1f}x one worker")
+        prov.append(provenance(c))
+    if dv:
+        run = next((r for r in dv["runs"] if r["devices"] == 1), None)
+        if run:
+            parts.append(f"on one CPU device a batch of {run['frames']} frames runs at "
+                         f"{run['estimate']['frames_per_s']:.2f} frames/s against "
+                         f"{run['estimate_loop']['frames_per_s']:.2f} for a per-frame loop; deconvolution vmapped "
+                         f"{run['deconvolve_vmap']['frames_per_s']:.2f} against "
+                         f"{run['deconvolve_loop']['frames_per_s']:.2f} frames/s")
+        prov.append(provenance(dv))
+    if sw:
+        parts.append(f"a {sw['points']}-point settings sweep vmapped runs at {sw['speedup']:.2f}x the speed of "
+                     f"separate calls (`lax.map` {sw['speedup_map']:.2f}x)")
+        prov.append(provenance(sw))
+    if not parts:
+        return None
+    return ("scale (`scale.md`)", "; ".join(parts) + " (so batches are used only to shard over devices)", prov)
+
+
+def row_sensitivity(quick):
+    d = load("sensitivity.json", quick)
+    if not d:
+        return None
+    rows = d["rows"]
+    worst = {}
+    for r in rows:
+        if r["sweep"] in ("N", "T"):
+            key = (r["sweep"], r["value"])
+            worst[key] = min(worst.get(key, 1e9), r["psnr"] - r["oracle_wiener"])
+    default = worst.get(("N", 8))
+    others = [f"{k[0]} = {k[1]:g}" + (" D" if k[0] == "T" else "") for k, v in sorted(worst.items())
+              if v >= -1.0 and k != ("N", 8)]
+    scenes = sorted({r["scene"] for r in rows})
+    best = max(worst, key=worst.get)
+    text = (f"N = 8 windows of 1.25 D (the default): worst {default:+.2f} dB against the true kernel "
+            f"(Wiener) over {len(scenes)} scenes; best worst case: {best[0]} = {best[1]:g}; other settings "
+            f"within 1 dB on every scene: {', '.join(others) if others else 'none'}")
+    return "sensitivity (`sensitivity.md`)", text, [provenance(d)]
+
+
+def row_fusion(quick):
+    g = load("fusion_gate.json")
+    if not g:
+        return None
+    s = g["summary"]
+    est_good = next((r for r in g.get("groups", []) if r.get("reference") == "estimated"
+                     and r.get("neighbours") == "good"), None)
+    text = (f"held-out sequences: {s['fusions']} fusions, gated losses over 0.2 dB: "
+            f"{s['gated_losses_over_0.2_db']} (naive averaging: {s['naive_losses_over_0.2_db']}, worst "
+            f"{s['naive_min_gain_db']:+.1f} dB); a neighbour used in {s['gated_used_any']} of {s['fusions']}, "
+            f"mean gain there {s['gated_mean_gain_where_used_db']:+.2f} dB")
+    if est_good:
+        text += (f"; with estimated kernels and good neighbours, a neighbour used in "
+                 f"{est_good['gated_used_any']} of {est_good['fusions']} fusions")
+    return "fusion quality gate (`fusion_gate.md`)", text, [provenance(g)]
+
+
+ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
+        row_sensitivity, row_fusion)
+
+
+def table(quick: bool = False) -> str:
+    pkg = git("log", "-1", "--format=%h", "--", "jaxdeblur")
+    lines = [
+        f"Generated by `python scripts/reproduce.py{' --quick' if quick else ''}` from "
+        f"`benchmarks/results/` (`jaxdeblur/` last changed in {pkg}). "
+        "\"package changed since\": the figure predates that change and is due for a rerun.",
+        "",
+        "| benchmark | result | command (commit) |",
+        "|---|---|---|",
+    ]
+    for fn in ROWS:
+        row = fn(quick)
+        if row:
+            name, text, prov = row
+            lines.append(f"| {name} | {text} | {source_cell(prov)} |")
+    return "\n".join(lines)
+
+
+def write_readme(text: str) -> bool:
+    readme = README.read_text()
+    if BEGIN not in readme or END not in readme:
+        raise SystemExit(f"README.md has no {BEGIN} ... {END} markers")
+    before, rest = readme.split(BEGIN, 1)
+    _, after = rest.split(END, 1)
+    new = before + BEGIN + "\n" + text + "\n" + END + after
+    changed = new != readme
+    README.write_text(new)
+    return changed
+
+
+def run(name: str, quick: bool) -> int:
+    full, fast, _ = BENCHMARKS[name]
+    argv = [sys.executable, *(fast if quick else full)]
+    print(f"== {name}: {' '.join(argv[1:])}", flush=True)
+    start = time.perf_counter()
+    rc = subprocess.run(argv, cwd=REPO).returncode
+    print(f"== {name}: exit {rc} after {time.perf_counter() - start:.0f} s", flush=True)
+    return rc
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="quick modes; the table goes to readme_table_quick.md")
+    ap.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), metavar="NAME",
+                    help=f"run only these ({', '.join(BENCHMARKS)})")
+    ap.add_argument("--table-only", action="store_true", help="regenerate the table, run nothing")
+    ap.add_argument("--list", action="store_true", help="print the benchmarks and their commands")
+    args = ap.parse_args()
+    if args.list:
+        for name, (full, fast, _) in BENCHMARKS.items():
+            print(f"{name:18s} python {' '.join(full)}\n{'':18s} python {' '.join(fast)}  (--quick)")
+        return 0
+    failed = []
+    if not args.table_only:
+        for name in args.only or list(BENCHMARKS):
+            if run(name, args.quick):
+                failed.append(name)
+    text = table(args.quick)
+    if args.quick:
+        out = RESULTS / "readme_table_quick.md"
+        out.write_text("# README table from the quick runs (not the README's figures)\n\n" + text + "\n")
+        print(text, "\nwrote", out)
+    else:
+        changed = write_readme(text)
+        print(text, "\nREADME.md", "updated" if changed else "unchanged")
+    if failed:
+        print("failed:", ", ".join(failed), file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
