@@ -55,11 +55,12 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 RESULTS = REPO / "benchmarks" / "results"
 
 
-def _git(*args: str) -> str:
+def _git(*args: str, strip: bool = True) -> str:
     try:
-        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=REPO).stdout.strip()
+        out = subprocess.run(["git", *args], capture_output=True, text=True, cwd=REPO).stdout
     except OSError:
         return ""
+    return out.strip() if strip else out
 
 
 def versions() -> dict:
@@ -90,7 +91,7 @@ def record(argv: list[str] | None = None) -> dict:
         script = script.resolve().relative_to(REPO)
     except ValueError:
         pass
-    dirty = [line for line in _git("status", "--porcelain").splitlines() if line.strip()]
+    dirty = [line for line in _git("status", "--porcelain", strip=False).splitlines() if line.strip()]
     return {
         "command": " ".join(["python", str(script), *argv[1:]]),
         "commit": _git("rev-parse", "HEAD"),
@@ -134,3 +135,38 @@ def write_results(stem: str, data: dict, markdown: list[str], rec: dict,
     body = markdown[:1] + [""] + record_lines(rec, wall_s) + [""] + markdown[1:]
     md.write_text("\n".join(body).rstrip() + "\n")
     return js, md
+
+
+def stamp(paths, rec: dict) -> None:
+    """Add `rec` to results files a script has just written: as `record` in each JSON, as the
+    record's lines after the title of each Markdown file. For scripts that write their own
+    files; new scripts call `write_results` instead."""
+    import json
+
+    for path in map(pathlib.Path, paths):
+        if not path.exists():
+            continue
+        if path.suffix == ".json":
+            data = json.loads(path.read_text())
+            data.pop("record", None)
+            path.write_text(json.dumps({"record": rec, **data}, indent=1, default=float) + "\n")
+        elif path.suffix == ".md":
+            lines = path.read_text().splitlines()
+            path.write_text("\n".join(lines[:1] + [""] + record_lines(rec) + lines[1:]) + "\n")
+
+
+def record_on_exit() -> dict:
+    """`record()` now, and at exit `stamp` every file in benchmarks/results/ that this process
+    wrote (modified since this call). One call at the top of a script's `main` gives every
+    results file it writes its record."""
+    import atexit
+    import time
+
+    rec, start = record(), time.time()
+
+    def _stamp():
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        stamp([p for p in RESULTS.iterdir() if p.suffix in (".json", ".md") and p.stat().st_mtime >= start], rec)
+
+    atexit.register(_stamp)
+    return rec

@@ -35,8 +35,7 @@ REAL = ("davis346_traffic_static.aedat4", "davis346_lab_static.aedat4")
 
 
 def make_set(root: pathlib.Path, copies: int, sim_frames: int, size) -> list[pathlib.Path]:
-    from jaxdeblur._simulate import simulate_sequence
-    from jaxdeblur._recording import write_recording
+    from jaxdeblur import simulate_sequence, write_recording
 
     paths = []
     for k in range(copies):
@@ -61,6 +60,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     copies, sim_frames, size = (2, 6, (160, 120)) if args.quick else (4, 16, (320, 240))
     config = DeblurConfig()
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="jaxdeblur_bench_cluster_"))

@@ -39,7 +39,10 @@ import skimage.transform  # noqa: E402
 import jaxdeblur  # noqa: E402
 from jaxdeblur import _deconv  # noqa: E402
 from jaxdeblur._deconv import _noise, _synthetic as syn  # noqa: E402
-from jaxdeblur._metrics import psnr, ssim  # noqa: E402
+from jaxdeblur import psnr, ssim  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
 
 RESULTS = ROOT / "benchmarks" / "results"
 PATTERN_NAMES = ("circle", "wave", "spiral")
@@ -574,6 +577,7 @@ def main():
     ap.add_argument("--only", default="accuracy,calibration,iterations,saturation,robustness,speed",
                     help="comma-separated sections to run")
     args = ap.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     if args.report_only:
         path = pathlib.Path(args.report_only)
         res = json.loads(path.read_text())

@@ -36,6 +36,9 @@ import time
 
 import numpy as np
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
+
 HERE = pathlib.Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 SENSOR = (346, 260)
@@ -51,7 +54,7 @@ def _load() -> float:
 def make_inputs(path: pathlib.Path, n_frames: int) -> None:
     """Simulate, thin and save the frames (events, blurred frames, true velocities)."""
     from jaxdeblur import simulate
-    from jaxdeblur._estimate import KernelConfig
+    from jaxdeblur import KernelConfig
     from jaxdeblur._windows import window_times
 
     cfg = KernelConfig()
@@ -173,6 +176,7 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--worker", nargs=2, metavar=("INPUTS", "REPEATS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     if args.worker:
         print("RESULT " + json.dumps(worker(args.worker[0], int(args.worker[1]))))
         return

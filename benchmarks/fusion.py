@@ -50,9 +50,12 @@ import scipy.ndimage as ndi
 
 import jaxdeblur
 from jaxdeblur import fusion
-from jaxdeblur._deconv import deconvolve
-from jaxdeblur._estimate import KernelConfig, estimate_kernel
-from jaxdeblur._metrics import psnr, ssim
+from jaxdeblur import deconvolve
+from jaxdeblur import KernelConfig, estimate_kernel
+from jaxdeblur import psnr, ssim
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 PATTERNS = ("circle", "wave", "spiral")
@@ -197,7 +200,7 @@ def rotated(kernel: np.ndarray, angle: float) -> np.ndarray:
 
 
 def gate_main(commit: str, resume: bool = False) -> None:
-    from jaxdeblur._deconv import ChoConfig
+    from jaxdeblur import ChoConfig
 
     cfg = KernelConfig(max_events=8192)
     cases, fusions = [], []
@@ -426,6 +429,7 @@ def main() -> None:
     ap.add_argument("--shift-size", type=int, nargs=2, default=None,
                     help="--shifts: one size only (results fusion_shifts_WxH.{json,md})")
     args = ap.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=pathlib.Path(__file__).parent).stdout.strip()
     if args.shifts:

@@ -26,7 +26,8 @@ import time
 
 import numpy as np
 
-from _common import reset_peak, status_bytes  # benchmarks/ (the script's folder)
+import _common  # benchmarks/ (the script's folder)
+from _common import reset_peak, status_bytes
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 SENSOR = (640, 480)
@@ -82,6 +83,7 @@ def main() -> None:
     ap.add_argument("--no-text", action="store_true", help="skip the (slow) text format")
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     if args.child:
         _child(args.child[0], args.child[1], json.loads(args.child[2]))
         return

@@ -8,10 +8,14 @@ One command (from the repository root):
 Scene: the simulator's spiral (the hardest path: turning and accelerating), "camera" source,
 320x240, 40 px blur; events thinned (seeded, uniformly) to each event count. Every row prints
 its median per-window velocity error beside its time, against the simulator's true velocity at
-the window centres. Peers run in the same process on the same windows (jaxdeblur's centres
+the window centres. Peers run in the same process on the same events and the same windows (jaxdeblur's centres
 and length): eventcv's `contrast_maximise(model="translation")` looped over the windows, and
-`benchmarks/numpy_cmax.py`. jaxdeblur's compile time (first call minus a steady call) is
-reported apart from the steady state (median of repeats, after a warm-up).
+`benchmarks/numpy_cmax.py`. Every method is timed the same way: a first call, a warm-up call,
+then the median of `repeats`; slicing the exposure into windows and converting the events are
+inside every timer (jaxdeblur's own windowing; the peers' `searchsorted` and conversion per
+window); jaxdeblur's time also holds its trajectory fit and kernel, which the peers do not do.
+Each peer's velocity error is beside jaxdeblur's, on the same truth (jaxdeblur's both after
+its trajectory fit and from its per-window solves alone).
 
 Writes `benchmarks/results/kernel_estimation.json` and `kernel_estimation_table.md`.
 """
@@ -35,12 +39,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import jax.random as jr  # noqa: E402
 
+import _common  # noqa: E402
 import numpy_cmax  # noqa: E402
-from jaxdeblur import simulate  # noqa: E402
+from jaxdeblur import Events, KernelConfig, estimate_kernel, kernel_ncc, simulate  # noqa: E402
+from jaxdeblur._bench import eventcv_windows  # noqa: E402  (documented internal: the peer's loop)
+# The profile's single-objective timings need the jitted core's pieces, not yet public:
 from jaxdeblur import _contrast as C  # noqa: E402
-from jaxdeblur._estimate import KernelConfig, estimate_kernel  # noqa: E402
-from jaxdeblur._events import Events  # noqa: E402
-from jaxdeblur._metrics import kernel_ncc  # noqa: E402
 from jaxdeblur._windows import make_windows  # noqa: E402
 
 
@@ -88,23 +92,27 @@ def window_slices(events, est):
         yield tc, lo, hi
 
 
-def run_eventcv(events, est):
-    import eventcv
-
-    v = np.zeros((len(est.window_times), 2))
+def timed_peer(fn, repeats):
+    """`(result, timing)`: first call, warm-up, median of `repeats`, as `time_jaxdeblur`."""
     t0 = time.perf_counter()
-    for i, (tc, lo, hi) in enumerate(window_slices(events, est)):
-        us = np.round((events.t[lo:hi] - (tc - 0.5 * est.window_length)) * 1e6).astype(np.int64)
-        arr = np.stack([events.x[lo:hi], events.y[lo:hi], us, (events.p[lo:hi] > 0)], 1)
-        stream = eventcv.from_numpy(arr, sensor_size=events.sensor_size, time_unit="us")
-        r = stream.contrast_maximise(model="translation", objective="variance")
-        v[i] = r["params"][:2]
-    return v, time.perf_counter() - t0
+    out = fn()
+    first = time.perf_counter() - t0
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return out, {"first_call_s": first, "steady_median_s": float(np.median(ts)),
+                 "steady_min_s": float(np.min(ts)), "repeats": int(repeats)}
+
+
+def run_eventcv(events, est):
+    return eventcv_windows(events, est.window_times, est.window_length)
 
 
 def run_numpy(events, est):
     v = np.zeros((len(est.window_times), 2))
-    t0 = time.perf_counter()
     for i, (tc, lo, hi) in enumerate(window_slices(events, est)):
         win = numpy_cmax.Window(
             events.x[lo:hi].astype(np.float64), events.y[lo:hi].astype(np.float64),
@@ -112,7 +120,7 @@ def run_numpy(events, est):
             max_disp=24.0, seed=i,
         )
         v[i], _ = numpy_cmax.cmax_window(win, max_disp=24.0)
-    return v, time.perf_counter() - t0
+    return v
 
 
 def profile(events, sim, config, repeats):
@@ -199,7 +207,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=None)
     args = ap.parse_args()
     repeats = args.repeats or (3 if args.quick else 5)
-    out = {"metadata": metadata(), "command": " ".join(["python"] + sys.argv),
+    out = {"record": _common.record(), "metadata": metadata(), "command": " ".join(["python"] + sys.argv),
            "load_average_start": _load(), "rows": [], "peers": [], "profile": {}}
 
     sim = simulate("camera", "spiral", blur_length=40.0, contrast_threshold=(0.1, 0.1), seed=0)
@@ -247,11 +255,15 @@ def main():
             # drifts, and the ratio should compare the two under the same load.
             est, mine = time_jaxdeblur(ev, sim, cfg, repeats)
             mine_err = velocity_error(est.velocities, sim, est.window_times)
-            v, dt = fn(ev, est)
+            v, t_peer = timed_peer(lambda fn=fn: fn(ev, est), repeats)
+            dt = t_peer["steady_median_s"]
             err = velocity_error(v, sim, est.window_times)
             peer = {"method": name, "n_windows": n_windows, "events": n_exp, "time_s": dt,
+                    "timing": t_peer,
                     "velocity_error": err, "jaxdeblur_steady_s": mine["steady_median_s"],
                     "jaxdeblur_velocity_error": mine_err,
+                    "jaxdeblur_velocity_error_raw_windows": velocity_error(
+                        est.window_velocities, sim, est.window_times),
                     "ratio_to_jaxdeblur": dt / mine["steady_median_s"],
                     "load_average": _load()}
             out["peers"].append(peer)
@@ -264,6 +276,8 @@ def main():
             print("profile", k, json.dumps(v), flush=True)
     out["load_average_end"] = _load()
 
+    if args.quick and args.out == ap.get_default("out"):
+        args.out += "_quick"  # a quick run keeps the full results
     path = pathlib.Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.with_suffix(".json").write_text(json.dumps(out, indent=1))
@@ -276,7 +290,8 @@ def write_table(out, path):
     lines = [
         "# Kernel estimation benchmark (generated)",
         "",
-        f"Command: `{out['command']}`  ",
+        *_common.record_lines(out["record"]),
+        "",
         f"Commit {m['commit'][:10]}, {m['cpu']}, {m['cpu_count']} CPUs, jax {m['jax']}, "
         f"optimistix {m['optimistix']}, eventcv {m['eventcv']}; load average "
         f"{out['load_average_start']:.1f} at start, {out['load_average_end']:.1f} at end "
@@ -296,14 +311,18 @@ def write_table(out, path):
             f"{100*r['velocity_error']:.2f} % | {100*r['velocity_error_raw_windows']:.2f} % | "
             f"{r['kernel_ncc']:.3f} |")
     lines += ["", "## Peers on the same windows, same run", "",
+              "Same events, same windows; each timed as jaxdeblur is (warm-up, median of the repeats).",
+              "",
               "| method | N | events | time per frame (ms) | velocity error | jaxdeblur (ms) |"
-              " jaxdeblur error | time / jaxdeblur's |",
-              "|---|---|---|---|---|---|---|---|"]
+              " jaxdeblur error | jaxdeblur per-window error | time / jaxdeblur's |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for p in out["peers"]:
         lines.append(
             f"| {p['method']} | {p['n_windows']} | {p['events']:,} | {p['time_s']*1e3:.0f} | "
             f"{100*p['velocity_error']:.2f} % | {p['jaxdeblur_steady_s']*1e3:.0f} | "
-            f"{100*p['jaxdeblur_velocity_error']:.2f} % | {p['ratio_to_jaxdeblur']:.1f}x |")
+            f"{100*p['jaxdeblur_velocity_error']:.2f} % | "
+            f"{100*p.get('jaxdeblur_velocity_error_raw_windows', float('nan')):.2f} % | "
+            f"{p['ratio_to_jaxdeblur']:.1f}x |")
     if out["profile"]:
         lines += ["", "## Profile (N = 8, 250k events)", "",
                   "| variant | steady (ms) | median steps | velocity error |", "|---|---|---|---|"]

@@ -11,6 +11,7 @@ per bucket. Writes benchmarks/results/sensitivity.{json,md,png}.
 
 import argparse
 import json
+import sys
 import pathlib
 import subprocess
 import time
@@ -18,6 +19,9 @@ import time
 import numpy as np
 
 from jaxdeblur import Events, KernelConfig, deconvolve, estimate_kernel, psnr, simulate
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 SCENES = (("camera", "spiral"), ("brick", "circle"), ("astronaut", "wave"))
@@ -44,6 +48,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     scenes = SCENES[:1] if args.quick else SCENES
     n_values = (2, 4, 8, 16) if args.quick else (2, 3, 4, 6, 8, 12, 16, 24)
     t_values = (0.5, 1.0, 2.0) if args.quick else (0.5, 0.75, 1.0, 1.5, 2.0)

@@ -22,6 +22,9 @@ import scipy.signal
 import jaxdeblur
 from jaxdeblur import _simulate as sm
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
+
 CONFIG = dict(
     image="brick",  # textured scikit-image sample
     pattern="circle",
@@ -55,6 +58,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     cfg = dict(CONFIG)
     image, pattern = cfg.pop("image"), cfg.pop("pattern")
 

@@ -38,6 +38,9 @@ import numpy as np
 
 from _common import reset_peak, status_bytes  # benchmarks/ (the script's folder)
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
+
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 W, H = 346, 260
 T0_US = 1_600_000_000_000_000  # an absolute clock, as DV writes
@@ -267,6 +270,7 @@ def main() -> None:
     ap.add_argument("--no-whole", action="store_true", help="skip the whole-file read (peer)")
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     if args.child:
         _child(args.child[0], args.child[1], json.loads(pathlib.Path(args.child[2]).read_text()))
         return

@@ -30,6 +30,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     size, side, repeats = ((160, 120), 4, 2) if args.quick else ((320, 240), 8, 3)
     sim = simulate("camera", "circle", sensor_size=size, blur_length=40.0 if not args.quick else 24.0, seed=0)
     names = ("sigma", "grid_sigma")

@@ -31,7 +31,7 @@ import skimage.restoration
 from jaxdeblur import deconvolve, estimate_kernel, psnr, simulate, simulate_sequence, ssim
 from jaxdeblur import fusion
 from jaxdeblur._baselines.edi import edi
-from jaxdeblur._estimate import KernelConfig
+from jaxdeblur import KernelConfig
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import _common  # noqa: E402
@@ -148,6 +148,7 @@ def main() -> None:
     parser.add_argument("--markdown-only", action="store_true",
                         help="rewrite the Markdown from the saved JSON (no runs)")
     args = parser.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     if args.markdown_only:
         stem = "table1_quick" if args.quick else "table1"
         d = json.loads((RESULTS / f"{stem}.json").read_text())

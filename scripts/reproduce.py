@@ -32,7 +32,7 @@ README = REPO / "README.md"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 # name -> (full command, quick command, results files read by the table). Commands are argv
-# after the Python interpreter (`jaxdeblur bench` runs as `-m jaxdeblur.cli bench`).
+# after the Python interpreter (benchmarks/bench.py is `jaxdeblur bench` with its record).
 BENCHMARKS = {
     "table1": (["benchmarks/table1.py"], ["benchmarks/table1.py", "--quick"], ["table1.json"]),
     "heldout": (["benchmarks/heldout.py", "--suite", "held_out"],
@@ -41,9 +41,7 @@ BENCHMARKS = {
                ["benchmarks/heldout.py", "--suite", "tuning", "--quick"], ["heldout_tuning.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
                       ["deconvolution.json"]),
-    "bench": (["-m", "jaxdeblur.cli", "bench", "--json", "benchmarks/results/bench.json"],
-              ["-m", "jaxdeblur.cli", "bench", "--events", "20000", "50000", "--repeats", "2",
-               "--json", "benchmarks/results/bench_quick.json"], ["bench.json"]),
+    "bench": (["benchmarks/bench.py"], ["benchmarks/bench.py", "--quick"], ["bench.json"]),
     "kernel_estimation": (["benchmarks/kernel_estimation.py"], ["benchmarks/kernel_estimation.py", "--quick"],
                           ["kernel_estimation.json"]),
     "streaming": (["benchmarks/streaming.py"],
@@ -214,7 +212,8 @@ def row_kernel(quick):
             elif "eventcv_over_ours" in r:
                 text += f"; eventcv {r['eventcv_over_ours']:.1f}x ours (its accuracy not recorded; not warmed up)"
             parts.append(text)
-        prov.append(provenance(b) if provenance(b)[1] else ("jaxdeblur bench", ""))
+        cmd, commit = provenance(b)
+        prov.append((cmd or "jaxdeblur bench --json benchmarks/results/bench.json", commit))
     if k:
         rows = [r for r in k["rows"] if r["n_windows"] == 8]
         err = [100 * r["velocity_error"] for r in rows]
