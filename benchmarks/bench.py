@@ -1,7 +1,7 @@
 """`jaxdeblur bench` with its results recorded: benchmarks/results/bench.{json,md}.
 
     python benchmarks/bench.py                 # the command's defaults (100 k and 250 k events)
-    python benchmarks/bench.py --quick         # 20 k and 50 k events, 2 repeats: bench_quick.*
+    python benchmarks/bench.py --quick         # 100 k events, 2 repeats: bench_quick.*
     python benchmarks/bench.py --report-only   # bench.md again from bench.json
 
 The measurement is `jaxdeblur bench`'s own (the same scene, counts and timing; eventcv on the
@@ -27,9 +27,12 @@ def markdown(d: dict) -> list[str]:
         "# `jaxdeblur bench` on this machine",
         f"Scene: scikit-image {s['image']}, {s['pattern']} path, {s['sensor_size'][0]}x{s['sensor_size'][1]}, "
         f"{s['blur_length_px']:g} px blur, events thinned (seeded) to each count; N = {d['n_windows']} windows, "
-        f"{d['deconv']} deconvolution; steady state = median of {d['repeats']} after a warm-up. eventcv: its "
-        "translation model on the same events and windows, timed the same way; slicing and conversion "
-        "inside both timers (ours also fits the trajectory and makes the kernel).",
+        f"{d['deconv']} deconvolution; steady state = median of {d['repeats']} after a warm-up. "
+        + ("eventcv: its translation model on the same events and windows, timed the same way; slicing and "
+           "conversion inside both timers (ours also fits the trajectory and makes the kernel)."
+           if any("eventcv" in r for r in d["rows"]) else
+           "eventcv (this file predates the fair timing): one pass without a warm-up over the same "
+           "windows, slicing and conversion inside its timer only; its accuracy was not recorded."),
         "",
         "| events | velocity error (per-window) | PSNR in / out dB | kernel ms | compile s | deconv ms | "
         "frames/s | eventcv ms | eventcv velocity error | eventcv / ours |",
@@ -43,7 +46,9 @@ def markdown(d: dict) -> list[str]:
             + (f" ({100 * per_window:.2f} %)" if per_window is not None else "")
             + f" | {r['psnr_input_db']:.2f} / {r['psnr_output_db']:.2f} | {1e3 * ke['steady_s']:.0f} | "
             f"{ke['compile_s']:.1f} | {1e3 * dc['steady_s']:.0f} | {r['frames_per_s']:.2f} | "
-            + (f"{1e3 * peer['steady_s']:.0f} | {100 * peer['velocity_error_median']:.2f} % | "
+            + (f"{1e3 * peer['steady_s']:.0f} | {100 * peer['velocity_error_median']:.2f} %"
+               + (f" (no motion found in {peer['windows_without_motion']} of {peer['windows']} windows)"
+                  if peer.get("windows_without_motion") else "") + " | "
                f"{r['eventcv_over_ours']:.1f}x |" if peer else
                (f"n/a | not recorded | {r['eventcv_over_ours']:.1f}x (not warmed up) |"
                 if "eventcv_over_ours" in r else "n/a | n/a | n/a |")))
@@ -67,7 +72,7 @@ def main() -> None:
         return
     rec = _common.record()
     start = time.perf_counter()
-    kw = dict(event_counts=(20_000, 50_000), repeats=2) if args.quick else {}
+    kw = dict(event_counts=(100_000,), repeats=2) if args.quick else {}
     d = run_bench(**kw)
     paths = _common.write_results(stem, d, markdown(d), rec, time.perf_counter() - start)
     print((_common.RESULTS / f"{stem}.md").read_text())

@@ -108,7 +108,7 @@ def timed_peer(fn, repeats):
 
 
 def run_eventcv(events, est):
-    return eventcv_windows(events, est.window_times, est.window_length)
+    return eventcv_windows(events, est.window_times, est.window_length)[0]
 
 
 def run_numpy(events, est):

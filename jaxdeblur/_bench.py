@@ -10,7 +10,12 @@ events thinned uniformly and seeded to that count) is deblurred stage by stage:
    (median of `repeats` after a warm-up);
 3. deconvolution with the estimated kernel, the same way;
 4. if `eventcv` (a Rust contrast-maximisation tool, `pip install eventcv`) is installed, its
-   translation model on the same windows in the same run, for a speed ratio.
+   translation model on the same events and the same windows (our window centres and length)
+   in the same run, timed the same way (first call, warm-up, median of `repeats`), with its own
+   velocity error against the same truth. Inside both timers: slicing the exposure into windows
+   and converting the events (ours: `estimate_kernel` from an `Events`; eventcv: `searchsorted`
+   and `from_numpy` per window) and the per-window solves; ours also fits the trajectory and
+   rasterises the kernel, which eventcv does not do.
 
 The figures in `benchmarks/results/` come from the scripts in `benchmarks/`, which cover more
 cases; this command is the quick check a user runs on their own machine.
@@ -52,19 +57,45 @@ def _timed(fn, repeats: int) -> tuple[Any, dict[str, float]]:
     return out, {"first_call_s": first, "compile_s": max(first - steady, 0.0), "steady_s": steady}
 
 
-def _eventcv_seconds(events: Events, est) -> float | None:
-    try:
-        import eventcv
-    except ImportError:
-        return None
-    start = time.perf_counter()
-    for tc in est.window_times:
-        lo, hi = np.searchsorted(events.t, [tc - 0.5 * est.window_length, tc + 0.5 * est.window_length])
-        us = np.round((events.t[lo:hi] - (tc - 0.5 * est.window_length)) * 1e6).astype(np.int64)
+def eventcv_windows(events: Events, window_times: np.ndarray,
+                    window_length: float) -> tuple[np.ndarray, np.ndarray]:
+    """eventcv's translation model (variance objective) on each window: the events within
+    `window_length / 2` s of each centre in `window_times` `[N]` s, sliced and converted to an
+    eventcv stream (time in us from the window's start). Returns `[N, 2]` px/s, the content
+    velocity in our convention. Raises ImportError without eventcv."""
+    import eventcv
+
+    v, improvement = np.zeros((len(window_times), 2)), np.zeros(len(window_times))
+    half = 0.5 * window_length
+    for i, tc in enumerate(window_times):
+        lo, hi = np.searchsorted(events.t, [tc - half, tc + half])
+        us = np.round((events.t[lo:hi] - (tc - half)) * 1e6).astype(np.int64)
         arr = np.stack([events.x[lo:hi], events.y[lo:hi], us, events.p[lo:hi] > 0], 1)
         stream = eventcv.from_numpy(arr, sensor_size=events.sensor_size, time_unit="us")
-        stream.contrast_maximise(model="translation", objective="variance")
-    return time.perf_counter() - start
+        r = stream.contrast_maximise(model="translation", objective="variance")
+        v[i], improvement[i] = r["params"][:2], r["improvement"]
+    return v, improvement
+
+
+def _median_error(v: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.median(np.linalg.norm(v - truth, axis=1) / np.linalg.norm(truth, axis=1)))
+
+
+def _provenance() -> dict:
+    """The git commit and whether the tree was clean (when run from a checkout), and the load."""
+    import pathlib
+    import subprocess
+
+    here = pathlib.Path(__file__).resolve().parent
+    try:
+        def git(*args):
+            return subprocess.run(["git", *args], capture_output=True, text=True, cwd=here).stdout.strip()
+
+        commit, dirty = git("rev-parse", "--short", "HEAD"), git("status", "--porcelain")
+    except OSError:
+        commit, dirty = "", ""
+    return {"commit": commit or None, "clean": (not dirty) if commit else None,
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
 def run_bench(
@@ -96,6 +127,8 @@ def run_bench(
         row = {
             "events": len(events),
             "velocity_error_median": float(np.median(error)),
+            # the per-window solves alone, before the trajectory fit (what eventcv's figure compares to)
+            "velocity_error_windows_median": _median_error(np.asarray(est.window_velocities), truth),
             "psnr_input_db": psnr(sim.sharp, sim.blurred),
             "psnr_output_db": psnr(sim.sharp, image_out),
             "kernel_estimation": t_est,
@@ -103,16 +136,23 @@ def run_bench(
             "frames_per_s": 1.0 / (t_est["steady_s"] + t_dec["steady_s"]),
         }
         if peers:
-            seconds = _eventcv_seconds(events, est)
-            if seconds is not None:
-                row["eventcv_s"] = seconds
-                row["eventcv_over_ours"] = seconds / t_est["steady_s"]
+            try:
+                (v, improvement), t_peer = _timed(lambda: eventcv_windows(events, est.window_times, est.window_length),
+                                   repeats)
+            except ImportError:
+                pass
+            else:
+                row["eventcv"] = {"velocity_error_median": _median_error(v, truth), **t_peer,
+                                  "windows_without_motion": int(np.sum(improvement <= 1.0)),
+                                  "windows": len(est.window_times), "window_length_s": float(est.window_length)}
+                row["eventcv_over_ours"] = t_peer["steady_s"] / t_est["steady_s"]
         rows.append(row)
     import jax
 
     from .pipeline import versions
 
     return {
+        **_provenance(),
         "scene": {"image": image, "pattern": pattern, "sensor_size": list(sensor_size),
                   "blur_length_px": blur_length, "simulated_events": len(sim.events)},
         "n_windows": n_windows,
@@ -133,17 +173,26 @@ def format_bench(result: dict) -> str:
         f"{s['blur_length_px']:g} px blur; N = {result['n_windows']} windows, {result['deconv']} "
         f"deconvolution; steady state = median of {result['repeats']}",
         f"{'events':>9} {'vel. err':>8} {'PSNR in/out dB':>15} {'kernel ms':>10} {'compile s':>9} "
-        f"{'deconv ms':>10} {'compile s':>9} {'frames/s':>8} {'eventcv/ours':>12}",
+        f"{'deconv ms':>10} {'compile s':>9} {'frames/s':>8} {'eventcv ms':>10} {'its err':>8} "
+        f"{'eventcv/ours':>12}",
     ]
     for r in result["rows"]:
         ke, dc = r["kernel_estimation"], r["deconvolution"]
         ratio = f"{r['eventcv_over_ours']:.1f}x" if "eventcv_over_ours" in r else "n/a"
+        peer = r.get("eventcv")
+        peer_ms = f"{1e3 * peer['steady_s']:>10.0f}" if peer else f"{'n/a':>10}"
+        peer_err = f"{100 * peer['velocity_error_median']:>7.2f}%" if peer else f"{'n/a':>8}"
         lines.append(
             f"{r['events']:>9,} {100 * r['velocity_error_median']:>7.2f}% "
             f"{r['psnr_input_db']:>7.2f}/{r['psnr_output_db']:<7.2f} {1e3 * ke['steady_s']:>10.0f} "
             f"{ke['compile_s']:>9.1f} {1e3 * dc['steady_s']:>10.0f} {dc['compile_s']:>9.1f} "
-            f"{r['frames_per_s']:>8.2f} {ratio:>12}"
+            f"{r['frames_per_s']:>8.2f} {peer_ms} {peer_err} {ratio:>12}"
         )
-    if not any("eventcv_over_ours" in r for r in result["rows"]):
+    if any("eventcv" in r for r in result["rows"]):
+        lines.append("eventcv: the same events and windows, warmed up, median of the same repeats; "
+                     "slicing and conversion inside both timers; windows where it found no motion: "
+                     + ", ".join(f"{r['eventcv']['windows_without_motion']} of {r['eventcv']['windows']}"
+                                 for r in result["rows"] if "eventcv" in r))
+    else:
         lines.append("eventcv is not installed (pip install eventcv) : no peer ratio")
     return "\n".join(lines)

@@ -207,8 +207,10 @@ def row_kernel(quick):
                     f"velocity error")
             peer = r.get("eventcv") or {}
             if "steady_s" in peer:
-                text += (f"; eventcv {1e3 * peer['steady_s']:.0f} ms, {100 * peer['velocity_error_median']:.1f} % "
-                         f"({peer['steady_s'] / ke['steady_s']:.1f}x ours)")
+                text += (f"; eventcv on the same windows {1e3 * peer['steady_s']:.0f} ms, "
+                         f"{100 * peer['velocity_error_median']:.1f} % ({peer['steady_s'] / ke['steady_s']:.1f}x ours"
+                         + (f"; no motion found in {peer['windows_without_motion']} of {peer['windows']} windows"
+                            if peer.get("windows_without_motion") else "") + ")")
             elif "eventcv_over_ours" in r:
                 text += f"; eventcv {r['eventcv_over_ours']:.1f}x ours (its accuracy not recorded; not warmed up)"
             parts.append(text)
