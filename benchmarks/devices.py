@@ -21,7 +21,7 @@ With D = 1 it also times the per-frame loop of `estimate_kernel` (each frame at 
 one compile per distinct bucket), the batched-vs-loop comparison the brief asks for.
 
 Forced host devices share the machine's cores (2 here): expect no speed-up beyond 2 devices, and
-on a loaded machine none at all. Writes `benchmarks/results/devices.json` and `devices.md`.
+on a loaded machine none at all. Writes `benchmarks/results/devices.json` and `devices.md` (`devices_quick.*` with --quick).
 """
 
 import argparse
@@ -206,8 +206,9 @@ def main():
               "commit": commit, "versions": versions(), "cpu_count": os.cpu_count(),
               "sensor": SENSOR, "frames": n, "repeats": repeats, "runs": runs}
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "devices.json").write_text(json.dumps(result, indent=2) + "\n")
-    (RESULTS / "devices.md").write_text(table(result))
+    stem = "devices_quick" if args.quick else "devices"  # a quick run keeps the full results
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
+    (RESULTS / f"{stem}.md").write_text(table(result))
     print(table(result))
 
 

@@ -7,8 +7,9 @@
 Per scene, through the public API (`jaxdeblur.estimate_kernel` with the default `KernelConfig`,
 then `jaxdeblur.deconvolve(..., method="cho")`): the input's PSNR, ours (PSNR dB / SSIM), the
 oracle (the same Cho deconvolution with the simulator's true kernel), ours minus the oracle, the
-kernel NCC against the true kernel and the median per-window velocity error. Summary: median gap,
-fraction of scenes within 1 dB of the oracle, largest gap, median NCC. Grey frames, full frame.
+kernel NCC against the true kernel and the median per-window velocity error. Summary: median gap
+(ours minus oracle, dB: negative when ours is worse), fraction of scenes within 1 dB of the
+oracle, worst gap, median NCC. Grey frames, full frame.
 
 Writes `benchmarks/results/heldout_<suite>[_quick].json` and `.md`.
 """
@@ -32,15 +33,19 @@ MARGIN = 0.25  # simulated span beyond the exposure, in exposures (the simulator
 
 
 def source(name: str) -> np.ndarray:
-    """A scikit-image sample as a grey float image in [0, 1]."""
-    import skimage.color
+    """A scikit-image sample as a float image in [0, 1] (grey or RGB; an alpha channel dropped)."""
     import skimage.data
     import skimage.util
 
     img = getattr(skimage.data, name)()
     if img.ndim == 3:
-        img = skimage.color.rgb2gray(img[..., :3])
+        img = img[..., :3]
     return skimage.util.img_as_float(img).astype(np.float32)
+
+
+def grey(img: np.ndarray) -> np.ndarray:
+    """The channel mean (as benchmarks/table1.py scores frames)."""
+    return img if img.ndim == 2 else img.mean(axis=2)
 
 
 def shake_path(shake: suites.Shake, blur_length: float, src_shape: tuple[int, int]):
@@ -103,7 +108,7 @@ def eventcv_events(sim, scene: suites.Scene) -> jd.Events:
     steps = np.linalg.norm(np.diff(sim.displacement(grid), axis=0), axis=1)
     n = int(np.ceil(steps.sum() / 0.25)) + 1  # <= 0.25 px of motion between frames
     times = np.linspace(t0 + 1e-9, t1 - 1e-9, max(n, 16))
-    frames = np.stack([np.clip(sim.frame_at(float(t)), 0, 1) for t in times])
+    frames = np.stack([np.clip(grey(sim.frame_at(float(t))), 0, 1) for t in times])
     stream = eventcv.simulate(frames, fps=1.0 / (times[1] - times[0]), seed=scene.seed)
     a = stream.numpy()  # [n, 4] x, y, t (us from the first frame), p
     return jd.Events(a[:, 0].astype(np.int32), a[:, 1].astype(np.int32), times[0] + a[:, 2] * 1e-6,
@@ -112,11 +117,10 @@ def eventcv_events(sim, scene: suites.Scene) -> jd.Events:
 
 def build(scene: suites.Scene):
     """`(sim, events)`: the jaxdeblur simulation (frames and truth) and the events to estimate from."""
-    img = source(scene.image)
-    path = scene.path
+    img, path = scene.image, scene.path  # a built-in path scales and centres itself on the named image
     if isinstance(path, suites.Shake):
-        img = fit_source(img, scene)
-        path = shake_path(path, scene.blur_length, img.shape)
+        img = fit_source(source(scene.image), scene)
+        path = shake_path(path, scene.blur_length, img.shape[:2])
     threshold = scene.contrast_threshold if scene.simulator == "jaxdeblur" else 2.0  # few ESIM events
     sim = jd.simulate(img, path, sensor_size=scene.sensor_size, exposure=scene.exposure,
                       blur_length=scene.blur_length, margin=MARGIN, contrast_threshold=threshold,
@@ -136,8 +140,9 @@ def run_scene(scene: suites.Scene) -> dict:
     start = time.perf_counter()
     est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
     t_est = time.perf_counter() - start
-    ours = np.asarray(jd.deconvolve(sim.blurred, est.kernel, method="cho"))
-    oracle = np.asarray(jd.deconvolve(sim.blurred, sim.kernel, method="cho"))
+    sharp, blurred = grey(sim.sharp), grey(sim.blurred)
+    ours = np.asarray(jd.deconvolve(blurred, est.kernel, method="cho"))
+    oracle = np.asarray(jd.deconvolve(blurred, sim.kernel, method="cho"))
     truth = sim.velocity(est.window_times)
     err = np.linalg.norm(est.velocities - truth, axis=1) / np.maximum(np.linalg.norm(truth, axis=1), 1e-9)
     row = {
@@ -145,9 +150,9 @@ def run_scene(scene: suites.Scene) -> dict:
         "sensor_size": list(scene.sensor_size), "exposure_s": scene.exposure,
         "blur_length_px": scene.blur_length,
         "events": int(len(events.time_slice(sim.t_begin, sim.t_end))),
-        "input_psnr": jd.psnr(sim.sharp, sim.blurred),
-        "ours_psnr": jd.psnr(sim.sharp, ours), "ours_ssim": jd.ssim(sim.sharp, ours),
-        "oracle_psnr": jd.psnr(sim.sharp, oracle), "oracle_ssim": jd.ssim(sim.sharp, oracle),
+        "input_psnr": jd.psnr(sharp, blurred),
+        "ours_psnr": jd.psnr(sharp, ours), "ours_ssim": jd.ssim(sharp, ours),
+        "oracle_psnr": jd.psnr(sharp, oracle), "oracle_ssim": jd.ssim(sharp, oracle),
         "kernel_ncc": jd.kernel_ncc(est.kernel, sim.kernel),
         "velocity_error_median": float(np.median(err)),
         "results": sorted(set(est.result_names)),
@@ -164,7 +169,7 @@ def summarise(rows: list[dict]) -> dict:
         "median_gap_db": float(np.median(gap)),
         "within_1db": float(np.mean(gap >= -1.0)),
         "within_1db_count": int(np.sum(gap >= -1.0)),
-        "max_gap_db": float(-gap.min()),
+        "worst_gap_db": float(gap.min()),
         "worst_scene": rows[int(np.argmin(gap))]["scene"],
         "median_ncc": float(np.median([r["kernel_ncc"] for r in rows])),
         "median_velocity_error": float(np.median([r["velocity_error_median"] for r in rows])),
@@ -181,7 +186,7 @@ def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
         "",
         f"Median gap {summary['median_gap_db']:+.2f} dB; within 1 dB of the oracle on "
         f"{summary['within_1db_count']} of {summary['scenes']} scenes ({100 * summary['within_1db']:.0f} %); "
-        f"largest gap {summary['max_gap_db']:.2f} dB ({summary['worst_scene']}); median kernel NCC "
+        f"worst gap {summary['worst_gap_db']:+.2f} dB ({summary['worst_scene']}); median kernel NCC "
         f"{summary['median_ncc']:.3f}; median velocity error {100 * summary['median_velocity_error']:.1f} %.",
         "",
         "| scene | simulator | sensor | events | input dB | ours dB / SSIM | oracle dB | gap dB | kernel NCC | velocity error |",

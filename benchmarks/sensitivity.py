@@ -72,7 +72,8 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     command = "python benchmarks/sensitivity.py" + (" --quick" if args.quick else "")
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "sensitivity.json").write_text(json.dumps({"command": command, "commit": commit, "rows": rows}, indent=2) + "\n")
+    stem = "sensitivity_quick" if args.quick else "sensitivity"  # a quick run keeps the full results
+    (RESULTS / f"{stem}.json").write_text(json.dumps({"command": command, "commit": commit, "rows": rows}, indent=2) + "\n")
     lines = [f"# Sensitivity to N, T and the event rate", "",
              f"Command: `{command}` (commit {commit}). Wiener deconvolution (fast; the kernel is what varies),",
              "PSNR dB of the restored frame against the sharp one; velocity error is the median per-window",
@@ -88,11 +89,11 @@ def main() -> None:
             lines.append(f"| {s} | {oracle:.2f} | " + " | ".join(
                 f"{cells[v]['psnr']:.2f} ({100 * cells[v]['velocity_error']:.1f} %)" for v in values) + " |")
         lines.append("")
-    (RESULTS / "sensitivity.md").write_text("\n".join(lines) + "\n")
-    plot(rows)
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    plot(rows, stem)
 
 
-def plot(rows) -> None:
+def plot(rows, stem: str = "sensitivity") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -111,7 +112,7 @@ def plot(rows) -> None:
         ax.set_ylabel("PSNR minus true-kernel PSNR (dB)")
         ax.axhline(0, color="grey", lw=0.5)
         ax.legend(fontsize=7)
-    fig.savefig(RESULTS / "sensitivity.png", dpi=80)
+    fig.savefig(RESULTS / f"{stem}.png", dpi=80)
     plt.close(fig)
 
 

@@ -262,6 +262,7 @@ def _aedat_traffic(repeats: int) -> dict | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--events", type=int, default=50_000_000)
+    ap.add_argument("--quick", action="store_true", help="2 M events, 2 deblurred frames (streaming_quick.*)")
     ap.add_argument("--rate", type=int, default=1_000_000, help="events per second of recording")
     ap.add_argument("--fps", type=float, default=25.0)
     ap.add_argument("--exposure", type=float, default=0.01, help="s")
@@ -271,6 +272,9 @@ def main() -> None:
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
     _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
+    if args.quick:
+        args.events, args.deblur_frames = 2_000_000, 2
+    stem = "streaming_quick" if args.quick else "streaming"  # a quick run keeps the full results
     if args.child:
         _child(args.child[0], args.child[1], json.loads(pathlib.Path(args.child[2]).read_text()))
         return
@@ -346,7 +350,7 @@ def main() -> None:
                 cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
                 note="file read from the page cache (just written); 2 cores shared with other jobs: timings noisy")
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "streaming.json").write_text(json.dumps(dict(meta=meta, summary=summary, streams=streams), indent=2) + "\n")
+    (RESULTS / f"{stem}.json").write_text(json.dumps(dict(meta=meta, summary=summary, streams=streams), indent=2) + "\n")
 
     s = summary
     lines = [
@@ -397,7 +401,7 @@ def main() -> None:
             f"the rolling buffer held at most {aedat['peak_buffered_events']:,} events "
             f"({100 * aedat['peak_buffered_events'] / aedat['n_events']:.1f} % of the file).",
         ]
-    (RESULTS / "streaming.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

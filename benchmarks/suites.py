@@ -8,7 +8,7 @@ one, or tuning anything on HELD_OUT, makes its figures in-sample.
 
 TUNING = Table 1's 9 scenes (`benchmarks/table1.py`: camera, astronaut, brick on circle, wave,
 spiral; seed = the image's index 0..2) plus the 18 further scenes of the 27-scene set the
-trajectory refit was tuned on (`benchmarks/results/table1_estimator.md`, "Method": coffee,
+trajectory refit was tuned on (the refit's calibration record, `docs/calibration.md`: coffee,
 chelsea, gravel on circle, wave, spiral, line with seeds 10..12; six "shake" paths on camera,
 coffee, chelsea, astronaut, brick, gravel, per axis a drift plus three sinusoids of 0.2 to 0.8
 cycles per exposure, 22 to 46 px, simulator seeds 20..25 with path seeds 100..105). All
@@ -17,8 +17,8 @@ one-off scripts that are not in the repository: they are re-specified here from 
 description, so their draws are not the original ones.
 
 HELD_OUT images avoid every image the estimator was tuned on (camera, astronaut, brick, coffee,
-chelsea, gravel), seeds are 200 and up, and the classes are those of the out-of-sample table in
-`docs/` (issue 14): other paths (random smooth shake at 0.2 to 2 cycles per exposure with
+chelsea, gravel), seeds are 200 and up, and the classes are the out-of-sample ones a new user
+meets: other paths (random smooth shake at 0.2 to 2 cycles per exposure with
 velocity reversals, line, spiral, circle, wave), DAVIS346 (346x260) and 320x240 sensors, sparse
 frames (50 k to 150 k events, threshold mismatch 0.05 to 0.15, background activity), long
 exposures (100 ms, 20 px), dense fine texture, and events from an independent pixel model

@@ -45,7 +45,7 @@ BENCHMARKS = {
     "kernel_estimation": (["benchmarks/kernel_estimation.py"], ["benchmarks/kernel_estimation.py", "--quick"],
                           ["kernel_estimation.json"]),
     "streaming": (["benchmarks/streaming.py"],
-                  ["benchmarks/streaming.py", "--events", "2000000", "--deblur-frames", "2"], ["streaming.json"]),
+                  ["benchmarks/streaming.py", "--quick"], ["streaming.json"]),
     "devices": (["benchmarks/devices.py"], ["benchmarks/devices.py", "--quick"], ["devices.json"]),
     "cluster": (["benchmarks/cluster.py", "--quick"], ["benchmarks/cluster.py", "--quick"], ["cluster_quick.json"]),
     "sweep": (["benchmarks/sweep.py"], ["benchmarks/sweep.py", "--quick"], ["sweep.json"]),
@@ -143,8 +143,8 @@ def row_table1(quick):
 
 def suite_text(d) -> str:
     s = d["summary"]
-    return (f"{s['scenes']} scenes: median gap to the true kernel {-s['median_gap_db']:.2f} dB, within "
-            f"1 dB on {s['within_1db_count']} of {s['scenes']}, largest gap {s['max_gap_db']:.1f} dB "
+    return (f"{s['scenes']} scenes: ours minus the true kernel (same Cho) median {s['median_gap_db']:+.2f} dB, "
+            f"within 1 dB on {s['within_1db_count']} of {s['scenes']}, worst {s['worst_gap_db']:+.1f} dB "
             f"({s['worst_scene']}), median kernel NCC {s['median_ncc']:.3f}, median velocity error "
             f"{100 * s['median_velocity_error']:.1f} %")
 
