@@ -33,14 +33,11 @@ MARGIN = 0.25  # simulated span beyond the exposure, in exposures (the simulator
 
 
 def source(name: str) -> np.ndarray:
-    """A scikit-image sample as a float image in [0, 1] (grey or RGB; an alpha channel dropped)."""
+    """A scikit-image sample as stored (uint8 or bool, grey or RGB; an alpha channel dropped)."""
     import skimage.data
-    import skimage.util
 
     img = getattr(skimage.data, name)()
-    if img.ndim == 3:
-        img = img[..., :3]
-    return skimage.util.img_as_float(img).astype(np.float32)
+    return img[..., :3] if img.ndim == 3 else img
 
 
 def grey(img: np.ndarray) -> np.ndarray:
@@ -83,6 +80,7 @@ def fit_source(img: np.ndarray, scene: suites.Scene) -> np.ndarray:
     w, h = scene.sensor_size
     need = max((w + 2.5 * scene.blur_length + 16) / img.shape[1],
                (h + 2.5 * scene.blur_length + 16) / img.shape[0])
+    img = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
     if need <= 1.0:
         return img
     return np.clip(cv2.resize(img, None, fx=need, fy=need, interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
@@ -117,9 +115,9 @@ def eventcv_events(sim, scene: suites.Scene) -> jd.Events:
 
 def build(scene: suites.Scene):
     """`(sim, events)`: the jaxdeblur simulation (frames and truth) and the events to estimate from."""
-    img, path = scene.image, scene.path  # a built-in path scales and centres itself on the named image
+    img, path = source(scene.image), scene.path  # a built-in path scales and centres itself
     if isinstance(path, suites.Shake):
-        img = fit_source(source(scene.image), scene)
+        img = fit_source(img, scene)
         path = shake_path(path, scene.blur_length, img.shape[:2])
     threshold = scene.contrast_threshold if scene.simulator == "jaxdeblur" else 2.0  # few ESIM events
     sim = jd.simulate(img, path, sensor_size=scene.sensor_size, exposure=scene.exposure,
