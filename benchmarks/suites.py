@@ -17,7 +17,7 @@ one-off scripts that are not in the repository: they are re-specified here from 
 description, so their draws are not the original ones.
 
 HELD_OUT images avoid every image the estimator was tuned on (camera, astronaut, brick, coffee,
-chelsea, gravel), seeds are 200 and up, and the classes are the out-of-sample ones a new user
+chelsea (scikit-image's `cat` too: the same picture), gravel), seeds are 200 and up, and the classes are the out-of-sample ones a new user
 meets: other paths (random smooth shake at 0.2 to 2 cycles per exposure with
 velocity reversals, line, spiral, circle, wave), DAVIS346 (346x260) and 320x240 sensors, sparse
 frames (50 k to 150 k events, threshold mismatch 0.05 to 0.15, background activity), long
@@ -101,24 +101,24 @@ HELD_OUT: tuple[Scene, ...] = (
     Scene("grass/circle", "grass", "circle", seed=202),
     Scene("coins/line", "coins", "line", seed=203),
     Scene("coins/spiral", "coins", "spiral", seed=204),
-    Scene("moon/circle", "moon", "circle", seed=205),
+    Scene("moon/circle", "moon", "circle", seed=205, contrast_threshold=0.1),
     Scene("page/wave", "page", "wave", seed=206),
-    Scene("cat/spiral", "cat", "spiral", seed=207),
+    Scene("cell/spiral", "cell", "spiral", seed=207),
     Scene("immunohistochemistry/circle", "immunohistochemistry", "circle", seed=208),
-    Scene("clock/line", "clock", "line", seed=209),
+    Scene("clock/line", "clock", "line", seed=209, contrast_threshold=0.1),
     # random smooth shake, 0.2 to 2 cycles per exposure, velocity reversals
     Scene("grass/shake", "grass", Shake(seed=300), seed=210, blur_length=30.0),
     Scene("rocket/shake", "rocket", Shake(seed=301), seed=211, blur_length=40.0),
     Scene("coins/shake", "coins", Shake(seed=302), seed=212, blur_length=25.0),
     Scene("page/shake", "page", Shake(seed=303, cycles=(1.0, 2.0)), seed=213, blur_length=35.0),
     Scene("text/shake", "text", Shake(seed=304), seed=214, blur_length=30.0),
-    Scene("cat/shake", "cat", Shake(seed=305, cycles=(0.5, 2.0)), seed=215, blur_length=45.0),
+    Scene("logo/shake", "logo", Shake(seed=305, cycles=(0.5, 2.0)), seed=215, blur_length=45.0),
     # DAVIS346 size
     Scene("rocket/circle/davis", "rocket", "circle", seed=216, sensor_size=DAVIS),
     Scene("grass/spiral/davis", "grass", "spiral", seed=217, sensor_size=DAVIS),
     Scene("immunohistochemistry/line/davis", "immunohistochemistry", "line", seed=218, sensor_size=DAVIS),
     # sparse, real-like: 50 k to 150 k events, threshold mismatch, background activity
-    Scene("cat/spiral/sparse", "cat", "spiral", seed=219, sensor_size=DAVIS, threshold_sigma=0.1,
+    Scene("hubble_deep_field/spiral/sparse", "hubble_deep_field", "spiral", seed=219, sensor_size=DAVIS, threshold_sigma=0.1,
           background_rate=0.5, events=100_000),
     Scene("coins/circle/sparse", "coins", "circle", seed=220, sensor_size=DAVIS, threshold_sigma=0.05,
           background_rate=0.2, events=50_000),
@@ -128,7 +128,7 @@ HELD_OUT: tuple[Scene, ...] = (
           threshold_sigma=0.1, background_rate=0.5, events=80_000),
     # long exposures: 100 ms, about 20 px
     Scene("moon/shake/long", "moon", Shake(seed=307, cycles=(0.2, 1.0)), seed=223, sensor_size=DAVIS,
-          blur_length=20.0, exposure=0.1, threshold_sigma=0.1, background_rate=0.2),
+          blur_length=20.0, exposure=0.1, contrast_threshold=0.1, threshold_sigma=0.1, background_rate=0.2),
     Scene("page/line/long", "page", "line", seed=224, blur_length=20.0, exposure=0.1),
     # dense fine texture; large structures with fine detail
     Scene("grass/circle/dense", "grass", "circle", seed=225, contrast_threshold=0.1),
@@ -136,7 +136,7 @@ HELD_OUT: tuple[Scene, ...] = (
     # events from an independent pixel model (eventcv.simulate, default noise)
     Scene("grass/wave/eventcv", "grass", "wave", seed=227, simulator="eventcv"),
     Scene("coins/line/eventcv", "coins", "line", seed=228, simulator="eventcv"),
-    Scene("cat/spiral/eventcv", "cat", "spiral", seed=229, simulator="eventcv"),
+    Scene("cell/spiral/eventcv", "cell", "spiral", seed=229, simulator="eventcv"),
     Scene("rocket/circle/eventcv", "rocket", "circle", seed=230, simulator="eventcv", sensor_size=DAVIS),
     Scene("page/shake/eventcv", "page", Shake(seed=308), seed=231, simulator="eventcv", blur_length=30.0),
 )
@@ -150,7 +150,7 @@ QUICK = {"tuning": ("camera/circle",),
 
 def _check() -> None:
     """The suites' invariants (run by `benchmarks/heldout.py`)."""
-    tuned = {s.image for s in TUNING}
+    tuned = {s.image for s in TUNING} | {"cat"}  # scikit-image's cat is chelsea
     assert not tuned & {s.image for s in HELD_OUT}, "a held-out scene uses a tuning image"
     assert len({s.name for s in HELD_OUT}) == len(HELD_OUT) >= 30
     assert len({s.name for s in TUNING}) == len(TUNING) == 27
