@@ -21,7 +21,7 @@ With D = 1 it also times the per-frame loop of `estimate_kernel` (each frame at 
 one compile per distinct bucket), the batched-vs-loop comparison the brief asks for.
 
 Forced host devices share the machine's cores (2 here): expect no speed-up beyond 2 devices, and
-on a loaded machine none at all. Writes `benchmarks/results/devices.json` and `devices.md`.
+on a loaded machine none at all. Writes `benchmarks/results/devices.json` and `devices.md` (`devices_quick.*` with --quick).
 """
 
 import argparse
@@ -35,6 +35,9 @@ import tempfile
 import time
 
 import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
 
 HERE = pathlib.Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -51,7 +54,7 @@ def _load() -> float:
 def make_inputs(path: pathlib.Path, n_frames: int) -> None:
     """Simulate, thin and save the frames (events, blurred frames, true velocities)."""
     from jaxdeblur import simulate
-    from jaxdeblur._estimate import KernelConfig
+    from jaxdeblur import KernelConfig
     from jaxdeblur._windows import window_times
 
     cfg = KernelConfig()
@@ -173,6 +176,7 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--worker", nargs=2, metavar=("INPUTS", "REPEATS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     if args.worker:
         print("RESULT " + json.dumps(worker(args.worker[0], int(args.worker[1]))))
         return
@@ -202,8 +206,9 @@ def main():
               "commit": commit, "versions": versions(), "cpu_count": os.cpu_count(),
               "sensor": SENSOR, "frames": n, "repeats": repeats, "runs": runs}
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "devices.json").write_text(json.dumps(result, indent=2) + "\n")
-    (RESULTS / "devices.md").write_text(table(result))
+    stem = "devices_quick" if args.quick else "devices"  # a quick run keeps the full results
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
+    (RESULTS / f"{stem}.md").write_text(table(result))
     print(table(result))
 
 

@@ -11,6 +11,7 @@ per bucket. Writes benchmarks/results/sensitivity.{json,md,png}.
 
 import argparse
 import json
+import sys
 import pathlib
 import subprocess
 import time
@@ -18,6 +19,9 @@ import time
 import numpy as np
 
 from jaxdeblur import Events, KernelConfig, deconvolve, estimate_kernel, psnr, simulate
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402  (benchmarks/: the record every results file carries)
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 SCENES = (("camera", "spiral"), ("brick", "circle"), ("astronaut", "wave"))
@@ -44,6 +48,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
+    _common.record_on_exit()  # the command, commit, tree, versions and load in every results file
     scenes = SCENES[:1] if args.quick else SCENES
     n_values = (2, 4, 8, 16) if args.quick else (2, 3, 4, 6, 8, 12, 16, 24)
     t_values = (0.5, 1.0, 2.0) if args.quick else (0.5, 0.75, 1.0, 1.5, 2.0)
@@ -67,7 +72,8 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     command = "python benchmarks/sensitivity.py" + (" --quick" if args.quick else "")
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "sensitivity.json").write_text(json.dumps({"command": command, "commit": commit, "rows": rows}, indent=2) + "\n")
+    stem = "sensitivity_quick" if args.quick else "sensitivity"  # a quick run keeps the full results
+    (RESULTS / f"{stem}.json").write_text(json.dumps({"command": command, "commit": commit, "rows": rows}, indent=2) + "\n")
     lines = [f"# Sensitivity to N, T and the event rate", "",
              f"Command: `{command}` (commit {commit}). Wiener deconvolution (fast; the kernel is what varies),",
              "PSNR dB of the restored frame against the sharp one; velocity error is the median per-window",
@@ -83,11 +89,11 @@ def main() -> None:
             lines.append(f"| {s} | {oracle:.2f} | " + " | ".join(
                 f"{cells[v]['psnr']:.2f} ({100 * cells[v]['velocity_error']:.1f} %)" for v in values) + " |")
         lines.append("")
-    (RESULTS / "sensitivity.md").write_text("\n".join(lines) + "\n")
-    plot(rows)
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    plot(rows, stem)
 
 
-def plot(rows) -> None:
+def plot(rows, stem: str = "sensitivity") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,7 +112,7 @@ def plot(rows) -> None:
         ax.set_ylabel("PSNR minus true-kernel PSNR (dB)")
         ax.axhline(0, color="grey", lw=0.5)
         ax.legend(fontsize=7)
-    fig.savefig(RESULTS / "sensitivity.png", dpi=80)
+    fig.savefig(RESULTS / f"{stem}.png", dpi=80)
     plt.close(fig)
 
 
