@@ -41,7 +41,7 @@ import jax.random as jr  # noqa: E402
 
 import _common  # noqa: E402
 import numpy_cmax  # noqa: E402
-from jaxdeblur import Events, KernelConfig, estimate_kernel, kernel_ncc, simulate  # noqa: E402
+from jaxdeblur import Events, KernelConfig, compiler_options, estimate_kernel, kernel_ncc, simulate  # noqa: E402
 from jaxdeblur._bench import eventcv_windows  # noqa: E402  (documented internal: the peer's loop)
 # The profile's single-objective timings need the jitted core's pieces, not yet public:
 from jaxdeblur import _contrast as C  # noqa: E402
@@ -155,7 +155,7 @@ def profile(events, sim, config, repeats):
 
         for what, fn in (("value", jax.vmap(loss)), ("value+gradient",
                                                       jax.vmap(jax.value_and_grad(loss)))):
-            f = jax.jit(fn, compiler_options=C.COMPILER_OPTIONS)
+            f = jax.jit(fn, compiler_options=compiler_options())
             jax.block_until_ready(f(u, x, y, s, p))
             ts = []
             for _ in range(max(repeats, 5)):

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import _contrast
+from ._compile import jit
 from ._deconv import (
     AbstractDeconvolver,
     DeconvConfig,
@@ -148,7 +148,7 @@ def _estimator(devices: tuple):
         # the correlation start, which it gathers (it does not split an FFT's batch axis): three
         # all-gathers of `[B, N]` coarse canvases (1/4 resolution) per call.
         fn = _sharded(fn, devices)
-    return eqx.filter_jit(fn, compiler_options=_contrast.COMPILER_OPTIONS)
+    return jit(fn)
 
 
 def solve_frames(windows: Windows, config: KernelConfig, *, devices=None) -> WindowSolution:

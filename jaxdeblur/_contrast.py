@@ -29,16 +29,6 @@ from ._custom_types import Array, ArrayLike, Float
 
 OBJECTIVES = ("variance", "gradient")
 
-# XLA:CPU compile options for the jitted entry points. jaxlib 0.10's CPU backend hands reductions
-# to YNNPACK fusions that materialise every fused operand (each shifted slice of the smoothing,
-# each broadcast tap) as a full array; under `vmap` over windows that made the objective 10 to 30
-# times slower (measured: 8 windows of 278x358, smoothed-IWE contrast, 24 ms against 2.7 ms).
-# An empty list of YNN fusion types turns them off for our programs only (a per-compile option,
-# not a process-wide flag). Callers composing these functions under their own `jax.jit` can pass
-# the same `compiler_options`.
-COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
-
-
 class Canvas(eqx.Module):
     """Geometry of an IWE canvas (all static: it decides shapes).
 

@@ -70,7 +70,7 @@ _SAMPLE_NAMES = (
     "text", "page", "cat", "immunohistochemistry", "hubble_deep_field", "retina", "colorwheel",
     "logo", "horse", "checkerboard",
 )
-_BUILTIN_PATTERNS = ("circle", "wave", "spiral", "line")
+BUILTIN_PATTERNS = ("circle", "wave", "spiral", "line")
 # Line direction: 30 degrees below the x axis (image coordinates), so both components move.
 _LINE_ANGLE = math.radians(30.0)
 # Wave: unit drift along x plus a sinusoid across (along y) of this relative amplitude, one period.
@@ -84,7 +84,7 @@ def _unit_shape(pattern: str, s: np.ndarray, span: float = 1.0) -> tuple[np.ndar
     """Built-in path shape and its derivative, before scaling.
 
     Args:
-        pattern: one of `_BUILTIN_PATTERNS`.
+        pattern: one of `BUILTIN_PATTERNS`.
         s: `[...]` normalised exposure time (0 at `t_begin`, 1 at `t_end`; outside is margin).
         span: length in `s` of the simulated exposures (1 for one frame; a sequence's first
             exposure start to last exposure end). Only the spiral uses it: its radius grows
@@ -135,10 +135,10 @@ class _Path:
             self.scale = 1.0
             self.builtin = False
         else:
-            if pattern not in _BUILTIN_PATTERNS:
+            if pattern not in BUILTIN_PATTERNS:
                 raise InputError(
                     f"simulate: unknown pattern {pattern!r}; use one of "
-                    f"{', '.join(_BUILTIN_PATTERNS)} or a callable f(s) -> (cx, cy)"
+                    f"{', '.join(BUILTIN_PATTERNS)} or a callable f(s) -> (cx, cy)"
                 )
             self.fn = None
             self.name = pattern

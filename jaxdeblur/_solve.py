@@ -38,6 +38,7 @@ import jax.random as jr
 import numpy as np
 import optimistix as optx
 
+from ._compile import jit
 from . import _contrast
 from ._config import KernelConfig
 from ._custom_types import Array, Float, Int
@@ -477,7 +478,7 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
     the solution held fixed. Derivatives of the solved displacements themselves are not
     provided (the implicit-function adjoint would need forward mode through the hand-written
     reverse-mode adjoint). Use `estimate_windows_jit` for the compiled entry point (it passes
-    `_contrast.COMPILER_OPTIONS`; pass them to your own `jax.jit` too).
+    the project's compiler options, `jaxdeblur.compiler_options()`; pass them to your own `jax.jit` too).
 
     Arguments:
         windows: padded windows (`make_windows`): `[N, L]` positions px, normalised times,
@@ -530,4 +531,4 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
     )
 
 
-estimate_windows_jit = eqx.filter_jit(estimate_windows, compiler_options=_contrast.COMPILER_OPTIONS)
+estimate_windows_jit = jit(estimate_windows)

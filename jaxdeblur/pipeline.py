@@ -18,6 +18,7 @@ from typing import Any
 import equinox as eqx
 import numpy as np
 
+from ._status import FrameStatus
 from ._batch import deconvolve_batch, estimate_kernels
 from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, as_method, deconvolve
 from ._errors import InputError
@@ -136,19 +137,19 @@ def deblur(
         start = time.perf_counter()
         image, c = edi(events, frame, t0, t1)
         timings["edi"] = time.perf_counter() - start
-        return DeblurResult(image, None, None, "deblurred", timings, edi_threshold=c)
+        return DeblurResult(image, None, None, FrameStatus.DEBLURRED, timings, edi_threshold=c)
 
     estimate = estimate_kernel(events, t0, t1, config=config.kernel)
     timings.update({f"kernel_{k}": v for k, v in estimate.timings.items()})
     if not estimate.motion:
-        return DeblurResult(frame, estimate, estimate.kernel, "no_motion", timings)
+        return DeblurResult(frame, estimate, estimate.kernel, FrameStatus.NO_MOTION, timings)
     kernel = estimate.kernel
     if config.frame_scale != 1.0:
         kernel = rasterise_kernel(estimate.trajectory.displacements * config.frame_scale)
     start = time.perf_counter()
     image = np.asarray(deconvolve(frame, kernel, method=config.deconv))
     timings["deconvolve"] = time.perf_counter() - start
-    return DeblurResult(image, estimate, kernel, "deblurred", timings)
+    return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings)
 
 
 def deblur_batch(
@@ -193,7 +194,7 @@ def deblur_batch(
     for i, est in enumerate(estimates):
         timings = {f"kernel_{k}": v for k, v in est.timings.items()}
         if not est.motion:
-            results[i] = DeblurResult(frames[i], est, est.kernel, "no_motion", timings)
+            results[i] = DeblurResult(frames[i], est, est.kernel, FrameStatus.NO_MOTION, timings)
             continue
         kernel = est.kernel
         if config.frame_scale != 1.0:
@@ -216,7 +217,7 @@ def deblur_batch(
             for j, i in enumerate(part):
                 kernel, timings = kernels[i]
                 timings.update(deconvolve=elapsed / len(part), deconvolve_batch=elapsed)
-                results[i] = DeblurResult(images[j], estimates[i], kernel, "deblurred", timings)
+                results[i] = DeblurResult(images[j], estimates[i], kernel, FrameStatus.DEBLURRED, timings)
     return results
 
 
@@ -259,7 +260,7 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
         }
     if result.edi_threshold is not None:
         out["edi_threshold"] = result.edi_threshold
-    if result.status == "no_motion":
+    if result.status == FrameStatus.NO_MOTION:
         out["message"] = "no measurable motion in the exposure: the frame is passed through unchanged"
     return out
 
@@ -407,7 +408,7 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
                                  "events_in_exposure": n_inside}
         entries.append(entry)
         if n_inside == 0:
-            entry["status"] = "too_few_events"
+            entry["status"] = FrameStatus.TOO_FEW_EVENTS
         else:
             todo.append(len(entries) - 1)
     items = [(frames[i].events, frames[i].image, frames[i].t_begin, frames[i].t_end) for i in todo]
@@ -421,7 +422,7 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
         entry = entries[i]
         images[i], entry["status"] = result.image, result.status
         entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
-        if result.status == "deblurred" and result.kernel is not None:  # the PSF deconvolved with
+        if result.status == FrameStatus.DEBLURRED and result.kernel is not None:  # the PSF deconvolved with
             entry["kernel_size"] = int(result.kernel.shape[0])
         if result.kernel_estimate is not None:
             est = result.kernel_estimate
@@ -447,7 +448,7 @@ def _fuse_stream(items, k: int, config: DeblurConfig, window: float):
         res = fuse_frame(
             c, [b.image for b in buffer], [mid(b) for b in buffer], buffer[c].frame.events, k=k,
             config=config.kernel, window_duration=window, motions=motions,
-            skip=[b.entry["status"] != "deblurred" for b in buffer],
+            skip=[b.entry["status"] != FrameStatus.DEBLURRED for b in buffer],
             frame_scale=config.frame_scale, frame_offset=buffer[0].entry["frame"],
         )
         return buffer[c].entry | {"fusion": res.to_report()}, res.image

@@ -66,6 +66,7 @@ from typing import Any
 
 import numpy as np
 
+from ._status import FrameStatus
 from ._errors import InputError
 
 #: Fields of `KernelConfig` swept by `jax.vmap` inside a task (its array fields; window_length
@@ -240,7 +241,7 @@ def load_grid(grid, *, recordings: str | None = None) -> Grid:
 
 
 def _check_simulated(opts: dict, bad) -> dict:
-    from ._simulate import _BUILTIN_PATTERNS
+    from ._simulate import BUILTIN_PATTERNS
 
     out = dict(opts)
     for key in ("images", "patterns"):
@@ -248,8 +249,8 @@ def _check_simulated(opts: dict, bad) -> dict:
         if not isinstance(v, list) or not v or not all(isinstance(s, str) for s in v):
             raise bad(f"dataset 'simulated': \"{key}\" must be a non-empty list of names")
     for pat in out["patterns"]:
-        if pat not in _BUILTIN_PATTERNS:
-            raise bad(f"dataset 'simulated': unknown pattern {pat!r}; choose from {list(_BUILTIN_PATTERNS)}")
+        if pat not in BUILTIN_PATTERNS:
+            raise bad(f"dataset 'simulated': unknown pattern {pat!r}; choose from {list(BUILTIN_PATTERNS)}")
     bl = out.get("blur_length", 40.0)
     bl = bl if isinstance(bl, list) else [bl]
     if not bl or not all(isinstance(b, (int, float)) and not isinstance(b, bool) and b > 0 for b in bl):
@@ -322,11 +323,9 @@ def _batched(windows, config, key, values, names: tuple[str, ...], batch: str = 
 
 @functools.cache
 def _batched_jit():
-    import equinox as eqx
+    from ._compile import jit
 
-    from ._contrast import COMPILER_OPTIONS
-
-    return eqx.filter_jit(_batched, compiler_options=COMPILER_OPTIONS)
+    return jit(_batched)
 
 
 def with_values(config, names: Sequence[str], row: Sequence[float]):
@@ -445,7 +444,7 @@ def _simulated_rows(task: Task, config) -> list[dict]:
     p_in, s_in = psnr(sim.blurred, sim.sharp), ssim(sim.blurred, sim.sharp)
     rows = []
     for row, est in zip(task.combos, ests):
-        common = {"status": "deblurred" if est.motion else "no_motion", "psnr": None, "ssim": None,
+        common = {"status": FrameStatus.DEBLURRED if est.motion else FrameStatus.NO_MOTION, "psnr": None, "ssim": None,
                   "psnr_blurred": p_in, "ssim_blurred": s_in, "velocity_error": _velocity_error(est, sim),
                   "kernel_ncc": kernel_ncc(est.kernel, sim.kernel), "kernel_size": est.kernel.shape[0],
                   "median_gain": est.motion_evidence["median_gain"],
@@ -480,14 +479,14 @@ def _recording_rows(task: Task, config) -> list[dict]:
         if n_inside == 0:
             for row in task.combos:
                 p = _params(task, row, None)
-                rows.append(base | {"config": _config_id(p), **p, "status": "too_few_events", "error": ""})
+                rows.append(base | {"config": _config_id(p), **p, "status": FrameStatus.TOO_FEW_EVENTS, "error": ""})
             continue
         ests, seconds = estimate_sweep(events, t0, t1, config, task.names, task.combos, batch=task.batch)
         for row, est in zip(task.combos, ests):
             p = _params(task, row, None)
             speed = np.hypot(*est.velocities.T)
             rows.append(base | {"config": _config_id(p), **p,
-                                "status": "motion" if est.motion else "no_motion",
+                                "status": FrameStatus.MOTION if est.motion else FrameStatus.NO_MOTION,
                                 "median_gain": est.motion_evidence["median_gain"],
                                 "inconsistency": est.motion_evidence["inconsistency"],
                                 "mean_speed_px_per_s": float(speed.mean()), "kernel_size": est.kernel.shape[0],
@@ -541,14 +540,14 @@ class SweepResult:
 def _summarise(rows: list[dict], grid: Grid, kind: str) -> list[dict]:
     by: dict[str, list[dict]] = {}
     for r in rows:
-        if r.get("status") not in (None, "failed"):
+        if r.get("status") not in (None, FrameStatus.FAILED):
             by.setdefault(r["config"], []).append(r)
     metrics = (("psnr", "ssim", "psnr_blurred", "velocity_error", "kernel_ncc") if kind == "simulated"
                else ("median_gain", "kernel_size", "mean_speed_px_per_s"))
     out = []
     for cid, rs in by.items():
         s = {"config": cid, **{k: rs[0][k] for k in grid.keys if k in rs[0]}, "n": len(rs)}
-        ok = "deblurred" if kind == "simulated" else "motion"
+        ok = FrameStatus.DEBLURRED if kind == "simulated" else FrameStatus.MOTION
         s[f"n_{ok}"] = sum(r["status"] == ok for r in rs)
         for m in metrics:
             vals = [float(r[m]) for r in rs if r.get(m) not in (None, "") and math.isfinite(float(r[m]))]
@@ -602,7 +601,7 @@ def sweep(grid, out_dir, *, recordings: str | None = None, scheduler=None, n_wor
                 t = tasks[i]
                 what = t.item.get("recording", None) or f"{t.item.get('image')}/{t.item.get('pattern')}"
                 failed.append((f"{what} {_config_id(t.static)}", error))
-                rows.append({"scene": what, **t.static, "status": "failed", "error": error})
+                rows.append({"scene": what, **t.static, "status": FrameStatus.FAILED, "error": error})
         seconds = time.perf_counter() - start
     kind = g.dataset[0]
     rows.sort(key=lambda r: (str(r.get("config", "")), str(r.get("scene", "")),

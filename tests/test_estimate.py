@@ -17,7 +17,7 @@ import scipy.linalg
 import scipy.signal
 
 from jaxdeblur import simulate
-from jaxdeblur._contrast import COMPILER_OPTIONS
+from jaxdeblur import compiler_options
 from jaxdeblur._errors import InputError
 from jaxdeblur._estimate import (
     KernelConfig,
@@ -343,9 +343,9 @@ def test_vmap_over_sigma_equals_separate_calls(small_windows):
     def run(sigma):
         return estimate_windows(win, eqx.tree_at(lambda c: c.sigma, cfg, sigma), key).displacement
 
-    batched = jax.jit(jax.vmap(run), compiler_options=COMPILER_OPTIONS)(sigmas)
+    batched = jax.jit(jax.vmap(run), compiler_options=compiler_options())(sigmas)
     single = eqx.filter_jit(eqx.debug.assert_max_traces(run, max_traces=1),
-                            compiler_options=COMPILER_OPTIONS)
+                            compiler_options=compiler_options())
     loop = jnp.stack([single(s) for s in sigmas])
     # Vmapped and single runs sum the IWE in different float orders; the objective (bilinear
     # votes) has kinks wherever an event crosses a pixel edge, so the two solver paths stop a

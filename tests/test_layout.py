@@ -9,18 +9,8 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "jaxdeblur"
 
-# Known cases in modules being reorganised separately (fusion, io and recordings,
-# deconvolution methods); each entry is removed once its module is split.
-ALLOWED_CYCLES = {
-    frozenset({"jaxdeblur._recording", "jaxdeblur.io"}),
-}
-ALLOWED_PRIVATE = {
-    # (importing module, imported module)
-    ("jaxdeblur._batch", "jaxdeblur._deconv"),  # the deconvolution methods' internals
-    ("jaxdeblur.pipeline", "jaxdeblur.fusion"),  # fusion's pair motion (`_pair_motion`)
-    ("jaxdeblur._recording", "jaxdeblur.io"),  # io's format helpers
-    ("jaxdeblur.sweep", "jaxdeblur._simulate"),  # the simulator's pattern names
-}
+ALLOWED_CYCLES: set[frozenset[str]] = set()
+ALLOWED_PRIVATE: set[tuple[str, str]] = set()
 
 
 def _module_name(path: pathlib.Path) -> str:
