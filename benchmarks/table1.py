@@ -206,7 +206,7 @@ def write_markdown(summary, cases, fusion_cases, command, commit, images, stem, 
         + f" Source images: {', '.join(images)}; mean over them.",
         f"Simulator: `{CAMERA}` (band-limited camera: Gaussian optics, pixel-area integration, sampled",
         "exactly at sub-pixel positions), ESIM events, C = 0.2. PSNR dB / SSIM against the sharp",
-        "mid-exposure frame, full frame, grey. Why brick lags: docs/calibration.md (the refit).", "",
+        "mid-exposure frame, full frame, grey. Why brick lags: docs/results_notes.md (table1_estimator.md).", "",
         "| method | " + " | ".join(PATTERNS) + " |", "|---|" + "---|" * len(PATTERNS),
     ]
     for r in ROWS:
