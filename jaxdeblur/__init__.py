@@ -2,7 +2,7 @@
 
 Events recorded during a frame's exposure give the image motion (contrast maximisation, vmapped
 over windows of the exposure); the motion gives the blur kernel; non-blind deconvolution removes
-the blur. See CONTRACT.md conventions in the README.
+the blur. Conventions and interface: docs/contract.md.
 """
 
 from ._errors import InputError as InputError, NotAvailableError as NotAvailableError

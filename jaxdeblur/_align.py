@@ -16,10 +16,10 @@ For a reference frame `J` and a restored neighbour `I`, given the event-predicte
 4. **Warp** (`cv2.warpPerspective`, bicubic) with a validity mask (pixels whose bilinear
    footprint lies inside the neighbour), then the per-pixel **average** of the reference and
    the accepted neighbours that cover the pixel, the reference weighted `reference_weight`
-   (default 2; the paper's plain average is 1). Why: two restorations that look alike can
-   differ by several dB, and no symmetric check can tell which is the better one; with errors
-   of equal size the weighted average keeps most of the gain, while a neighbour `r` times
-   worse than the reference stops helping only at `r^2 > 2 w + 1` (5) instead of 3.
+   (default 2; the paper's plain average is 1). Why: no symmetric check tells which of two
+   similar restorations is better; weighting the reference keeps most of the gain, and a
+   neighbour `r` times worse than the reference stops helping only at `r^2 > 2 w + 1` (5)
+   instead of 3 (docs/calibration.md#reference_weight).
 
 **Quality gate.** The paper reports that fusion makes results worse when ringing is severe. A
 neighbour is used only if every check passes, in this order (the first failure is the
@@ -41,9 +41,9 @@ both are valid:
 - *consensus*: when several neighbours pass, one whose difference ratio exceeds `consensus`
   (1.6) times the smallest is dropped.
 
-The thresholds are a measured, conservative choice, not a guarantee; their calibration, the
-held-out validation (`benchmarks/fusion.py --gate`) and the checks known to reject good
-neighbours are in `docs/calibration.md`.
+The thresholds are conservative, not a guarantee; their calibration, the held-out validation
+(`benchmarks/fusion.py --gate`) and the checks known to reject good neighbours:
+`docs/calibration.md#fusion-gate`.
 
 This is the imperative layer (OpenCV, host-side numpy).
 """

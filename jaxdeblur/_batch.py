@@ -20,7 +20,7 @@ each solver loop's "any window still running" flag, so all devices step together
 On CPU, vmapping frames is slower than looping over them in the steady state (the vmapped
 solver loops run until the slowest of all `B N` windows stops, and padding to the batch's
 bucket adds work); its gain is one compile for a recording instead of one per bucket, and the
-frames axis to shard (benchmarks/results/devices.md).
+frames axis to shard (docs/calibration.md#one-device-frame-by-frame).
 
 Equal to the per-frame functions: each frame gets the PRNG key `estimate_kernel` uses, and its
 sub-pixel jitter and event subsets depend only on its own windows (one key per window, subsets
@@ -336,8 +336,8 @@ def deconvolve_batch(
         batch_size: frames per call (rounded up to a multiple of the device count; the last
             call is padded with copies of its first frame). `None`: all in one.
         vmap: one device only: `True` vmaps the frames in one program, `False` loops over them
-            with `deconvolve`'s program. `None` (default) loops: measured faster on CPU
-            (benchmarks/results/devices.md). With several devices the frames always run as one
+            with `deconvolve`'s program. `None` (default) loops: faster on CPU
+            (docs/calibration.md#one-device-frame-by-frame). With several devices the frames always run as one
             sharded program.
 
     Returns:

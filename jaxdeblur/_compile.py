@@ -22,8 +22,8 @@ import jax
 
 # XLA:CPU compile options of the jitted entry points. jaxlib 0.10's CPU backend hands reductions
 # to YNNPACK fusions that materialise every fused operand (each shifted slice of the smoothing,
-# each broadcast tap) as a full array; under `vmap` over windows that made the objective 10 to 30
-# times slower (8 windows of 278x358, smoothed-IWE contrast: 24 ms against 2.7 ms). An empty
+# each broadcast tap) as a full array, which slows the vmapped objective several times over
+# (docs/calibration.md#xla-cpu-compiler-options). An empty
 # list of YNN fusion types turns them off for our programs only (a per-compile option, not a
 # process-wide flag).
 CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}

@@ -27,8 +27,8 @@ class KernelConfig(eqx.Module):
     Attributes:
         n_windows: `N`, number of windows per exposure (static).
         window_length: `T / D` (1 = windows tile the exposure; > 1 overlap; longer windows
-            average sub-pixel artefacts better but bend more on turning paths; the default's
-            measurement: docs/calibration.md).
+            average sub-pixel artefacts better but bend more on turning paths; the default:
+            docs/calibration.md#window_length).
         max_events: cap on events per window, seeded uniform subsample; `None` = no cap
             (static: it bounds the padded length).
         round_down: pad windows to the bucket length at or below the busiest window's count,
@@ -45,7 +45,8 @@ class KernelConfig(eqx.Module):
         smoothing_radius: half-width of the smoothing kernel, px (static).
         fov_taper: warped events are weighted down to 0 over this many px at the sensor's
             border (`_contrast.fov_weights`: the field of view's edge does not move with the
-            content and pulls weakly constrained components towards zero); 0 = off (static).
+            content and pulls weakly constrained components towards zero; docs/calibration.md#fov_taper); 0 = off
+            (static).
         jitter: seeded uniform sub-pixel jitter of +-0.5 px on event coordinates (static).
         max_displacement: largest displacement per window the initialisation covers, px per
             axis (static: it sets the search range and the canvas border).
@@ -67,9 +68,9 @@ class KernelConfig(eqx.Module):
         max_steps: step budget of the first (coarse) solve per window (static); a vmapped
             solve runs until its slowest window stops.
         rtol, atol: solver tolerances (static). `atol` is in px: a solve stops when an
-            accepted step moves less than about `atol` (float32 rounding of the contrast sum
-            makes the objective noisy below about 0.01 px, where a tighter tolerance only
-            spends steps backtracking).
+            accepted step moves less than about `atol` (the float32 contrast is noise below
+            about 0.01 px, where a tighter tolerance only spends steps backtracking;
+            docs/calibration.md#rtol-and-atol).
         consistency: run the consistency pass (static).
         taper: time weighting of the events in a window, `"none"`, `"triangle"` or `"hann"`
             (static); with `window_length` above 1 it keeps windows long (more events, more of
@@ -95,14 +96,15 @@ class KernelConfig(eqx.Module):
             degrees), so a direction its events determine `r` times worse than the best
             follows the model through its neighbours once `r` is above about `1 / (34 lambda)`
             (0.6 at the default: the model carries every direction about as much as the
-            window's own events). 0 = off. Why 0.05: docs/calibration.md.
+            window's own events). 0 = off. Why 0.05:
+            docs/calibration.md#trajectory_stiffness-and-the-turning-prior.
         min_improvement, max_inconsistency: the frame shows measurable motion when the
             median over windows of the relative contrast gain of the solution over zero
             motion exceeds `min_improvement`, or when that gain is positive and the windows
             agree: the median of `|u_i - prediction_i| / |u_i|` (prediction from the
             neighbours, as in the consistency pass) is below `max_inconsistency`. Otherwise
-            the kernel is a delta and `motion` is False (the thresholds' measurements on moving
-            and still scenes: docs/calibration.md).
+            the kernel is a delta and `motion` is False (thresholds between moving and still
+            scenes: docs/calibration.md#min_improvement-and-max_inconsistency-motion-detection).
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
     """

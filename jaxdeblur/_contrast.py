@@ -2,8 +2,8 @@
 
 Paper section 3.1.1. Coordinates are px (x = column, y = row, pixel centres at integers); time
 inside a window is normalised, `s = (t - t_ref) / T` in `[-1/2, 1/2]`, and the unknown is the
-displacement of the content over the window, `u = v T` px (ALGORITHMS.md section 2: a unit step
-is then one pixel, whatever the speed). The warp of eq. 1, `x' = x + (t_ref - t) v`, becomes
+displacement of the content over the window, `u = v T` px (a unit step is then
+one pixel, whatever the speed; docs/algorithms.md). The warp of eq. 1, `x' = x + (t_ref - t) v`, becomes
 `x' = x - s u`.
 
 The IWE lives on a canvas: the sensor, scaled by `1 / scale` (a coarse canvas for the grid
@@ -13,8 +13,8 @@ holds sensor position `(x, y) = ((c - pad) * scale, (r - pad) * scale)`.
 
 Bilinear voting has a hand-written reverse-mode derivative (`jax.custom_vjp`): the adjoint of
 bilinear voting is bilinear sampling, so the gradient with respect to the event positions is
-one gather of the cotangent image (ALGORITHMS.md section 2 measured autodiff through the
-scatter at about twice the cost). Everything else (smoothing, objectives) is plain JAX and
+one gather of the cotangent image (cheaper than autodiff through the scatter:
+docs/calibration.md#objective-implementation). Everything else (smoothing, objectives) is plain JAX and
 differentiates by autodiff, so gradients with respect to the smoothing sigma are exact too.
 """
 
@@ -101,8 +101,9 @@ def splat_bilinear(
 def _splat_fwd(xc, yc, w, height, width):
     idx, fx, fy, inside = _corners(xc, yc, height, width)
     wv = jnp.where(inside, w, 0.0)
-    # One scatter of 4-wide rows into a [pixels, 4] array, then shift-and-add: measured faster
-    # on CPU than four scatters of single values (one index computation, contiguous updates).
+    # One scatter of 4-wide rows into a [pixels, 4] array, then shift-and-add: faster on CPU
+    # than four scatters of single values (one index computation, contiguous updates;
+    # docs/calibration.md#objective-implementation).
     votes = wv[:, None] * _bilinear_weights(fx, fy)
     acc = jnp.zeros((height * width, 4), votes.dtype).at[idx].add(votes, mode="promise_in_bounds")
     acc = acc.reshape(height, width, 4)
@@ -118,7 +119,8 @@ def _splat_fwd(xc, yc, w, height, width):
 def _splat_bwd(height, width, res, g):
     idx, fx, fy, wv, inside = res
     # Adjoint of shift-and-add: the 4 corner values of the cotangent at every top-left pixel,
-    # gathered as one 4-wide row per event (measured faster under vmap than 4 separate gathers).
+    # gathered as one 4-wide row per event (faster under vmap than 4 separate
+    # gathers: docs/calibration.md#objective-implementation).
     gp = jnp.pad(g, ((0, 1), (0, 1)))
     corners = jnp.stack([gp[:-1, :-1], gp[:-1, 1:], gp[1:, :-1], gp[1:, 1:]], axis=-1)
     c = corners.reshape(height * width, 4).at[idx].get(mode="promise_in_bounds")
@@ -161,7 +163,7 @@ def gaussian_taps(sigma: Float[ArrayLike, ""], radius: int) -> Float[Array, " 2*
 
 def smooth(img: Float[Array, "h w"], taps: Float[Array, " k"]) -> Float[Array, "h w"]:
     """Separable convolution with symmetric `taps`, zero outside (shifted slices: XLA fuses
-    them; measured about 18x faster than `lax.conv` for 7 taps at 320x240 on CPU)."""
+    them; faster than `lax.conv` on CPU: docs/calibration.md#objective-implementation)."""
     r = (taps.shape[0] - 1) // 2
     if r == 0:
         return img * taps[0]
@@ -213,13 +215,12 @@ def fov_weights(
     The sensor's field of view is a structure that does not move with the content: warped by
     `u`, the events of a window fill the sensor rectangle shifted by `-s u` at each time `s`,
     so the IWE has an edge at the border that is sharpest at `u = 0`. On scenes whose texture
-    constrains one direction weakly that edge pulls the estimate towards zero along it (brick,
-    a straight path at 30 degrees: the weak component 6 % short; with an 8 px taper 1 %).
+    constrains one direction weakly that edge pulls the estimate towards zero along it
+    (docs/calibration.md#fov_taper).
     Weighting each event by where it lands (warped position, so the weight is fixed in the
     IWE's frame) hides the edge: a smoothstep `3 t^2 - 2 t^3` (`t` the distance to the nearest
-    border over `taper`, clipped to [0, 1]) in x times one in y; 1 beyond `taper` px. (A
-    `sin^2` ramp of each of the four distances cost 65 % more time per estimate than no taper,
-    measured at 250 k events; this form 22 to 41 % in three one-off timings.)
+    border over `taper`, clipped to [0, 1]) in x times one in y; 1 beyond `taper` px (cheaper
+    than a ramp of each of the four distances: docs/calibration.md#fov_taper).
 
     Arguments:
         xw, yw: `[n]` warped positions, sensor px.
@@ -261,8 +262,8 @@ def contrast(img: Float[Array, "h w"], objective: str) -> Float[Array, ""]:
 # value = H' M H - c (sum H)^2 / P and its gradient image is 2 (M H - c sum H / P): one
 # application of M serves the value and the gradient, and bilinear sampling of that image at
 # the warped events gives the gradient with respect to their positions. Autodiff of the same
-# computation transposes every shifted slice of the smoothing; measured on CPU at 8 windows of
-# 25k events, vmapped: about 13 ms per value-and-gradient this way, 30 to 40 ms by autodiff.
+# computation transposes every shifted slice of the smoothing, so one operator application serving value
+# and gradient is cheaper (docs/calibration.md#objective-implementation).
 
 
 def _apply_operator(img, taps, objective):

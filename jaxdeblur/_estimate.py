@@ -60,7 +60,7 @@ class KernelEstimate:
     """Result of `estimate_kernel` for one exposure (host-side numpy arrays).
 
     Attributes:
-        kernel: `[k, k]` float32 PSF (CONTRACT conventions), a delta when `motion` is False.
+        kernel: `[k, k]` float32 PSF (docs/contract.md conventions), a delta when `motion` is False.
         velocities: `[N, 2]` content velocity px/s at the window centres (zero when
             `motion` is False).
         window_velocities: `[N, 2]` px/s, each window's linear-warp estimate (displacement over

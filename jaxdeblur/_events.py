@@ -1,6 +1,6 @@
 """The event packet: host-side arrays, validated once at construction.
 
-Conventions (CONTRACT.md): `x` is the column `0..W-1`, `y` the row `0..H-1`, `t` in seconds
+Conventions (docs/contract.md#1-conventions): `x` is the column `0..W-1`, `y` the row `0..H-1`, `t` in seconds
 (float64), polarity `+1/-1` (int8), `sensor_size = (width, height)`.
 
 Ordering rule: timestamps must be non-decreasing. Unsorted input is sorted (stable, so

@@ -1,6 +1,6 @@
 """Rasterise a displacement trajectory into a blur kernel (PSF).
 
-CONTRACT conventions: `K` is 2-D float32, odd size, non-negative, sums to 1, `K[row, col]`;
+Kernel convention (docs/contract.md#1-conventions): `K` is 2-D float32, odd size, non-negative, sums to 1, `K[row, col]`;
 it is the time density of the content displacement `d(t)` over the exposure, and displacement
 `(dx, dy)` px lands at `K[k//2 + dy, k//2 + dx]`, so `K[k//2, k//2]` is zero displacement and
 `blurred = scipy.signal.convolve2d(sharp_mid, K, mode="same")`.
@@ -18,7 +18,7 @@ from ._custom_types import Array, ArrayLike, Float
 from ._errors import InputError
 from ._trajectory import dense_trajectory, point_velocities
 
-MAX_STEP = 0.25  # px between splatted points (ALGORITHMS.md section 3)
+MAX_STEP = 0.25  # px between splatted points (docs/calibration.md#max_step)
 
 
 def kernel_size_for(displacements: np.ndarray) -> int:
@@ -184,7 +184,7 @@ def kernel_from_displacements(
 
     Returns:
         `[size, size]` kernel, non-negative, summing to 1, `K[size//2, size//2]` at zero
-        displacement (CONTRACT conventions).
+        displacement (docs/contract.md conventions).
     """
     u = jnp.asarray(displacements)
     if not jnp.issubdtype(u.dtype, jnp.floating):

@@ -1,7 +1,7 @@
 """Image and kernel quality metrics (host-side, numpy and scikit-image).
 
 `psnr` and `ssim` wrap scikit-image's implementations with `data_range=1` (images are float
-in `[0, 1]`, CONTRACT.md) and an optional border crop; `kernel_ncc` scores a blur kernel
+in `[0, 1]`, docs/contract.md) and an optional border crop; `kernel_ncc` scores a blur kernel
 against the true one at zero shift, so that a kernel of the right shape but the wrong centring
 (e.g. not aligned with mid-exposure) scores low.
 """
@@ -68,7 +68,7 @@ def kernel_ncc(k_est, k_true) -> float:
     right in shape but displaced scores low on purpose.
 
     Args:
-        k_est, k_true: 2-D non-negative arrays with odd sides (CONTRACT.md kernels).
+        k_est, k_true: 2-D non-negative arrays with odd sides (docs/contract.md kernels).
     """
     a = np.asarray(k_est, np.float64)
     b = np.asarray(k_true, np.float64)

@@ -46,12 +46,12 @@ def _turning_grams(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 #: Reweighting passes of the refit, the Cauchy scale in median residuals, and the residual
-#: (px along a window's best-determined direction) below which nothing counts as an outlier:
-#: about the per-window noise of the contrast maximum on simulated scenes.
+#: (px along a window's best-determined direction) below which nothing counts as an outlier
+#: (docs/calibration.md#robust_passes-outlier_scale-residual_floor).
 ROBUST_PASSES, OUTLIER_SCALE, RESIDUAL_FLOOR = 2, 3.0, 0.05
 #: A window whose curvature has an eigenvalue below `-SADDLE_RATIO` times its largest is not at
 #: a maximum and gets no weight (flat directions within noise stay above it, a failed solve
-#: falls far below; docs/calibration.md).
+#: falls far below; docs/calibration.md#saddle_ratio).
 SADDLE_RATIO = 0.05
 
 

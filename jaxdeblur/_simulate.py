@@ -3,7 +3,7 @@
 A sensor-sized crop window moves over a larger source image (the paper's section 4.1.1). The
 window centre follows a path `c(s)`, `s = (t - t_begin) / exposure` the normalised exposure
 time; the scene content on the sensor therefore moves by `d(t) = -(c(t) - c(t_mid))` px
-(CONTRACT.md displacement trajectory, `d(t_mid) = 0`).
+(docs/contract.md displacement trajectory, `d(t_mid) = 0`).
 
 Rendering (`render=`, `_Renderer`) models the camera. "bandlimited" treats the source as a
 piecewise-constant scene (one box per source pixel) seen through a Gaussian optical PSF
@@ -20,11 +20,10 @@ of that scene's pixel-scale edges, which a camera's optics would remove.)
 The crop is pixel-aligned at mid-exposure, so the sharp frame is the camera's image of an exact
 crop of the source. The blurred frame is the trapezoid rule over the sub-frames of the exposure
 and the ground-truth kernel splats the same `d(t_k)` and weights bilinearly. With "bilinear",
-every sub-frame is the sharp frame convolved with its 2x2 bilinear kernel, so the CONTRACT blur
+every sub-frame is the sharp frame convolved with its 2x2 bilinear kernel, so the docs/contract.md blur
 model `blurred = convolve2d(sharp, kernel, "same")` holds to float rounding away from the
 border. With "bandlimited" it holds to the precision of that bilinear splat for a band-limited
-image: measured 59-72 dB PSNR at 320x240 (camera, astronaut, brick; circle, wave, spiral;
-0.5 px optics), 43 dB on an upscaled white-noise source (content up to the Nyquist rate).
+image (docs/calibration.md#render-and-optical_blur).
 
 Events follow ESIM (Rebecq et al. 2018): per pixel `L = log(I + eps)` with `eps = 1e-3` on
 `[0, 1]` intensities, a reference level per pixel initialised at the first sub-frame, and, for
@@ -54,13 +53,9 @@ HOT_PIXEL_RATE = 1000.0
 MIN_THRESHOLD = 0.01
 #: Camera models of `simulate(render=...)` (see `_Renderer`).
 RENDERS = ("bandlimited", "bilinear")
-#: Default camera: bilinear without optics, the exact blur model (the simulator before the
-#: band-limited camera existed; other modules' tests pin its numbers). Measured with
-#: `render="bandlimited", optical_blur=0.5` (the physically right camera, and what
-#: benchmarks/table1.py uses): median velocity error of the estimator over the Table 1 cases
-#: (camera, astronaut, brick x circle, wave, spiral) 2.0 % against 2.4 % bilinear, better in
-#: 6 of 9; of 0.5, 0.7 and 1.0 px optics, 0.5 px was best on brick (circle, wave, spiral:
-#: 3.3, 2.4, 5.8 %; 0.7 and 1.0 px: 3.6-3.7, 3.0-3.3, 7.2-7.5 %).
+#: Default camera: bilinear without optics, the exact blur model (other modules' tests pin its
+#: numbers); benchmarks use `render="bandlimited", optical_blur=0.5`, the physically right
+#: camera (docs/calibration.md#render-and-optical_blur).
 RENDER = "bilinear"
 #: Default optical PSF of the default camera, Gaussian sigma in px (0 = none).
 OPTICAL_BLUR = 0.0
@@ -329,7 +324,7 @@ class _Renderer:
 
 
 def _rasterise_kernel(d: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """Kernel (CONTRACT convention) from displacements, bilinear weights.
+    """Kernel (docs/contract.md convention) from displacements, bilinear weights.
 
     Args:
         d: `[M, 2]` content displacements `(dx, dy)` px relative to mid-exposure.
@@ -484,8 +479,8 @@ class Simulation:
         t_begin, t_end: the exposure, s.
         trajectory_times: `[M]` s, the sub-frame times (margins included).
         trajectory: `[M, 2]` px, content displacement `(dx, dy)` at those times, relative to
-            `t_mid` (CONTRACT: `d(t_mid) = 0`).
-        kernel: `[k, k]` float32, ground-truth PSF (CONTRACT convention).
+            `t_mid` (docs/contract.md: `d(t_mid) = 0`).
+        kernel: `[k, k]` float32, ground-truth PSF (docs/contract.md convention).
         params: JSON-serialisable description (all arguments plus derived quantities).
         timings: wall time per stage, s (`setup`: source and plan; `frames`: blurred and
             sharp; `render`: grey
@@ -642,7 +637,8 @@ def simulate(
         half a pixel to make it so), which makes `sharp` the camera's image of an exact crop of
         the source; the blur model `convolve2d(sharp, kernel, "same") == blurred` holds away
         from a `k // 2` border (without `frame_noise`) to float rounding with
-        `render="bilinear"`, to about 60 dB PSNR with "bandlimited" (module docstring).
+        `render="bilinear"`, to the precision of the bilinear splat with "bandlimited"
+        (docs/calibration.md#render-and-optical_blur).
     """
     clock = time.perf_counter
     t_start = clock()
@@ -1012,8 +1008,8 @@ class SequenceFrame:
         t_begin, t_end: the exposure, s.
         trajectory_times: `[M]` s, the exposure's sub-frame times.
         trajectory: `[M, 2]` px, content displacement at those times relative to this frame's
-            mid-exposure (CONTRACT: `d(t_mid) = 0`).
-        kernel: `[k, k]` float32 ground-truth PSF (CONTRACT convention):
+            mid-exposure (docs/contract.md: `d(t_mid) = 0`).
+        kernel: `[k, k]` float32 ground-truth PSF (docs/contract.md convention):
             `convolve2d(sharp, kernel, "same") == blurred` away from the border (to the
             renderer's precision, see the module docstring).
     """
@@ -1290,7 +1286,7 @@ def write_simulation(sim: Simulation, out_dir, *, events_format: str = "npz") ->
         "t_end": sim.t_end,
         "units": {
             "time": "s",
-            "kernel": "CONTRACT.md convention",
+            "kernel": "docs/contract.md convention",
             "images": "16-bit PNG, [0, 1] scaled by 65535",
         },
         "sensor_size": list(sim.events.sensor_size),

@@ -88,7 +88,8 @@ class WindowSolution(eqx.Module):
         curvature: `[N, 2, 2]` Hessian of the loss in the displacement at the solution, per
             px^2 (central differences of its gradient, 0.5 px, on the coarse solve's canvas
             and events, scaled to the full loss): how well the events determine each direction
-            (on anisotropic texture one eigenvalue is 10 to 50 times the other).
+            (on anisotropic texture one eigenvalue is much larger: docs/algorithms.md, aperture
+            problem).
     """
 
     params: Float[Array, "n p"]

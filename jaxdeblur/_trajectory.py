@@ -11,7 +11,7 @@ over the interval (eq. 5) gives closed forms for equally spaced samples:
     last:      d_{N-1} = D (25 v_{N-1} - 2 v_{N-2} + v_{N-3}) / 24
 
 The position curve is the running integral of these quadratics (continuous across interval
-ends), shifted so that it is 0 at mid-exposure (CONTRACT: `d(t_mid) = 0`).
+ends), shifted so that it is 0 at mid-exposure (docs/contract.md: `d(t_mid) = 0`).
 
 All functions are pure JAX (jit, vmap and grad work; shapes are static) and, given numpy
 arrays, run in numpy instead (float64, no dispatch cost: the host side of `estimate_kernel`).
@@ -84,9 +84,8 @@ def taper_weights(s: Float[ArrayLike, "..."], taper: str) -> Float[Array, "..."]
 def regression_factor(taper: str = "none") -> float:
     """`kappa` in `slope = v(t_i) + kappa v'' T^2`: the bias of a (weighted) least-squares line
     fitted to motion over a window of length `T`, `<s^4>_w / (6 <s^2>_w)` for time weights `w`
-    on `s in [-1/2, 1/2]`: 1/40 untapered, 1/60 triangle, 0.0131 Hann. (The chord would be 1/24;
-    measured on simulated circles and spirals, untapered contrast maxima sat at 0.6 of the
-    chord's bias on average, i.e. 1/40.)"""
+    on `s in [-1/2, 1/2]`: 1/40 untapered, 1/60 triangle, 0.0131 Hann (the chord would be 1/24:
+    docs/calibration.md#midpoint_correction-and-regression_factor)."""
     if taper == "none":
         return 1.0 / 40.0
     if taper == "triangle":

@@ -163,7 +163,7 @@ def make_windows(
         k = idx.size
         x[i, :k] = events.x[idx]
         y[i, :k] = events.y[idx]
-        # Relative time in float64 first, then float32 (CONTRACT: absolute times do not fit).
+        # Relative time in float64 first, then float32 (absolute times do not fit float32; docs/contract.md#1-conventions).
         s[i, :k] = (events.t[idx] - times[i]) / length
         p[i, :k] = events.p[idx]
     windows = Windows(x=x, y=y, s=s, p=p, count=count, sensor_size=tuple(events.sensor_size))

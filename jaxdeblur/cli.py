@@ -1,6 +1,6 @@
 """The `jaxdeblur` command line.
 
-Exit codes (CONTRACT.md): 0 success; 2 bad input or usage, one line on stderr naming the file
+Exit codes (docs/contract.md#7-exit-codes): 0 success; 2 bad input or usage, one line on stderr naming the file
 and the problem; 1 internal error (set JAXDEBLUR_DEBUG=1 to see its traceback). Heavy imports (JAX) happen inside the subcommand handlers so
 that `--help` is instant.
 """

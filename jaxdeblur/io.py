@@ -110,7 +110,7 @@ def _parse_text_lines(path: pathlib.Path, lines: list[bytes], line_no: int, comm
     """`[m, 4]` float64 rows `t x y p` of a block of lines (comments and blank lines skipped)."""
     # np.loadtxt (a C parser) on blocks of lines: blocks keep memory flat (a whole file would
     # hold an [n, 4] float64), and loadtxt refuses a line whose column count differs, so a
-    # short line cannot borrow from the next (timings: `docs/calibration.md`).
+    # short line cannot borrow from the next (timings: `docs/calibration.md#text-parsing-in-blocks`).
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "loadtxt: input contained no data")
         try:

@@ -301,7 +301,7 @@ def deblur_recording(
 
     `devices` (default `jax.devices()`): with one device and no `batch_size`, frames are
     deblurred one at a time (`deblur`; on a CPU this is faster than a batch, which pads every
-    frame's windows to the busiest one's length: `benchmarks/results/devices.md`); otherwise
+    frame's windows to the busiest one's length: `docs/calibration.md#one-device-frame-by-frame`); otherwise
     `batch_size` frames (default: one per device) at a time go through `deblur_batch`,
     sharded over the devices, with one compiled program for the whole recording (every frame's
     windows are padded to the recording's busiest window).

@@ -40,8 +40,8 @@ task per (scene or recording chunk, static combination); `deconv` is looped insi
 after the estimate it does not change (so the kernels are not estimated once per method).
 Each vmapped lane agrees with a separate `deblur` call with that config, but not bit for bit:
 the batched program sums the IWEs in another float order, and the solver carries that to about
-0.01 px per window (benchmarks/results/sweep.md; more on small scenes with capped windows).
-On a CPU the vmapped solve is not faster than separate calls (measured 0.4x: every lane's
+0.01 px per window (docs/calibration.md#sweeps-vmap-against-laxmap).
+On a CPU the vmapped solve is not faster than separate calls (every lane's
 while loop runs until the slowest lane stops, and the consistency pass's `lax.cond` becomes a
 select that runs the re-solve for every lane); `"batch": "map"` runs the combos one after
 another in one program (`jax.lax.map`), as fast as separate calls.
@@ -352,7 +352,7 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
         combos: `[M]` tuples of their values.
         batch: `"vmap"` (one batched solve) or `"map"` (`jax.lax.map`: the combos one after
             another in one compiled program). On a CPU, vmap is the slower of the two
-            (benchmarks/results/sweep.md): under `vmap` every lane's while loop runs until the
+            (docs/calibration.md#sweeps-vmap-against-laxmap): under `vmap` every lane's while loop runs until the
             slowest lane stops, and the batched `lax.cond` of the consistency pass runs its
             re-solve branch for every lane.
 

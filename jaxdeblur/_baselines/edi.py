@@ -7,8 +7,8 @@ exposure mean of `L(t)`, so `B = L(t_ref) * mean_t exp(c E(t))` and
 minimising an image-sharpness energy.
 
 Which energy: every `c` fits the blur model exactly, so `c` can only come from an image prior.
-Pan et al.'s total variation plus edge agreement with the events was tried first and picked
-the smallest candidate on every simulated scene (total variation grows with `c` because the
+Pan et al.'s total variation plus edge agreement with the events picks the smallest candidate
+on every simulated scene (total variation grows with `c` because the
 restored texture is sharper, and the edge agreement barely changes), i.e. no deblurring. The
 scale-invariant normalised sparsity of the gradient, `||grad L||_1 / ||grad L||_2` (Krishnan,
 Tay and Fergus, CVPR 2011), falls as the frame sharpens without rewarding mere amplification;

@@ -190,7 +190,8 @@ def deconvolve(
         method: the method with its settings: `Cho(...)`, `HyperLaplacian(...)`,
             `Wiener(...)`, `RichardsonLucy(...)` or any `AbstractDeconvolver`; `None`
             (default) is `Cho()`. Settings left `None` (`lam`, `sigma`) are set from
-            `estimate_noise(image, kernel)` by the measured rules. Compatibility form: a name,
+            `estimate_noise(image, kernel)` by the rules of
+            docs/calibration.md#noise-adaptive-regularisation. Compatibility form: a name,
             `"cho"`, `"hyperlaplacian"`, `"wiener"` or `"rl"` (or `None` for `"cho"`), with
             `config` its settings.
         config: with a method name (or `None`) only: that method's settings (`ChoConfig`,

@@ -1,6 +1,6 @@
 """Cho, Wang and Lee (ICCV 2011), "Handling outliers in non-blind image deconvolution".
 
-Re-implemented from the algorithm as the paper and ALGORITHMS.md section 4 describe it:
+Re-implemented from the algorithm as the paper describes it (docs/algorithms.md#5-non-blind-deconvolution-32-jaxdeblur_deconv):
 
 - Data model: an observed pixel `b` is an inlier, `b ~ N((k * l), sigma^2)`, with prior
   probability `1 - outlier_prob`, or an outlier with uniform density on `[0, 1]`. A pixel whose
@@ -37,7 +37,7 @@ class Cho(AbstractDeconvolver):
 
     Attributes:
         lam: prior weight (data weight 1); `None` sets it from the frame's noise level by the
-            measured rule in `_noise.py`. The paper uses 0.003 to 0.01.
+            rule in `_noise.py` (docs/calibration.md#noise-adaptive-regularisation). The paper uses 0.003 to 0.01.
         sigma: inlier noise standard deviation, intensity units (`[0, 1]` scale); `None` sets
             it from the noise level (never below the paper's 5/255).
         outlier_prob: prior probability of an outlier pixel (paper: 0.1).
@@ -51,11 +51,9 @@ class Cho(AbstractDeconvolver):
         outliers: `False` turns the inlier/outlier model off (every frame pixel weight 1): the
             same solver without outlier handling, for comparison (static).
 
-    The default iteration counts (10 x 15 + 10 preconditioned CG steps) are a measured trade
-    (benchmarks/results/deconvolution.md): on the 320x240 test frames they came 0.4 to 1.8 dB
-    below the paper's 15 x 25 on clean frames and 0.0 to 0.5 dB below with noise 0.01, in
-    about 45 % of the time. `Cho.paper()` gives the paper's settings, `Cho.fast()`
-    fewer iterations for large frames.
+    The default iteration counts (10 x 15 + 10 preconditioned CG steps) trade a fraction of a
+    dB to under 2 dB for about half the paper's time (docs/calibration.md#cho-iteration-counts).
+    `Cho.paper()` gives the paper's settings, `Cho.fast()` fewer iterations for large frames.
 
     `ChoConfig` is the same class under its compatibility name (`method="cho",
     config=ChoConfig(...)`).
@@ -76,8 +74,8 @@ class Cho(AbstractDeconvolver):
 
     @classmethod
     def fast(cls) -> "Cho":
-        """6 x 12 + 8 CG steps, noise-adaptive: half the default's work (1 MP frame: 0.5 dB
-        below the default in 55 % of its time, measured)."""
+        """6 x 12 + 8 CG steps, noise-adaptive: half the default's work
+        (docs/calibration.md#cho-iteration-counts)."""
         return cls(outer_iterations=6, cg_iterations=12, init_cg_iterations=8)
 
     @classmethod
@@ -135,7 +133,8 @@ def _prior_terms(x, cfg: Cho, gaussian: bool):
             if gaussian:
                 wmap = cfg.w0 * rho
             else:
-                # exp/log rather than `**`: measured 4x faster on the CPU, same values.
+                # exp/log rather than `**`: faster on CPU, same values
+                # (docs/calibration.md#implementation-choices).
                 log_mag = jnp.log(jnp.maximum(jnp.abs(d(x)), cfg.irls_floor))
                 wmap = rho * cfg.w0 * jnp.exp((cfg.alpha - 2.0) * log_mag)
             terms.append((d, d_t, wmap))

@@ -1,13 +1,13 @@
 """FFT machinery shared by the deconvolution methods.
 
-Geometry. A frame of `h x w` px blurred by a `k x k` kernel (CONTRACT.md convention: true
+Geometry. A frame of `h x w` px blurred by a `k x k` kernel (docs/contract.md convention: true
 convolution, `K[k//2, k//2]` is zero displacement) depends on the latent image over
 `(h + k - 1) x (w + k - 1)` px: the `c = k//2` px band around the frame is seen by the frame's
 border pixels but lies outside it. Every method here solves for that enlarged latent image, on a
 grid rounded up to an FFT-friendly size, with the frame placed at offset `(c, c)`. Pixels of the
 grid outside the frame carry zero data weight: they are unknowns fixed only by the prior and by
 their blur into the frame, so the circular wrap of the FFT never enters the data term (the
-largest single effect on PSNR near the border, ALGORITHMS.md section 4).
+largest single effect on PSNR near the border: docs/algorithms.md).
 
 Why the frame sits at offset `c`: with the kernel's centre moved to grid index `(0, 0)`, the
 circular blur at latent index `(i + c, j + c)` reads latent rows `i .. i + 2c`, all inside the
@@ -29,8 +29,7 @@ def fft_size(n: int) -> int:
     """The smallest even 5-smooth integer (`2^a 3^b 5^c`, `a >= 1`) that is `>= n`.
 
     Even because the real FFT halves the last axis; 5-smooth because the CPU FFT is fast on
-    those sizes (measured at 320 rows: 300..420 columns of 5-smooth length all ran within 20 %
-    of linear cost, while 7-smooth lengths such as 336 and 343 were 30-60 % slower).
+    those sizes (docs/calibration.md#fft_size-and-padded_kernel_size).
     """
     n = max(int(n), 2)
     while True:

@@ -32,16 +32,16 @@ class HyperLaplacian(AbstractDeconvolver):
     Attributes:
         lam: prior weight (data weight 1/2); `None` sets it from the frame's noise. The
             paper's `lambda` is `1 / lam` in this scaling.
-        alpha: exponent of the gradient prior (paper: 2/3 or 1/2; 0.8 measured 0.3 dB better
-            on clean and 0.85 dB on noisy 320x240 frames than 2/3).
+        alpha: exponent of the gradient prior (paper: 2/3 or 1/2; 0.8 here:
+            docs/calibration.md#hyper-laplacian-settings).
         beta0: first splitting weight (relative to the prior).
         beta_rate: factor between continuation steps.
         continuation_steps: number of `beta` values (static; the paper's 6 reach 181, the
-            default 8 reach 1448: measured +0.8 dB on clean frames).
+            default 8 reach 1448: docs/calibration.md#hyper-laplacian-settings).
         inner_iterations: w-step / x-step pairs per `beta` (static).
         cg_iterations: preconditioned CG steps per x-step (static). The masked x-step is
             ill-conditioned where the kernel's spectrum is small (a wave path's near-straight
-            stretch): 10 steps instead of 3 measured +2 to +4 dB on clean 320x240 frames.
+            stretch), so it needs more steps than the paper's 3 (docs/calibration.md#hyper-laplacian-settings).
 
     `HyperLaplacianConfig` is the same class under its compatibility name.
     """

@@ -68,8 +68,8 @@ def weighted_stencil(weight_maps, taps=TAPS) -> dict[tuple[int, int], Array]:
 
     `(D^T W D p)_i = sum_{a, b} f_a f_b W_{i-a} p_{i-a+b}`, so offset `o = b - a` gets
     `f_a f_b W` shifted by `a`. Applying the 13-point stencil (`apply_stencil`) costs half of
-    applying the five filters and their adjoints one by one (measured 0.75 vs 1.5 ms on a
-    324x432 grid), and the maps are built once per IRLS round, not once per CG step.
+    applying the five filters and their adjoints one by one (docs/calibration.md#implementation-choices),
+    and the maps are built once per IRLS round, not once per CG step.
     `weight_maps` may hold scalars (then so do the coefficients).
     """
     coeffs: dict[tuple[int, int], Array] = {}

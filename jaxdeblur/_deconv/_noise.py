@@ -3,8 +3,8 @@
 
 The rules map the estimated noise standard deviation of the BLURRED frame (read with the
 kernel's help, see `estimate_noise`) to the regularisation weight of each method. Their constants come from the sweep that
-`python benchmarks/deconvolution.py` runs and writes to `benchmarks/results/deconvolution.md`
-(section "Noise-adaptive defaults"): see there for the measurement behind each number.
+`python benchmarks/deconvolution.py` runs (section "Noise-adaptive defaults" of
+`benchmarks/results/deconvolution.md`; docs/calibration.md#noise-adaptive-regularisation).
 """
 
 import numpy as np
@@ -16,13 +16,11 @@ def estimate_noise(image, kernel=None) -> float:
 
     Args:
         image: `[h, w]` or `[h, w, c]` float in `[0, 1]`. Colour: the mean over channels.
-        kernel: the frame's blur kernel (CONTRACT.md convention), optional. With it, the noise
+        kernel: the frame's blur kernel (docs/contract.md convention), optional. With it, the noise
             is read where the kernel has removed the signal: the median periodogram of the
             (Hann-windowed) frame over the frequencies where `|H| < 0.02`, which for white noise
-            is `sigma^2 ln 2` times the window's energy. Measured on 320x240 frames blurred along
-            30-60 px paths: within 10 % of the true std from 8-bit quantisation alone (0.0011)
-            up to 0.01, while the wavelet estimate below read texture as noise (0.0035-0.0052 on
-            clean gravel and grass frames). Without a kernel, or when fewer than 256
+            is `sigma^2 ln 2` times the window's energy. More accurate than the
+            wavelet estimate below on textured frames (docs/calibration.md#estimate_noise). Without a kernel, or when fewer than 256
             frequencies qualify (a nearly sharp frame), the wavelet estimate is used.
 
     The wavelet estimate: robust spread of the finest diagonal Haar coefficients (the band
@@ -80,16 +78,9 @@ def _wavelet_noise(a: np.ndarray) -> float:
     return float(np.mean(sigmas))
 
 
-# Measured rules: (estimated noise std, best lam) for frames with no added noise (16- and 8-bit)
-# and with 0.0025, 0.005, 0.01 and 0.02 added (8-bit), from the calibration sweep of
-# `benchmarks/deconvolution.py --only calibration` (scenes gravel, coffee, rocket, grass, NOT
-# the test scenes; circle, wave and spiral paths of 45 px; mean PSNR gain over a lam grid per
-# noise level; the noise read by `estimate_noise(frame, kernel)`). Interpolated log-log and
-# clamped at the ends. Re-measured with the rule in place, it lost at most 0.11 dB against
-# the best grid point at any noise level, for any method (results file, "Noise-adaptive
-# defaults").
-# For Cho, lam is close to 0.2 x noise from 0.003 up; a fixed lam right for a clean frame
-# (5e-5) loses 13.7 dB at noise 0.01, one right at 0.01 (2e-3) loses 4.8 dB on a clean frame.
+# (estimated noise std, best lam) per method, from `benchmarks/deconvolution.py --only
+# calibration` (scenes other than the test scenes); interpolated log-log and clamped at the ends
+# (docs/calibration.md#noise-adaptive-regularisation). For Cho, lam is close to 0.2 x noise from 0.003 up.
 _PAPER_SIGMA = 5.0 / 255.0
 
 CHO_LAM = ((0.0003, 5e-5), (0.0012, 1e-4), (0.0028, 5e-4), (0.0052, 1e-3), (0.0101, 2e-3),
@@ -110,8 +101,7 @@ def loglinear(noise: float, table: tuple[tuple[float, float], ...]) -> float:
 def cho_sigma(noise: float) -> float:
     """Inlier std: the paper's 5/255, widened for frames noisier than that allows.
 
-    Measured insensitive on frames without outliers (noise 0.01 and 0.02: 5/255, this rule and
-    4 x noise all within 0.03 dB); the widening keeps pixels a few noise std off the fit from
+    Insensitive where there are no outliers (docs/calibration.md#cho-sigma); the widening keeps pixels a few noise std off the fit from
     being called outliers once the noise exceeds 5/255 / 2.
     """
     return max(_PAPER_SIGMA, 2.0 * noise)

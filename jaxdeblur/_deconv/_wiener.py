@@ -27,8 +27,7 @@ class Wiener(AbstractDeconvolver):
     Attributes:
         lam: weight of `||grad l||^2` (data weight 1); `None` sets it from the frame's noise.
         iterations: preconditioned CG steps (static); 0 gives the plain closed form on the
-            smoothly extended frame. Measured on a 346x260 frame (spiral 60 px, noise 0.005):
-            0 / 3 / 5 / 8 steps gave +9.5 / +10.5 / +10.8 / +11.0 dB at about 2 ms per step.
+            smoothly extended frame (docs/calibration.md#wiener-iterations).
 
     `WienerConfig` is the same class under its compatibility name.
     """
