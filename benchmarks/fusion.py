@@ -1,7 +1,7 @@
 """Frame fusion: PSNR unfused vs fused per simulated sequence, the gate's decisions, timings.
 
-    /work/venv/bin/python benchmarks/fusion.py [--size 320 240] [--frames 5] [--quick]
-    /work/venv/bin/python benchmarks/fusion.py --shifts   (inter-frame shift accuracy only)
+    python benchmarks/fusion.py [--size 320 240] [--frames 5] [--quick]
+    python benchmarks/fusion.py --shifts   (inter-frame shift accuracy only)
 
 For every case (pattern x source image) a sequence of `--frames` exposures (40 ms every 50 ms,
 40 px of blur per exposure) is simulated; every frame is restored twice, with the kernel
@@ -301,7 +301,7 @@ def write_gate(commit, cases, fusions) -> None:
     s = summary
     lines = [
         "# Fusion quality gate on held-out sequences", "",
-        f"Command: `/work/venv/bin/python benchmarks/fusion.py --gate` (commit {commit}). "
+        f"Command: `python benchmarks/fusion.py --gate` (commit {commit}). "
         f"{len(cases)} of {len(GATE_CASES)} simulated 160x120 sequences (3 frames, 40 ms exposures every 50 ms, "
         "20 px blur, seed 3) on images, patterns and seeds that neither tests/test_fusion.py nor the "
         "main benchmark uses: " + ", ".join(f"{a}/{b} (noise {c:g})" for a, b, c in GATE_CASES) + ". "
@@ -391,7 +391,7 @@ def shift_main(commit: str, only=None, held_out_only=False) -> None:
     (RESULTS / f"{stem}.json").write_text(json.dumps(out, indent=1) + "\n")
     lines = [
         "# Inter-frame shift from events: accuracy before and after the span refinement", "",
-        f"Command: `/work/venv/bin/{command}` (commit {commit}). "
+        f"Command: `{command}` (commit {commit}). "
         "3-frame simulated sequences (40 ms exposures every 50 ms), shift between consecutive "
         "mid-exposures (about 25 px of path at 160x120 / 20 px blur, 50 px at 320x240 / 40 px) "
         "against the simulator's truth, default `KernelConfig()`, 5 ms windows. `before`: the "
@@ -499,7 +499,7 @@ def write_md(meta, summary, rows, ring_rows, stem="fusion") -> None:
     lines = [
         "# Frame fusion",
         "",
-        f"Command: `/work/venv/bin/{meta['command']}` (commit {meta['commit']}), "
+        f"Command: `{meta['command']}` (commit {meta['commit']}), "
         f"{meta['size'][0]}x{meta['size'][1]}, {meta['frames']} frames per sequence (40 ms exposures "
         "every 50 ms, 40 px blur per exposure), every frame fused with its K = 1 neighbours "
         "on each side (end frames: one neighbour); inter-frame shifts from the events.",

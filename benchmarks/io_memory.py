@@ -1,6 +1,6 @@
 """Event reading: wall time and peak memory for 10 M events, against the arrays' own size.
 
-    /work/venv/bin/python benchmarks/io_memory.py [--events 10000000] [--repeats 3] [--no-text]
+    python benchmarks/io_memory.py [--events 10000000] [--repeats 3] [--no-text]
 
 Writes 10 M seeded events (640x480, 60 s, absolute us clock) to a temporary directory as DSEC
 HDF5, npz and ECD text, then reads each in a fresh subprocess (so one read's peak cannot hide

@@ -9,7 +9,7 @@ jaxdeblur (content velocity; warp to the window centre `x' = x - (t - t_ref) v`,
   voting is bilinear sampling of the smoothed, centred image);
 - unknown: the displacement over the window `u = v T` px (time normalised to [-1/2, 1/2]);
 - seeded +-0.5 px sub-pixel jitter of the integer coordinates (without it the variance has a
-  cusp at zero displacement, ALGORITHMS.md section 2);
+  cusp at zero displacement, docs/algorithms.md section 2);
 - start: an exhaustive grid of displacements on a 1/4-resolution image, then
   `scipy.optimize.minimize(method="L-BFGS-B", jac=True)`.
 

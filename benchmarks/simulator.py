@@ -1,6 +1,6 @@
 """Simulator throughput: ~500 sub-frames at 320x240 producing ~2 M events.
 
-    /work/venv/bin/python benchmarks/simulator.py [--repeats 5]
+    python benchmarks/simulator.py [--repeats 5]
 
 Checks accuracy first (blur model PSNR against scipy's convolve2d, ESIM's per-pixel invariant),
 then times `simulate` end to end (median and spread over repeats) with its per-stage timings,
@@ -87,7 +87,7 @@ def main() -> None:
     except Exception:  # pragma: no cover
         commit = "unknown"
     result = {
-        "command": "/work/venv/bin/python benchmarks/simulator.py --repeats %d" % args.repeats,
+        "command": "python benchmarks/simulator.py --repeats %d" % args.repeats,
         "config": {"image": image, "pattern": pattern, **{k: list(v) if isinstance(v, tuple) else v for k, v in cfg.items()}},
         "n_subframes": sim.params["n_subframes"],
         "n_events": n_ev,

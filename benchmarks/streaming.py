@@ -1,6 +1,6 @@
 """Streaming a long recording frame by frame: peak memory and frames/s, against a whole read.
 
-    /work/venv/bin/python benchmarks/streaming.py [--events 50000000] [--rate 1000000]
+    python benchmarks/streaming.py [--events 50000000] [--rate 1000000]
         [--fps 25] [--exposure 0.01] [--repeats 2] [--deblur-frames 8] [--no-whole]
 
 Generates (seeded, one second at a time, through `RecordingWriter`, so the generator never
