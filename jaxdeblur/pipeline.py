@@ -83,8 +83,9 @@ class DeblurResult:
         image: the restored frame, float32 in [0, 1], the input frame's shape.
         kernel_estimate: the estimator's output (event-pixel units); None for EDI.
         kernel: the PSF that was deconvolved with (resampled by `frame_scale`).
-        status: "deblurred", or "no_motion" (no window showed measurable motion, or too few
-            events: the frame is passed through unchanged).
+        status: `FrameStatus.DEBLURRED` ("deblurred"), or `FrameStatus.NO_MOTION` ("no_motion":
+            no window showed measurable motion, or too few events: the frame is passed through
+            unchanged).
         timings: seconds per stage.
         edi_threshold: the contrast threshold EDI chose (EDI only).
     """
