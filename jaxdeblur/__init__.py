@@ -10,6 +10,7 @@ from ._events import Events as Events, UnsortedEventsWarning as UnsortedEventsWa
 
 # --- io (io.py) ---
 from .io import (
+    Frame as Frame,
     Frames as Frames,
     ImageInfo as ImageInfo,
     atomic_write as atomic_write,

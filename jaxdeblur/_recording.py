@@ -34,6 +34,7 @@ Frames may be stored in any order; a `Recording` presents them sorted by exposur
 
 import contextlib
 import math
+import operator
 import pathlib
 import sys
 from collections import deque
@@ -64,8 +65,24 @@ _RECORDING_FORMATS = {".aedat4": "aedat4", ".h5": "hdf5", ".hdf5": "hdf5"}
 _IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
 
 
+class Frame(NamedTuple):
+    """One APS frame with its exposure, as `Frames[k]` and iteration over `Frames` yield it.
+
+    Attributes:
+        image: `[h, w]` (grey) or `[h, w, 3]` (RGB) float32 in [0, 1] (a view into `Frames.images`).
+        t_begin: exposure begin, s (float64, the file's clock).
+        t_end: exposure end, s.
+        timestamp: the frame's own timestamp as the camera reports it, s.
+    """
+
+    image: Float[np.ndarray, "h w *c"]
+    t_begin: float
+    t_end: float
+    timestamp: float
+
+
 class Frames(eqx.Module):
-    """APS frames of a recording, in time order.
+    """APS frames of a recording, in time order; a sequence of `Frame`s.
 
     Attributes:
         images: `[n, height, width]` (grey) or `[n, height, width, 3]` (RGB) float32 in `[0, 1]`.
@@ -73,6 +90,10 @@ class Frames(eqx.Module):
         exposure_end: `[n]` float64, end of each frame's exposure, s.
         timestamps: `[n]` float64, the frame's own timestamp as the camera reports it, s.
         sensor_size: `(width, height)` in px.
+
+    `len(frames)`, `frames[k]` (a `Frame`; negative `k` counts from the end) and `for frame in
+    frames` give one frame with its exposure; `frames[a:b:c]` is a `Frames` of those frames
+    (views of the arrays, the same sensor size).
     """
 
     images: Float[np.ndarray, "n h w *c"]
@@ -83,6 +104,29 @@ class Frames(eqx.Module):
 
     def __len__(self) -> int:
         return int(self.images.shape[0])
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return Frames(
+                images=self.images[index], exposure_begin=self.exposure_begin[index],
+                exposure_end=self.exposure_end[index], timestamps=self.timestamps[index],
+                sensor_size=self.sensor_size,
+            )
+        try:
+            k = operator.index(index)
+        except TypeError:
+            raise TypeError(f"Frames indices must be integers or slices, not {type(index).__name__}") from None
+        n = len(self)
+        if not -n <= k < n:
+            raise IndexError(f"frame index {k} out of range for {n} frames")
+        k %= n
+        return Frame(
+            self.images[k], float(self.exposure_begin[k]), float(self.exposure_end[k]), float(self.timestamps[k])
+        )
+
+    def __iter__(self) -> Iterator[Frame]:
+        for k in range(len(self)):
+            yield self[k]
 
 
 class RecordingFrame(NamedTuple):

@@ -50,7 +50,7 @@ from ._files import (
     to_seconds,
     wrap_errors,
 )
-from ._recording import Frames as Frames, open_recording
+from ._recording import Frame as Frame, Frames as Frames, open_recording
 
 
 _EVENT_FORMATS = {
@@ -638,6 +638,7 @@ def write_image(path: PathLike, image, *, like: ImageInfo | None = None) -> None
 
 
 __all__ = [
+    "Frame",
     "Frames",
     "ImageInfo",
     "atomic_write",

@@ -445,3 +445,33 @@ def test_hdf5_slices_use_and_check_the_ms_index(tmp_path, synthetic_path, monkey
             for f, ref in zip(rec.iter_frames(margin=0.002), reference, strict=True):
                 _same_events(f.events, ref)
         assert (len(bisections) > 0) == used, (change, len(bisections))
+
+
+def test_frames_is_a_sequence_of_frames(synthetic, synthetic_path):
+    s = synthetic
+    images = s["images"][s["order"]] / np.float32(65535)
+    begin, end, stamps = (s[k][s["order"]] for k in ("begin", "end", "stamps"))
+    _, fr = jio.read_recording(synthetic_path)
+    assert len(fr) == 6
+    assert jaxdeblur.Frame._fields == ("image", "t_begin", "t_end", "timestamp")
+    seen = list(fr)
+    assert len(seen) == 6 and all(isinstance(f, jaxdeblur.Frame) for f in seen)
+    for k in range(-6, 6):
+        f = fr[k]
+        np.testing.assert_array_equal(f.image, images[k])
+        assert (f.t_begin, f.t_end, f.timestamp) == (begin[k], end[k], stamps[k])
+        assert type(f.t_begin) is float
+        np.testing.assert_array_equal(seen[k].image, images[k])
+        assert seen[k][1:] == f[1:]
+    assert fr[np.int64(2)].t_begin == begin[2]
+    sub = fr[1:5:2]
+    assert isinstance(sub, jaxdeblur.Frames) and len(sub) == 2 and sub.sensor_size == fr.sensor_size
+    np.testing.assert_array_equal(sub.images, images[1:5:2])
+    np.testing.assert_array_equal(sub.exposure_end, end[1:5:2])
+    assert [f.timestamp for f in fr[::-1]] == list(stamps[::-1])
+    assert len(fr[6:]) == 0 and list(fr[6:]) == []
+    for bad in (6, -7):
+        with pytest.raises(IndexError, match=f"frame index {bad} out of range for 6 frames"):
+            fr[bad]
+    with pytest.raises(TypeError, match="integers or slices"):
+        fr[1.0]
