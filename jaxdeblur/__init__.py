@@ -18,6 +18,7 @@ from .io import (
     read_frames as read_frames,
     read_image as read_image,
     read_recording as read_recording,
+    stored_sensor_size as stored_sensor_size,
     stored_time_unit as stored_time_unit,
     write_events as write_events,
     write_image as write_image,

@@ -310,3 +310,42 @@ def wrap_errors(path: pathlib.Path, fmt: str, doing: str = "read"):
         detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         kind = FORMAT_NAMES[fmt]
         raise InputError(f"{path}: cannot {doing} as {kind} ({detail}); truncated or corrupt?") from err
+
+
+def check_sensor_size(path: pathlib.Path, sensor_size) -> tuple[int, int] | None:
+    """`sensor_size=` as `(width, height)` positive whole px, or None; an `InputError` naming
+    `path` otherwise."""
+    if sensor_size is None:
+        return None
+    try:
+        w, h = sensor_size
+        ok = all(float(v) == int(v) and int(v) > 0 for v in (w, h))
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise InputError(f"{path}: sensor_size must be (width, height), two positive whole px, got {sensor_size!r}")
+    return int(w), int(h)
+
+
+def inferred_size_note(name, events) -> str:
+    """What was inferred from what, for a file that stores no sensor size (its `Events` then
+    have the largest event coordinates + 1 as their size)."""
+    return (f"{name} stores no sensor size; inferred {events.width}x{events.height} "
+            f"from the largest event coordinates")
+
+
+def sensor_for_frame(events, frame_hw: tuple[int, int], scale: float) -> tuple[int, int] | None:
+    """The event sensor size `(width, height)` px that the frame `frame_hw = (h, w)` px at
+    `scale` frame px per event px implies, when every event fits inside it; else None.
+
+    For event files that store no sensor size: their largest coordinates + 1 undercount a
+    sensor whose last columns or rows saw no event, while the frame shows the whole sensor.
+    """
+    fh, fw = (int(v) for v in frame_hw)
+    w, h = round(fw / scale), round(fh / scale)
+    if w < 1 or h < 1 or (round(h * scale), round(w * scale)) != (fh, fw):
+        return None
+    if len(events) and (int(events.x.max()) >= w or int(events.y.max()) >= h):
+        return None
+    return w, h
+

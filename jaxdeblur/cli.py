@@ -35,6 +35,10 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-unit", choices=TIME_UNITS,
                    help="unit of the event file's timestamps and of --exposure (overrides the format's)")
     p.add_argument("--windows", type=int, metavar="N", help="number of velocity windows N in the exposure")
+    p.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"),
+                   help="event sensor size, px, for files that store none (default: the file's; else, "
+                        "for deblur, the frame's when every event fits inside it; else the largest "
+                        "event coordinates + 1)")
 
 
 def _deconv_method(name: str):
@@ -206,7 +210,9 @@ def _events_and_exposure(args: argparse.Namespace):
     if pathlib.Path(args.events).suffix.lower() in (".h5", ".hdf5") or args.format in ("h5", "hdf5"):
         # read only the exposure (and a margin for windows that reach past its ends)
         t_range = (t0 - (t1 - t0), t1 + (t1 - t0))
-    events = read_events(args.events, time_unit=args.time_unit, format=args.format, t_range=t_range)
+    sensor_size = None if args.sensor_size is None else tuple(args.sensor_size)
+    events = read_events(args.events, time_unit=args.time_unit, format=args.format, t_range=t_range,
+                         sensor_size=sensor_size)
     return events, t0, t1, unit
 
 
@@ -223,6 +229,8 @@ def _kernel_config(args: argparse.Namespace):
 def _cmd_deblur(args: argparse.Namespace) -> int:
     from .pipeline import DeblurConfig, check_frame, deblur, deblur_recording, report, write_json
 
+    if args.sensor_size is not None and (args.recording is not None or args.recordings is not None):
+        raise InputError("--sensor-size applies to --events; a recording's sensor size comes from the file")
     if args.recordings is not None:
         return _deblur_recordings(args)
     if args.fuse < 0:
@@ -248,7 +256,9 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
             print("no measurable motion was found in any frame: outputs equal the inputs")
         return 0
 
-    from .io import read_image, write_image
+    from ._events import Events
+    from ._files import inferred_size_note, sensor_for_frame
+    from .io import read_image, stored_sensor_size, write_image
 
     _require(args, "events", "frame", "exposure", "out")
     events, t0, t1, unit = _events_and_exposure(args)
@@ -256,8 +266,17 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     offset = args.time_offset * _UNIT_SECONDS[unit]
     config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
                           method=args.method, frame_scale=args.frame_scale, time_offset=offset)
+    sensor_note = None
+    stated = args.sensor_size is not None or stored_sensor_size(args.events, format=args.format) is not None
+    if not stated:
+        sensor_note = inferred_size_note(args.events, events)
+        size = sensor_for_frame(events, frame.shape[:2], args.frame_scale)
+        if size is not None and size != events.sensor_size:
+            events = Events(events.x, events.y, events.t, events.p, size, source=args.events)
+            print(f"jaxdeblur deblur: {sensor_note}; using the frame's {size[0]}x{size[1]} "
+                  f"(every event fits inside it; --sensor-size W H to override)", file=sys.stderr)
     try:
-        check_frame(frame, events, args.frame_scale)
+        check_frame(frame, events, args.frame_scale, sensor_note=sensor_note, sensor_stated=stated)
     except InputError as err:
         raise InputError(f"{args.frame}: {err}") from err
     try:

@@ -42,6 +42,7 @@ from ._files import (
     aedat_image,
     atomic_write as atomic_write,
     check_readable,
+    check_sensor_size,
     choose_time_unit,
     clip_to_range,
     format_of,
@@ -406,7 +407,9 @@ def read_events(
         path: `.txt`/`.csv`, `.npz`, `.h5`/`.hdf5` or `.aedat4` (see the module docstring).
         time_unit: the unit of the stored timestamps, one of "s", "ms", "us", "ns"; overrides
             the file's own (s for text and npz, us for DSEC HDF5 and AEDAT4).
-        sensor_size: `(width, height)` px; overrides the file's, else inferred as max + 1.
+        sensor_size: `(width, height)` px; overrides the file's. Where the file stores none
+            (`stored_sensor_size` is None) it is inferred as the largest coordinates + 1,
+            which undercounts a sensor whose last columns or rows saw no event: pass it.
         t_range: `(t0, t1)` in s on the returned clock: keep only `t0 <= t < t1`. HDF5 reads
             just that slice (binary search on the sorted time dataset); AEDAT4 skips packets
             outside it; text and npz are parsed whole and then cut.
@@ -423,6 +426,7 @@ def read_events(
     path = check_readable(path)
     fmt = format_of(path, format, _EVENT_FORMATS, "event file")
     t_range = _check_t_range(path, t_range)
+    sensor_size = check_sensor_size(path, sensor_size)
     with wrap_errors(path, fmt):
         raw = READERS[fmt](path, time_unit, t_range)
     if raw.t.shape[0] == 0:
@@ -474,6 +478,37 @@ def stored_time_unit(path: PathLike, *, format: str | None = None) -> str:
             with h5py.File(path, "r") as f:
                 return choose_time_unit(None, h5_layout(f, path).stored_unit, path)
     return {"txt": "s", "aedat4": "us"}[fmt]
+
+
+def stored_sensor_size(path: PathLike, *, format: str | None = None) -> tuple[int, int] | None:
+    """The sensor size `(width, height)` px the file states, or None where it states none
+    (`read_events` then infers the largest event coordinates + 1). Reads no events: the text
+    header, the npz `sensor_size` array, the HDF5 attributes, the AEDAT4 stream description."""
+    path = check_readable(path)
+    fmt = format_of(path, format, _EVENT_FORMATS, "event file")
+    with wrap_errors(path, fmt):
+        if fmt == "txt":
+            with open(path, "rb") as f:
+                for line in f:
+                    if not line.lstrip().startswith(b"#"):
+                        if line.strip():
+                            return None
+                    elif m := _SENSOR_HEADER.match(line):
+                        return int(m[1]), int(m[2])
+            return None
+        if fmt == "npz":
+            with _open_npz(path) as z:
+                return _npz_sensor_size(z)
+        if fmt == "hdf5":
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                return h5_layout(f, path).sensor_size
+        import aedat
+
+        streams = aedat.Decoder(str(path)).id_to_stream()
+        ev = [s for _, s in sorted(streams.items()) if s["type"] == "events"]
+        return (int(ev[0]["width"]), int(ev[0]["height"])) if ev and "width" in ev[0] and "height" in ev[0] else None
 
 
 def read_frames(path: PathLike) -> Frames:
@@ -646,6 +681,7 @@ __all__ = [
     "read_frames",
     "read_image",
     "read_recording",
+    "stored_sensor_size",
     "stored_time_unit",
     "write_events",
     "write_image",

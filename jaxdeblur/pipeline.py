@@ -94,15 +94,34 @@ class DeblurResult:
     edi_threshold: float | None = None
 
 
-def check_frame(frame, events: Events, scale: float) -> np.ndarray:
+def check_frame(
+    frame, events: Events, scale: float, *, sensor_note: str | None = None, sensor_stated: bool = False
+) -> np.ndarray:
     """The frame as float32 `[h, w]` or `[h, w, 3]` (`as_float_image`: uint8/uint16 scaled to
-    `[0, 1]`), checked against the event sensor's size times `scale`; `InputError` otherwise."""
+    `[0, 1]`), checked against the event sensor's size times `scale`; `InputError` otherwise.
+
+    `sensor_note` says where the sensor size came from when the event file stores none (e.g.
+    "events.h5 stores no sensor size; inferred 338x260 from the largest event coordinates");
+    the error then leads with it. Without it, and unless `sensor_stated` (the size is known to
+    come from the file or the user), a sensor exactly as large as the largest event
+    coordinates + 1 that fits inside the frame is named as possibly inferred.
+    """
     frame = as_float_image(frame, "frame", channels=(3,), min_side=1, check_range=False)
     expected = (round(events.height * scale), round(events.width * scale))
     if frame.shape[:2] != expected:
+        fh, fw = frame.shape[:2]
+        fits = scale == 1.0 and events.width <= fw and events.height <= fh
+        if sensor_note is not None:
+            advice = f"pass --sensor-size {fw} {fh}, or " if fits else "pass "
+            raise InputError(f"{sensor_note}; the frame is {fw}x{fh}: {advice}--frame-scale if the frame camera differs")
         hint = "" if scale != 1.0 else " (pass --frame-scale / frame_scale for a separate frame camera)"
+        if fits and not sensor_stated and len(events) and (int(events.x.max()) + 1, int(events.y.max()) + 1) == events.sensor_size:
+            hint = (f"; it equals the largest event coordinates + 1, as read for a file that stores no "
+                    f"sensor size: for a {fw}x{fh} event sensor pass --sensor-size {fw} {fh} / "
+                    f"read_events(..., sensor_size=({fw}, {fh})), or --frame-scale / frame_scale "
+                    f"for a separate frame camera")
         raise InputError(
-            f"frame is {frame.shape[1]}x{frame.shape[0]} but the event sensor is "
+            f"frame is {fw}x{fh} but the event sensor is "
             f"{events.width}x{events.height} at frame scale {scale:g}{hint}"
         )
     return frame
