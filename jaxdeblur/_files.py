@@ -10,7 +10,9 @@ import math
 import os
 import pathlib
 import secrets
+import struct
 import zipfile
+import zlib
 from collections.abc import Iterator
 from typing import NamedTuple
 
@@ -160,7 +162,7 @@ def h5_layout(f, path: pathlib.Path) -> H5Layout:
     if events is not None and all(k in events for k in ("x", "y", "t", "p")):
         ds = [events[k] for k in ("x", "y", "t", "p")]
         default_unit = "us"
-        offset = float(f["t_offset"][()]) if "t_offset" in f else 0.0
+        offset = h5_t_offset(f, path)
     else:
         group = next(
             (g for g in (f, events) if g is not None and all(k in g for k in ("xs", "ys", "ts", "ps"))),
@@ -174,6 +176,12 @@ def h5_layout(f, path: pathlib.Path) -> H5Layout:
             )
         ds = [group[k] for k in ("xs", "ys", "ts", "ps")]
         default_unit, offset = "s", 0.0
+    for d in ds:
+        if not isinstance(d, h5py.Dataset):
+            raise InputError(f"{path}: {d.name} is a group, expected an event dataset")
+        if d.dtype.kind not in "iufb":
+            raise InputError(f"{path}: {d.name} must be numeric, got dtype {d.dtype}")
+        h5_check_storage(path, d)
     lengths = {d.shape for d in ds}
     if len(lengths) != 1 or len(next(iter(lengths))) != 1:
         shapes = ", ".join(f"{d.name} {d.shape}" for d in ds)
@@ -183,6 +191,22 @@ def h5_layout(f, path: pathlib.Path) -> H5Layout:
     ms = f.get("ms_to_idx") if default_unit == "us" else None
     ms = ms if isinstance(ms, h5py.Dataset) and ms.ndim == 1 and ms.shape[0] >= 2 else None
     return H5Layout(*ds, stored, offset, h5_sensor_size(f, events), ms)
+
+
+def h5_t_offset(f, path: pathlib.Path) -> float:
+    """DSEC's `t_offset` (a scalar dataset, stored unit), 0 where there is none."""
+    import h5py
+
+    if "t_offset" not in f:
+        return 0.0
+    ds = f["t_offset"]
+    if not isinstance(ds, h5py.Dataset) or ds.size != 1 or ds.dtype.kind not in "iuf":
+        shape = getattr(ds, "shape", "a group")
+        raise InputError(f"{path}: t_offset must be one number, got {shape} {getattr(ds, 'dtype', '')}")
+    value = float(ds[()].ravel()[0]) if ds.shape else float(ds[()])
+    if not math.isfinite(value):
+        raise InputError(f"{path}: t_offset is NaN or inf")
+    return value
 
 
 def h5_sensor_size(f, events) -> tuple[int, int] | None:
@@ -306,7 +330,12 @@ def wrap_errors(path: pathlib.Path, fmt: str, doing: str = "read"):
         yield
     except InputError:
         raise
-    except (OSError, RuntimeError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+    except MemoryError:
+        raise InputError(f"{path}: cannot {doing} as {FORMAT_NAMES[fmt]}: it declares more data than fits in memory; corrupt?") from None
+    except (OSError, RuntimeError, ValueError, KeyError, EOFError, zipfile.BadZipFile, TypeError, IndexError,
+            OverflowError, NotImplementedError, zlib.error, struct.error) as err:
+        # TypeError/IndexError: a dataset or member of another dtype or shape than the format's
+        # (a compound t, a 0-d sensor_size); zlib/struct: a corrupt compressed or packed field.
         detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         kind = FORMAT_NAMES[fmt]
         raise InputError(f"{path}: cannot {doing} as {kind} ({detail}); truncated or corrupt?") from err
@@ -348,4 +377,45 @@ def sensor_for_frame(events, frame_hw: tuple[int, int], scale: float) -> tuple[i
     if len(events) and (int(events.x.max()) >= w or int(events.y.max()) >= h):
         return None
     return w, h
+
+
+#: Most bytes one stored byte may decode to: deflate's limit is ~1032:1 (gzip in HDF5, zip
+#: members, PNG); a declared size beyond this many times what the file holds is a corrupt count.
+MAX_EXPANSION = 1100
+
+
+def check_declared(path: pathlib.Path, what: str, declared: int, stored: int) -> None:
+    """An `InputError` when `what` declares `declared` bytes but the file holds only `stored`
+    for it (after the most any compression expands): a huge count must not become a huge
+    allocation."""
+    if declared > MAX_EXPANSION * stored + (1 << 20):
+        raise InputError(
+            f"{path}: {what} declares {declared} bytes of data but the file stores {stored}; "
+            f"truncated or corrupt?"
+        )
+
+
+def npy_declared_bytes(fp) -> int:
+    """Bytes of data an `.npy` stream's header declares (reads the header from `fp`)."""
+    import numpy.lib.format as npf
+
+    try:
+        version = npf.read_magic(fp)
+        if version not in ((1, 0), (2, 0), (3, 0)):
+            raise ValueError(f"unsupported .npy format version {version}")
+        read = npf.read_array_header_1_0 if version == (1, 0) else npf.read_array_header_2_0
+        shape, _, dtype = read(fp)
+        return math.prod(shape) * dtype.itemsize
+    except ValueError:
+        raise
+    except Exception as err:  # noqa: BLE001 -- numpy parses the header dict with tokenize/ast
+        raise ValueError(f"corrupt .npy header ({type(err).__name__})") from None
+
+
+def h5_check_storage(path: pathlib.Path, ds) -> None:
+    """`check_declared` for an HDF5 dataset: its shape's bytes against the storage it has
+    (a dataset resized to a huge length, its chunks never written, stores nothing)."""
+    declared = int(np.prod(ds.shape, dtype=np.float64) * ds.dtype.itemsize) if ds.shape else ds.dtype.itemsize
+    if declared > (1 << 20):
+        check_declared(path, ds.name, declared, int(ds.id.get_storage_size()))
 

@@ -54,8 +54,10 @@ from ._files import (
     check_readable,
     choose_time_unit,
     format_of,
+    h5_check_storage,
     h5_layout,
     h5_slice,
+    h5_t_offset,
     to_seconds,
     wrap_errors,
 )
@@ -481,6 +483,9 @@ class Hdf5Recording(Recording):
         self._lay = lay = h5_layout(f, path)
         self._unit = choose_time_unit(None, lay.stored_unit, path)
         self._images = images = frames["images"]
+        if not isinstance(images, h5py.Dataset):
+            raise InputError(f"{path}: frames/images is a group, expected a dataset of images")
+        h5_check_storage(path, images)
         if not (images.ndim == 3 or (images.ndim == 4 and images.shape[3] == 3)) or images.shape[0] == 0:
             raise InputError(f"{path}: frames/images must be [n, h, w] or [n, h, w, 3] with n >= 1, got {images.shape}")
         if images.dtype not in _IMAGE_DTYPES and images.dtype != np.float64:
@@ -494,8 +499,8 @@ class Hdf5Recording(Recording):
                     continue
                 raise InputError(f"{path}: recording lacks frames/{name}")
             ds = frames[name]
-            if ds.shape != (n,) or ds.dtype.kind not in "iuf":
-                raise InputError(f"{path}: frames/{name} must be [{n}] numeric (one per image), got {ds.shape} {ds.dtype}")
+            if not isinstance(ds, h5py.Dataset) or ds.shape != (n,) or ds.dtype.kind not in "iuf":
+                raise InputError(f"{path}: frames/{name} must be [{n}] numeric (one per image), got {getattr(ds, 'shape', 'a group')} {getattr(ds, 'dtype', '')}")
             col = ds[()].astype(np.float64)
             if not np.all(np.isfinite(col)):
                 raise InputError(f"{path}: frames/{name} contains NaN or inf")
@@ -506,7 +511,7 @@ class Hdf5Recording(Recording):
         if bad.size:
             k = int(bad[0])
             raise InputError(f"{path}: frame {k} has exposure end <= begin ({cols[2][k]:.0f} <= {cols[1][k]:.0f} us)")
-        offset_us = float(f["t_offset"][()]) if "t_offset" in f else 0.0
+        offset_us = h5_t_offset(f, path)
         self._order = self._set_frames(np.stack(cols, axis=1), offset_us)
         self.frame_shape = tuple(int(s) for s in images.shape[1:])
         self.n_events = int(lay.t.shape[0])

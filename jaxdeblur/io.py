@@ -41,6 +41,7 @@ from ._files import (
     RawEvents,
     aedat_image,
     atomic_write as atomic_write,
+    check_declared,
     check_readable,
     check_sensor_size,
     choose_time_unit,
@@ -48,6 +49,7 @@ from ._files import (
     format_of,
     h5_layout,
     h5_slice,
+    npy_declared_bytes,
     to_seconds,
     wrap_errors,
 )
@@ -205,11 +207,33 @@ def _npz_stored_unit(z) -> str:
     return str(z["time_unit"][()]) if "time_unit" in z.files else "s"
 
 
+class _CheckedNpz:
+    """An `NpzFile` whose members' declared sizes are checked against what the archive stores
+    before numpy allocates them (numpy allocates the declared shape, then reads)."""
+
+    def __init__(self, path: pathlib.Path, z):
+        self.path, self._z, self.files = path, z, z.files
+
+    def __getitem__(self, key: str):
+        info = self._z.zip.getinfo(key if key in self._z.zip.namelist() else key + ".npy")
+        with self._z.zip.open(info) as fp:
+            declared = npy_declared_bytes(fp)
+        stored = info.compress_size if info.compress_type else min(info.compress_size, info.file_size)
+        check_declared(self.path, f"npz member {key!r}", declared, stored)
+        return self._z[key]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._z.close()
+
+
 def _open_npz(path: pathlib.Path):
     z = np.load(path, allow_pickle=False)
     if not isinstance(z, np.lib.npyio.NpzFile):
         raise InputError(f"{path}: is a single .npy array, expected an .npz archive of x, y, t, p")
-    return z
+    return _CheckedNpz(path, z)
 
 
 def _read_npz(path, time_unit, t_range) -> RawEvents:
@@ -429,7 +453,7 @@ def read_events(
     sensor_size = check_sensor_size(path, sensor_size)
     with wrap_errors(path, fmt):
         raw = READERS[fmt](path, time_unit, t_range)
-    if raw.t.shape[0] == 0:
+    if raw.t.ndim == 1 and raw.t.shape[0] == 0:  # other shapes: the Events check names them
         where = "" if t_range is None else f" with {t_range[0]!r} <= t < {t_range[1]!r} s"
         raise InputError(f"{path}: contains no events{where}")
     return Events(
@@ -604,6 +628,11 @@ def read_image(path: PathLike) -> tuple[np.ndarray, ImageInfo]:
     kind = format_of(path, None, _IMAGE_READ, "image")
     if kind == "npy":
         try:
+            with open(path, "rb") as fp:
+                if fp.read(6) == b"\x93NUMPY":  # else np.load says what it is (an npz, text)
+                    fp.seek(0)
+                    declared = npy_declared_bytes(fp)
+                    check_declared(path, "the .npy header", declared, path.stat().st_size - fp.tell())
             arr = np.load(path, allow_pickle=False)
         except (ValueError, OSError, EOFError) as err:
             raise InputError(f"{path}: not a readable .npy array ({str(err).splitlines()[0]})") from err
@@ -612,8 +641,18 @@ def read_image(path: PathLike) -> tuple[np.ndarray, ImageInfo]:
         return _image_from_array(path, arr, bgr=False)
     import cv2
 
+    data = np.fromfile(path, np.uint8)
+    if data[:8].tobytes() == b"\x89PNG\r\n\x1a\n" and data.size >= 26:
+        # IHDR: width, height, bit depth, colour type. OpenCV allocates the declared image
+        # before it decodes a row: a corrupt size must not become that allocation.
+        w, h = (int.from_bytes(data[k : k + 4].tobytes(), "big") for k in (16, 20))
+        check_declared(path, "the PNG header", w * h * 8, data.size)
     # imdecode on bytes rather than imread: imread fails silently on some paths (non-ASCII).
-    arr = cv2.imdecode(np.fromfile(path, np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as err:
+        detail = " ".join(str(err).split())[-160:]
+        raise InputError(f"{path}: not a readable image ({detail})") from None
     if arr is None:
         raise InputError(f"{path}: not a readable image (corrupt, truncated or unsupported)")
     return _image_from_array(path, arr, bgr=True)
