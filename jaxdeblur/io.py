@@ -634,6 +634,8 @@ def read_image(path: PathLike) -> tuple[np.ndarray, ImageInfo]:
                     declared = npy_declared_bytes(fp)
                     check_declared(path, "the .npy header", declared, path.stat().st_size - fp.tell())
             arr = np.load(path, allow_pickle=False)
+        except InputError:
+            raise
         except (ValueError, OSError, EOFError) as err:
             raise InputError(f"{path}: not a readable .npy array ({str(err).splitlines()[0]})") from err
         if not isinstance(arr, np.ndarray):
