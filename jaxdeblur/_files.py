@@ -339,6 +339,12 @@ def wrap_errors(path: pathlib.Path, fmt: str, doing: str = "read"):
         detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         kind = FORMAT_NAMES[fmt]
         raise InputError(f"{path}: cannot {doing} as {kind} ({detail}); truncated or corrupt?") from err
+    except BaseException as err:
+        # the aedat decoder (Rust) reports a corrupt packet as a panic, a BaseException
+        if type(err).__name__ != "PanicException":
+            raise
+        detail = " ".join(str(err).split())[:160]
+        raise InputError(f"{path}: cannot {doing} as {FORMAT_NAMES[fmt]} (decoder panic: {detail}); truncated or corrupt?") from None
 
 
 def check_sensor_size(path: pathlib.Path, sensor_size) -> tuple[int, int] | None:
