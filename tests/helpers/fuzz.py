@@ -145,6 +145,8 @@ def apply_h5(path: pathlib.Path, op: tuple) -> None:
         if target is None:
             return
         old = f[target]
+        if old.size > (1 << 22):  # an earlier op declared it huge: reading it is the fuzzer's cost, not a case
+            return
         data = old[()]
         attrs = dict(old.attrs)
         del f[target]
