@@ -135,3 +135,21 @@ def test_png_header_size_checked(tmp_path, seeds):
     path = _mutated(seeds, tmp_path, "png", [("png", 0.1, 0.0, 1)])  # width 2^31 for 12 rows: 2^31 * 12 * 8 bytes
     with pytest.raises(InputError, match=r"the PNG header declares 206158430208 bytes of data but the file stores 656"):
         read_image(path)
+
+
+def test_decoder_panics_become_input_errors(tmp_path):
+    """The aedat decoder (Rust, pyo3) raised `PanicException`, a BaseException, on a corrupt
+    AEDAT4 packet (found by the benchmark on the real recordings; the tests have no AEDAT4
+    writer): it passed `except Exception` and ended the process."""
+    from jaxdeblur._files import wrap_errors
+
+    class PanicException(BaseException):  # pyo3's name; not importable without a panic
+        pass
+
+    path = tmp_path / "x.aedat4"
+    with pytest.raises(InputError, match=r"x\.aedat4: cannot read as AEDAT4 \(decoder panic: end byte index 2699"):
+        with wrap_errors(path, "aedat4"):
+            raise PanicException("end byte index 2699 is not a char boundary")
+    with pytest.raises(KeyboardInterrupt):  # other BaseExceptions pass through
+        with wrap_errors(path, "aedat4"):
+            raise KeyboardInterrupt
