@@ -10,6 +10,7 @@ from ._events import Events as Events, UnsortedEventsWarning as UnsortedEventsWa
 
 # --- io (io.py) ---
 from .io import (
+    Frame as Frame,
     Frames as Frames,
     ImageInfo as ImageInfo,
     atomic_write as atomic_write,
@@ -17,6 +18,7 @@ from .io import (
     read_frames as read_frames,
     read_image as read_image,
     read_recording as read_recording,
+    stored_sensor_size as stored_sensor_size,
     stored_time_unit as stored_time_unit,
     write_events as write_events,
     write_image as write_image,

@@ -34,6 +34,7 @@ Frames may be stored in any order; a `Recording` presents them sorted by exposur
 
 import contextlib
 import math
+import operator
 import pathlib
 import sys
 from collections import deque
@@ -53,8 +54,10 @@ from ._files import (
     check_readable,
     choose_time_unit,
     format_of,
+    h5_check_storage,
     h5_layout,
     h5_slice,
+    h5_t_offset,
     to_seconds,
     wrap_errors,
 )
@@ -64,8 +67,24 @@ _RECORDING_FORMATS = {".aedat4": "aedat4", ".h5": "hdf5", ".hdf5": "hdf5"}
 _IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
 
 
+class Frame(NamedTuple):
+    """One APS frame with its exposure, as `Frames[k]` and iteration over `Frames` yield it.
+
+    Attributes:
+        image: `[h, w]` (grey) or `[h, w, 3]` (RGB) float32 in [0, 1] (a view into `Frames.images`).
+        t_begin: exposure begin, s (float64, the file's clock).
+        t_end: exposure end, s.
+        timestamp: the frame's own timestamp as the camera reports it, s.
+    """
+
+    image: Float[np.ndarray, "h w *c"]
+    t_begin: float
+    t_end: float
+    timestamp: float
+
+
 class Frames(eqx.Module):
-    """APS frames of a recording, in time order.
+    """APS frames of a recording, in time order; a sequence of `Frame`s.
 
     Attributes:
         images: `[n, height, width]` (grey) or `[n, height, width, 3]` (RGB) float32 in `[0, 1]`.
@@ -73,6 +92,10 @@ class Frames(eqx.Module):
         exposure_end: `[n]` float64, end of each frame's exposure, s.
         timestamps: `[n]` float64, the frame's own timestamp as the camera reports it, s.
         sensor_size: `(width, height)` in px.
+
+    `len(frames)`, `frames[k]` (a `Frame`; negative `k` counts from the end) and `for frame in
+    frames` give one frame with its exposure; `frames[a:b:c]` is a `Frames` of those frames
+    (views of the arrays, the same sensor size).
     """
 
     images: Float[np.ndarray, "n h w *c"]
@@ -83,6 +106,29 @@ class Frames(eqx.Module):
 
     def __len__(self) -> int:
         return int(self.images.shape[0])
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return Frames(
+                images=self.images[index], exposure_begin=self.exposure_begin[index],
+                exposure_end=self.exposure_end[index], timestamps=self.timestamps[index],
+                sensor_size=self.sensor_size,
+            )
+        try:
+            k = operator.index(index)
+        except TypeError:
+            raise TypeError(f"Frames indices must be integers or slices, not {type(index).__name__}") from None
+        n = len(self)
+        if not -n <= k < n:
+            raise IndexError(f"frame index {k} out of range for {n} frames")
+        k %= n
+        return Frame(
+            self.images[k], float(self.exposure_begin[k]), float(self.exposure_end[k]), float(self.timestamps[k])
+        )
+
+    def __iter__(self) -> Iterator[Frame]:
+        for k in range(len(self)):
+            yield self[k]
 
 
 class RecordingFrame(NamedTuple):
@@ -437,6 +483,9 @@ class Hdf5Recording(Recording):
         self._lay = lay = h5_layout(f, path)
         self._unit = choose_time_unit(None, lay.stored_unit, path)
         self._images = images = frames["images"]
+        if not isinstance(images, h5py.Dataset):
+            raise InputError(f"{path}: frames/images is a group, expected a dataset of images")
+        h5_check_storage(path, images)
         if not (images.ndim == 3 or (images.ndim == 4 and images.shape[3] == 3)) or images.shape[0] == 0:
             raise InputError(f"{path}: frames/images must be [n, h, w] or [n, h, w, 3] with n >= 1, got {images.shape}")
         if images.dtype not in _IMAGE_DTYPES and images.dtype != np.float64:
@@ -450,8 +499,8 @@ class Hdf5Recording(Recording):
                     continue
                 raise InputError(f"{path}: recording lacks frames/{name}")
             ds = frames[name]
-            if ds.shape != (n,) or ds.dtype.kind not in "iuf":
-                raise InputError(f"{path}: frames/{name} must be [{n}] numeric (one per image), got {ds.shape} {ds.dtype}")
+            if not isinstance(ds, h5py.Dataset) or ds.shape != (n,) or ds.dtype.kind not in "iuf":
+                raise InputError(f"{path}: frames/{name} must be [{n}] numeric (one per image), got {getattr(ds, 'shape', 'a group')} {getattr(ds, 'dtype', '')}")
             col = ds[()].astype(np.float64)
             if not np.all(np.isfinite(col)):
                 raise InputError(f"{path}: frames/{name} contains NaN or inf")
@@ -462,7 +511,7 @@ class Hdf5Recording(Recording):
         if bad.size:
             k = int(bad[0])
             raise InputError(f"{path}: frame {k} has exposure end <= begin ({cols[2][k]:.0f} <= {cols[1][k]:.0f} us)")
-        offset_us = float(f["t_offset"][()]) if "t_offset" in f else 0.0
+        offset_us = h5_t_offset(f, path)
         self._order = self._set_frames(np.stack(cols, axis=1), offset_us)
         self.frame_shape = tuple(int(s) for s in images.shape[1:])
         self.n_events = int(lay.t.shape[0])

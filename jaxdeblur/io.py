@@ -41,16 +41,19 @@ from ._files import (
     RawEvents,
     aedat_image,
     atomic_write as atomic_write,
+    check_declared,
     check_readable,
+    check_sensor_size,
     choose_time_unit,
     clip_to_range,
     format_of,
     h5_layout,
     h5_slice,
+    npy_declared_bytes,
     to_seconds,
     wrap_errors,
 )
-from ._recording import Frames as Frames, open_recording
+from ._recording import Frame as Frame, Frames as Frames, open_recording
 
 
 _EVENT_FORMATS = {
@@ -204,11 +207,33 @@ def _npz_stored_unit(z) -> str:
     return str(z["time_unit"][()]) if "time_unit" in z.files else "s"
 
 
+class _CheckedNpz:
+    """An `NpzFile` whose members' declared sizes are checked against what the archive stores
+    before numpy allocates them (numpy allocates the declared shape, then reads)."""
+
+    def __init__(self, path: pathlib.Path, z):
+        self.path, self._z, self.files = path, z, z.files
+
+    def __getitem__(self, key: str):
+        info = self._z.zip.getinfo(key if key in self._z.zip.namelist() else key + ".npy")
+        with self._z.zip.open(info) as fp:
+            declared = npy_declared_bytes(fp)
+        stored = info.compress_size if info.compress_type else min(info.compress_size, info.file_size)
+        check_declared(self.path, f"npz member {key!r}", declared, stored)
+        return self._z[key]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._z.close()
+
+
 def _open_npz(path: pathlib.Path):
     z = np.load(path, allow_pickle=False)
     if not isinstance(z, np.lib.npyio.NpzFile):
         raise InputError(f"{path}: is a single .npy array, expected an .npz archive of x, y, t, p")
-    return z
+    return _CheckedNpz(path, z)
 
 
 def _read_npz(path, time_unit, t_range) -> RawEvents:
@@ -406,7 +431,9 @@ def read_events(
         path: `.txt`/`.csv`, `.npz`, `.h5`/`.hdf5` or `.aedat4` (see the module docstring).
         time_unit: the unit of the stored timestamps, one of "s", "ms", "us", "ns"; overrides
             the file's own (s for text and npz, us for DSEC HDF5 and AEDAT4).
-        sensor_size: `(width, height)` px; overrides the file's, else inferred as max + 1.
+        sensor_size: `(width, height)` px; overrides the file's. Where the file stores none
+            (`stored_sensor_size` is None) it is inferred as the largest coordinates + 1,
+            which undercounts a sensor whose last columns or rows saw no event: pass it.
         t_range: `(t0, t1)` in s on the returned clock: keep only `t0 <= t < t1`. HDF5 reads
             just that slice (binary search on the sorted time dataset); AEDAT4 skips packets
             outside it; text and npz are parsed whole and then cut.
@@ -423,9 +450,10 @@ def read_events(
     path = check_readable(path)
     fmt = format_of(path, format, _EVENT_FORMATS, "event file")
     t_range = _check_t_range(path, t_range)
+    sensor_size = check_sensor_size(path, sensor_size)
     with wrap_errors(path, fmt):
         raw = READERS[fmt](path, time_unit, t_range)
-    if raw.t.shape[0] == 0:
+    if raw.t.ndim == 1 and raw.t.shape[0] == 0:  # other shapes: the Events check names them
         where = "" if t_range is None else f" with {t_range[0]!r} <= t < {t_range[1]!r} s"
         raise InputError(f"{path}: contains no events{where}")
     return Events(
@@ -474,6 +502,37 @@ def stored_time_unit(path: PathLike, *, format: str | None = None) -> str:
             with h5py.File(path, "r") as f:
                 return choose_time_unit(None, h5_layout(f, path).stored_unit, path)
     return {"txt": "s", "aedat4": "us"}[fmt]
+
+
+def stored_sensor_size(path: PathLike, *, format: str | None = None) -> tuple[int, int] | None:
+    """The sensor size `(width, height)` px the file states, or None where it states none
+    (`read_events` then infers the largest event coordinates + 1). Reads no events: the text
+    header, the npz `sensor_size` array, the HDF5 attributes, the AEDAT4 stream description."""
+    path = check_readable(path)
+    fmt = format_of(path, format, _EVENT_FORMATS, "event file")
+    with wrap_errors(path, fmt):
+        if fmt == "txt":
+            with open(path, "rb") as f:
+                for line in f:
+                    if not line.lstrip().startswith(b"#"):
+                        if line.strip():
+                            return None
+                    elif m := _SENSOR_HEADER.match(line):
+                        return int(m[1]), int(m[2])
+            return None
+        if fmt == "npz":
+            with _open_npz(path) as z:
+                return _npz_sensor_size(z)
+        if fmt == "hdf5":
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                return h5_layout(f, path).sensor_size
+        import aedat
+
+        streams = aedat.Decoder(str(path)).id_to_stream()
+        ev = [s for _, s in sorted(streams.items()) if s["type"] == "events"]
+        return (int(ev[0]["width"]), int(ev[0]["height"])) if ev and "width" in ev[0] and "height" in ev[0] else None
 
 
 def read_frames(path: PathLike) -> Frames:
@@ -569,7 +628,14 @@ def read_image(path: PathLike) -> tuple[np.ndarray, ImageInfo]:
     kind = format_of(path, None, _IMAGE_READ, "image")
     if kind == "npy":
         try:
+            with open(path, "rb") as fp:
+                if fp.read(6) == b"\x93NUMPY":  # else np.load says what it is (an npz, text)
+                    fp.seek(0)
+                    declared = npy_declared_bytes(fp)
+                    check_declared(path, "the .npy header", declared, path.stat().st_size - fp.tell())
             arr = np.load(path, allow_pickle=False)
+        except InputError:
+            raise
         except (ValueError, OSError, EOFError) as err:
             raise InputError(f"{path}: not a readable .npy array ({str(err).splitlines()[0]})") from err
         if not isinstance(arr, np.ndarray):
@@ -577,8 +643,18 @@ def read_image(path: PathLike) -> tuple[np.ndarray, ImageInfo]:
         return _image_from_array(path, arr, bgr=False)
     import cv2
 
+    data = np.fromfile(path, np.uint8)
+    if data[:8].tobytes() == b"\x89PNG\r\n\x1a\n" and data.size >= 26:
+        # IHDR: width, height, bit depth, colour type. OpenCV allocates the declared image
+        # before it decodes a row: a corrupt size must not become that allocation.
+        w, h = (int.from_bytes(data[k : k + 4].tobytes(), "big") for k in (16, 20))
+        check_declared(path, "the PNG header", w * h * 8, data.size)
     # imdecode on bytes rather than imread: imread fails silently on some paths (non-ASCII).
-    arr = cv2.imdecode(np.fromfile(path, np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as err:
+        detail = " ".join(str(err).split())[-160:]
+        raise InputError(f"{path}: not a readable image ({detail})") from None
     if arr is None:
         raise InputError(f"{path}: not a readable image (corrupt, truncated or unsupported)")
     return _image_from_array(path, arr, bgr=True)
@@ -638,6 +714,7 @@ def write_image(path: PathLike, image, *, like: ImageInfo | None = None) -> None
 
 
 __all__ = [
+    "Frame",
     "Frames",
     "ImageInfo",
     "atomic_write",
@@ -645,6 +722,7 @@ __all__ = [
     "read_frames",
     "read_image",
     "read_recording",
+    "stored_sensor_size",
     "stored_time_unit",
     "write_events",
     "write_image",
