@@ -25,6 +25,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ._bilinear import bilinear_weights, floor_split
 from ._custom_types import Array, ArrayLike, Float
 
 OBJECTIVES = ("variance", "gradient")
@@ -63,22 +64,18 @@ def make_canvas(sensor_size: tuple[int, int], *, margin: float, scale: int = 1) 
 # Bilinear voting with a hand-written adjoint.
 
 
-def _corners(xc, yc, height, width):
+def canvas_corners(xc, yc, height, width):
     """Flat index of the top-left corner, fractional parts and in-canvas mask (canvas px)."""
-    x0 = jnp.floor(xc)
-    y0 = jnp.floor(yc)
-    fx = xc - x0
-    fy = yc - y0
-    i = x0.astype(jnp.int32)
-    j = y0.astype(jnp.int32)
+    i, j, fx, fy = floor_split(xc, yc, jnp)
     inside = (i >= 0) & (i <= width - 2) & (j >= 0) & (j <= height - 2)
     # Clamp so the (masked) gathers and scatters stay in bounds.
     idx = jnp.clip(j, 0, height - 2) * width + jnp.clip(i, 0, width - 2)
     return idx, fx, fy, inside
 
 
-def _bilinear_weights(fx, fy):
-    return jnp.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=-1)
+def stacked_weights(fx, fy):
+    """`[n, 4]` bilinear corner weights (`_bilinear.CORNER_OFFSETS` order)."""
+    return jnp.stack(bilinear_weights(fx, fy), axis=-1)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
@@ -99,11 +96,11 @@ def splat_bilinear(
 
 
 def _splat_fwd(xc, yc, w, height, width):
-    idx, fx, fy, inside = _corners(xc, yc, height, width)
+    idx, fx, fy, inside = canvas_corners(xc, yc, height, width)
     wv = jnp.where(inside, w, 0.0)
     # One scatter of 4-wide rows into a [pixels, 4] array, then shift-and-add: measured faster
     # on CPU than four scatters of single values (one index computation, contiguous updates).
-    votes = wv[:, None] * _bilinear_weights(fx, fy)
+    votes = wv[:, None] * stacked_weights(fx, fy)
     acc = jnp.zeros((height * width, 4), votes.dtype).at[idx].add(votes, mode="promise_in_bounds")
     acc = acc.reshape(height, width, 4)
     img = acc[..., 0]
@@ -124,24 +121,13 @@ def _splat_bwd(height, width, res, g):
     c = corners.reshape(height * width, 4).at[idx].get(mode="promise_in_bounds")
     g00, g10, g01, g11 = c[:, 0], c[:, 1], c[:, 2], c[:, 3]
     # Bilinear sampling of the cotangent (d/dw) and its derivative along x and y (d/dx, d/dy).
-    dw = jnp.sum(_bilinear_weights(fx, fy) * c, axis=-1)
+    dw = jnp.sum(stacked_weights(fx, fy) * c, axis=-1)
     dx = wv * ((1 - fy) * (g10 - g00) + fy * (g11 - g01))
     dy = wv * ((1 - fx) * (g01 - g00) + fx * (g11 - g10))
     return dx, dy, jnp.where(inside, dw, 0.0)
 
 
 splat_bilinear.defvjp(_splat_fwd, _splat_bwd)
-
-
-def splat_bilinear_reference(xc, yc, w, height, width):
-    """The same voting written for autodiff (no custom adjoint); used to check the adjoint."""
-    idx, fx, fy, inside = _corners(xc, yc, height, width)
-    wv = jnp.where(inside, w, 0.0)
-    b = _bilinear_weights(fx, fy) * wv[:, None]
-    img = jnp.zeros(height * width, b.dtype)
-    for k, off in enumerate((0, 1, width, width + 1)):
-        img = img.at[idx + off].add(b[:, k])
-    return img.reshape(height, width)
 
 
 # --------------------------------------------------------------------------------------------
@@ -198,11 +184,21 @@ def iwe(
         w: `[n]` weights: polarity for the paper's IWE, 1 for a count image, 0 for padding.
         canvas: the canvas geometry.
     """
-    xw, yw = warp(x, y, s, u)
+    xc, yc = canvas_positions(*warp(x, y, s, u), canvas)
+    return splat_bilinear(xc, yc, w, canvas.height, canvas.width)
+
+
+def canvas_positions(
+    x: Float[Array, " n"], y: Float[Array, " n"], canvas: Canvas
+) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    """Sensor px positions `x, y` `[n]` in canvas px (`canvas.scale`, `canvas.pad`)."""
     inv = 1.0 / canvas.scale
-    return splat_bilinear(
-        xw * inv + canvas.pad, yw * inv + canvas.pad, w, canvas.height, canvas.width
-    )
+    return x * inv + canvas.pad, y * inv + canvas.pad
+
+
+def canvas_taps(sigma: Float[ArrayLike, ""], canvas: Canvas, radius: int) -> Float[Array, " k"]:
+    """Gaussian taps of a smoothing of `sigma` sensor px on the canvas (`radius` canvas px)."""
+    return gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius)
 
 
 def fov_weights(
@@ -377,31 +373,20 @@ def warped_loss(
 ) -> Float[Array, ""]:
     """`loss` of events already warped to `xw, yw` `[n]` sensor px (any motion model's warp;
     differentiable in the positions)."""
-    norm = jnp.maximum(jnp.sum(w * w), 1.0)
-    if fov_taper > 0:
-        w = w * fov_weights(xw, yw, canvas.sensor_size, fov_taper)
-    inv = 1.0 / canvas.scale
-    taps = gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius)
-    q = quadratic_contrast(
-        xw * inv + canvas.pad, yw * inv + canvas.pad, w, taps, canvas.height, canvas.width,
-        objective,
-    )
+    xc, yc, w, taps, norm = loss_inputs(xw, yw, w, sigma, canvas, radius=radius,
+                                        fov_taper=fov_taper)
+    q = quadratic_contrast(xc, yc, w, taps, canvas.height, canvas.width, objective)
     return -q / norm
 
 
-def loss_reference(u, x, y, s, w, sigma, canvas, *, radius, objective="variance", fov_taper=0.0):
-    """`loss` computed directly (IWE, smoothing, `contrast`) with autodiff through a plain
-    scatter: the reference the fused form is tested against."""
-    xw, yw = warp(x, y, s, u)
+def loss_inputs(xw, yw, w, sigma, canvas: Canvas, *, radius: int, fov_taper: float):
+    """`(xc, yc, w, taps, norm)` of `warped_loss`: canvas positions `[n]`, vote weights `[n]`
+    (field-of-view tapered when `fov_taper > 0`), smoothing taps and the normalisation."""
     norm = jnp.maximum(jnp.sum(w * w), 1.0)
     if fov_taper > 0:
         w = w * fov_weights(xw, yw, canvas.sensor_size, fov_taper)
-    inv = 1.0 / canvas.scale
-    img = splat_bilinear_reference(
-        xw * inv + canvas.pad, yw * inv + canvas.pad, w, canvas.height, canvas.width
-    )
-    img = smooth(img, gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius))
-    return -contrast(img, objective) / norm
+    xc, yc = canvas_positions(xw, yw, canvas)
+    return xc, yc, w, canvas_taps(sigma, canvas, radius), norm
 
 
 # --------------------------------------------------------------------------------------------
@@ -442,9 +427,8 @@ def half_window_correlation(
     early = jnp.where(s < 0, w, 0.0)
     late = jnp.where(s < 0, 0.0, w)
     inv = 1.0 / canvas.scale
-    xc = x * inv + canvas.pad
-    yc = y * inv + canvas.pad
-    taps = gaussian_taps(jnp.asarray(sigma) / canvas.scale, radius)
+    xc, yc = canvas_positions(x, y, canvas)
+    taps = canvas_taps(sigma, canvas, radius)
     a = smooth(splat_bilinear(xc, yc, early, canvas.height, canvas.width), taps)
     b = smooth(splat_bilinear(xc, yc, late, canvas.height, canvas.width), taps)
     a = a - jnp.mean(a)

@@ -14,6 +14,7 @@ size: it works under `jax.jit`, `jax.vmap` and `jax.grad`.
 import jax.numpy as jnp
 import numpy as np
 
+from ._bilinear import splat_corners
 from ._custom_types import Array, ArrayLike, Float
 from ._errors import InputError
 from ._trajectory import dense_trajectory, point_velocities
@@ -69,25 +70,9 @@ def rasterise_kernel(
         pts = d[owner] + frac[:, None] * seg[owner]
         mass = 1.0 / (seg.shape[0] * pieces[owner])
 
-    c = size // 2
-    col = pts[:, 0] + c
-    row = pts[:, 1] + c
-    c0 = np.floor(col)
-    r0 = np.floor(row)
-    fc = col - c0
-    fr = row - r0
-    c0 = c0.astype(np.int64)
-    r0 = r0.astype(np.int64)
     k = np.zeros(size * size, np.float64)
-    for dr, dc, wgt in (
-        (0, 0, (1 - fr) * (1 - fc)),
-        (0, 1, (1 - fr) * fc),
-        (1, 0, fr * (1 - fc)),
-        (1, 1, fr * fc),
-    ):
-        rr, cc = r0 + dr, c0 + dc
-        ok = (rr >= 0) & (rr < size) & (cc >= 0) & (cc < size)
-        k += np.bincount(rr[ok] * size + cc[ok], (mass * wgt)[ok], minlength=size * size)
+    for idx, ok, m in splat_corners(pts, mass, size, np):
+        k += np.bincount(idx[ok], m[ok], minlength=size * size)
     k = k.reshape(size, size)
     total = k.sum()
     if total <= 0:
@@ -122,26 +107,9 @@ def splat_kernel(
         raise ValueError(f"displacements must have shape [M, 2] with M >= 2, got {d.shape}")
     pts = 0.5 * (d[1:] + d[:-1])
     mass = 1.0 / (d.shape[0] - 1)
-    c = size // 2
-    col = pts[:, 0] + c
-    row = pts[:, 1] + c
-    c0 = jnp.floor(col)
-    r0 = jnp.floor(row)
-    fc = col - c0
-    fr = row - r0
-    c0 = c0.astype(jnp.int32)
-    r0 = r0.astype(jnp.int32)
     k = jnp.zeros(size * size, d.dtype)
-    for dr, dc, wgt in (
-        (0, 0, (1 - fr) * (1 - fc)),
-        (0, 1, (1 - fr) * fc),
-        (1, 0, fr * (1 - fc)),
-        (1, 1, fr * fc),
-    ):
-        rr, cc = r0 + dr, c0 + dc
-        ok = (rr >= 0) & (rr < size) & (cc >= 0) & (cc < size)
-        idx = jnp.where(ok, rr * size + cc, 0)
-        k = k.at[idx].add(jnp.where(ok, mass * wgt, 0.0))
+    for idx, ok, m in splat_corners(pts, mass, size, jnp):
+        k = k.at[jnp.where(ok, idx, 0)].add(jnp.where(ok, m, 0.0))
     k = k.reshape(size, size)
     return k / jnp.sum(k)
 

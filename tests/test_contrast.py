@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import scipy.ndimage
 
+from helpers.reference import loss_reference, splat_bilinear_reference
 from jaxdeblur import _contrast as C
 
 W, H = 48, 36
@@ -69,7 +70,7 @@ def test_splat_adjoint_matches_autodiff():
         xc, yc, w
     )
     ref = jax.jit(
-        jax.grad(lambda a, b, c: f(C.splat_bilinear_reference, a, b, c), argnums=(0, 1, 2))
+        jax.grad(lambda a, b, c: f(splat_bilinear_reference, a, b, c), argnums=(0, 1, 2))
     )(xc, yc, w)
     for a, b in zip(got, ref):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
@@ -86,7 +87,7 @@ def test_fused_objective_matches_direct_form(canvas, objective):
         return C.loss(u, x, y, s, p, sigma, canvas, radius=3, objective=objective)
 
     def direct(u, sigma):
-        return C.loss_reference(u, x, y, s, p, sigma, canvas, radius=3, objective=objective)
+        return loss_reference(u, x, y, s, p, sigma, canvas, radius=3, objective=objective)
 
     np.testing.assert_allclose(jax.jit(fused)(u, sigma), jax.jit(direct)(u, sigma), rtol=1e-5)
     ga = jax.jit(jax.grad(fused, argnums=(0, 1)))(u, sigma)
@@ -106,7 +107,7 @@ def test_fov_tapered_objective_matches_direct_form(canvas, objective):
         return C.loss(u, x, y, s, p, 1.0, canvas, radius=3, objective=objective, fov_taper=6.0)
 
     def direct(u):
-        return C.loss_reference(
+        return loss_reference(
             u, x, y, s, p, 1.0, canvas, radius=3, objective=objective, fov_taper=6.0
         )
 
