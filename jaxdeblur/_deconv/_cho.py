@@ -170,10 +170,8 @@ def cho_latent(
     y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: Cho
 ) -> Float[Array, "H W"]:
     """The enlarged latent grid (unclipped) for one channel; `cfg.lam`, `cfg.sigma` resolved."""
-    geom = _fft.geometry(y.shape, kernel.shape[0])
+    geom, otf, mask = _fft.problem(y, kernel)
     shape = geom.latent
-    otf = _fft.psf_to_otf(kernel, shape)
-    mask = _fft.frame_mask(geom)
     y_lat = _fft.embed(y, geom)
     powers = _fft.filter_power(shape)
     weights = _linalg.rfft_weights(shape)

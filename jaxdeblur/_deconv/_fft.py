@@ -83,6 +83,15 @@ def geometry(frame_shape: tuple[int, int], ksize: int) -> Geometry:
     return Geometry((h, w), (fft_size(h + k - 1), fft_size(w + k - 1)), k // 2, k)
 
 
+def problem(
+    y: Float[Array, "h w"], kernel: Float[ArrayLike, "k k"]
+) -> tuple[Geometry, Complex[Array, "H W//2+1"], Float[Array, "H W"]]:
+    """`(geometry, otf, frame_mask)` of deconvolving frame `y` with `kernel`, the start of
+    every method."""
+    geom = geometry(y.shape, kernel.shape[0])
+    return geom, psf_to_otf(kernel, geom.latent), frame_mask(geom)
+
+
 def psf_to_otf(
     kernel: Float[ArrayLike, "k k"], latent: tuple[int, int]
 ) -> Complex[Array, "H W//2+1"]:

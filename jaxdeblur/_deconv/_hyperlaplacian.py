@@ -11,7 +11,6 @@ is a few warm-started preconditioned CG steps on the masked normal equations, wi
 unmasked closed form as preconditioner (`_linalg.pcg_fourier`, one FFT pair per step).
 """
 
-import dataclasses
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -57,9 +56,7 @@ class HyperLaplacian(AbstractDeconvolver):
 
     def resolve(self, noise: Callable[[], float]) -> "HyperLaplacian":
         """`lam` left `None` set from the frame's noise (`_noise.HL_LAM`)."""
-        if self.lam is not None:
-            return self
-        return dataclasses.replace(self, lam=_noise.loglinear(noise(), _noise.HL_LAM))
+        return _noise.with_lam(self, noise, _noise.HL_LAM)
 
     def solve(self, image: Float[Array, "h w"], kernel: Float[Array, "k k"]) -> Float[Array, "h w"]:
         return hyper_laplacian(image, kernel, self)
@@ -95,9 +92,7 @@ def hyper_laplacian(
     y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: HyperLaplacian
 ) -> Float[Array, "h w"]:
     """Deconvolved frame of one channel, clipped to `[0, 1]`; `cfg.lam` resolved."""
-    geom = _fft.geometry(y.shape, kernel.shape[0])
-    otf = _fft.psf_to_otf(kernel, geom.latent)
-    mask = _fft.frame_mask(geom)
+    geom, otf, mask = _fft.problem(y, kernel)
     data = 1.0 / cfg.lam
     h2 = jnp.abs(otf) ** 2
     d2 = _fft.derivative_otf(geom.latent)

@@ -7,6 +7,8 @@ kernel's help, see `estimate_noise`) to the regularisation weight of each method
 (section "Noise-adaptive defaults"): see there for the measurement behind each number.
 """
 
+import dataclasses
+
 import numpy as np
 import scipy.fft
 
@@ -115,3 +117,11 @@ def cho_sigma(noise: float) -> float:
     being called outliers once the noise exceeds 5/255 / 2.
     """
     return max(_PAPER_SIGMA, 2.0 * noise)
+
+
+def with_lam(method, noise, rule):
+    """`method` with its `lam` set to `loglinear(noise(), rule)` when left `None` (the
+    `resolve` of the methods with one noise-adaptive weight)."""
+    if method.lam is not None:
+        return method
+    return dataclasses.replace(method, lam=loglinear(noise(), rule))

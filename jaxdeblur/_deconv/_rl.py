@@ -41,9 +41,7 @@ def richardson_lucy(
     y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: RichardsonLucy
 ) -> Float[Array, "h w"]:
     """Deconvolved frame of one channel, clipped to `[0, 1]`."""
-    geom = _fft.geometry(y.shape, kernel.shape[0])
-    otf = _fft.psf_to_otf(kernel, geom.latent)
-    mask = _fft.frame_mask(geom)
+    geom, otf, mask = _fft.problem(y, kernel)
     y_lat = _fft.embed(jnp.maximum(y, 0.0), geom)
     eps = 1e-6
     norm = _fft.blur_adjoint(mask, otf)

@@ -8,7 +8,6 @@ masked objective monotonically and has the masked solution as its fixed point. I
 the frame extended smoothly across the wrap, where a few steps suffice.
 """
 
-import dataclasses
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -39,9 +38,7 @@ class Wiener(AbstractDeconvolver):
 
     def resolve(self, noise: Callable[[], float]) -> "Wiener":
         """`lam` left `None` set from the frame's noise (`_noise.WIENER_LAM`)."""
-        if self.lam is not None:
-            return self
-        return dataclasses.replace(self, lam=_noise.loglinear(noise(), _noise.WIENER_LAM))
+        return _noise.with_lam(self, noise, _noise.WIENER_LAM)
 
     def solve(self, image: Float[Array, "h w"], kernel: Float[Array, "k k"]) -> Float[Array, "h w"]:
         return wiener(image, kernel, self)
@@ -63,9 +60,7 @@ def wiener(
     y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: Wiener
 ) -> Float[Array, "h w"]:
     """Deconvolved frame of one channel, clipped to `[0, 1]`; `cfg.lam` resolved."""
-    geom = _fft.geometry(y.shape, kernel.shape[0])
-    otf = _fft.psf_to_otf(kernel, geom.latent)
-    mask = _fft.frame_mask(geom)
+    geom, otf, mask = _fft.problem(y, kernel)
     reg = cfg.lam * _fft.derivative_otf(geom.latent)
     inv_precond = 1.0 / (jnp.abs(otf) ** 2 + reg)
 
