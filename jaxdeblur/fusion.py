@@ -101,6 +101,19 @@ def pair_motion(
     return m
 
 
+def _check_frames(name: str, images, mid_times, k: int, index: int | None = None) -> int:
+    """The number of frames, after checking the arguments `fuse_frame` and `fuse_sequence`
+    share (and `index`, where given); `InputError` naming `name` otherwise."""
+    n = len(images)
+    if len(mid_times) != n:
+        raise InputError(f"{name}: {n} images but {len(mid_times)} mid-exposure times")
+    if index is not None and not 0 <= int(index) < n:
+        raise InputError(f"{name}: index {index} is outside the {n} frames")
+    if k < 0:
+        raise InputError(f"{name}: k must be >= 0, got {k}")
+    return n
+
+
 def fuse_frame(
     index: int,
     images: Sequence,
@@ -149,13 +162,7 @@ def fuse_frame(
         `frame_offset`), in order `index - k .. index - 1, index + 1 .. index + k`: those that
         exist, are not skipped and are connected to the reference by events.
     """
-    n = len(images)
-    if len(mid_times) != n:
-        raise InputError(f"fuse_frame: {n} images but {len(mid_times)} mid-exposure times")
-    if not 0 <= int(index) < n:
-        raise InputError(f"fuse_frame: index {index} is outside the {n} frames")
-    if k < 0:
-        raise InputError(f"fuse_frame: k must be >= 0, got {k}")
+    n = _check_frames("fuse_frame", images, mid_times, k, index)
     i = int(index)
     skip = [False] * n if skip is None else [bool(v) for v in skip]
     if len(skip) != n:
@@ -207,11 +214,7 @@ def fuse_sequence(
         skipped and are connected to frame `i` by events), and `neighbours[m]` reports on
         `neighbour_frames[m]`.
     """
-    n = len(images)
-    if len(mid_times) != n:
-        raise InputError(f"fuse_sequence: {n} images but {len(mid_times)} mid-exposure times")
-    if k < 0:
-        raise InputError(f"fuse_sequence: k must be >= 0, got {k}")
+    n = _check_frames("fuse_sequence", images, mid_times, k)
     motions: dict = {}
     return [
         fuse_frame(i, images, mid_times, events, k=k, config=config,
