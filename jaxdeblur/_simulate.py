@@ -39,7 +39,7 @@ import math
 import pathlib
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -537,32 +537,39 @@ class Simulation:
         return self._renderer(self._source, tl, h, w).astype(np.float32)
 
 
-def _common_params(
-    *, src_desc, src_scale, colour, path, renderer, w, h, blur_length, margin, subframe_step,
-    c_pos, c_neg,
-    threshold_sigma, refractory, background_rate, hot_pixels, frame_noise, seed, times, n_exp,
-    exposure, step, events, n_signal,
-) -> dict[str, Any]:
-    """The `params` entries a single exposure and a sequence share (JSON-serialisable)."""
-    return {
-        "source": src_desc,
+def _events_and_params(
+    setup: "_Setup", *, grey, colour, path, src_scale, tl_k, times, n_exp, exposure, step, timings,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """The events over the sub-frames (`_events`, with the per-pixel thresholds) and the
+    `params` entries a single exposure and a sequence share (JSON-serialisable)."""
+    o, w, h, renderer = setup.options, setup.w, setup.h, setup.renderer
+    c_pos, c_neg = setup.c_pos, setup.c_neg
+    rng_mismatch, rng_bg, rng_hot, _ = setup.rngs
+    hot_pixels = int(o["hot_pixels"])
+    cp, cn = _mismatched_thresholds(rng_mismatch, o["threshold_sigma"], c_pos, c_neg, w * h)
+    events, n_signal = _events(
+        renderer, grey, tl_k, times, w, h, cp, cn, o["refractory"], o["background_rate"],
+        hot_pixels, rng_bg, rng_hot, timings,
+    )
+    return events, {
+        "source": setup.src_desc,
         "source_scale": src_scale,
         "colour": colour,
         "pattern": path.name,
         "render": renderer.mode,
         "optical_blur": renderer.sigma,
         "sensor_size": [w, h],
-        "blur_length": float(blur_length),
-        "margin": float(margin),
-        "subframe_step": float(subframe_step),
+        "blur_length": float(o["blur_length"]),
+        "margin": float(o["margin"]),
+        "subframe_step": float(o["subframe_step"]),
         "contrast_threshold": [c_pos, c_neg],
-        "threshold_sigma": float(threshold_sigma),
-        "refractory": float(refractory),
-        "background_rate": float(background_rate),
+        "threshold_sigma": float(o["threshold_sigma"]),
+        "refractory": float(o["refractory"]),
+        "background_rate": float(o["background_rate"]),
         "hot_pixels": hot_pixels,
         "hot_pixel_rate": HOT_PIXEL_RATE,
-        "frame_noise": float(frame_noise),
-        "seed": int(seed),
+        "frame_noise": float(o["frame_noise"]),
+        "seed": int(o["seed"]),
         "log_eps": LOG_EPS,
         "n_subframes": int(len(times)),
         "n_subframes_exposure": int(n_exp + 1),
@@ -646,27 +653,22 @@ def simulate(
     """
     clock = time.perf_counter
     t_start = clock()
-    src, src_desc = _load_source(image)
-    w, h, c_pos, c_neg = _check_options(
-        "simulate", sensor_size, contrast_threshold, exposure=exposure, blur_length=blur_length,
-        margin=margin, subframe_step=subframe_step, threshold_sigma=threshold_sigma,
+    setup = _setup(
+        "simulate", image, sensor_size, contrast_threshold, seed, exposure=exposure,
+        blur_length=blur_length, margin=margin, subframe_step=subframe_step,
+        threshold_sigma=threshold_sigma,
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
         frame_noise=frame_noise, render=render, optical_blur=optical_blur,
     )
-    renderer = _Renderer(render, optical_blur)
+    src, w, h, renderer, rng_frame = setup.src, setup.w, setup.h, setup.renderer, setup.rngs[3]
     t_begin, exposure = float(t_begin), float(exposure)
-    hot_pixels = int(hot_pixels)
 
     path = _Path(pattern, float(blur_length))
-    rng_mismatch, rng_bg, rng_hot, rng_frame = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)
-    )
 
     # Sub-frame times: n_exp steps over the exposure (even, so t_mid is a sub-frame), n_m more
     # on each side; grow n_exp until no step moves the content more than `subframe_step`.
     s_dense = np.linspace(-margin, 1.0 + margin, 4001)
-    speed = float(np.max(np.hypot(*path.dpos(s_dense).T)))  # px per unit s
-    n_exp = max(2, 2 * math.ceil(speed / subframe_step / 2.0))
+    n_exp = _first_step_count(path, s_dense, subframe_step)
     while True:
         n_m = math.ceil(margin * n_exp - 1e-9)
         k = np.arange(-n_m, n_exp + n_m + 1)
@@ -701,22 +703,13 @@ def simulate(
     kernel = _rasterise_kernel(d_k[exp_idx], wts)
     timings["frames"] = clock() - t0
 
-    cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, c_pos, c_neg, w * h)
-    events, n_signal = _events(
-        renderer, grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels,
-        rng_bg, rng_hot, timings,
+    events, common = _events_and_params(
+        setup, grey=grey, colour=colour, path=path, src_scale=src_scale, tl_k=tl_k, times=times,
+        n_exp=n_exp, exposure=exposure, step=step, timings=timings,
     )
 
     params: dict[str, Any] = {
-        **_common_params(
-            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path,
-            renderer=renderer, w=w, h=h,
-            blur_length=blur_length, margin=margin, subframe_step=subframe_step, c_pos=c_pos,
-            c_neg=c_neg, threshold_sigma=threshold_sigma, refractory=refractory,
-            background_rate=background_rate, hot_pixels=hot_pixels, frame_noise=frame_noise,
-            seed=seed, times=times, n_exp=n_exp, exposure=exposure, step=step, events=events,
-            n_signal=n_signal,
-        ),
+        **common,
         "t_begin": t_begin,
         "t_end": t_begin + exposure,
         "exposure": exposure,
@@ -780,6 +773,37 @@ def _check_options(
         if not ok:
             raise InputError(f"{name}: {msg}")
     return w, h, c_pos, c_neg
+
+
+class _Setup(NamedTuple):
+    """The start `simulate` and `simulate_sequence` share (`_setup`)."""
+
+    src: np.ndarray  # the loaded source image
+    src_desc: str
+    w: int
+    h: int
+    c_pos: float
+    c_neg: float
+    renderer: _Renderer
+    rngs: tuple  # four `np.random.Generator`: threshold mismatch, background, hot pixels, frame
+    options: dict  # the options as given, `seed` included
+
+
+def _setup(name: str, image, sensor_size, contrast_threshold, seed, **options) -> _Setup:
+    """Load the source, check the options (`_check_options`), build the renderer and the
+    random streams: what `simulate` and `simulate_sequence` share before their paths."""
+    src, src_desc = _load_source(image)
+    w, h, c_pos, c_neg = _check_options(name, sensor_size, contrast_threshold, **options)
+    renderer = _Renderer(options["render"], options["optical_blur"])
+    rngs = tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+    return _Setup(src, src_desc, w, h, c_pos, c_neg, renderer, rngs, {**options, "seed": seed})
+
+
+def _first_step_count(path: _Path, s_dense: np.ndarray, subframe_step: float) -> int:
+    """Even number of sub-frame steps per exposure at which the path's top speed over
+    `s_dense` moves the content at most `subframe_step` px per step (at least 2)."""
+    speed = float(np.max(np.hypot(*path.dpos(s_dense).T)))  # px per unit s
+    return max(2, 2 * math.ceil(speed / subframe_step / 2.0))
 
 
 def _max_step(c_k: np.ndarray) -> float:
@@ -1141,14 +1165,14 @@ def simulate_sequence(
     clock = time.perf_counter
     t_start = clock()
     name = "simulate_sequence"
-    src0, src_desc = _load_source(image)
-    w, h, c_pos, c_neg = _check_options(
-        name, sensor_size, contrast_threshold, exposure=exposure, blur_length=blur_length,
-        margin=margin, subframe_step=subframe_step, threshold_sigma=threshold_sigma,
+    setup = _setup(
+        name, image, sensor_size, contrast_threshold, seed, exposure=exposure,
+        blur_length=blur_length, margin=margin, subframe_step=subframe_step,
+        threshold_sigma=threshold_sigma,
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
         frame_noise=frame_noise, render=render, optical_blur=optical_blur,
     )
-    renderer = _Renderer(render, optical_blur)
+    src0, w, h, renderer, rng_frame = setup.src, setup.w, setup.h, setup.renderer, setup.rngs[3]
     if int(n_frames) != n_frames or n_frames < 1:
         raise InputError(f"{name}: n_frames must be a positive integer, got {n_frames!r}")
     if not frame_interval > exposure:
@@ -1158,19 +1182,14 @@ def simulate_sequence(
         )
     n_frames = int(n_frames)
     t_begin, exposure, frame_interval = float(t_begin), float(exposure), float(frame_interval)
-    hot_pixels = int(hot_pixels)
     ratio = frame_interval / exposure
     starts = np.arange(n_frames) * ratio  # exposure starts in s units
     span = float(starts[-1] + 1.0)
     path = _Path(pattern, float(blur_length), starts=tuple(starts), span=span)
-    rng_mismatch, rng_bg, rng_hot, rng_frame = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)
-    )
     half = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
 
     s_dense = np.linspace(-margin, span + margin, 4001 * math.ceil(span + 2 * margin))
-    speed = float(np.max(np.hypot(*path.dpos(s_dense).T)))  # px per unit s
-    n_exp = max(2, 2 * math.ceil(speed / subframe_step / 2.0))
+    n_exp = _first_step_count(path, s_dense, subframe_step)
     while True:
         tau, exp_idx = _sequence_times(n_frames, frame_interval, exposure, margin, n_exp)
         s_k = tau / exposure
@@ -1216,22 +1235,13 @@ def simulate_sequence(
         )
     timings["frames"] = clock() - t0
 
-    cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, c_pos, c_neg, w * h)
-    events, n_signal = _events(
-        renderer, grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels,
-        rng_bg, rng_hot, timings,
+    events, common = _events_and_params(
+        setup, grey=grey, colour=colour, path=path, src_scale=src_scale, tl_k=tl_k, times=times,
+        n_exp=n_exp, exposure=exposure, step=step, timings=timings,
     )
     blur_lengths = [float(np.sum(np.hypot(*np.diff(tl_k[idx], axis=0).T))) for idx in exp_idx]
     params: dict[str, Any] = {
-        **_common_params(
-            src_desc=src_desc, src_scale=src_scale, colour=colour, path=path,
-            renderer=renderer, w=w, h=h,
-            blur_length=blur_length, margin=margin, subframe_step=subframe_step, c_pos=c_pos,
-            c_neg=c_neg, threshold_sigma=threshold_sigma, refractory=refractory,
-            background_rate=background_rate, hot_pixels=hot_pixels, frame_noise=frame_noise,
-            seed=seed, times=times, n_exp=n_exp, exposure=exposure, step=step, events=events,
-            n_signal=n_signal,
-        ),
+        **common,
         "n_frames": n_frames,
         "t_begin": t_begin,
         "exposure": exposure,
