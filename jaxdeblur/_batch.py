@@ -262,7 +262,8 @@ def num_deconv_traces() -> int:
 
 
 @functools.lru_cache(maxsize=None)
-def _deconvolver(devices: tuple):
+def deconvolver(devices: tuple):
+    """The jitted batched deconvolution for `devices` (frames split over them when several)."""
     fn = _deconvolve_frames
     if len(devices) > 1:
         # Each device runs the vmapped solve on its own frames (the partitioner would gather
@@ -356,7 +357,7 @@ def deconvolve_batch(
         ]
         return np.stack(jax.device_get(jax.block_until_ready(out)))
     batch = _batch_size(n, batch_size, len(devs))
-    fn = _deconvolver(devs)
+    fn = deconvolver(devs)
     out = []
     for start in range(0, n, batch):
         idx = list(range(start, min(start + batch, n)))

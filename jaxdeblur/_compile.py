@@ -58,6 +58,11 @@ class _LazyJit:
             )
         return self._jitted
 
+    @property
+    def built(self) -> bool:
+        """Whether the jitted function exists (it is built, with its options, at the first call)."""
+        return self._jitted is not None
+
     def __call__(self, *args, **kwargs):
         return self._compiled()(*args, **kwargs)
 

@@ -465,8 +465,8 @@ def half_window_correlation(
         off = jnp.where(den < 0, 0.5 * (lo - hi) / jnp.where(den < 0, den, -1.0), 0.0)
         return jnp.clip(off, -0.5, 0.5)
 
-    dy = (i - (m + 1)) + vertex(r[i - 1, j], r[i, j], r[i + 1, j])
-    dx = (j - (m + 1)) + vertex(r[i, j - 1], r[i, j], r[i, j + 1])
+    dy = (i - (m + 1)).astype(jnp.float32) + vertex(r[i - 1, j], r[i, j], r[i + 1, j])
+    dx = (j - (m + 1)).astype(jnp.float32) + vertex(r[i, j - 1], r[i, j], r[i, j + 1])
     u = 2.0 * canvas.scale * jnp.stack([dx, dy]).astype(jnp.float32)
     base = jnp.sum(a * a) + jnp.sum(b * b)
     gain = 2.0 * (r[i, j] - r[m + 1, m + 1]) / jnp.maximum(base + 2.0 * r[m + 1, m + 1], 1e-12)

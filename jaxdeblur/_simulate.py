@@ -8,7 +8,7 @@ time; the scene content on the sensor therefore moves by `d(t) = -(c(t) - c(t_mi
 Rendering (`render=`, `_Renderer`) models the camera. "bandlimited" treats the source as a
 piecewise-constant scene (one box per source pixel) seen through a Gaussian optical PSF
 (`optical_blur` px) by pixels that integrate their area, and samples that band-limited image
-exactly at each sub-pixel position (separable weights `T * G`, `_pixel_weights`): a sub-pixel
+exactly at each sub-pixel position (separable weights `T * G`, `pixel_weights`): a sub-pixel
 shift changes the position of fine texture, not its contrast. "bilinear" (the default, with
 no optics: `RENDER`, `OPTICAL_BLUR`) is exact bilinear translation (numpy, not
 `cv2.remap`/`warpAffine`, whose weights are quantised to 1/32 px), optionally of a
@@ -80,7 +80,7 @@ _WAVE_AMPLITUDE = 0.15
 # ----------------------------------------------------------------------------------- paths
 
 
-def _unit_shape(pattern: str, s: np.ndarray, span: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def unit_shape(pattern: str, s: np.ndarray, span: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Built-in path shape and its derivative, before scaling.
 
     Args:
@@ -147,7 +147,7 @@ class _Path:
             lengths = []
             for a in starts:
                 s = a + np.linspace(0.0, 1.0, 20001)
-                pos, _ = _unit_shape(pattern, s, self.span)
+                pos, _ = unit_shape(pattern, s, self.span)
                 lengths.append(float(np.sum(np.hypot(*np.diff(pos, axis=0).T))))
             self.scale = blur_length / float(np.mean(lengths))
         self.offset = np.zeros(2)  # placement in the source (built-ins), px
@@ -156,7 +156,7 @@ class _Path:
         """`[..., 2]` window centre (x, y) in source px at normalised times `s`."""
         s = np.asarray(s, dtype=np.float64)
         if self.builtin:
-            return self.scale * _unit_shape(self.name, s, self.span)[0] + self.offset
+            return self.scale * unit_shape(self.name, s, self.span)[0] + self.offset
         cx, cy = self.fn(s)
         cx, cy = np.broadcast_arrays(np.asarray(cx, np.float64), np.asarray(cy, np.float64))
         out = np.stack([cx, cy], -1)
@@ -171,7 +171,7 @@ class _Path:
         """`[..., 2]` derivative `dc/ds`, px per unit `s` (analytic, or central difference)."""
         s = np.asarray(s, dtype=np.float64)
         if self.builtin:
-            return self.scale * _unit_shape(self.name, s, self.span)[1]
+            return self.scale * unit_shape(self.name, s, self.span)[1]
         h = 1e-4  # truncation ~h^2 f'''/6: below 1e-6 relative for smooth px-scale paths
         return (self.pos(s + h) - self.pos(s - h)) / (2.0 * h)
 
@@ -238,7 +238,7 @@ def _render(src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
     return (1.0 - fy) * top + fy * bottom
 
 
-def _pixel_weights(frac: float, sigma: float, reach: int) -> np.ndarray:
+def pixel_weights(frac: float, sigma: float, reach: int) -> np.ndarray:
     """Weights of source columns `m = -reach .. reach + 1` for a sample at `frac` in [0, 1).
 
     The camera model of `render="bandlimited"`: the source is a piecewise-constant scene (one
@@ -275,7 +275,7 @@ def _pixel_weights(frac: float, sigma: float, reach: int) -> np.ndarray:
 class _Renderer:
     """How the camera images the source at a sub-pixel window position (`simulate(render=)`).
 
-    - "bandlimited": the camera of `_pixel_weights` (piecewise-constant scene, Gaussian optics
+    - "bandlimited": the camera of `pixel_weights` (piecewise-constant scene, Gaussian optics
       of `optical_blur` px, pixel-area integration), sampled exactly at every sub-pixel
       position; a separable filter per sub-frame (`cv2.sepFilter2D`, float64).
     - "bilinear": exact bilinear interpolation of the source, first smoothed by a sampled
@@ -310,8 +310,8 @@ class _Renderer:
 
         r = self.reach
         ix, iy = int(math.floor(tl[0])), int(math.floor(tl[1]))
-        kx = _pixel_weights(float(tl[0] - ix), self.sigma, r)
-        ky = _pixel_weights(float(tl[1] - iy), self.sigma, r)
+        kx = pixel_weights(float(tl[0] - ix), self.sigma, r)
+        ky = pixel_weights(float(tl[1] - iy), self.sigma, r)
         patch = src[iy - r : iy + h + r + 1, ix - r : ix + w + r + 1]
         # OpenCV correlates: dst[y, x] = sum_ij ky[j] kx[i] patch[y + j, x + i] with anchor
         # (0, 0), which is `out[y, x] = sum_m k(f - m) src[i + y + m, ...]` shifted by `r`.
@@ -328,7 +328,7 @@ class _Renderer:
         return self(src, tl, h, w)
 
 
-def _rasterise_kernel(d: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+def rasterise_path_kernel(d: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """Kernel (CONTRACT convention) from displacements, bilinear weights.
 
     Args:
@@ -449,7 +449,7 @@ class _Esim:
         return pix[order], t[order], pol[order]
 
 
-def _esim(log_frames: np.ndarray, times: np.ndarray, c_pos=0.2, c_neg=0.2, refractory: float = 0.0):
+def esim(log_frames: np.ndarray, times: np.ndarray, c_pos=0.2, c_neg=0.2, refractory: float = 0.0):
     """ESIM on a stack of log frames (tests and small cases).
 
     Args:
@@ -698,7 +698,7 @@ def simulate(
     if frame_noise > 0:
         blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
     blurred = np.clip(blurred, 0.0, 1.0)
-    kernel = _rasterise_kernel(d_k[exp_idx], wts)
+    kernel = rasterise_path_kernel(d_k[exp_idx], wts)
     timings["frames"] = clock() - t0
 
     cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, c_pos, c_neg, w * h)
@@ -1211,7 +1211,7 @@ def simulate_sequence(
                 t_end=t_begin + i * frame_interval + exposure,
                 trajectory_times=times[idx],
                 trajectory=d_k,
-                kernel=_rasterise_kernel(d_k, wts),
+                kernel=rasterise_path_kernel(d_k, wts),
             )
         )
     timings["frames"] = clock() - t0

@@ -506,7 +506,7 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
     solve = functools.partial(solve_window, canvases=canvases, config=config)
     u, ok, out_of_steps, steps, improvement, scale, f = jax.vmap(solve)(x, y, s, w, g_idx, c_idx)
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(u), axis=-1)
-    enough = count >= config.min_events
+    enough = count.astype(jnp.float32) >= config.min_events
     own = enough & finite & (ok | out_of_steps)
     state = SolveState(u, ok, out_of_steps, steps, f, finite, own)
     re_solved = jnp.zeros(n, bool)

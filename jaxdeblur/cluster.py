@@ -9,7 +9,7 @@ Why one process per worker and a module-level task function: a worker is a long-
 process, so the jit caches of the estimator and the deconvolution persist from task to task. A
 worker compiles each program (one per window bucket, image size and method) once, on its first
 frame that needs it, and every later frame and task reuses it. The task function
-(`_deblur_unit`) is pickled by reference, so there is no fresh closure, and no fresh jit cache,
+(`deblur_unit`) is pickled by reference, so there is no fresh closure, and no fresh jit cache,
 per task.
 
 Threads: XLA's CPU runtime sizes its thread pool to the machine, so `n_workers` processes would
@@ -165,7 +165,7 @@ def expand(pattern: str) -> list[pathlib.Path]:
     return paths
 
 
-def _names(paths: Sequence[pathlib.Path]) -> list[str]:
+def output_names(paths: Sequence[pathlib.Path]) -> list[str]:
     """Output folder per recording: its stem, with `_2`, `_3`, ... where stems repeat."""
     seen: dict[str, int] = {}
     out = []
@@ -191,7 +191,7 @@ def make_units(paths: Sequence[pathlib.Path], chunk_frames: int | None, fuse: in
     if chunk_frames is not None and chunk_frames < 1:
         raise InputError(f"chunk size must be at least 1 frame, got {chunk_frames}")
     units = []
-    for path, name in zip(paths, _names(paths)):
+    for path, name in zip(paths, output_names(paths)):
         n = None
         if chunk_frames is not None:
             try:
@@ -256,7 +256,7 @@ def _row(unit: Unit, entry: dict, n_windows: int, out_dir: pathlib.Path) -> dict
     }
 
 
-def _deblur_unit(unit: Unit, out_dir: str, config: DeblurConfig, fuse: int) -> dict:
+def deblur_unit(unit: Unit, out_dir: str, config: DeblurConfig, fuse: int) -> dict:
     """The Dask task: deblur one unit with the engine; the per-frame result rows.
 
     Module-level on purpose (pickled by reference: the worker's jit caches are reused). Bad
@@ -391,7 +391,7 @@ def deblur_recordings(
     unit_seconds: list[float] = []
     with connect(scheduler, n_workers) as client:
         start = time.perf_counter()
-        for i, result, error in run_tasks(client, _deblur_unit, units, retries=retries, progress=progress,
+        for i, result, error in run_tasks(client, deblur_unit, units, retries=retries, progress=progress,
                                           desc="deblurring recordings", args=(str(out), config, fuse)):
             error = error or result["error"]
             if error is None:

@@ -1,7 +1,12 @@
 import os
 import pathlib
 
+import jax
 import pytest
+
+# Strict dtype promotion: an implicit mix of dtypes (float64 numpy into float32 JAX, int with
+# float) raises in the tests instead of silently promoting, so every cast in the package is explicit.
+jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 SHARED_DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -21,6 +21,7 @@ import pytest
 from jaxdeblur import ChoConfig, Events, InputError, deconvolve, kernel_ncc, simulate
 from jaxdeblur import _batch, pipeline
 from jaxdeblur._estimate import KernelConfig, WindowResult, estimate_kernel, prepare_exposure
+from jaxdeblur._solve import OWN_RESULTS, result_names
 from jaxdeblur.pipeline import DeblurConfig
 
 SENSOR = (96, 72)
@@ -96,6 +97,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 from jaxdeblur import ChoConfig, _batch
 from jaxdeblur._estimate import KernelConfig
+from jaxdeblur._solve import result_names
 from jaxdeblur._windows import Windows
 
 d = pathlib.Path(sys.argv[1])
@@ -116,7 +118,7 @@ deconvolved = _batch.deconvolve_batch(images, kernels, config=cho, devices=devic
 imgs, ks, cfgs = _batch.prepare_deconvolution(images, kernels, "cho", cho)
 cfg = jax.tree.map(lambda *a: jax.numpy.stack(a), *[cfgs[i] for i in (0, 1, 0, 0)])
 args = _batch.place((imgs[[0, 1, 0, 0]], ks[[0, 1, 0, 0]], cfg), devices)
-deconv_out = _batch._deconvolver(tuple(devices))(*args)
+deconv_out = _batch.deconvolver(tuple(devices))(*args)
 
 info = {}
 for name, arr in (("input_x", placed.x), ("output_displacement", sol.displacement),
@@ -129,7 +131,7 @@ for name, arr in (("input_x", placed.x), ("output_displacement", sol.displacemen
         "shard_shapes": sorted(list(s.data.shape) for s in arr.addressable_shards),
     }
 np.savez(d / "solution.npz", displacement=np.asarray(sol.displacement), loss=np.asarray(sol.loss),
-         improvement=np.asarray(sol.improvement), result=np.asarray(sol.result._value),
+         improvement=np.asarray(sol.improvement), result=np.asarray(result_names(sol.result)),
          steps=np.asarray(sol.steps), deconvolved=deconvolved)
 (d / "sharding.json").write_text(json.dumps(info))
 """
@@ -269,8 +271,8 @@ def test_sharded_over_four_devices(sharded_run, blurred):
     diff = np.abs(four["displacement"] - np.asarray(one.displacement))
     assert diff.max() <= CONFIG.atol
     assert np.median(diff) <= 1e-5 and (diff.max(-1) > 1e-5).mean() <= 0.25
-    own = [int(getattr(WindowResult, n)._value) for n in ("successful", "max_steps_reached", "re_solved")]
-    codes4, codes1 = four["result"], np.asarray(one.result._value)
+    own = list(OWN_RESULTS)
+    codes4, codes1 = four["result"], np.asarray(result_names(one.result))
     np.testing.assert_array_equal(np.isin(codes4, own), np.isin(codes1, own))
     np.testing.assert_array_equal(codes4[~np.isin(codes4, own)], codes1[~np.isin(codes1, own)])
     # Deconvolution on 4 devices against `deconvolve` per frame (kernels padded alike).

@@ -128,7 +128,7 @@ def test_fused_chunks_keep_only_their_frames(tmp_path, monkeypatch):
     units = cluster.make_units([pathlib.Path("r.aedat4")], None, fuse=2)
     assert units == [cluster.Unit("r.aedat4", "r")]  # not chunked: fused as a whole
     unit = cluster.Unit("r.aedat4", "r", (3, 5), overlap=2)
-    result = cluster._deblur_unit(unit, str(tmp_path), CONFIG, 2)
+    result = cluster.deblur_unit(unit, str(tmp_path), CONFIG, 2)
     assert calls == [(2, (1, 7))]
     assert [r["frame"] for r in result["rows"]] == [3, 4] and result["error"] is None
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == [
@@ -176,7 +176,7 @@ def test_cli_bad_options_exit_2(tmp_path, capsys):
 
 def test_unique_output_names():
     paths = [pathlib.Path(p) for p in ("x/r.aedat4", "y/r.aedat4", "y/s.aedat4")]
-    assert cluster._names(paths) == ["r", "r_2", "s"]
+    assert cluster.output_names(paths) == ["r", "r_2", "s"]
 
 
 def test_worker_environment_shares_cores(monkeypatch):

@@ -25,6 +25,7 @@ from jaxdeblur import (
     rasterise_kernel,
 )
 from jaxdeblur._compile import CPU_COMPILER_OPTIONS, compiler_options, jit
+from jaxdeblur._solve import result_names
 from jaxdeblur._trajectory import dense_trajectory, point_velocities, samples_for
 
 SIZE = 21  # kernel size of the tests (12 px of blur)
@@ -116,7 +117,8 @@ def test_vmap_over_two_frames_equals_a_loop(frames, solved):
         # pixel apart.
         np.testing.assert_allclose(np.asarray(sol.displacement[i]), np.asarray(s1.displacement),
                                    atol=5e-3)
-        np.testing.assert_array_equal(np.asarray(sol.result._value[i]), np.asarray(s1.result._value))
+        np.testing.assert_array_equal(np.reshape(result_names(sol.result), (len(solved), -1))[i],
+                                      result_names(s1.result))
         np.testing.assert_allclose(np.asarray(kernel[i]), np.asarray(k1), atol=2e-4)
 
 
@@ -175,7 +177,7 @@ def test_compile_helper_is_lazy_and_matches_direct_options():
 
     x = jnp.linspace(0.0, 3.0, 257)
     ours = jit(f)
-    assert ours.__name__ == "f" and ours._jitted is None  # nothing decided before the call
+    assert ours.__name__ == "f" and not ours.built  # nothing decided before the call
     got = ours(x)
     assert jax.default_backend() != "cpu" or compiler_options() == CPU_COMPILER_OPTIONS
     direct = eqx.filter_jit(f, compiler_options=compiler_options() or None)(x)

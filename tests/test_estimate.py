@@ -30,6 +30,7 @@ from jaxdeblur._estimate import (
     kernel_centre,
 )
 from jaxdeblur._events import Events
+from jaxdeblur._solve import RESULT_NAMES
 from jaxdeblur._metrics import kernel_ncc
 from jaxdeblur._windows import make_windows
 
@@ -158,7 +159,7 @@ def test_too_few_events_is_flagged_and_filled():
     ev, v = _dots(gap=(0.010, 0.020))
     est = estimate_kernel(ev, 0.0, 0.04, config=SMALL)
     assert est.result_names[1] == "too_few_events"
-    assert est.result[1] == int(WindowResult.too_few_events._value)
+    assert est.result[1] == RESULT_NAMES.index("too_few_events")
     assert np.isnan(est.objective[1])
     err = np.linalg.norm(est.velocities - v, axis=1) / np.linalg.norm(v)
     assert np.all(err < 0.05), err  # the filled window too

@@ -95,7 +95,7 @@ def test_sequence_sharp_frames_differ_by_true_shift(seq):
         np.testing.assert_array_equal(dst, src)
     # The wave drifts 1 unit per exposure along x, scaled so an exposure's path is BLUR px long;
     # the content moves against the window; each mid-exposure crop is rounded (<= 0.5 px).
-    pos, _ = sm._unit_shape("wave", np.linspace(0.0, 1.0, 20001))
+    pos, _ = sm.unit_shape("wave", np.linspace(0.0, 1.0, 20001))
     drift = BLUR / np.sum(np.hypot(*np.diff(pos, axis=0).T))  # px per exposure
     assert abs(seq.shift(0, 1)[0] - (-1.25 * drift)) <= 1.0
     np.testing.assert_allclose(seq.shift(0, 2), seq.shift(0, 1) + seq.shift(1, 2), atol=1e-9)

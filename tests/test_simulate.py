@@ -94,7 +94,7 @@ def test_zero_motion_gives_delta_and_no_events():
 
 
 def test_rasterise_kernel_bilinear_weights():
-    k = sm._rasterise_kernel(np.array([[0.25, -1.5]]))
+    k = sm.rasterise_path_kernel(np.array([[0.25, -1.5]]))
     assert k.shape == (5, 5)  # half-size 2 = ceil(1.5)
     expected = np.zeros((5, 5))
     expected[2 - 2, 2 + 0] = 0.5 * 0.75  # dy = -2 gets (1 - 0.5), dx = 0 gets (1 - 0.25)
@@ -143,7 +143,7 @@ def test_esim_matches_per_pixel_reference(refractory):
     # A random walk in log intensity with steps of up to a few thresholds.
     log_frames = np.cumsum(rng.normal(0.0, 0.35, (25, 4, 5)), axis=0)
     times = np.sort(rng.uniform(0.0, 1.0, 25))
-    x, y, t, p = sm._esim(log_frames, times, 0.2, 0.15, refractory)
+    x, y, t, p = sm.esim(log_frames, times, 0.2, 0.15, refractory)
     ref = _esim_reference(log_frames, times, 0.2, 0.15, refractory)
     assert len(ref) > 100
     got = sorted(zip(x.tolist(), y.tolist(), t.tolist(), p.tolist()))
@@ -158,7 +158,7 @@ def test_esim_single_pixel_ramp_exact():
     # L: 0 -> 0.55 (rising, C+ = 0.2) -> -0.3 (falling, C- = 0.15).
     log_frames = np.array([0.0, 0.55, -0.3]).reshape(3, 1, 1)
     times = np.array([0.0, 1.0, 2.0])
-    x, y, t, p = sm._esim(log_frames, times, 0.2, 0.15)
+    x, y, t, p = sm.esim(log_frames, times, 0.2, 0.15)
     np.testing.assert_array_equal(p, [1, 1, -1, -1, -1, -1])
     # Rising levels 0.2, 0.4; falling from reference 0.4: 0.25, 0.10, -0.05, -0.20.
     expected = [0.2 / 0.55, 0.4 / 0.55] + [1.0 + (0.55 - lv) / 0.85 for lv in (0.25, 0.10, -0.05, -0.20)]
@@ -176,7 +176,7 @@ def test_esim_no_spurious_events_when_landing_on_a_level():
     k = rng.integers(1, 30, n)
     b = np.log(np.exp(a) * np.exp(-k * c))
     frames = np.stack([a, b, b, b]).reshape(4, 1, n)
-    x, y, t, p = sm._esim(frames, np.array([0.0, 1.0, 2.0, 3.0]), c, c)
+    x, y, t, p = sm.esim(frames, np.array([0.0, 1.0, 2.0, 3.0]), c, c)
     assert np.all(np.isfinite(t)) and t.min() >= 0.0 and t.max() <= 1.0
     assert np.all(p == -1) and np.all(y == 0)
     counts = np.bincount(x, minlength=n)
@@ -308,7 +308,7 @@ def test_pixel_weights_are_triangle_times_gaussian(sigma):
     z = np.linspace(-1.0, 1.0, 4001)
     tri = 1.0 - np.abs(z)
     for frac in (0.0, 0.3, 0.5, 0.85):
-        k = sm._pixel_weights(frac, sigma, r)
+        k = sm.pixel_weights(frac, sigma, r)
         assert k.shape == m.shape and k.min() >= 0.0 and k.sum() == pytest.approx(1.0, abs=1e-12)
         u = frac - m
         if sigma == 0.0:
@@ -343,7 +343,7 @@ def test_bandlimited_render_position_and_integer_crop():
     # then y (scipy's correlate1d as the independent reference).
     noise = np.random.default_rng(0).uniform(0.0, 1.0, (60, 70))
     r = ren.reach
-    k = sm._pixel_weights(0.0, 0.7, r)[:-1]  # m = -r..r (the m = r + 1 weight is 0 here)
+    k = sm.pixel_weights(0.0, 0.7, r)[:-1]  # m = -r..r (the m = r + 1 weight is 0 here)
     ref = correlate1d(correlate1d(noise, k, axis=1), k, axis=0)[20 : 20 + 30, 15 : 15 + 40]
     np.testing.assert_allclose(ren(noise, np.array([15.0, 20.0]), 30, 40), ref, atol=1e-12)
     np.testing.assert_allclose(ren.crop(noise, np.array([15.0, 20.0]), 30, 40), ref, atol=1e-12)
