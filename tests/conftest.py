@@ -1,3 +1,4 @@
+import inspect
 import os
 import pathlib
 
@@ -22,3 +23,26 @@ def shared_data() -> pathlib.Path:
 # Tests run without the persistent compilation cache unless a test sets its own directory, so
 # the suite writes nothing to the user's cache folder (the CLI enables it by default).
 os.environ.setdefault("JAXDEBLUR_CACHE_DIR", "off")
+
+
+# Fixtures whose tests are `slow`: the real recordings, and the 4-device run in a subprocess.
+SLOW_FIXTURES = {"shared_data", "sharded_run"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark `slow` every test that reads the real recordings (through any fixture) or starts a
+    Python subprocess, so `pytest -m "not slow"` is the quick in-process run."""
+    for item in items:
+        fn = getattr(item, "function", None)
+        source = inspect.getsource(fn) if fn is not None else ""
+        if SLOW_FIXTURES & set(item.fixturenames) or "subprocess." in source:
+            item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture(scope="module")
+def standard_promotion():
+    """Standard (not strict) dtype promotion for one test file: the deconvolution methods mix
+    float32 and complex64 arrays implicitly, which strict promotion refuses. A file opts in with
+    `pytestmark = pytest.mark.usefixtures("standard_promotion")`."""
+    with jax.numpy_dtype_promotion("standard"):
+        yield

@@ -20,7 +20,7 @@ import pytest
 
 from jaxdeblur import ChoConfig, Events, InputError, deconvolve, kernel_ncc, simulate
 from jaxdeblur import _batch, pipeline
-from jaxdeblur._estimate import KernelConfig, WindowResult, estimate_kernel, prepare_exposure
+from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
 from jaxdeblur._solve import OWN_RESULTS, result_names
 from jaxdeblur.pipeline import DeblurConfig
 
