@@ -303,7 +303,7 @@ class Tikhonov(AbstractDeconvolver):
 
     def solve(self, image, kernel):
         otf = _fft.psf_to_otf(kernel, image.shape)
-        spec = jnp.conj(otf) * jnp.fft.rfft2(image) / (jnp.abs(otf) ** 2 + self.lam)
+        spec = jnp.conj(otf) * jnp.fft.rfft2(image) / (jnp.abs(otf) ** 2 + self.lam).astype(otf.dtype)
         return jnp.clip(jnp.fft.irfft2(spec, s=image.shape), 0.0, 1.0)
 
 

@@ -102,24 +102,25 @@ def hyper_laplacian(
     h2 = jnp.abs(otf) ** 2
     d2 = _fft.derivative_otf(geom.latent)
     weights = _linalg.rfft_weights(geom.latent)
-    b = data * jnp.conj(otf) * jnp.fft.rfft2(_fft.embed(y, geom))
+    data_c = jnp.asarray(data, otf.dtype)  # the real weight, as the spectra's complex dtype
+    b = data_c * jnp.conj(otf) * jnp.fft.rfft2(_fft.embed(y, geom))
     # Start: the closed form (beta0 Tikhonov) on the smoothly extended frame.
     xf0 = (
-        data
+        data_c
         * jnp.conj(otf)
         * jnp.fft.rfft2(_fft.periodic_fill(y, geom))
-        / (data * h2 + cfg.beta0 * d2)
+        / jnp.asarray(data * h2 + cfg.beta0 * d2, otf.dtype)
     )
 
     def inner(beta, xf):
         x = jnp.fft.irfft2(xf, s=geom.latent)
         wx = shrink(_linalg.dx(x), beta, cfg.alpha)
         wy = shrink(_linalg.dy(x), beta, cfg.alpha)
-        rhs = b + beta * jnp.fft.rfft2(_linalg.dx_t(wx) + _linalg.dy_t(wy))
+        rhs = b + jnp.asarray(beta, otf.dtype) * jnp.fft.rfft2(_linalg.dx_t(wx) + _linalg.dy_t(wy))
 
         def apply_a(pf):
             blurred = jnp.fft.irfft2(otf * pf, s=geom.latent)
-            return data * jnp.conj(otf) * jnp.fft.rfft2(mask * blurred) + beta * d2 * pf
+            return data_c * jnp.conj(otf) * jnp.fft.rfft2(mask * blurred) + jnp.asarray(beta * d2, pf.dtype) * pf
 
         inv_precond = 1.0 / (data * h2 + beta * d2)
         return _linalg.pcg_fourier(apply_a, rhs, xf, inv_precond, weights, cfg.cg_iterations)

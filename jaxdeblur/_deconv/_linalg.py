@@ -125,6 +125,7 @@ def pcg_fourier(apply_a, b, x0, inv_precond, weights, iterations: int):
     # past that point the residual is dominated by components `A` cannot see (the half
     # spectrum's redundant, anti-Hermitian parts), `p^T A p` collapses and a further step
     # would blow up (seen with a delta kernel, where one step solves the system).
+    inv_precond = inv_precond.astype(b.dtype)  # real diagonal, applied to complex spectra
     floor = 1e-12 * vdot(b, inv_precond * b)
     r = b - apply_a(x0)
     z = inv_precond * r
@@ -136,11 +137,12 @@ def pcg_fourier(apply_a, b, x0, inv_precond, weights, iterations: int):
         pap = vdot(p, ap)
         go = (pap > 0) & (rz > floor)
         a = jnp.where(go, rz / jnp.where(go, pap, 1.0), 0.0)
+        a = a.astype(p.dtype)
         x = x + a * p
         r = r - a * ap
         z = inv_precond * r
         rz_new = vdot(r, z)
         beta = jnp.where(go, rz_new / jnp.where(go, rz, 1.0), 0.0)
-        return x, r, z + beta * p, rz_new
+        return x, r, z + beta.astype(p.dtype) * p, rz_new
 
     return jax.lax.fori_loop(0, iterations, body, state)[0]

@@ -56,7 +56,8 @@ def wiener_periodic(
     """Closed-form circular Wiener filter `conj(H) Y / (|H|^2 + lam |D|^2)`, `|D|^2` the
     gradient's power (equal to the 5-point Laplacian's transfer function)."""
     reg = lam * _fft.derivative_otf(y.shape)
-    return jnp.fft.irfft2(jnp.conj(otf) * jnp.fft.rfft2(y) / (jnp.abs(otf) ** 2 + reg), s=y.shape)
+    den = (jnp.abs(otf) ** 2 + reg).astype(otf.dtype)
+    return jnp.fft.irfft2(jnp.conj(otf) * jnp.fft.rfft2(y) / den, s=y.shape)
 
 
 def wiener(
@@ -71,7 +72,7 @@ def wiener(
 
     def apply_a(xf):
         blurred = jnp.fft.irfft2(otf * xf, s=geom.latent)
-        return jnp.conj(otf) * jnp.fft.rfft2(mask * blurred) + reg * xf
+        return jnp.conj(otf) * jnp.fft.rfft2(mask * blurred) + reg.astype(xf.dtype) * xf
 
     b = jnp.conj(otf) * jnp.fft.rfft2(_fft.embed(y, geom))
     x0 = jnp.fft.rfft2(wiener_periodic(_fft.periodic_fill(y, geom), otf, cfg.lam))
