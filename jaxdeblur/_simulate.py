@@ -5,7 +5,7 @@ window centre follows a path `c(s)`, `s = (t - t_begin) / exposure` the normalis
 time; the scene content on the sensor therefore moves by `d(t) = -(c(t) - c(t_mid))` px
 (CONTRACT.md displacement trajectory, `d(t_mid) = 0`).
 
-Rendering (`render=`, `_Renderer`) models the camera. "bandlimited" treats the source as a
+Rendering (`render=`, `Renderer`) models the camera. "bandlimited" treats the source as a
 piecewise-constant scene (one box per source pixel) seen through a Gaussian optical PSF
 (`optical_blur` px) by pixels that integrate their area, and samples that band-limited image
 exactly at each sub-pixel position (separable weights `T * G`, `pixel_weights`): a sub-pixel
@@ -52,7 +52,7 @@ LOG_EPS = 1e-3
 HOT_PIXEL_RATE = 1000.0
 #: Smallest contrast threshold after mismatch (ESIM's `minimum_contrast_threshold`).
 MIN_THRESHOLD = 0.01
-#: Camera models of `simulate(render=...)` (see `_Renderer`).
+#: Camera models of `simulate(render=...)` (see `Renderer`).
 RENDERS = ("bandlimited", "bilinear")
 #: Default camera: bilinear without optics, the exact blur model (the simulator before the
 #: band-limited camera existed; other modules' tests pin its numbers). Measured with
@@ -272,7 +272,7 @@ def pixel_weights(frac: float, sigma: float, reach: int) -> np.ndarray:
     return k / k.sum()
 
 
-class _Renderer:
+class Renderer:
     """How the camera images the source at a sub-pixel window position (`simulate(render=)`).
 
     - "bandlimited": the camera of `pixel_weights` (piecewise-constant scene, Gaussian optics
@@ -506,7 +506,7 @@ class Simulation:
     _path: _Path = dataclasses.field(repr=False)
     _source: np.ndarray = dataclasses.field(repr=False)
     _tl_mid: np.ndarray = dataclasses.field(repr=False)
-    _renderer: _Renderer = dataclasses.field(repr=False)
+    _renderer: Renderer = dataclasses.field(repr=False)
 
     @property
     def t_mid(self) -> float:
@@ -653,7 +653,7 @@ def simulate(
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
         frame_noise=frame_noise, render=render, optical_blur=optical_blur,
     )
-    renderer = _Renderer(render, optical_blur)
+    renderer = Renderer(render, optical_blur)
     t_begin, exposure = float(t_begin), float(exposure)
     hot_pixels = int(hot_pixels)
 
@@ -835,7 +835,7 @@ def _crop(src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:
 
 
 def _integrate(
-    renderer: _Renderer, src: np.ndarray, tl: np.ndarray, wts: np.ndarray, h: int, w: int
+    renderer: Renderer, src: np.ndarray, tl: np.ndarray, wts: np.ndarray, h: int, w: int
 ) -> np.ndarray:
     """Blurred frame: weighted sum of the sub-frames rendered at top-lefts `tl` `[K, 2]`."""
     blurred = np.zeros((h, w) + src.shape[2:])
@@ -1051,7 +1051,7 @@ class SimulatedSequence:
     _source: np.ndarray = dataclasses.field(repr=False)
     _t0: float = dataclasses.field(repr=False)
     _exposure: float = dataclasses.field(repr=False)
-    _renderer: _Renderer = dataclasses.field(repr=False)
+    _renderer: Renderer = dataclasses.field(repr=False)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -1148,7 +1148,7 @@ def simulate_sequence(
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
         frame_noise=frame_noise, render=render, optical_blur=optical_blur,
     )
-    renderer = _Renderer(render, optical_blur)
+    renderer = Renderer(render, optical_blur)
     if int(n_frames) != n_frames or n_frames < 1:
         raise InputError(f"{name}: n_frames must be a positive integer, got {n_frames!r}")
     if not frame_interval > exposure:

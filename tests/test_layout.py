@@ -121,20 +121,63 @@ def test_no_private_import_across_modules():
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("test_file", sorted((ROOT / "tests").glob("test_*.py")), ids=lambda p: p.name)
-def test_tests_import_no_private_name(test_file):
-    known = set(_modules())
+def _dotted(node) -> str | None:
+    """`a.b.c` of a chain of attribute accesses on a name, else None."""
+    parts = []
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    if not isinstance(node, ast.Name):
+        return None
+    return ".".join([node.id, *reversed(parts)])
+
+
+def _private_uses(tree: ast.AST, known: set[str]) -> list[str]:
+    """Private names of the package's modules that a test imports (`from m import _x`) or reads
+    as an attribute of a module it imported (`m._x`, `jaxdeblur.m._x`); private modules
+    themselves (`from jaxdeblur import _batch`) are allowed, their private names are not."""
     bad = []
-    for node in ast.walk(ast.parse(test_file.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module in known:
-            for alias in node.names:
-                sub = f"{node.module}.{alias.name}"
-                if alias.name.startswith("_") and not alias.name.startswith("__") and sub not in known:
-                    bad.append(f"from {node.module} import {alias.name}")
-    if test_file.name in ALLOWED_PRIVATE_TESTS:
-        return
+    alias: dict[str, str] = {}  # local name -> package module
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in known:
+                    alias[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom) and node.module in known:
+            for a in node.names:
+                sub = f"{node.module}.{a.name}"
+                if sub in known:
+                    alias[a.asname or a.name] = sub
+                elif a.name.startswith("_") and not a.name.startswith("__"):
+                    bad.append(f"from {node.module} import {a.name}")
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Attribute) or not node.attr.startswith("_") or node.attr.startswith("__"):
+            continue
+        dotted = _dotted(node.value)
+        if dotted is None:
+            continue
+        head, _, rest = dotted.partition(".")
+        if head not in alias:
+            continue
+        module = alias[head] + (f".{rest}" if rest else "")
+        if module in known and f"{module}.{node.attr}" not in known:
+            bad.append(f"line {node.lineno}: {dotted}.{node.attr}")
+    return bad
+
+
+def test_private_use_finder():
+    known = {"jaxdeblur", "jaxdeblur._batch", "jaxdeblur._deconv", "jaxdeblur._deconv._fft"}
+    code = (
+        "import jaxdeblur\nfrom jaxdeblur import _batch as b, _deconv\n"
+        "from jaxdeblur._batch import _x, y\n"
+        "b._solve(); b.solve(); jaxdeblur._batch._z; _deconv._fft.ok; obj._private\n"
+    )
+    assert sorted(_private_uses(ast.parse(code), known)) == [
+        "from jaxdeblur._batch import _x", "line 4: b._solve", "line 4: jaxdeblur._batch._z",
+    ]
+
+
+@pytest.mark.parametrize("test_file", sorted((ROOT / "tests").glob("test_*.py")), ids=lambda p: p.name)
+def test_tests_use_no_private_name(test_file):
+    bad = _private_uses(ast.parse(test_file.read_text()), set(_modules()))
     assert not bad, "\n".join(bad)
-
-
-# Test files of modules being reorganised separately.
-ALLOWED_PRIVATE_TESTS = {"test_recording.py"}

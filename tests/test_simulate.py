@@ -331,7 +331,7 @@ def test_bandlimited_render_position_and_integer_crop():
     # A smooth blob: its rendered centroid is the blob's true position at any sub-pixel offset.
     yy, xx = np.mgrid[:80, :90]
     src = np.exp(-((xx - 45.3) ** 2 + (yy - 40.1) ** 2) / (2 * 3.0**2))
-    ren = sm._Renderer("bandlimited", 0.7)
+    ren = sm.Renderer("bandlimited", 0.7)
     Y, X = np.mgrid[:50, :60]
     for tl in ((10.0, 12.0), (10.3, 12.0), (10.5, 12.75), (9.9, 11.1)):
         f = ren(src, np.array(tl), 50, 60)
@@ -361,9 +361,9 @@ def test_subpixel_shift_keeps_fine_texture_contrast():
         fr = [np.log(ren(src, np.array([200.0 + f, 180.0 + f]), h, w) + sm.LOG_EPS) for f in (0.0, 0.25, 0.5)]
         return np.array([g.std() for g in fr]), np.array([g.mean() for g in fr])
 
-    std, mean = contrasts(sm._Renderer("bandlimited", 0.7))
+    std, mean = contrasts(sm.Renderer("bandlimited", 0.7))
     assert np.max(np.abs(std / std[0] - 1)) < 2e-3 and np.ptp(mean) < 1e-3
-    std_b, _ = contrasts(sm._Renderer("bilinear", 0.0))
+    std_b, _ = contrasts(sm.Renderer("bilinear", 0.0))
     assert std_b[2] / std_b[0] < 0.98
 
 
