@@ -4,7 +4,6 @@ One module-scoped LocalCluster of 2 worker processes serves every test (it takes
 start, and its workers keep their compiled programs).
 """
 
-import csv
 import pathlib
 
 import numpy as np
@@ -14,6 +13,7 @@ from jaxdeblur import cli, cluster
 from jaxdeblur._estimate import KernelConfig
 from jaxdeblur.io import read_frames, read_image
 from jaxdeblur.pipeline import DeblurConfig
+from helpers.checks import read_rows
 
 # One bucket for every frame (a cap), no consistency pass (a smaller program): one quick
 # compile per worker. The frames are still, so the cluster plumbing is what is under test.
@@ -40,11 +40,6 @@ def recordings(shared_data, tmp_path_factory):
     return d
 
 
-def _rows(path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 @pytest.fixture(scope="module")
 def run_all(client, recordings, tmp_path_factory):
     out = tmp_path_factory.mktemp("out_all")
@@ -56,7 +51,7 @@ def run_all(client, recordings, tmp_path_factory):
 def test_glob_rows_equal_frames_and_outputs_exist(run_all, shared_data):
     out, path, run = run_all
     assert path == out / "results.csv"
-    rows = _rows(path)
+    rows = read_rows(path)
     frames = read_frames(shared_data / LAB)
     for stem in ("a", "b"):
         mine = [r for r in rows if pathlib.Path(r["recording"]).stem == stem]
@@ -75,7 +70,7 @@ def test_glob_rows_equal_frames_and_outputs_exist(run_all, shared_data):
 
 def test_failed_unit_reported_and_others_complete(run_all):
     out, path, run = run_all
-    failed = [r for r in _rows(path) if r["status"] == "failed"]
+    failed = [r for r in read_rows(path) if r["status"] == "failed"]
     assert len(failed) == 1
     assert failed[0]["recording"].endswith("c_truncated.aedat4")
     assert "c_truncated.aedat4" in failed[0]["error"] and "truncated" in failed[0]["error"]
@@ -88,8 +83,8 @@ def test_chunked_equals_unchunked(client, recordings, run_all, tmp_path):
     cluster.deblur_recordings(str(recordings / "a.aedat4"), tmp_path, config=CONFIG, scheduler=client,
                               chunk_frames=2, progress=False)
     assert cluster.last_run.n_units == 2 and not cluster.last_run.failed
-    chunked = _rows(tmp_path / "results.csv")
-    whole = [r for r in _rows(path) if pathlib.Path(r["recording"]).stem == "a"]
+    chunked = read_rows(tmp_path / "results.csv")
+    whole = [r for r in read_rows(path) if pathlib.Path(r["recording"]).stem == "a"]
     assert [r["unit"] for r in chunked] == ["frames 0-1", "frames 0-1", "frames 2-2"]
     same = ("frame", "status", "events_in_exposure", "exposure_begin_s", "exposure_end_s",
             "mean_speed_px_per_s", "kernel_size", "windows_solved")
@@ -147,7 +142,7 @@ def test_cli_partial_failure_exits_1(client, recordings, tmp_path, monkeypatch, 
     captured = capsys.readouterr()
     assert code == 1
     assert "c_truncated.aedat4" in captured.err and "1 of 2 units failed" in captured.err
-    rows = _rows(tmp_path / "results.csv")
+    rows = read_rows(tmp_path / "results.csv")
     assert [r["status"] for r in rows].count("no_motion") == 3
     assert (tmp_path / "a" / "frame_00002.png").is_file()
 

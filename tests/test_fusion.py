@@ -14,13 +14,10 @@ from jaxdeblur import _simulate as sm
 from jaxdeblur import fusion
 from jaxdeblur._deconv import deconvolve
 from jaxdeblur._estimate import KernelConfig
+from helpers.checks import psnr64
 
 SENSOR = (160, 120)  # (width, height)
 BLUR = 20.0  # px per exposure
-
-
-def _psnr(a, b):
-    return 10.0 * np.log10(1.0 / np.mean((np.asarray(a, np.float64) - b) ** 2))
 
 
 def _overlap(a, b, shift):
@@ -67,8 +64,8 @@ def test_sequence_frames_timing_and_blur_model(seq):
         assert k.dtype == np.float32 and k.shape[0] % 2 == 1 and abs(float(k.sum()) - 1) < 1e-6
         r = k.shape[0] // 2
         pred = scipy.signal.convolve2d(f.sharp, k, mode="same")
-        assert _psnr(pred[r:-r, r:-r], f.blurred[r:-r, r:-r]) >= 50.0  # exact up to rounding
-        assert _psnr(f.sharp[r:-r, r:-r], f.blurred[r:-r, r:-r]) < 35.0  # and a real blur
+        assert psnr64(pred[r:-r, r:-r], f.blurred[r:-r, r:-r]) >= 50.0  # exact up to rounding
+        assert psnr64(f.sharp[r:-r, r:-r], f.blurred[r:-r, r:-r]) < 35.0  # and a real blur
         # The kernel is the time density of the frame's own trajectory, centred on its middle.
         d = f.trajectory
         wts = np.ones(len(d))
@@ -233,7 +230,7 @@ def test_fusing_good_neighbours_improves_psnr(restored):
     shifts = [np.add(q.shift(0, 1), (2.0, -1.0)), np.add(q.shift(2, 1), (-1.5, 1.5))]
     res = fusion.fuse(ref, [R[0], R[2]], shifts)
     assert res.used == (0, 1), [r.reason for r in res.neighbours]
-    gain = _psnr(res.image, sharp) - _psnr(ref, sharp)
+    gain = psnr64(res.image, sharp) - psnr64(ref, sharp)
     assert gain > 0.5, gain  # measured +0.8 dB (the paper's fusion on these frames loses)
     for r, j in zip(res.neighbours, (0, 2)):
         assert r.reason == "used" and r.inliers >= 10
@@ -276,7 +273,7 @@ def test_paper_alignment_alone_is_not_accurate_enough(restored):
         assert np.isnan(rp.refinement) and rp.refined_homography is None
         assert worst(ro.refined_homography, j) < 0.3
         assert worst(ro.refined_homography, j) < 0.6 * worst(rp.homography, j)
-    assert _psnr(ours.image, sharp) > _psnr(paper.image, sharp)
+    assert psnr64(ours.image, sharp) > psnr64(paper.image, sharp)
 
 
 @pytest.fixture(scope="module")
@@ -312,7 +309,7 @@ def test_gate_rejects_bad_neighbour_and_keeps_unfused(restored, bad_neighbours, 
     # Naive fusion (no gate, as in the paper) would make the frame worse ...
     naive = fusion.fuse(ref, [bad], [shift], config=fusion.FusionConfig(gate=False, reference_weight=1.0))
     if naive.used:
-        assert _psnr(naive.image, sharp) < _psnr(ref, sharp) - 0.3
+        assert psnr64(naive.image, sharp) < psnr64(ref, sharp) - 0.3
     # ... the gate keeps the unfused frame, and says why.
     res = fusion.fuse(ref, [bad], [shift])
     assert res.used == () and not res.neighbours[0].used
@@ -322,7 +319,7 @@ def test_gate_rejects_bad_neighbour_and_keeps_unfused(restored, bad_neighbours, 
     # Beside a good neighbour, only the bad one is dropped.
     both = fusion.fuse(ref, [R[0], bad], [q.shift(0, 1), shift])
     assert both.used == (0,)
-    assert _psnr(both.image, sharp) > _psnr(ref, sharp)
+    assert psnr64(both.image, sharp) > psnr64(ref, sharp)
 
 
 def test_gate_rejects_a_wrong_prediction(restored):
@@ -377,9 +374,9 @@ def test_fuse_sequence_end_to_end(restored, fused_sequence):
     assert [r.neighbour_frames for r in out] == [(1,), (0, 2), (1,)]
     for i, r in enumerate(out):
         sharp = q.frames[i].sharp
-        assert _psnr(r.image, sharp) >= _psnr(R[i], sharp) - 0.2
+        assert psnr64(r.image, sharp) >= psnr64(R[i], sharp) - 0.2
     assert out[1].used == (0, 1)
-    assert _psnr(out[1].image, q.frames[1].sharp) > _psnr(R[1], q.frames[1].sharp) + 0.5
+    assert psnr64(out[1].image, q.frames[1].sharp) > psnr64(R[1], q.frames[1].sharp) + 0.5
     rep = out[1].to_report()
     assert rep["neighbour_frames"] == [0, 2] and rep["used_frames"] == [0, 2]
 

@@ -14,6 +14,7 @@ import jaxdeblur
 from jaxdeblur import Events, InputError, UnsortedEventsWarning
 from jaxdeblur import _files
 from jaxdeblur import io as jio
+from helpers.checks import same_events
 
 LAB = "davis346_lab_static.aedat4"
 TRAFFIC = "davis346_traffic_static.aedat4"
@@ -53,12 +54,6 @@ def _aedat_reference(path):
         elif "frame" in packet:
             frames.append(packet["frame"])
     return np.concatenate(evs), frames
-
-
-def _same_events(a: Events, b: Events):
-    assert a.sensor_size == b.sensor_size
-    for name in ("x", "y", "t", "p"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
 def _write_dsec(path, x, y, t_rel_us, p, t_offset=None, **attrs):
@@ -111,7 +106,7 @@ def test_lab_matches_decoder(shared_data, lab):
 
 def test_read_events_and_frames_agree_with_recording(shared_data, traffic):
     events, frames = traffic
-    _same_events(jio.read_events(shared_data / TRAFFIC), events)
+    same_events(jio.read_events(shared_data / TRAFFIC), events)
     alone = jio.read_frames(shared_data / TRAFFIC)
     np.testing.assert_array_equal(alone.images, frames.images)
     np.testing.assert_array_equal(alone.exposure_end, frames.exposure_end)
@@ -121,7 +116,7 @@ def test_aedat_t_range_and_units(shared_data, lab):
     events, frames = lab
     t0, t1 = frames.exposure_begin[1], frames.exposure_end[1]
     sliced = jio.read_events(shared_data / LAB, t_range=(t0, t1))
-    _same_events(sliced, events.time_slice(t0, t1))
+    same_events(sliced, events.time_slice(t0, t1))
     assert 0 < len(sliced) < len(events)
     # time_unit overrides the stored unit: reading us as ms scales t by 1000.
     as_ms = jio.read_events(shared_data / LAB, time_unit="ms")
@@ -138,7 +133,7 @@ def test_round_trip(tmp_path, synthetic, ext):
     path = tmp_path / f"ev{ext}"
     jio.write_events(path, synthetic)
     back = jio.read_events(path)
-    _same_events(back, synthetic)
+    same_events(back, synthetic)
     assert back.t.dtype == np.float64 and back.p.dtype == np.int8
     assert [q.name for q in tmp_path.iterdir()] == [path.name]  # no temp file left over
 
@@ -146,7 +141,7 @@ def test_round_trip(tmp_path, synthetic, ext):
 def test_round_trip_real_recording_via_hdf5(tmp_path, lab):
     events, _ = lab
     jio.write_events(tmp_path / "lab.h5", events)
-    _same_events(jio.read_events(tmp_path / "lab.h5"), events)
+    same_events(jio.read_events(tmp_path / "lab.h5"), events)
     with h5py.File(tmp_path / "lab.h5") as f:  # DSEC layout as documented
         assert f["events/t"].dtype == np.int64 and f["events/x"].dtype == np.uint16
         assert f["events/t"][0] == 0 and f["t_offset"][()] == 1633953690975950
@@ -160,7 +155,7 @@ def test_format_override(tmp_path, synthetic):
     path = tmp_path / "events.bin"
     jio.write_events(path, synthetic, format="hdf5")
     assert h5py.is_hdf5(path)
-    _same_events(jio.read_events(path, format="h5"), synthetic)
+    same_events(jio.read_events(path, format="h5"), synthetic)
     assert jio.stored_time_unit(path, format=".hdf5") == "us"
 
 
@@ -297,7 +292,7 @@ def test_dsec_t_range_matches_full_read(dsec_file):
     cases += [tuple(np.sort(rng.uniform(t[0], t[-1], 2))) for _ in range(5)]
     for t0, t1 in cases:
         sliced = jio.read_events(path, sensor_size=(640, 480), t_range=(t0, t1))
-        _same_events(sliced, full.time_slice(t0, t1))
+        same_events(sliced, full.time_slice(t0, t1))
         assert np.all((sliced.t >= t0) & (sliced.t < t1))
 
 
@@ -337,7 +332,7 @@ def test_flat_hdf5_layout(tmp_path):
     assert ev.sensor_size == (30, 20)
     assert jio.stored_time_unit(path) == "s"
     sliced = jio.read_events(path, t_range=(10.25, 10.5))
-    _same_events(sliced, ev.time_slice(10.25, 10.5))
+    same_events(sliced, ev.time_slice(10.25, 10.5))
     # Root-level datasets, integer ts in us declared by an attribute, width/height attributes.
     path2 = tmp_path / "flat_us.h5"
     with h5py.File(path2, "w") as f:

@@ -13,16 +13,11 @@ from jaxdeblur import Events, InputError
 from jaxdeblur import io as jio
 from jaxdeblur import _files
 from jaxdeblur._recording import Aedat4Recording
+from helpers.checks import same_events
 
 LAB = "davis346_lab_static.aedat4"
 TRAFFIC = "davis346_traffic_static.aedat4"
 T0_US = 1_600_000_000_000_000  # an absolute (Unix-like) clock, as DV and DSEC write
-
-
-def _same_events(a: Events, b: Events):
-    assert a.sensor_size == b.sensor_size
-    for name in ("x", "y", "t", "p"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
 def _raises(call, path, message):
@@ -79,12 +74,12 @@ def test_hdf5_round_trip(synthetic, synthetic_path):
         assert (f.t_begin, f.t_end, f.timestamp) == (s["begin"][k], s["end"][k], s["stamps"][k])
         np.testing.assert_array_equal(f.image, s["images"][k] / np.float32(65535))
         assert f.image.dtype == np.float32
-        _same_events(f.events, s["events"].time_slice(f.t_begin - 0.004, f.t_end + 0.004))
+        same_events(f.events, s["events"].time_slice(f.t_begin - 0.004, f.t_end + 0.004))
         assert len(f.events) > 0
     # the file is a DSEC event file too, and read_recording reads it whole
-    _same_events(jio.read_events(synthetic_path), s["events"])
+    same_events(jio.read_events(synthetic_path), s["events"])
     events, fr = jio.read_recording(synthetic_path)
-    _same_events(events, s["events"])
+    same_events(events, s["events"])
     np.testing.assert_array_equal(fr.images, s["images"][s["order"]] / np.float32(65535))
     np.testing.assert_array_equal(fr.exposure_begin, s["begin"][s["order"]])
 
@@ -140,7 +135,7 @@ def test_rgb_float_and_simulated_sequence(tmp_path):
         for f in rec.iter_frames(margin=0.005):
             np.testing.assert_array_equal(f.image, rgb[f.index])
             assert f.t_begin == seq.frames[f.index].t_begin
-            _same_events(f.events, events.time_slice(f.t_begin - 0.005, f.t_end + 0.005))
+            same_events(f.events, events.time_slice(f.t_begin - 0.005, f.t_end + 0.005))
             assert len(f.events) > 1000
 
 
@@ -154,7 +149,7 @@ def test_start_stop_and_margin(synthetic, synthetic_path):
         assert list(rec.iter_frames(3, 3)) == []
         part = list(rec.iter_frames(1, 5, margin=0.0))
         for f in part:
-            _same_events(f.events, full[f.index].events)
+            same_events(f.events, full[f.index].events)
             np.testing.assert_array_equal(f.image, full[f.index].image)
         # the margin widens the slice on both sides, exactly
         wide = next(rec.iter_frames(1, 2, margin=0.003))
@@ -169,8 +164,8 @@ def test_events_between_and_empty_frames(tmp_path, synthetic, synthetic_path):
     ev = synthetic["events"]
     with jaxdeblur.open_recording(synthetic_path) as rec:
         t0, t1 = ev.t[100] + 3e-7, ev.t[9000]
-        _same_events(rec.events_between(t0, t1), ev.time_slice(t0, t1))
-        _same_events(rec.events_between(-np.inf, np.inf), ev)
+        same_events(rec.events_between(t0, t1), ev.time_slice(t0, t1))
+        same_events(rec.events_between(-np.inf, np.inf), ev)
         empty = rec.events_between(ev.t[-1] + 1, ev.t[-1] + 2)
         assert len(empty) == 0 and empty.sensor_size == (64, 48)
         _raises(lambda: rec.events_between(2.0, 1.0), synthetic_path, "needs t0 <= t1")
@@ -205,11 +200,11 @@ def test_aedat4_frames_match_whole_read(shared_data, name, margin):
         for f in rec.iter_frames(margin=margin):
             assert f.index == n
             np.testing.assert_array_equal(f.image, frames.images[n])
-            _same_events(f.events, events.time_slice(f.t_begin - margin, f.t_end + margin))
+            same_events(f.events, events.time_slice(f.t_begin - margin, f.t_end + margin))
             n += 1
         assert n == len(frames)
         t0, t1 = frames.exposure_begin[1], frames.exposure_end[-1] - 1e-3
-        _same_events(rec.events_between(t0, t1), events.time_slice(t0, t1))
+        same_events(rec.events_between(t0, t1), events.time_slice(t0, t1))
 
 
 def test_aedat4_rolling_buffer_stays_small(shared_data, traffic):
@@ -222,7 +217,7 @@ def test_aedat4_rolling_buffer_stays_small(shared_data, traffic):
         part = list(rec.iter_frames(30, 33, margin=0.01))
         assert [f.index for f in part] == [30, 31, 32] and rec.peak_buffered_events < len(events) / 20
         for f in part:
-            _same_events(f.events, events.time_slice(f.t_begin - 0.01, f.t_end + 0.01))
+            same_events(f.events, events.time_slice(f.t_begin - 0.01, f.t_end + 0.01))
 
 
 # ------------------------------------------------------------------------------------------
@@ -280,7 +275,7 @@ def test_streaming_scrambled_frames_and_overlaps():
         got = list(rec.iter_frames(margin=margin))
         assert [f.index for f in got] == list(range(12))
         for f in got:
-            _same_events(f.events, ev.time_slice(f.t_begin - margin, f.t_end + margin))
+            same_events(f.events, ev.time_slice(f.t_begin - margin, f.t_end + margin))
             k = int(np.flatnonzero(rec._rank == f.index)[0])  # its packet in the file
             np.testing.assert_array_equal(f.image, pixels[k] / np.float32(255))
         # bounded by what is in flight, not the 30 k events of the stream
@@ -288,7 +283,7 @@ def test_streaming_scrambled_frames_and_overlaps():
     got = list(rec.iter_frames(5, 8, margin=0.002))
     assert [f.index for f in got] == [5, 6, 7]
     for f in got:
-        _same_events(f.events, ev.time_slice(f.t_begin - 0.002, f.t_end + 0.002))
+        same_events(f.events, ev.time_slice(f.t_begin - 0.002, f.t_end + 0.002))
 
 
 def test_streaming_refuses_events_that_arrive_too_late():
@@ -443,5 +438,5 @@ def test_hdf5_slices_use_and_check_the_ms_index(tmp_path, synthetic_path, monkey
         bisections.clear()
         with jaxdeblur.open_recording(path) as rec:
             for f, ref in zip(rec.iter_frames(margin=0.002), reference, strict=True):
-                _same_events(f.events, ref)
+                same_events(f.events, ref)
         assert (len(bisections) > 0) == used, (change, len(bisections))

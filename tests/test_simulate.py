@@ -15,12 +15,9 @@ from skimage.registration import phase_cross_correlation
 import jaxdeblur
 from jaxdeblur import InputError
 from jaxdeblur import _simulate as sm
+from helpers.checks import psnr64
 
 SENSOR = (96, 72)  # (width, height): small, so every simulation here takes ~0.1 s
-
-
-def _psnr(a, b):
-    return 10.0 * np.log10(1.0 / np.mean((np.asarray(a, np.float64) - b) ** 2))
 
 
 @pytest.fixture(scope="module")
@@ -56,14 +53,14 @@ def test_blur_model_matches_convolution(name, request):
     pred = np.stack(
         [scipy.signal.convolve2d(sharp[..., c], k, mode="same") for c in range(sharp.shape[2])], -1
     )
-    assert _psnr(pred[r:-r, r:-r], blurred[r:-r, r:-r]) >= 50.0
+    assert psnr64(pred[r:-r, r:-r], blurred[r:-r, r:-r]) >= 50.0
     # The blur is real (not a near-delta) ...
-    assert _psnr(sharp[r:-r, r:-r], blurred[r:-r, r:-r]) < 35.0
+    assert psnr64(sharp[r:-r, r:-r], blurred[r:-r, r:-r]) < 35.0
     # ... and the kernel is not its mirror image (true convolution, not correlation).
     flipped = np.stack(
         [scipy.signal.correlate2d(sharp[..., c], k, mode="same") for c in range(sharp.shape[2])], -1
     )
-    assert _psnr(flipped[r:-r, r:-r], blurred[r:-r, r:-r]) < 40.0
+    assert psnr64(flipped[r:-r, r:-r], blurred[r:-r, r:-r]) < 40.0
 
 
 @pytest.mark.parametrize("name", ["circle", "spiral", "line"])
@@ -384,7 +381,7 @@ def test_blur_model_precision_per_renderer(render, optical_blur, min_db):
         k = sim.kernel
         r = k.shape[0] // 2
         pred = scipy.signal.convolve2d(sim.sharp.astype(np.float64), k, mode="same")
-        assert _psnr(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= min_db
+        assert psnr64(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= min_db
         np.testing.assert_array_equal(sim.frame_at(sim.t_mid), sim.sharp)
 
 
@@ -417,7 +414,7 @@ def test_small_source_is_upscaled(render, min_db):
     assert sim.params["source_scale"] > 1.0
     r = sim.kernel.shape[0] // 2
     pred = scipy.signal.convolve2d(sim.sharp.astype(np.float64), sim.kernel, mode="same")
-    assert _psnr(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= min_db
+    assert psnr64(pred[r:-r, r:-r], sim.blurred[r:-r, r:-r]) >= min_db
 
 
 # -------------------------------------------------------------------------- noise options

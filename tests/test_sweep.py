@@ -6,7 +6,6 @@ The references run on the same workers (`client.submit(deblur, ...)`), so both c
 in parallel on worker processes that are started once for the module.
 """
 
-import csv
 import json
 
 import numpy as np
@@ -17,6 +16,7 @@ from jaxdeblur._errors import InputError
 from jaxdeblur._estimate import KernelConfig
 from jaxdeblur._metrics import kernel_ncc, psnr, ssim
 from jaxdeblur.pipeline import DeblurConfig, deblur
+from helpers.checks import read_rows
 
 SIGMAS = [1.0, 1.5]
 GRID = {
@@ -33,11 +33,6 @@ def client():
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                       env=cluster.worker_environment(2)) as lc, Client(lc) as c:
         yield c
-
-
-def _rows(path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +61,7 @@ def references(client):
 
 def test_sweep_matches_separate_deblur_calls(swept, references):
     _, out, result = swept
-    rows = _rows(out / "sweep.csv")
+    rows = read_rows(out / "sweep.csv")
     assert len(rows) == 4 and not result.failed
     assert {(r["pattern"], float(r["sigma"])) for r in rows} == set(references)
     for r in rows:
@@ -92,8 +87,8 @@ def test_sweep_matches_separate_deblur_calls(swept, references):
 
 def test_summary_is_the_mean_per_config(swept):
     _, out, result = swept
-    rows = _rows(out / "sweep.csv")
-    summary = _rows(out / "sweep_summary.csv")
+    rows = read_rows(out / "sweep.csv")
+    summary = read_rows(out / "sweep_summary.csv")
     assert [s["config"] for s in summary] == [f"sigma={s} deconv=wiener" for s in SIGMAS]
     for s in summary:
         mine = [r for r in rows if r["config"] == s["config"]]
@@ -112,8 +107,8 @@ def test_cli_sweep_reuses_the_workers(swept, client, tmp_path, capsys):
     assert "sigma=1.0 deconv=wiener" in printed and "psnr" in printed
     # the same compiled programs on the same inputs: the same numbers
     keys = ("config", "pattern", "status", "psnr", "ssim", "velocity_error", "kernel_ncc")
-    ours = sorted(tuple(r[k] for k in keys) for r in _rows(tmp_path / "sweep.csv"))
-    assert ours == sorted(tuple(r[k] for k in keys) for r in _rows(out / "sweep.csv"))
+    ours = sorted(tuple(r[k] for k in keys) for r in read_rows(tmp_path / "sweep.csv"))
+    assert ours == sorted(tuple(r[k] for k in keys) for r in read_rows(out / "sweep.csv"))
 
 
 def test_tasks_split_static_from_vmapped():
