@@ -5,8 +5,8 @@ import pathlib
 import jax
 import pytest
 
-# Strict dtype promotion: an implicit mix of dtypes (float64 numpy into float32 JAX, int with
-# float) raises in the tests instead of silently promoting, so every cast in the package is explicit.
+# Strict dtype promotion: an implicit mix of dtypes in a JAX operation (int with float, real
+# with complex) raises in the tests instead of promoting silently: every cast in the package is explicit.
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 SHARED_DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data"

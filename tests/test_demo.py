@@ -7,12 +7,15 @@ import re
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 import jaxdeblur
 
 pytestmark = pytest.mark.slow
+
+
+def _image(path):
+    return jaxdeblur.read_image(path)[0]
 
 
 def _cli(*args, cwd):
@@ -35,15 +38,15 @@ def test_demo_prints_and_writes_its_psnr_gain(demo):
     m = re.search(r"input ([0-9.]+) dB / [0-9.]+, deblurred ([0-9.]+) dB", stdout)
     assert m, stdout
     before, after = float(m[1]), float(m[2])
-    # Measured: input 21.13 dB, deblurred 27.56 dB (a 6.43 dB gain).
-    assert after - before > 4.0
+    # Measured: input 17.07 dB, deblurred 31.97 dB (a 14.9 dB gain).
+    assert after - before > 10.0
     for name in ("deblurred.png", "kernel.npy", "report.json", "figure.png", "blurred.png", "sharp.png"):
         assert (out / name).is_file(), name
-    sharp = jaxdeblur.read_image(out / "sharp.png")
-    result = jaxdeblur.read_image(out / "deblurred.png")
+    sharp = _image(out / "sharp.png")
+    result = _image(out / "deblurred.png")
     assert jaxdeblur.psnr(sharp, result) == pytest.approx(after, abs=0.05)  # the 16-bit PNG written
     report = json.loads((out / "report.json").read_text())
-    assert report["inputs"]["pattern"] == "circle" and report["method"] == "ours"
+    assert report["inputs"]["pattern"] == "circle" and report["parameters"]["method"] == "ours"
     meta = json.loads((out / "meta.json").read_text())
     assert report["exposure_s"] == pytest.approx([meta["t_begin"], meta["t_end"]])
 
@@ -54,8 +57,8 @@ def test_edi_end_to_end_on_the_demo_scene(demo, tmp_path):
     _cli("deblur", "--events", str(out / meta["events_file"]), "--frame", str(out / "blurred.png"),
          "--exposure", str(meta["t_begin"]), str(meta["t_end"]), "--method", "edi",
          "--out", str(tmp_path / "edi.png"), cwd=tmp_path)
-    sharp = jaxdeblur.read_image(out / "sharp.png")
-    gain = jaxdeblur.psnr(sharp, jaxdeblur.read_image(tmp_path / "edi.png")) - jaxdeblur.psnr(
-        sharp, jaxdeblur.read_image(out / "blurred.png"))
-    # Measured: EDI gains 0.0 dB here.
-    assert np.isfinite(gain) and gain > 0.0
+    sharp = _image(out / "sharp.png")
+    gain = jaxdeblur.psnr(sharp, _image(tmp_path / "edi.png")) - jaxdeblur.psnr(
+        sharp, _image(out / "blurred.png"))
+    # Measured: EDI gains 1.46 dB on this scene.
+    assert gain > 0.7
