@@ -4,7 +4,6 @@ One module-scoped LocalCluster of 2 worker processes serves every test (it takes
 start, and its workers keep their compiled programs).
 """
 
-import csv
 import pathlib
 
 import numpy as np
@@ -14,6 +13,7 @@ from jaxdeblur import cli, cluster
 from jaxdeblur._estimate import KernelConfig
 from jaxdeblur.io import read_frames, read_image
 from jaxdeblur.pipeline import DeblurConfig
+from helpers.checks import read_rows
 
 # One bucket for every frame (a cap), no consistency pass (a smaller program): one quick
 # compile per worker. The frames are still, so the cluster plumbing is what is under test.
@@ -40,11 +40,6 @@ def recordings(shared_data, tmp_path_factory):
     return d
 
 
-def _rows(path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 @pytest.fixture(scope="module")
 def run_all(client, recordings, tmp_path_factory):
     out = tmp_path_factory.mktemp("out_all")
@@ -56,7 +51,7 @@ def run_all(client, recordings, tmp_path_factory):
 def test_glob_rows_equal_frames_and_outputs_exist(run_all, shared_data):
     out, path, run = run_all
     assert path == out / "results.csv"
-    rows = _rows(path)
+    rows = read_rows(path)
     frames = read_frames(shared_data / LAB)
     for stem in ("a", "b"):
         mine = [r for r in rows if pathlib.Path(r["recording"]).stem == stem]
@@ -75,7 +70,7 @@ def test_glob_rows_equal_frames_and_outputs_exist(run_all, shared_data):
 
 def test_failed_unit_reported_and_others_complete(run_all):
     out, path, run = run_all
-    failed = [r for r in _rows(path) if r["status"] == "failed"]
+    failed = [r for r in read_rows(path) if r["status"] == "failed"]
     assert len(failed) == 1
     assert failed[0]["recording"].endswith("c_truncated.aedat4")
     assert "c_truncated.aedat4" in failed[0]["error"] and "truncated" in failed[0]["error"]
@@ -88,8 +83,8 @@ def test_chunked_equals_unchunked(client, recordings, run_all, tmp_path):
     cluster.deblur_recordings(str(recordings / "a.aedat4"), tmp_path, config=CONFIG, scheduler=client,
                               chunk_frames=2, progress=False)
     assert cluster.last_run.n_units == 2 and not cluster.last_run.failed
-    chunked = _rows(tmp_path / "results.csv")
-    whole = [r for r in _rows(path) if pathlib.Path(r["recording"]).stem == "a"]
+    chunked = read_rows(tmp_path / "results.csv")
+    whole = [r for r in read_rows(path) if pathlib.Path(r["recording"]).stem == "a"]
     assert [r["unit"] for r in chunked] == ["frames 0-1", "frames 0-1", "frames 2-2"]
     same = ("frame", "status", "events_in_exposure", "exposure_begin_s", "exposure_end_s",
             "mean_speed_px_per_s", "kernel_size", "windows_solved")
@@ -128,7 +123,7 @@ def test_fused_chunks_keep_only_their_frames(tmp_path, monkeypatch):
     units = cluster.make_units([pathlib.Path("r.aedat4")], None, fuse=2)
     assert units == [cluster.Unit("r.aedat4", "r")]  # not chunked: fused as a whole
     unit = cluster.Unit("r.aedat4", "r", (3, 5), overlap=2)
-    result = cluster._deblur_unit(unit, str(tmp_path), CONFIG, 2)
+    result = cluster.deblur_unit(unit, str(tmp_path), CONFIG, 2)
     assert calls == [(2, (1, 7))]
     assert [r["frame"] for r in result["rows"]] == [3, 4] and result["error"] is None
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == [
@@ -147,7 +142,7 @@ def test_cli_partial_failure_exits_1(client, recordings, tmp_path, monkeypatch, 
     captured = capsys.readouterr()
     assert code == 1
     assert "c_truncated.aedat4" in captured.err and "1 of 2 units failed" in captured.err
-    rows = _rows(tmp_path / "results.csv")
+    rows = read_rows(tmp_path / "results.csv")
     assert [r["status"] for r in rows].count("no_motion") == 3
     assert (tmp_path / "a" / "frame_00002.png").is_file()
 
@@ -176,7 +171,7 @@ def test_cli_bad_options_exit_2(tmp_path, capsys):
 
 def test_unique_output_names():
     paths = [pathlib.Path(p) for p in ("x/r.aedat4", "y/r.aedat4", "y/s.aedat4")]
-    assert cluster._names(paths) == ["r", "r_2", "s"]
+    assert cluster.output_names(paths) == ["r", "r_2", "s"]
 
 
 def test_worker_environment_shares_cores(monkeypatch):
