@@ -18,6 +18,9 @@ from .io import (
     read_image as read_image,
     read_recording as read_recording,
     stored_time_unit as stored_time_unit,
+    iter_events as iter_events,
+    open_trigger_recording as open_trigger_recording,
+    read_triggers as read_triggers,
     write_events as write_events,
     write_image as write_image,
 )

@@ -296,7 +296,8 @@ def aedat_image(path: pathlib.Path, k: int, pixels, shape: tuple[int, ...] | Non
 
 
 #: Format key -> the name `wrap_errors` uses in its messages.
-FORMAT_NAMES = {"txt": "text", "npz": "npz", "hdf5": "HDF5", "aedat4": "AEDAT4"}
+FORMAT_NAMES = {"txt": "text", "npz": "npz", "hdf5": "HDF5", "aedat4": "AEDAT4", "raw": "Prophesee RAW",
+                "dat": "Prophesee DAT"}
 
 
 @contextlib.contextmanager

@@ -45,7 +45,19 @@ from typing import NamedTuple
 import numpy as np
 
 from ._errors import InputError
-from ._files import h5_first_at_least
+from ._events import Events
+from ._files import (
+    PER_SECOND,
+    PathLike,
+    RawEvents,
+    check_readable,
+    choose_time_unit,
+    clip_to_range,
+    format_of,
+    h5_first_at_least,
+    to_seconds,
+    wrap_errors,
+)
 
 #: Bytes of words decoded at once (a multiple of 8): bounds the temporaries of one chunk.
 CHUNK_BYTES = 1 << 20
@@ -441,3 +453,82 @@ class PropheseeFile:
             return
         for _, dec, _ in self._chunks(self._checkpoints[0]):
             yield dec
+
+
+# ------------------------------------------------------------------------------------------
+# Readers (registered in `jaxdeblur.io`) and the public trigger and chunk readers
+
+
+#: Extension -> format key, as `jaxdeblur.io` registers them.
+FORMATS = {".raw": "raw", ".dat": "dat"}
+
+
+def open_file(path: pathlib.Path, fmt: str) -> PropheseeFile:
+    """The `PropheseeFile` of `path` read as format key `fmt` ("raw" or "dat")."""
+    return PropheseeFile(path, fmt == "dat")
+
+
+def _raw_events(pf: PropheseeFile, time_unit, t_range) -> RawEvents:
+    unit = choose_time_unit(time_unit, "us", pf.path)
+    t_range_us = None
+    if t_range is not None:
+        per_s = PER_SECOND[unit]
+        # chunk selection only: the exact cut is made in seconds below (1 tick of slack)
+        t_range_us = (t_range[0] * per_s - 1, t_range[1] * per_s + 1)
+    dec = pf.read(t_range_us)
+    raw = RawEvents(dec.x, dec.y, to_seconds(dec.t, unit), dec.p, pf.header.sensor_size)
+    return clip_to_range(raw, t_range)
+
+
+def read_raw(path: pathlib.Path, time_unit, t_range) -> RawEvents:
+    """`jaxdeblur.io` reader of a RAW file (EVT 2.0, 2.1 or 3.0, from its header)."""
+    return _raw_events(PropheseeFile(path, False), time_unit, t_range)
+
+
+def read_dat(path: pathlib.Path, time_unit, t_range) -> RawEvents:
+    """`jaxdeblur.io` reader of a DAT file."""
+    return _raw_events(PropheseeFile(path, True), time_unit, t_range)
+
+
+def write_refused(path: pathlib.Path, events) -> None:
+    """Prophesee formats are read only."""
+    raise InputError(f"{path}: cannot write Prophesee RAW/DAT; write .h5, .npz or .txt")
+
+
+def _checked(path) -> tuple[pathlib.Path, str]:
+    path = check_readable(path)
+    return path, format_of(path, None, FORMATS, "Prophesee file")
+
+
+def read_triggers(path: PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """External trigger edges of a Prophesee RAW file (EVT 2.0 / 2.1 / 3.0 EXT_TRIGGER words).
+
+    Returns:
+        `(t, channel, edge)`: `[n]` float64 s (the event clock), `[n]` int16 trigger channel
+        id, `[n]` int8 edge (1 rising, 0 falling), in file order. A DAT file holds CD events
+        only: empty arrays.
+
+    The file is scanned once in chunks (bounded memory).
+    """
+    path, fmt = _checked(path)
+    with wrap_errors(path, fmt):
+        dec = open_file(path, fmt).read(events=False, triggers=True)
+    return dec.trig_t / PER_SECOND["us"], dec.trig_channel, dec.trig_value.astype(np.int8)
+
+
+def iter_events(path: PathLike, *, sensor_size: tuple[int, int] | None = None) -> Iterator[Events]:
+    """The events of a Prophesee RAW or DAT file as a sequence of `Events` packets, one per
+    decoded chunk (`CHUNK_BYTES` of words, so memory holds one chunk), in file order.
+
+    `sensor_size` `(width, height)` px overrides the header's; a header without one needs it.
+    Times are float64 s, as `read_events` returns them; chunks without events are skipped.
+    """
+    path, fmt = _checked(path)
+    with wrap_errors(path, fmt):
+        pf = open_file(path, fmt)
+        size = sensor_size or pf.header.sensor_size
+        if size is None:
+            raise InputError(f"{path}: the header gives no sensor size; pass sensor_size=(width, height)")
+        for dec in pf.iter_chunks():
+            if dec.t.size:
+                yield Events(dec.x, dec.y, dec.t / PER_SECOND["us"], dec.p, size, source=str(path))

@@ -44,6 +44,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Float
 
+from . import _prophesee
 from ._errors import InputError
 from ._events import Events
 from ._files import (
@@ -114,7 +115,7 @@ class Recording:
 
     Attributes:
         path: the file.
-        format: "aedat4" or "hdf5".
+        format: "aedat4", "hdf5", or "raw" / "dat" (a `TriggerRecording`).
         sensor_size: `(width, height)` px of the event sensor.
         n_frames: number of frames (also `len(rec)`).
         frame_shape: `(h, w)` or `(h, w, 3)`, the shape of every image.
@@ -516,6 +517,111 @@ class Hdf5Recording(Recording):
     def _between(self, t0, t1):
         with wrap_errors(self.path, "hdf5"):
             return self._read(t0, t1)[0]
+
+
+# ------------------------------------------------------------------------------------------
+# Prophesee events + frame files, exposures from external trigger edges
+
+
+class TriggerRecording(Recording):
+    """A `Recording` made of a Prophesee event file (`.raw`; `.dat` has no triggers) and a
+    folder of frame images from a separate camera whose exposures drive a trigger input.
+
+    The frame files (sorted by name) are paired in order with the exposures on trigger
+    channel `channel`: a rising edge (value 1) begins an exposure and the next falling edge
+    (value 0) ends it; `invert=True` reads falling as begin and rising as end. Opening scans
+    the event file once (trigger edges, event count, time range, resume checkpoints); each
+    frame's events are then decoded from the last checkpoint before its slice, one chunk or
+    two, so memory holds a frame's events and one chunk.
+
+    Use `jaxdeblur.io.open_trigger_recording`, which supplies the image reader.
+    """
+
+    def __init__(self, path: pathlib.Path, frames_dir, channel: int, *, invert: bool, sensor_size,
+                 read_image, image_suffixes):
+        self.path, self._closed, self.peak_buffered_events = path, False, 0
+        self.format = format_of(path, None, _prophesee.FORMATS, "event file for a trigger recording")
+        with wrap_errors(path, self.format):
+            self._pf = pf = _prophesee.open_file(path, self.format)
+            n, t_first, t_last, x_max, y_max, trig = 0, None, None, -1, -1, []
+            for dec in pf.iter_chunks():
+                if dec.t.size:
+                    n += dec.t.size
+                    t_first = int(dec.t[0]) if t_first is None else t_first
+                    t_last = int(dec.t[-1])
+                    x_max, y_max = max(x_max, int(dec.x.max())), max(y_max, int(dec.y.max()))
+                if dec.trig_t.size:
+                    trig.append((dec.trig_t, dec.trig_channel, dec.trig_value))
+        if n == 0:
+            raise InputError(f"{path}: contains no events")
+        self.n_events = n
+        self.event_time_range = (t_first / 1e6, t_last / 1e6)
+        begin_us, end_us = self._pair(trig, int(channel), bool(invert))
+        self._frame_paths = self._frame_files(pathlib.Path(frames_dir), image_suffixes, begin_us.size, channel)
+        self._read_image = read_image
+        self.frame_shape = tuple(self._load(0).shape)
+        self._set_frames(np.stack([0.5 * (begin_us + end_us), begin_us, end_us], axis=1))
+        h, w = self.frame_shape[:2]
+        self.sensor_size = tuple(sensor_size or pf.header.sensor_size or (w, h))
+
+    def _pair(self, trig, channel: int, invert: bool):
+        """Exposure `(begin, end)` us of the edges on `channel`, which must alternate
+        begin, end, begin, ... (an `InputError` naming the file otherwise)."""
+        t, ch, v = ((np.concatenate([c[k] for c in trig]) for k in range(3)) if trig
+                    else (np.empty(0, np.int64), np.empty(0, np.int16), np.empty(0, np.uint8)))
+        on = ch == channel
+        if not on.any():
+            found = ", ".join(str(c) for c in np.unique(ch)) or "none"
+            raise InputError(f"{self.path}: no trigger edges on channel {channel} (channels with edges: {found})")
+        order = np.argsort(t[on], kind="stable")
+        t, v = t[on][order], v[on][order]
+        is_begin = v == (0 if invert else 1)
+        names = ("falling", "rising") if not invert else ("rising", "falling")
+        expected = np.arange(t.size) % 2 == 0
+        bad = np.flatnonzero(is_begin != expected)
+        if bad.size or t.size % 2:
+            k = int(bad[0]) if bad.size else t.size - 1
+            what = f"a {names[int(v[k])]} edge where an exposure {'begin' if expected[k] else 'end'} was expected"
+            if not bad.size:
+                what = "an exposure begin with no end"
+            raise InputError(
+                f"{self.path}: unpaired trigger edge on channel {channel} at {t[k] / 1e6:.6f} s: {what} "
+                f"(rising = begin, falling = end{', inverted' if invert else ''})"
+            )
+        return t[0::2].astype(np.float64), t[1::2].astype(np.float64)
+
+    def _frame_files(self, folder: pathlib.Path, suffixes, n_pairs: int, channel) -> list[pathlib.Path]:
+        if not folder.is_dir():
+            raise InputError(f"{folder}: no such folder of frames")
+        files = sorted(p for p in folder.iterdir()
+                       if p.is_file() and p.suffix.lower() in suffixes and not p.name.startswith("."))
+        if len(files) != n_pairs:
+            raise InputError(
+                f"{self.path}: {n_pairs} exposures on trigger channel {channel} but {len(files)} frame "
+                f"files in {folder}; they must match one to one"
+            )
+        return files
+
+    def _load(self, k: int) -> np.ndarray:
+        image = self._read_image(self._frame_paths[k])[0]
+        if hasattr(self, "frame_shape") and image.shape != self.frame_shape:
+            raise InputError(f"{self._frame_paths[k]}: frame is {image.shape}, the first frame is {self.frame_shape}")
+        return image
+
+    def _iter(self, start, stop, margin, with_events=True):
+        for i in range(start, stop):
+            self._check_open()
+            t0, t1 = (float(v) for v in self.exposures[i])
+            events = self._between(t0 - margin, t1 + margin) if with_events else None
+            yield RecordingFrame(i, self._load(i), t0, t1, events, float(self.timestamps[i]))
+
+    def _between(self, t0, t1):
+        window = None if (math.isinf(t0) and math.isinf(t1)) else (t0 * 1e6 - 1, t1 * 1e6 + 1)
+        with wrap_errors(self.path, self.format):
+            dec = self._pf.read(window)
+        t = to_seconds(dec.t, "us")
+        i0, i1 = (0, t.size) if window is None else np.searchsorted(t, [t0, t1], side="left")
+        return self._events(dec.x[i0:i1], dec.y[i0:i1], t[i0:i1], dec.p[i0:i1])
 
 
 # ------------------------------------------------------------------------------------------

@@ -74,6 +74,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame clock minus event clock, in the exposure's unit")
     p.add_argument("--recording", metavar="REC",
                    help="deblur every frame of a recording (.aedat4, or an HDF5 recording: .h5/.hdf5)")
+    p.add_argument("--frames", metavar="DIR",
+                   help="with --recording events.raw: frame images (sorted by name) of a separate camera "
+                        "whose exposures are the trigger edges on --trigger-channel")
+    p.add_argument("--trigger-channel", type=int, metavar="C",
+                   help="with --frames: trigger channel whose rising edge begins and falling edge ends an exposure")
+    p.add_argument("--invert-triggers", action="store_true",
+                   help="with --frames: falling edge begins, rising edge ends an exposure")
     p.add_argument("--devices", type=int, metavar="N",
                    help="with --recording: shard batches of frames over N devices (default: all JAX "
                         "devices; on a CPU-only machine N host devices are made, sharing its cores)")
@@ -230,6 +237,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         raise InputError(f"--fuse must be 0 or more, got {args.fuse}")
     if args.fuse and args.recording is None:
         raise InputError("--fuse needs --recording (it fuses neighbouring frames of one recording)")
+    if args.recording is None and (args.frames is not None or args.trigger_channel is not None):
+        raise InputError("--frames and --trigger-channel need --recording EVENTS.raw")
     if args.recording is not None:
         _require(args, "out_dir")
         devices = _devices(args.devices)
@@ -238,7 +247,15 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         # recordings (AEDAT4, HDF5) store microseconds: --time-offset is in that unit
         config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
                               method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
-        entries = deblur_recording(args.recording, args.out_dir, config=config, fuse=args.fuse,
+        recording = args.recording
+        if args.frames is not None or args.trigger_channel is not None:
+            if args.frames is None or args.trigger_channel is None:
+                raise InputError("--frames and --trigger-channel go together (frame files paired with trigger edges)")
+            from .io import open_trigger_recording
+
+            recording = open_trigger_recording(args.recording, args.frames, args.trigger_channel,
+                                               invert=args.invert_triggers)
+        entries = deblur_recording(recording, args.out_dir, config=config, fuse=args.fuse,
                                    devices=devices, batch_size=args.batch)
         counts: dict[str, int] = {}
         for e in entries:

@@ -10,6 +10,7 @@ Event formats (chosen by extension, or by `format=`):
 | DSEC HDF5 | `.h5`, `.hdf5` with `events/{x,y,t,p}` | us, `t` relative to the `t_offset` dataset | `width`/`height` attributes, else max + 1 |
 | flat HDF5 | `.h5`, `.hdf5` with `xs, ys, ts, ps` (at the root or in `events/`) | s | `width`/`height` attributes, or `sensor_resolution` read as `(height, width)`, else max + 1 |
 | iniVation AEDAT4 | `.aedat4` (through the `aedat` decoder) | us | the event stream's width/height |
+| Prophesee RAW (EVT 2.0, 2.1, 3.0) and DAT | `.raw`, `.dat` (encoding from the `%` header; `_prophesee.py`) | us | `% geometry WxH`, `% format ...;width=;height=`, DAT `% Width`/`% Height` |
 | HDF5 recording | `.h5`, `.hdf5`: DSEC events plus `frames/{images, exposure_begin_us, exposure_end_us, timestamp_us}` (layout in `_recording.py`; `write_recording`, `open_recording`) | us, relative to `t_offset` (frames too) | `width`/`height` attributes, else the frames' size |
 
 Time-unit rule: `time_unit=` (one of s, ms, us, ns) wins; else a `time_unit` (or `units`)
@@ -50,7 +51,9 @@ from ._files import (
     to_seconds,
     wrap_errors,
 )
-from ._recording import Frames as Frames, open_recording
+from ._recording import Frames as Frames, Recording, TriggerRecording, open_recording
+from . import _prophesee
+from ._prophesee import iter_events as iter_events, read_triggers as read_triggers
 
 
 _EVENT_FORMATS = {
@@ -60,6 +63,7 @@ _EVENT_FORMATS = {
     ".h5": "hdf5",
     ".hdf5": "hdf5",
     ".aedat4": "aedat4",
+    **_prophesee.FORMATS,
 }
 
 
@@ -372,6 +376,8 @@ READERS: dict[str, Callable[..., RawEvents]] = {
     "npz": _read_npz,
     "hdf5": _read_hdf5,
     "aedat4": _read_aedat4,
+    "raw": _prophesee.read_raw,
+    "dat": _prophesee.read_dat,
 }
 #: Event format -> writer `(path, events)`, called on `atomic_write`'s temporary path.
 WRITERS: dict[str, Callable[[pathlib.Path, Events], None]] = {
@@ -379,6 +385,8 @@ WRITERS: dict[str, Callable[[pathlib.Path, Events], None]] = {
     "npz": _write_npz,
     "hdf5": _write_hdf5,
     "aedat4": _write_aedat4,
+    "raw": _prophesee.write_refused,
+    "dat": _prophesee.write_refused,
 }
 def _check_t_range(path, t_range):
     if t_range is None:
@@ -403,14 +411,16 @@ def read_events(
     """Read an event file into an `Events` packet (x, y px; t float64 s; p +1/-1).
 
     Args:
-        path: `.txt`/`.csv`, `.npz`, `.h5`/`.hdf5` or `.aedat4` (see the module docstring).
+        path: `.txt`/`.csv`, `.npz`, `.h5`/`.hdf5`, `.aedat4`, or Prophesee `.raw`/`.dat` (see
+            the module docstring).
         time_unit: the unit of the stored timestamps, one of "s", "ms", "us", "ns"; overrides
             the file's own (s for text and npz, us for DSEC HDF5 and AEDAT4).
         sensor_size: `(width, height)` px; overrides the file's, else inferred as max + 1.
         t_range: `(t0, t1)` in s on the returned clock: keep only `t0 <= t < t1`. HDF5 reads
             just that slice (binary search on the sorted time dataset); AEDAT4 skips packets
-            outside it; text and npz are parsed whole and then cut.
-        format: "txt", "csv", "npz", "h5", "hdf5" or "aedat4", instead of the extension.
+            outside it; Prophesee RAW resumes from a checkpoint before it and stops past it,
+            DAT bisects; text and npz are parsed whole and then cut.
+        format: "txt", "csv", "npz", "h5", "hdf5", "aedat4", "raw" or "dat", instead of the extension.
 
     Absolute timestamps (~1.6e9 s for DSEC/AEDAT) keep ~0.24 us resolution in float64.
     Unsorted timestamps are sorted with an `UnsortedEventsWarning` (the `Events` rule), except
@@ -473,7 +483,7 @@ def stored_time_unit(path: PathLike, *, format: str | None = None) -> str:
 
             with h5py.File(path, "r") as f:
                 return choose_time_unit(None, h5_layout(f, path).stored_unit, path)
-    return {"txt": "s", "aedat4": "us"}[fmt]
+    return {"txt": "s", "aedat4": "us", "raw": "us", "dat": "us"}[fmt]
 
 
 def read_frames(path: PathLike) -> Frames:
@@ -502,6 +512,22 @@ def read_recording(path: PathLike, *, sensor_size: tuple[int, int] | None = None
         raise InputError(f"{path}: contains no events")
     events = Events(raw.x, raw.y, raw.t, raw.p, sensor_size or raw.sensor_size, source=str(path))
     return events, fr
+
+
+def open_trigger_recording(events: PathLike, frames_dir: PathLike, channel: int, *, invert: bool = False,
+                           sensor_size: tuple[int, int] | None = None) -> Recording:
+    """A recording from a Prophesee `.raw` event file and a folder of frame images whose
+    exposures are the trigger edges on `channel` (`_recording.TriggerRecording`): frame files
+    sorted by name, paired in order with (rising = begin, falling = end) edge pairs, or the
+    reverse with `invert=True`. Usable wherever `open_recording`'s result is (`deblur_recording`).
+
+    Raises:
+        InputError: no edges on `channel`, unpaired edges, a frame count that differs from the
+            number of exposures, a missing folder, frames of different shapes.
+    """
+    path = check_readable(events)
+    return TriggerRecording(path, frames_dir, channel, invert=invert, sensor_size=sensor_size,
+                            read_image=read_image, image_suffixes=frozenset(_IMAGE_READ))
 
 
 # ------------------------------------------------------------------------------------------
@@ -644,7 +670,10 @@ __all__ = [
     "read_events",
     "read_frames",
     "read_image",
+    "iter_events",
+    "open_trigger_recording",
     "read_recording",
+    "read_triggers",
     "stored_time_unit",
     "write_events",
     "write_image",

@@ -286,7 +286,9 @@ def deblur_recording(
     frames: tuple[int, int] | None = None, devices=None, batch_size: int | None = None,
 ) -> list[dict]:
     """Deblur every APS frame of a recording (AEDAT4, or the HDF5 recording layout of
-    `jaxdeblur.io.write_recording`) with the exposure times it carries.
+    `jaxdeblur.io.write_recording`; or an open `Recording`, such as
+    `jaxdeblur.io.open_trigger_recording`'s, which is closed at the end) with the exposure
+    times it carries.
 
     Writes `out_dir/frame_NNNNN.png` (the recording's bit depth is not kept: 8-bit, grey or
     RGB as recorded) and `out_dir/report.json` with one entry per frame. Frames whose exposure
@@ -319,17 +321,18 @@ def deblur_recording(
     import jax
     from tqdm import tqdm
 
-    from ._recording import open_recording
+    from ._recording import Recording, open_recording
     from .io import ImageInfo, write_image
 
-    path = pathlib.Path(path)
+    opened = path if isinstance(path, Recording) else None  # an open recording (e.g. trigger-paired frames)
+    path = pathlib.Path(opened.path if opened is not None else path)
     out = pathlib.Path(out_dir)
     devices = tuple(jax.devices() if devices is None else devices)
     batched = len(devices) > 1 or batch_size is not None
     batch_size = len(devices) if batch_size is None else int(batch_size)
     if batch_size < 1:
         raise InputError(f"batch size must be at least 1, got {batch_size}")
-    with open_recording(path) as rec:
+    with opened if opened is not None else open_recording(path) as rec:
         if len(rec) == 0:
             raise InputError(f"{path}: the recording holds no APS frames")
         start, stop = (0, len(rec)) if frames is None else (int(frames[0]), min(int(frames[1]), len(rec)))
