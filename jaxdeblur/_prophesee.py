@@ -323,6 +323,7 @@ class PropheseeFile:
     Attributes:
         path: the file.
         header: its `Header` (encoding, sensor size).
+        checkpoints: RAW only, `Checkpoint`s of the chunks scanned so far, in file order.
     """
 
     def __init__(self, path: pathlib.Path, dat: bool):
@@ -340,7 +341,7 @@ class PropheseeFile:
                     f"{path}: {n_bytes} data bytes are not a whole number of {dtype.itemsize}-byte "
                     f"{self.header.encoding.upper()} words (truncated?)"
                 )
-            self._checkpoints = [Checkpoint(self.header.data_offset, new_state(), -1)]
+            self.checkpoints = [Checkpoint(self.header.data_offset, new_state(), -1)]
             self._scanned_to = self.header.data_offset  # checkpoints are complete up to here
 
     # -- DAT --------------------------------------------------------------------------------
@@ -386,8 +387,8 @@ class PropheseeFile:
             f.seek(start.offset)
             offset = start.offset
             while True:
-                if record and offset == self._scanned_to and offset != self._checkpoints[-1].offset:
-                    self._checkpoints.append(Checkpoint(offset, dict(state), t_max))
+                if record and offset == self._scanned_to and offset != self.checkpoints[-1].offset:
+                    self.checkpoints.append(Checkpoint(offset, dict(state), t_max))
                 buf = f.read(CHUNK_BYTES)
                 if not buf:
                     return
@@ -404,8 +405,8 @@ class PropheseeFile:
 
     def _resume_point(self, t0_us: float) -> Checkpoint:
         """The last known checkpoint before which every event is earlier than `t0_us`."""
-        best = self._checkpoints[0]
-        for cp in self._checkpoints:
+        best = self.checkpoints[0]
+        for cp in self.checkpoints:
             if cp.t_max_before < t0_us:
                 best = cp
             else:
@@ -430,7 +431,7 @@ class PropheseeFile:
             return self._dat_slice(lo, hi)
         parts = []
         shift = _TIME_HIGH_SHIFT[self.header.encoding]
-        start = self._resume_point(lo_us) if events and not triggers else self._checkpoints[0]
+        start = self._resume_point(lo_us) if events and not triggers else self.checkpoints[0]
         for _, dec, state in self._chunks(start):
             keep = (dec.t >= lo_us) & (dec.t < hi_us)
             kt = (dec.trig_t >= lo_us) & (dec.trig_t < hi_us)
@@ -451,7 +452,7 @@ class PropheseeFile:
             for lo in range(0, self._n_dat, step):
                 yield self._dat_slice(lo, min(lo + step, self._n_dat))
             return
-        for _, dec, _ in self._chunks(self._checkpoints[0]):
+        for _, dec, _ in self._chunks(self.checkpoints[0]):
             yield dec
 
 
