@@ -67,7 +67,6 @@ _HEADER_LINES = 10_000  # a longer run of '%' lines is not a header
 _EVT_NAMES = {"2.0": "evt2", "2": "evt2", "2.1": "evt21", "3.0": "evt3", "3": "evt3",
               "evt2": "evt2", "evt21": "evt21", "evt3": "evt3", "evt2.0": "evt2", "evt2.1": "evt21",
               "evt3.0": "evt3"}
-_ARANGE32 = np.arange(32, dtype=np.uint64)
 
 
 class Header(NamedTuple):
@@ -185,10 +184,11 @@ def _unwrap_high(mask: np.ndarray, raw: np.ndarray, state: dict, period: int) ->
 
 
 def _bits(masks: np.ndarray, n_bits: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and bit positions of the set bits of `masks` `[m]`, in word then bit order."""
-    m = masks.astype(np.uint64)
-    on = ((m[:, None] >> _ARANGE32[:n_bits]) & np.uint64(1)).astype(bool)
-    return np.nonzero(on)
+    """Rows and bit positions of the set bits of `masks` `[m]` (at most `n_bits` <= 32 bits),
+    in word then bit order: `np.unpackbits` of the little-endian bytes, a `[m, 8 * bytes]` matrix."""
+    dtype = np.dtype("<u4" if n_bits > 16 else "<u2")
+    as_bytes = np.ascontiguousarray(masks.astype(dtype)).view(np.uint8).reshape(-1, dtype.itemsize)
+    return np.nonzero(np.unpackbits(as_bytes, axis=1, bitorder="little"))
 
 
 def _decode_evt2(w: np.ndarray, state: dict) -> Decoded:

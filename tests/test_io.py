@@ -402,9 +402,9 @@ def _raises(path, message, **kwargs):
 def test_missing_directory_unknown(tmp_path):
     _raises(tmp_path / "nope.h5", "no such file$")
     _raises(tmp_path, "is a directory")
-    (tmp_path / "ev.dat").write_text("0.1 1 1 1\n")
-    _raises(tmp_path / "ev.dat", r"unknown event file extension '\.dat'; known: \.aedat4, \.csv")
-    _raises(tmp_path / "ev.dat", r"unknown event file format 'xml'", format="xml")
+    (tmp_path / "ev.xyz").write_text("0.1 1 1 1\n")  # .dat is Prophesee DAT
+    _raises(tmp_path / "ev.xyz", r"unknown event file extension '\.xyz'; known: \.aedat4, \.csv")
+    _raises(tmp_path / "ev.xyz", r"unknown event file format 'xml'", format="xml")
 
 
 def test_permission_denied(tmp_path, monkeypatch):

@@ -200,8 +200,8 @@ def test_trigger_recording_pairs_frames(tmp_path, events_us, monkeypatch):
 def test_cli_deblurs_trigger_paired_frames(tmp_path):
     """`deblur --recording x.raw --frames DIR --trigger-channel 0` on a simulated moving scene:
     the frame is written, the report gives its exposure, and the output is closer to the truth."""
-    sim = jaxdeblur.simulate("camera", "line", sensor_size=(W, H), t_begin=0.5, exposure=0.04,
-                             blur_length=8.0, seed=0)
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=(W, H), t_begin=0.5, exposure=0.04,
+                             blur_length=24.0, seed=0)
     ev = sim.events
     t_us = np.round(ev.t * 1e6).astype(np.int64)
     x, y, t_us, p = hp.canonical(ev.x, ev.y, t_us, (ev.p > 0).astype(int))
@@ -224,7 +224,7 @@ def test_cli_deblurs_trigger_paired_frames(tmp_path):
     restored, _ = jio.read_image(out / entry["output"])
     blurred, _ = jio.read_image(folder / "frame_0.png")
     gain = jaxdeblur.psnr(restored, sim.sharp) - jaxdeblur.psnr(blurred, sim.sharp)
-    assert gain > 1.0, gain
+    assert gain > 5.0, gain  # measured +9.9 dB with jaxdeblur.deblur on the same scene
 
 
 def test_cli_trigger_flag_errors(tmp_path, capsys):
