@@ -22,7 +22,7 @@ Formats (Prophesee's published encoding specifications; all little-endian):
 - DAT: 8-byte records, uint32 time (us) and uint32 `[13:0]` x, `[27:14]` y, `[31:28]` polarity.
 
 Time-high counters that wrap (EVT 3.0 every 2^24 us, EVT 2.x every 2^34 us) are unwrapped:
-a time-high smaller than the previous one counts one wrap. Times are us from the camera's
+a time-high at least half the counter's range below the previous one counts one wrap. Times are us from the camera's
 origin; the readers return them as float64 s.
 
 Decoding: no per-event Python loop. Each chunk of words is decoded at once; a state register
@@ -165,14 +165,16 @@ def _fill(mask: np.ndarray, values: np.ndarray, prior: int) -> np.ndarray:
 
 
 def _unwrap_high(mask: np.ndarray, raw: np.ndarray, state: dict, period: int) -> np.ndarray:
-    """Time-high values `[mask.sum()]` unwrapped (a decrease counts one wrap of `period`),
+    """Time-high values `[mask.sum()]` unwrapped (a drop by half of `period` or more counts one wrap),
     forward-filled to every word; updates `state["th_raw"]`, `state["wraps"]`, `state["th"]`."""
     raw = raw.astype(np.int64)
     if raw.size:
         prev = np.empty_like(raw)
         prev[0] = state["th_raw"] if state["th_raw"] >= 0 else raw[0]
         prev[1:] = raw[:-1]
-        wraps = state["wraps"] + np.cumsum(raw < prev)
+        # a wrap is a drop of at least half the counter's range; a smaller step back is
+        # taken as it is (as OpenEB's decoders do)
+        wraps = state["wraps"] + np.cumsum(prev - raw >= period // 2)
         full = raw + wraps * period
         state["th_raw"], state["wraps"] = int(raw[-1]), int(wraps[-1])
     else:
@@ -188,7 +190,9 @@ def _bits(masks: np.ndarray, n_bits: int) -> tuple[np.ndarray, np.ndarray]:
     in word then bit order: `np.unpackbits` of the little-endian bytes, a `[m, 8 * bytes]` matrix."""
     dtype = np.dtype("<u4" if n_bits > 16 else "<u2")
     as_bytes = np.ascontiguousarray(masks.astype(dtype)).view(np.uint8).reshape(-1, dtype.itemsize)
-    return np.nonzero(np.unpackbits(as_bytes, axis=1, bitorder="little"))
+    width = 8 * dtype.itemsize
+    flat = np.flatnonzero(np.unpackbits(as_bytes, axis=1, bitorder="little").view(np.bool_).ravel())
+    return flat // width, flat % width  # 1-D flatnonzero of a bool view: ~10x a 2-D nonzero
 
 
 def _decode_evt2(w: np.ndarray, state: dict) -> Decoded:
@@ -233,50 +237,72 @@ def _decode_evt21(w: np.ndarray, state: dict) -> Decoded:
 
 
 def _decode_evt3(w: np.ndarray, state: dict) -> Decoded:
-    typ = w >> np.uint16(12)
-    low12 = (w & np.uint16(0xFFF)).astype(np.int64)
+    # Registers are read only at the words that use them (events, triggers): the index of a
+    # register's last writer at or before such a word is the running count of its writers.
+    typ = (w >> np.uint16(12)).astype(np.uint8)
+    low = (w & np.uint16(0xFFF)).astype(np.int32)
+    single, v12, v8 = typ == 2, typ == 4, typ == 5
+    pos = np.flatnonzero(single | v12 | v8 | (typ == 0xA))  # words that read the registers
+
+    def register(writers: np.ndarray, values: np.ndarray, name: str) -> np.ndarray:
+        """The register at each of `pos` (`values`: one per writer, in order); updates `state`."""
+        k = np.cumsum(writers, dtype=np.int32)[pos] - 1
+        if values.size:
+            out = np.where(k >= 0, values[np.maximum(k, 0)], state[name])
+            state[name] = int(values[-1])
+            return out
+        return np.full(pos.size, state[name], np.int64)
+
     is_th = typ == 8
-    th = _unwrap_high(is_th, low12[is_th], state, 1 << 12)
+    high = low[is_th].astype(np.int64)
+    if high.size:  # unwrap: a drop of half the 12-bit range or more is one wrap of 2^24 us
+        prev = np.empty_like(high)
+        prev[0] = state["th_raw"] if state["th_raw"] >= 0 else high[0]
+        prev[1:] = high[:-1]
+        wraps = state["wraps"] + np.cumsum(prev - high >= 2048)
+        state["th_raw"], state["wraps"] = int(high[-1]), int(wraps[-1])
+        high = high + (wraps << 12)
+    th = register(is_th, high, "th")
     is_tl = typ == 6
-    tl = _fill(is_tl, low12[is_tl], state["tl"])
+    tl = register(is_tl, low[is_tl], "tl")
     is_y = typ == 0
-    y = _fill(is_y, low12[is_y] & 0x7FF, state["y"])
+    y = register(is_y, low[is_y] & 0x7FF, "y")
     is_b = typ == 3
-    pol = _fill(is_b, low12[is_b] >> 11, state["pol"])
-    # base x before each word: the last VECT_BASE_X plus 12 / 8 per VECT_12 / VECT_8 since
-    inc = np.where(typ == 4, 12, np.where(typ == 5, 8, 0)).astype(np.int64)
-    c_ex = np.cumsum(inc) - inc  # increments before each word
-    b_idx = np.where(is_b, np.arange(w.shape[0]), -1)
-    np.maximum.accumulate(b_idx, out=b_idx)
-    b_val = np.full(w.shape[0] + 1, state["base"], np.int64)
-    b_val[1:][is_b] = low12[is_b] & 0x7FF
-    b_c = np.zeros(w.shape[0] + 1, np.int64)
-    b_c[1:] = c_ex
-    base = b_val[b_idx + 1] + c_ex - b_c[b_idx + 1]
-    base_known = (b_idx >= 0) | (state["base"] >= 0)
-    for name, arr, writers in (("y", y, is_y), ("tl", tl, is_tl), ("pol", pol, is_b)):
-        if writers.any():
-            state[name] = int(arr[-1])
-    if w.shape[0] and base_known[-1]:
-        state["base"] = int(base[-1] + inc[-1])
+    pol = register(is_b, low[is_b] >> 11, "pol")
+    # base x: the last VECT_BASE_X, advanced by 12 / 8 for each VECT_12 / VECT_8 since
+    inc = v12.astype(np.int32) * 12 + v8.astype(np.int32) * 8
+    c_in = np.cumsum(inc, dtype=np.int64)  # advances up to and including each word
+    b_pos = np.flatnonzero(is_b)
+    kb = np.cumsum(is_b, dtype=np.int32)[pos] - 1
+    c_ex = c_in[pos] - inc[pos]
+    if b_pos.size:
+        b_val = (low[b_pos] & 0x7FF).astype(np.int64)
+        base = np.where(kb >= 0, b_val[np.maximum(kb, 0)] - c_in[b_pos][np.maximum(kb, 0)], state["base"]) + c_ex
+        base_known = (kb >= 0) | (state["base"] >= 0)
+        state["base"] = int(b_val[-1] + c_in[-1] - c_in[b_pos[-1]])
+    else:
+        base = state["base"] + c_ex
+        base_known = np.full(pos.size, state["base"] >= 0)
+        if state["base"] >= 0 and w.size:
+            state["base"] = int(state["base"] + c_in[-1])
     t_known = (th >= 0) & (tl >= 0)
     t = (th << 12) | np.maximum(tl, 0)
-    single = (typ == 2) & t_known & (y >= 0)
-    vect = ((typ == 4) | (typ == 5)) & t_known & (y >= 0) & base_known & (pol >= 0)
-    ev = single | vect
-    masks = np.where(single, 1, np.where(typ == 5, low12 & 0xFF, low12))[ev]
-    starts = np.where(single, low12 & 0x7FF, base)[ev]
-    pols = np.where(single, low12 >> 11, pol)[ev]
+    tp, lp = typ[pos], low[pos]
+    is_single = tp == 2
+    ev = (is_single | (tp == 4) | (tp == 5)) & t_known & (y >= 0) & (is_single | (base_known & (pol >= 0)))
+    masks = np.where(is_single, 1, np.where(tp == 5, lp & 0xFF, lp))[ev]
+    starts = np.where(is_single, lp & 0x7FF, base)[ev]
+    pols = np.where(is_single, lp >> 11, pol)[ev]
     rows, bit = _bits(masks, 12)
-    tr = (typ == 0xA) & t_known
+    tr = (tp == 0xA) & t_known
     return Decoded(
         (starts[rows] + bit).astype(np.int32),
         y[ev][rows].astype(np.int32),
         t[ev][rows],
         pols[rows].astype(np.uint8),
         t[tr],
-        ((low12[tr] >> 8) & 0xF).astype(np.int16),
-        (low12[tr] & 1).astype(np.uint8),
+        ((lp[tr] >> 8) & 0xF).astype(np.int16),
+        (lp[tr] & 1).astype(np.uint8),
     )
 
 
