@@ -34,6 +34,9 @@ Events whose state is not yet known (before the first time high, y or base x) ar
 Bounded memory: a RAW file is read `CHUNK_BYTES` at a time; `PropheseeFile` records a
 checkpoint (byte offset, decoder state, largest event time so far) per chunk, so a time slice
 resumes from the last checkpoint before it and stops once the time-high base passes its end.
+EVT 2.x words stand alone but for the time high, so a first slice bisects the memory-mapped
+words for its TIME_HIGH word; EVT 3.0 (whose 24-bit counter wraps every 16.8 s and whose y,
+base x and time low are state) scans forward from the last checkpoint.
 DAT records have a fixed size: a slice is found by bisection on the memory-mapped times.
 """
 
@@ -61,6 +64,8 @@ from ._files import (
 
 #: Bytes of words decoded at once (a multiple of 8): bounds the temporaries of one chunk.
 CHUNK_BYTES = 1 << 20
+#: Words read at a time while looking for a TIME_HIGH word (EVT 2.x slice bisection).
+SEEK_BLOCK = 4096
 #: RAW encodings, by the name `Header.encoding` carries.
 ENCODINGS = ("evt2", "evt21", "evt3")
 _HEADER_LINES = 10_000  # a longer run of '%' lines is not a header
@@ -429,6 +434,48 @@ class PropheseeFile:
                     self._scanned_to = offset
                 yield offset, dec, state
 
+    def _time_high_word(self, i: int, words) -> tuple[int, int] | None:
+        """EVT 2.x: (index, raw value) of the first TIME_HIGH word at or after word `i`."""
+        n = words.shape[0]
+        while i < n:
+            block = np.asarray(words[i : i + SEEK_BLOCK])
+            if self.header.legacy:
+                block = (block << np.uint64(32)) | (block >> np.uint64(32))
+            shift = np.uint64(60) if self._dtype.itemsize == 8 else np.uint32(28)
+            hits = np.flatnonzero((block >> shift) == 8)
+            if hits.size:
+                word = int(block[hits[0]])
+                value = (word >> 32) & 0x0FFFFFFF if self._dtype.itemsize == 8 else word & 0x0FFFFFFF
+                return i + int(hits[0]), value
+            i += SEEK_BLOCK
+        return None
+
+    def _bisect(self, t0_us: float) -> Checkpoint | None:
+        """EVT 2.x: the first TIME_HIGH word whose time (its value << 6, us) reaches `t0_us`,
+        found by bisection over the memory-mapped words (each TIME_HIGH word stands alone:
+        every event after it is at least that late, every event before it earlier). None
+        where the counter wraps inside the file (times are then not monotone in the words)."""
+        n = (self._size - self.header.data_offset) // self._dtype.itemsize
+        if n == 0:
+            return None
+        words = np.memmap(self.path, self._dtype, "r", self.header.data_offset, (n,))
+        first, last = self._time_high_word(0, words), self._time_high_word(max(n - SEEK_BLOCK, 0), words)
+        if first is None or last is None or last[1] < first[1]:
+            return None
+        target = max(int(np.floor(t0_us)), 0) >> 6
+        lo, hi = 0, n  # smallest i whose next TIME_HIGH word reaches the target
+        while lo < hi:
+            mid = (lo + hi) // 2
+            hit = self._time_high_word(mid, words)
+            if hit is None or hit[1] >= target:
+                hi = mid
+            else:
+                lo = hit[0] + 1
+        hit = self._time_high_word(lo, words)
+        if hit is None:
+            return None
+        return Checkpoint(self.header.data_offset + hit[0] * self._dtype.itemsize, new_state(), -1)
+
     def _resume_point(self, t0_us: float) -> Checkpoint:
         """The last known checkpoint before which every event is earlier than `t0_us`."""
         best = self.checkpoints[0]
@@ -443,8 +490,9 @@ class PropheseeFile:
              triggers: bool = False) -> Decoded:
         """Events (and trigger edges) with `t0 <= t < t1` us, or all of them.
 
-        RAW: resumes from the last checkpoint before `t0` and stops at the first chunk whose
-        time-high base (a lower bound on every later time) reaches `t1`. DAT: bisection.
+        RAW: resumes from the last checkpoint before `t0` (EVT 2.x without one: from the
+        TIME_HIGH word found by `_bisect`) and stops at the first chunk whose time-high base (a
+        lower bound on every later time) reaches `t1`. DAT: bisection.
         """
         lo_us, hi_us = (-np.inf, np.inf) if t_range_us is None else t_range_us
         if self.header.encoding == "dat":
@@ -458,7 +506,11 @@ class PropheseeFile:
         parts = []
         shift = _TIME_HIGH_SHIFT[self.header.encoding]
         start = self._resume_point(lo_us) if events and not triggers else self.checkpoints[0]
-        for _, dec, state in self._chunks(start):
+        record = True
+        if start.offset == self.header.data_offset and lo_us > 0 and self.header.encoding != "evt3":
+            if (seek := self._bisect(lo_us)) is not None:
+                start, record = seek, False  # off the checkpoint grid: record nothing
+        for _, dec, state in self._chunks(start, record):
             keep = (dec.t >= lo_us) & (dec.t < hi_us)
             kt = (dec.trig_t >= lo_us) & (dec.trig_t < hi_us)
             part = Decoded(

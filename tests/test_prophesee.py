@@ -88,6 +88,24 @@ def test_small_chunks_checkpoints_and_iteration(tmp_path, events_us, encoding, m
         assert offsets[-1] > pf.header.data_offset + 0.5 * (path.stat().st_size - pf.header.data_offset)
 
 
+@pytest.mark.parametrize("encoding", ["evt2", "evt21", "evt21_legacy"])
+def test_first_slice_bisects(tmp_path, events_us, encoding, monkeypatch):
+    """EVT 2.x: a slice of a fresh file starts at the TIME_HIGH word found by bisection (a few
+    words read at a time here); the slice is exact, whatever the bounds' place in a 64 us period."""
+    monkeypatch.setattr(_prophesee, "SEEK_BLOCK", 3)
+    monkeypatch.setattr(_prophesee, "CHUNK_BYTES", 256)  # a scan from the start would record ~300 checkpoints
+    x, y, t, p = events_us
+    path = _write(tmp_path, encoding, events_us)
+    for t0 in (t[5000], t[5000] + 1, (t[9000] >> 6) << 6, 39_000_000):
+        pf = _prophesee.open_file(path, "raw")
+        part = pf.read((t0, t0 + 700_000))
+        keep = (t >= t0) & (t < t0 + 700_000)
+        assert keep.sum() > 100
+        np.testing.assert_array_equal(part.t, t[keep])
+        np.testing.assert_array_equal(part.x, x[keep])
+        assert len(pf.checkpoints) == 1  # started at the bisected word, off the checkpoint grid
+
+
 @pytest.mark.parametrize("encoding", ["evt2", "evt21", "evt3"])
 def test_triggers(tmp_path, events_us, encoding):
     path = _write(tmp_path, encoding, events_us)
