@@ -40,6 +40,7 @@ base x and time low are state) scans forward from the last checkpoint.
 DAT records have a fixed size: a slice is found by bisection on the memory-mapped times.
 """
 
+import bisect
 import pathlib
 import re
 from collections.abc import Iterator
@@ -478,13 +479,9 @@ class PropheseeFile:
 
     def _resume_point(self, t0_us: float) -> Checkpoint:
         """The last known checkpoint before which every event is earlier than `t0_us`."""
-        best = self.checkpoints[0]
-        for cp in self.checkpoints:
-            if cp.t_max_before < t0_us:
-                best = cp
-            else:
-                break
-        return best
+        # t_max_before is a running maximum, so non-decreasing along the checkpoints
+        k = bisect.bisect_left(self.checkpoints, t0_us, key=lambda cp: cp.t_max_before)
+        return self.checkpoints[max(k - 1, 0)]
 
     def read(self, t_range_us: tuple[float, float] | None = None, *, events: bool = True,
              triggers: bool = False) -> Decoded:
