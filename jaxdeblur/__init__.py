@@ -20,6 +20,9 @@ from .io import (
     read_recording as read_recording,
     stored_sensor_size as stored_sensor_size,
     stored_time_unit as stored_time_unit,
+    iter_events as iter_events,
+    open_trigger_recording as open_trigger_recording,
+    read_triggers as read_triggers,
     write_events as write_events,
     write_image as write_image,
 )
