@@ -22,6 +22,7 @@ from .io import (
     write_image as write_image,
 )
 from ._recording import Recording as Recording, RecordingFrame as RecordingFrame, RecordingWriter as RecordingWriter
+from ._recording import Aedat4RecordingWriter as Aedat4RecordingWriter
 from ._recording import open_recording as open_recording, write_recording as write_recording
 # --- simulator (_simulate.py) ---
 from ._simulate import Simulation as Simulation, simulate as simulate, write_simulation as write_simulation

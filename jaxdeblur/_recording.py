@@ -6,7 +6,8 @@ demand, so resident memory holds a few frames' events whatever the file's length
 
 Formats:
 
-- `.aedat4` (iniVation DV, through the `aedat` decoder). The decoder is a forward iterator
+- `.aedat4` (iniVation DV, read through the `aedat` decoder; written by `write_recording` /
+  `RecordingWriter` through dv-processing, an optional extra). The decoder is a forward iterator
   over packets and cannot seek or skip, so opening makes one pass that keeps only the frame
   headers (pixels and events are dropped as they are decoded), and each `iter_frames` makes
   one more forward pass, holding a rolling buffer of the event packets that can still overlap
@@ -44,7 +45,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Float
 
-from ._errors import InputError
+from ._errors import InputError, NotAvailableError
 from ._events import Events
 from ._files import (
     PathLike,
@@ -548,14 +549,15 @@ def open_recording(path: PathLike, *, sensor_size: tuple[int, int] | None = None
 
 
 # ------------------------------------------------------------------------------------------
-# Writing the HDF5 layout
+# Writing the HDF5 layout (and the choice of writer by suffix)
 
 
 _CHUNK_EVENTS = 1 << 16  # events per HDF5 chunk: a bisection step decompresses at most this
 
 
 class RecordingWriter:
-    """Write an HDF5 recording in pieces (bounded memory), atomically.
+    """Write an HDF5 recording in pieces (bounded memory), atomically; for a `.aedat4` path
+    it is an `Aedat4RecordingWriter` (same methods, AEDAT4's rules).
 
     Usage:
 
@@ -565,7 +567,7 @@ class RecordingWriter:
         # the file appears at "rec.h5" only when the block exits without an exception
 
     Args:
-        path: the `.h5` / `.hdf5` file to write (replaced if it exists).
+        path: the `.h5` / `.hdf5` file to write (replaced if it exists), or `.aedat4`.
         sensor_size: `(width, height)` px; every `add_events` packet must have it.
         t_offset: us subtracted from every stored time (an int); default the first event's
             time (rounded to us), so `events/t` starts at 0 as in DSEC. Must not exceed it.
@@ -575,6 +577,11 @@ class RecordingWriter:
     grid read back exactly. Frame times are kept in memory (24 bytes a frame) and written on
     close, when `t_offset` is known; images and events go to the file as they come.
     """
+
+    def __new__(cls, path: PathLike, *args, **kwargs):
+        if cls is RecordingWriter and format_of(pathlib.Path(path), None, _RECORDING_FORMATS, "recording output") == "aedat4":
+            cls = Aedat4RecordingWriter
+        return super().__new__(cls)
 
     def __init__(self, path: PathLike, sensor_size: tuple[int, int], *, t_offset: int | None = None,
                  compression: str | None = None):
@@ -726,16 +733,24 @@ def write_recording(
     timestamps=None,
     compression: str | None = None,
 ) -> None:
-    """Write events and frames as an HDF5 recording (module docstring layout), atomically.
+    """Write events and frames as a recording, atomically: an HDF5 recording (module
+    docstring layout) for `.h5` / `.hdf5`, AEDAT4 for `.aedat4` (through dv-processing:
+    `pip install 'jaxdeblur[aedat4-write]'`; `Aedat4RecordingWriter` says what is stored).
 
     Args:
-        path: `.h5` / `.hdf5` output.
+        path: `.h5` / `.hdf5` or `.aedat4` output.
         events: all events (`events.sensor_size` becomes the recording's).
-        images: `[n, h, w]` or `[n, h, w, 3]` (or a sequence of `[h, w(, 3)]`), uint8, uint16
-            or float in [0, 1].
-        exposure_begin, exposure_end: `[n]` s, each frame's exposure.
-        timestamps: `[n]` s, the frames' own times; default mid-exposure.
-        compression: as `RecordingWriter`.
+        images: `[n, h, w]` or `[n, h, w, 3]` RGB (or a sequence of `[h, w(, 3)]`), uint8,
+            uint16 (HDF5 only) or float in [0, 1] (rounded to 8 bits in AEDAT4).
+        exposure_begin, exposure_end: `[n]` s, each frame's exposure. AEDAT4 rounds every
+            time to the nearest us and needs them >= 0.
+        timestamps: `[n]` s, the frames' own times; default mid-exposure (HDF5) or the
+            exposure begin (AEDAT4, which can store no other).
+        compression: as `RecordingWriter` (HDF5) or `Aedat4RecordingWriter` (AEDAT4).
+
+    Raises:
+        InputError: inconsistent arguments, or data the format cannot hold.
+        NotAvailableError: `.aedat4` without dv-processing installed.
 
     For recordings too large for memory, use `RecordingWriter` and add the parts in turn.
     """
@@ -748,7 +763,240 @@ def write_recording(
             f"{pathlib.Path(path)}: {n} images need {n} exposure begins, ends and timestamps, got "
             f"{begin.shape}, {end.shape}, {stamps.shape}"
         )
+    if format_of(pathlib.Path(path), None, _RECORDING_FORMATS, "recording output") == "aedat4":
+        write_aedat4_recording(path, events, images, begin, end, None if timestamps is None else stamps, compression)
+        return
     with RecordingWriter(path, events.sensor_size, compression=compression) as w:
         w.add_events(events)
         for k in range(n):
             w.add_frame(images[k], begin[k], end[k], timestamp=stamps[k])
+
+
+# ------------------------------------------------------------------------------------------
+# Writing AEDAT4 (through dv-processing, an optional dependency)
+
+
+#: What to install for writing `.aedat4` (reading needs only `aedat`, a core dependency).
+AEDAT4_WRITE_INSTALL = "pip install 'jaxdeblur[aedat4-write]' (dv-processing)"
+
+_AEDAT4_COMPRESSION = {"none": "NONE", "lz4": "LZ4", "lz4_high": "LZ4_HIGH", "zstd": "ZSTD", "zstd_high": "ZSTD_HIGH"}
+_AEDAT4_MAX_SIDE = 32767  # dv-processing keeps event coordinates and frame sizes as int16
+
+
+def _dv_processing():
+    """The `dv_processing` module, or a `NotAvailableError` saying what to install."""
+    try:
+        import dv_processing
+    except ImportError:
+        raise NotAvailableError(f"writing .aedat4 needs dv-processing: {AEDAT4_WRITE_INSTALL}") from None
+    return dv_processing
+
+
+def _check_size(path: pathlib.Path, size, what: str) -> tuple[int, int]:
+    w, h = (int(s) for s in size)
+    if not (0 < w <= _AEDAT4_MAX_SIDE and 0 < h <= _AEDAT4_MAX_SIDE):
+        raise InputError(f"{path}: {what} must be positive and at most {_AEDAT4_MAX_SIDE} px, got {tuple(size)}")
+    return w, h
+
+
+class Aedat4RecordingWriter(RecordingWriter):
+    """Write an AEDAT4 recording (one event stream, one frame stream) through dv-processing,
+    in pieces and atomically. `RecordingWriter(path)` returns one when `path` ends in
+    `.aedat4`; `open_recording` reads the file back.
+
+    Args:
+        path: the `.aedat4` file to write (replaced if it exists).
+        sensor_size: `(width, height)` px of the event stream; every `add_events` packet
+            must have it.
+        frame_size: `(width, height)` px declared for the frame stream (dv-processing refuses
+            larger frames); default `sensor_size`.
+        compression: "lz4" (default, dv-processing's), "lz4_high", "zstd", "zstd_high" or "none".
+        t_offset: must be None: AEDAT4 stores absolute times.
+
+    What is stored, and how it reads back through `open_recording`:
+
+    - Times are int64 microseconds, rounded to the nearest (`round(t * 1e6)`): times on a
+      1 us grid read back exactly, others move by at most 0.5 us. AEDAT4 event times are
+      unsigned, so every time must be >= 0 s (shift the clock first if it is not).
+    - A frame stores its exposure begin as its timestamp and its exposure as a duration, so
+      it reads back with `timestamp == t_begin` (a `timestamp` other than `t_begin`, to the
+      us, is refused rather than lost).
+    - Frames are 8-bit: uint8 grey `[h, w]` or RGB `[h, w, 3]` read back bit-exact (as
+      `pixels / 255` float32); float images in [0, 1] are rounded to the nearest of the 256
+      levels (exact for values `k / 255`). uint16 is refused (use HDF5 to keep it).
+    - Events must come in time order and frames in order of exposure begin (dv-processing
+      refuses an earlier timestamp in a stream); `write_recording` sorts the frames and
+      writes each after the events up to its exposure end, so a reader's buffer stays small.
+    - Polarity is stored as on/off (`p > 0`).
+
+    dv-processing takes events one at a time from Python (about 2 us an event).
+    """
+
+    def __init__(self, path: PathLike, sensor_size: tuple[int, int], *, frame_size: tuple[int, int] | None = None,
+                 t_offset: int | None = None, compression: str | None = None):
+        self.path = pathlib.Path(path)
+        format_of(self.path, None, {".aedat4": "aedat4"}, "AEDAT4 output")
+        self.sensor_size = _check_size(self.path, sensor_size, "sensor size")
+        self.frame_size = _check_size(self.path, frame_size or sensor_size, "frame size")
+        if t_offset is not None:
+            raise InputError(f"{self.path}: t_offset applies to HDF5 recordings only (AEDAT4 stores absolute times)")
+        key = "lz4" if compression is None else str(compression).lower()
+        if key not in _AEDAT4_COMPRESSION:
+            raise InputError(f"{self.path}: unknown AEDAT4 compression {compression!r}; known: {', '.join(_AEDAT4_COMPRESSION)}")
+        self._dv = _dv_processing()
+        self._compression = getattr(self._dv.CompressionType, _AEDAT4_COMPRESSION[key])
+        self._stack: contextlib.ExitStack | None = None
+        self._writer = None
+        self.n_events = 0
+        self.n_frames = 0
+
+    def __enter__(self) -> "Aedat4RecordingWriter":
+        dv = self._dv
+        stack = contextlib.ExitStack()
+        try:
+            tmp = stack.enter_context(atomic_write(self.path))
+            with wrap_errors(self.path, "aedat4", "write"):
+                config = dv.io.MonoCameraWriter.Config("jaxdeblur", self._compression)
+                config.addEventStream(self.sensor_size)
+                config.addFrameStream(self.frame_size)
+                self._writer = dv.io.MonoCameraWriter(str(tmp), config)
+        except BaseException:
+            stack.close()
+            raise
+        self._stack = stack
+        self._last_us = 0  # AEDAT4 event times are unsigned
+        self._last_frame_us = 0
+        self._frame_shape = None
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        stack, self._stack = self._stack, None
+        if stack is None:
+            return False
+        try:
+            if exc_type is None:
+                self._finish()
+        except BaseException:
+            self._writer = None
+            stack.__exit__(*sys.exc_info())
+            raise
+        # Dropping the last reference runs the writer's destructor, which writes the file's
+        # index and closes it (it has no close method), before atomic_write renames it.
+        self._writer = None
+        return stack.__exit__(exc_type, exc, tb)
+
+    def _times_us(self, t, what: str) -> np.ndarray:
+        """Times s -> int64 us, rounded to the nearest; refuses negative ones."""
+        t_us = np.round(np.asarray(t, np.float64) * 1e6).astype(np.int64)
+        if t_us.size and t_us.min() < 0:
+            raise InputError(
+                f"{self.path}: AEDAT4 stores unsigned microseconds, but {what} starts at "
+                f"{np.min(t) :.6f} s: shift the times to be >= 0"
+            )
+        return t_us
+
+    def add_events(self, events: Events) -> None:
+        """Append a packet of events; packets must come in time order (each sorted, as `Events` is)."""
+        self._check_writing()
+        if not isinstance(events, Events):
+            raise InputError(f"{self.path}: add_events needs an Events packet, got {type(events).__name__}")
+        if events.sensor_size != self.sensor_size:
+            raise InputError(f"{self.path}: events are for a {events.sensor_size} sensor, the recording is {self.sensor_size}")
+        if len(events):
+            self._write_arrays(events.x, events.y, self._times_us(events.t, "an event packet"), events.p > 0)
+
+    def _write_arrays(self, x, y, t_us, on) -> None:
+        """Append sorted events given as checked arrays: `x`, `y` px, `t_us` int64 us, `on` bool."""
+        self._check_writing()
+        if t_us[0] < self._last_us:
+            raise InputError(
+                f"{self.path}: events must be added in time order, at or after the last event "
+                f"already written ({self._last_us} us; this packet starts at {t_us[0]} us)"
+            )
+        store = self._dv.EventStore()
+        push = store.push_back
+        for args in zip(t_us.tolist(), x.tolist(), y.tolist(), np.asarray(on, bool).tolist()):
+            push(*args)
+        with wrap_errors(self.path, "aedat4", "write"):
+            self._writer.writeEvents(store)
+        self._last_us = int(t_us[-1])
+        self.n_events += len(t_us)
+
+    def add_frame(self, image, t_begin: float, t_end: float, *, timestamp: float | None = None) -> None:
+        """Append a frame: `image` `[h, w]` or `[h, w, 3]` RGB, uint8 or float in [0, 1]
+        (rounded to 8 bits); exposure `[t_begin, t_end]` s, frames in order of `t_begin`;
+        `timestamp` None or `t_begin` (AEDAT4 frames carry their exposure begin)."""
+        self._check_writing()
+        k = self.n_frames
+        img = np.asarray(image)
+        if img.ndim == 3 and img.shape[2] == 1:
+            img = img[..., 0]
+        if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)) or img.size == 0:
+            raise InputError(f"{self.path}: frame {k} must be [h, w] or [h, w, 3], got shape {img.shape}")
+        if img.dtype.kind == "f":
+            if not np.all(np.isfinite(img)) or img.min() < 0.0 or img.max() > 1.0:
+                raise InputError(f"{self.path}: frame {k} is float but not finite in [0, 1]")
+            img = np.round(img.astype(np.float64) * 255.0).astype(np.uint8)
+        elif img.dtype != np.uint8:
+            raise InputError(f"{self.path}: frame {k} has dtype {img.dtype}; AEDAT4 frames are 8-bit: uint8 or float in [0, 1]")
+        if self._frame_shape is None:
+            h, w = img.shape[:2]
+            if w > self.frame_size[0] or h > self.frame_size[1]:
+                raise InputError(
+                    f"{self.path}: frame {k} is {w}x{h} px, larger than the frame stream's "
+                    f"{self.frame_size[0]}x{self.frame_size[1]}: pass frame_size=({w}, {h})"
+                )
+            self._frame_shape = img.shape
+        elif img.shape != self._frame_shape:
+            raise InputError(f"{self.path}: frame {k} is {img.shape}, frame 0 is {self._frame_shape}")
+        t0, t1 = float(t_begin), float(t_end)
+        if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+            raise InputError(f"{self.path}: frame {k} needs finite times with t_end > t_begin, got [{t0}, {t1}] s")
+        b_us, e_us = (int(v) for v in self._times_us([t0, t1], f"frame {k}'s exposure"))
+        if e_us <= b_us:
+            raise InputError(f"{self.path}: frame {k}'s exposure [{t0}, {t1}] s is under 1 us (AEDAT4 stores us)")
+        if timestamp is not None and int(np.round(float(timestamp) * 1e6)) != b_us:
+            raise InputError(
+                f"{self.path}: frame {k}: AEDAT4 frames carry their exposure begin as timestamp; "
+                f"got timestamp {float(timestamp)} s for an exposure beginning at {t0} s"
+            )
+        if b_us < self._last_frame_us:
+            raise InputError(
+                f"{self.path}: frame {k} begins at {b_us} us, before the previous frame "
+                f"({self._last_frame_us} us): AEDAT4 frames must be added in order of exposure begin"
+            )
+        if img.ndim == 3:
+            img = img[..., ::-1]  # RGB -> BGR, OpenCV's order, which dv-processing stores
+        frame = self._dv.Frame(b_us, e_us - b_us, 0, 0, np.ascontiguousarray(img), self._dv.FrameSource.SENSOR)
+        with wrap_errors(self.path, "aedat4", "write"):
+            self._writer.writeFrame(frame)
+        self._last_frame_us = b_us
+        self.n_frames += 1
+
+    def _finish(self) -> None:
+        if self.n_events == 0:
+            raise InputError(f"{self.path}: no events were added (a recording needs events)")
+        if self.n_frames == 0:
+            raise InputError(f"{self.path}: no frames were added (a recording needs frames)")
+
+
+def write_aedat4_recording(path: PathLike, events: Events, images, begin: np.ndarray, end: np.ndarray,
+                           stamps: np.ndarray | None, compression: str | None) -> None:
+    """`write_recording` for `.aedat4` (`Aedat4RecordingWriter` has the rules): frames in
+    order of exposure begin, each written after the events before its exposure end."""
+    n = len(images)
+    first = np.asarray(images[0]) if n else np.zeros((1, 1))
+    frame_size = (first.shape[1], first.shape[0]) if first.ndim >= 2 else None
+    order = np.argsort(begin, kind="stable")
+    with Aedat4RecordingWriter(path, events.sensor_size, frame_size=frame_size, compression=compression) as w:
+        t_us = w._times_us(events.t, "the events") if len(events) else np.empty(0, np.int64)
+        on = events.p > 0
+        done = 0
+        for k in order:
+            cut = max(done, int(np.searchsorted(events.t, end[k], side="left")))
+            if cut > done:
+                w._write_arrays(events.x[done:cut], events.y[done:cut], t_us[done:cut], on[done:cut])
+                done = cut
+            w.add_frame(images[k], begin[k], end[k], timestamp=None if stamps is None else stamps[k])
+        if done < len(events):
+            w._write_arrays(events.x[done:], events.y[done:], t_us[done:], on[done:])

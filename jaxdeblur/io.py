@@ -9,7 +9,7 @@ Event formats (chosen by extension, or by `format=`):
 | numpy archive | `.npz` | `time_unit` array, else s | `sensor_size` array, else max + 1 |
 | DSEC HDF5 | `.h5`, `.hdf5` with `events/{x,y,t,p}` | us, `t` relative to the `t_offset` dataset | `width`/`height` attributes, else max + 1 |
 | flat HDF5 | `.h5`, `.hdf5` with `xs, ys, ts, ps` (at the root or in `events/`) | s | `width`/`height` attributes, or `sensor_resolution` read as `(height, width)`, else max + 1 |
-| iniVation AEDAT4 | `.aedat4` (through the `aedat` decoder) | us | the event stream's width/height |
+| iniVation AEDAT4 | `.aedat4` (read through the `aedat` decoder; a recording with frames is written by `write_recording` through dv-processing, the `aedat4-write` extra) | us | the event stream's width/height |
 | HDF5 recording | `.h5`, `.hdf5`: DSEC events plus `frames/{images, exposure_begin_us, exposure_end_us, timestamp_us}` (layout in `_recording.py`; `write_recording`, `open_recording`) | us, relative to `t_offset` (frames too) | `width`/`height` attributes, else the frames' size |
 
 Time-unit rule: `time_unit=` (one of s, ms, us, ns) wins; else a `time_unit` (or `units`)
