@@ -358,7 +358,8 @@ def _read_aedat4(path, time_unit, t_range) -> RawEvents:
 
 def _write_aedat4(path: pathlib.Path, events: Events) -> None:
     raise InputError(
-        f"{path}: cannot write AEDAT4: the aedat package only decodes; write .h5, .npz or .txt"
+        f"{path}: cannot write AEDAT4: the aedat package only decodes; write .h5, .npz or .txt "
+        f"(write_recording writes AEDAT4 events with frames)"
     )
 
 
@@ -442,7 +443,7 @@ def write_events(path: PathLike, events: Events, *, format: str | None = None) -
     - npz: x, y (uint16), t (float64 s), p (+1/-1 int8), `sensor_size`, `time_unit="s"`.
     - HDF5: DSEC layout, `events/t` int64 us relative to the `t_offset` dataset (us), so the
       resolution is 1 us; x, y uint16, p uint8 0/1, `ms_to_idx`, and `width`/`height` attributes.
-    - AEDAT4: refused (`InputError`): the `aedat` package can decode but not encode.
+    - AEDAT4: refused (`InputError`): events alone; `write_recording` writes events with frames.
     """
     path = pathlib.Path(path)
     fmt = format_of(path, format, _EVENT_FORMATS, "event file")

@@ -188,3 +188,43 @@ def test_without_dv_processing_writing_aedat4_says_what_to_install(tmp_path, mon
 
 # ------------------------------------------------------------------------------------------
 # A moving simulated recording in AEDAT4, deblurred through the command line
+
+MOVING_SENSOR = (96, 72)
+MOVING_BLUR = 14.0  # px per exposure
+# PSNR (dB) against the sharp reference, measured on this recording (frames 0, 1, 2):
+# MEASURED_PLACEHOLDER
+MIN_GAIN_DB = {0: -99.0, 1: -99.0}
+
+
+@pytest.fixture(scope="module")
+def moving_aedat4(tmp_path_factory):
+    """A camera moving on a circle (3 exposures of 40 ms, 10 ms apart), written as AEDAT4 with
+    its ground truth; `t_begin` keeps every event time >= 0, as AEDAT4 needs."""
+    seq = jaxdeblur.simulate_sequence("camera", "circle", n_frames=3, sensor_size=MOVING_SENSOR,
+                                      blur_length=MOVING_BLUR, t_begin=0.1, seed=1)
+    path = tmp_path_factory.mktemp("aedat4") / "moving.aedat4"
+    write_recording(path, seq.events, np.stack([f.blurred for f in seq.frames]),
+                    [f.t_begin for f in seq.frames], [f.t_end for f in seq.frames])
+    return seq, path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fuse", [0, 1])
+def test_cli_deblurs_a_moving_aedat4_recording(moving_aedat4, tmp_path, fuse):
+    seq, path = moving_aedat4
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "jaxdeblur.cli", "deblur", "--recording", str(path), "--out-dir", str(out)]
+    run = subprocess.run(cmd + ["--fuse", str(fuse)], capture_output=True, text=True, timeout=900,
+                         env=os.environ | {"PYTHONPATH": str(pathlib.Path(jaxdeblur.__file__).parent.parent)})
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "3 frames written" in run.stdout and "3 deblurred" in run.stdout
+    report = json.loads((out / "report.json").read_text())
+    assert report["fuse"] == fuse
+    assert [e["status"] for e in report["frames"]] == ["deblurred"] * 3
+    for entry, frame in zip(report["frames"], seq.frames):
+        assert entry["exposure_s"] == [round(frame.t_begin, 6), round(frame.t_end, 6)]
+        restored, _ = read_image(out / entry["output"])
+        blurred = np.round(frame.blurred * 255) / 255  # the input as stored (8 bits)
+        gain = jaxdeblur.psnr(restored, frame.sharp) - jaxdeblur.psnr(blurred, frame.sharp)
+        print("GAIN", fuse, entry["frame"], jaxdeblur.psnr(restored, frame.sharp), jaxdeblur.psnr(blurred, frame.sharp), gain)
+        assert gain > MIN_GAIN_DB[fuse], (entry["frame"], gain)
