@@ -192,8 +192,13 @@ def test_without_dv_processing_writing_aedat4_says_what_to_install(tmp_path, mon
 MOVING_SENSOR = (96, 72)
 MOVING_BLUR = 14.0  # px per exposure
 # PSNR (dB) against the sharp reference, measured on this recording (frames 0, 1, 2):
-# MEASURED_PLACEHOLDER
-MIN_GAIN_DB = {0: -99.0, 1: -99.0}
+#   blurred input (8-bit, as stored)   20.85  20.97  20.45
+#   deblurred, --fuse 0                27.45  24.45  27.01   (gain 6.60  3.48  6.56)
+#   deblurred, --fuse 1                27.45  24.45  27.01   (every neighbour refused by the
+#                                      fusion checks: total variation, or misaligned)
+# The asserted gain is half the measured one, per frame. With blur_length=10 px (seed 0) the
+# estimator found no motion in two frames and lost 3.9 dB on the third, so 14 px is used.
+MIN_GAIN_DB = (3.3, 1.7, 3.3)
 
 
 @pytest.fixture(scope="module")
@@ -221,10 +226,17 @@ def test_cli_deblurs_a_moving_aedat4_recording(moving_aedat4, tmp_path, fuse):
     report = json.loads((out / "report.json").read_text())
     assert report["fuse"] == fuse
     assert [e["status"] for e in report["frames"]] == ["deblurred"] * 3
-    for entry, frame in zip(report["frames"], seq.frames):
+    for i, (entry, frame) in enumerate(zip(report["frames"], seq.frames)):
+        assert entry["frame"] == i
         assert entry["exposure_s"] == [round(frame.t_begin, 6), round(frame.t_end, 6)]
         restored, _ = read_image(out / entry["output"])
         blurred = np.round(frame.blurred * 255) / 255  # the input as stored (8 bits)
         gain = jaxdeblur.psnr(restored, frame.sharp) - jaxdeblur.psnr(blurred, frame.sharp)
-        print("GAIN", fuse, entry["frame"], jaxdeblur.psnr(restored, frame.sharp), jaxdeblur.psnr(blurred, frame.sharp), gain)
-        assert gain > MIN_GAIN_DB[fuse], (entry["frame"], gain)
+        assert gain > MIN_GAIN_DB[i], (i, gain)
+        if fuse:
+            fusion = entry["fusion"]
+            assert fusion["neighbour_frames"] == [j for j in (i - 1, i + 1) if 0 <= j < 3]
+            assert len(fusion["neighbours"]) == len(fusion["neighbour_frames"])
+            assert all(isinstance(n["used"], bool) and n["reason"] for n in fusion["neighbours"])
+        else:
+            assert "fusion" not in entry
