@@ -10,4 +10,5 @@ class InputError(ValueError):
 
 
 class NotAvailableError(RuntimeError):
-    """A stage whose machinery is not built yet (the CLI exits 2, never fakes a result)."""
+    """A stage whose machinery is not built yet, or an optional dependency that is not
+    installed (the message says what to install); the CLI exits 2, never fakes a result."""

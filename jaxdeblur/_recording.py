@@ -777,7 +777,7 @@ def write_recording(
 
 
 #: What to install for writing `.aedat4` (reading needs only `aedat`, a core dependency).
-AEDAT4_WRITE_INSTALL = "pip install 'jaxdeblur[aedat4-write]' (dv-processing)"
+AEDAT4_WRITE_INSTALL = "pip install 'jaxdeblur[aedat4-write]'"
 
 _AEDAT4_COMPRESSION = {"none": "NONE", "lz4": "LZ4", "lz4_high": "LZ4_HIGH", "zstd": "ZSTD", "zstd_high": "ZSTD_HIGH"}
 _AEDAT4_MAX_SIDE = 32767  # dv-processing keeps event coordinates and frame sizes as int16
