@@ -34,6 +34,7 @@ Frames may be stored in any order; a `Recording` presents them sorted by exposur
 """
 
 import contextlib
+import inspect
 import math
 import pathlib
 import sys
@@ -978,6 +979,17 @@ class Aedat4RecordingWriter(RecordingWriter):
             raise InputError(f"{self.path}: no events were added (a recording needs events)")
         if self.n_frames == 0:
             raise InputError(f"{self.path}: no frames were added (a recording needs frames)")
+
+
+def _signature_of_init(cls) -> None:
+    """Give `cls` the signature of its `__init__` (`RecordingWriter.__new__` only dispatches
+    by suffix, and would otherwise be what `inspect.signature` and `help` show)."""
+    sig = inspect.signature(cls.__init__)
+    cls.__signature__ = sig.replace(parameters=list(sig.parameters.values())[1:])
+
+
+_signature_of_init(RecordingWriter)
+_signature_of_init(Aedat4RecordingWriter)
 
 
 def write_aedat4_recording(path: PathLike, events: Events, images, begin: np.ndarray, end: np.ndarray,

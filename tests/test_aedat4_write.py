@@ -1,6 +1,7 @@
 """Writing AEDAT4 recordings (dv-processing) and reading them back (`aedat`): the round trip,
 the rules of the format, and a moving simulated recording deblurred through the CLI."""
 
+import inspect
 import json
 import os
 import pathlib
@@ -131,6 +132,10 @@ def test_recording_writer_streams_aedat4(tmp_path):
     np.testing.assert_array_equal(fr.images, images.astype(np.float32) / np.float32(255))
     np.testing.assert_array_equal(fr.timestamps, begin)
     assert type(RecordingWriter(tmp_path / "r.h5", SENSOR)) is RecordingWriter
+    # the dispatching __new__ hides neither signature
+    assert list(inspect.signature(RecordingWriter).parameters) == ["path", "sensor_size", "t_offset", "compression"]
+    assert list(inspect.signature(Aedat4RecordingWriter).parameters) == [
+        "path", "sensor_size", "frame_size", "t_offset", "compression"]
 
 
 def test_aedat4_rules_are_refused_in_one_line(tmp_path):
