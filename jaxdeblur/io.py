@@ -9,7 +9,7 @@ Event formats (chosen by extension, or by `format=`):
 | numpy archive | `.npz` | `time_unit` array, else s | `sensor_size` array, else max + 1 |
 | DSEC HDF5 | `.h5`, `.hdf5` with `events/{x,y,t,p}` | us, `t` relative to the `t_offset` dataset | `width`/`height` attributes, else max + 1 |
 | flat HDF5 | `.h5`, `.hdf5` with `xs, ys, ts, ps` (at the root or in `events/`) | s | `width`/`height` attributes, or `sensor_resolution` read as `(height, width)`, else max + 1 |
-| iniVation AEDAT4 | `.aedat4` (through the `aedat` decoder) | us | the event stream's width/height |
+| iniVation AEDAT4 | `.aedat4` (read through the `aedat` decoder; a recording with frames is written by `write_recording` through dv-processing, the `aedat4-write` extra) | us | the event stream's width/height |
 | Prophesee RAW (EVT 2.0, 2.1, 3.0) and DAT | `.raw`, `.dat` (encoding from the `%` header; `_prophesee.py`) | us | `% geometry WxH`, `% format ...;width=;height=`, DAT `% Width`/`% Height` |
 | HDF5 recording | `.h5`, `.hdf5`: DSEC events plus `frames/{images, exposure_begin_us, exposure_end_us, timestamp_us}` (layout in `_recording.py`; `write_recording`, `open_recording`) | us, relative to `t_offset` (frames too) | `width`/`height` attributes, else the frames' size |
 
@@ -387,7 +387,8 @@ def _read_aedat4(path, time_unit, t_range) -> RawEvents:
 
 def _write_aedat4(path: pathlib.Path, events: Events) -> None:
     raise InputError(
-        f"{path}: cannot write AEDAT4: the aedat package only decodes; write .h5, .npz or .txt"
+        f"{path}: cannot write AEDAT4: the aedat package only decodes; write .h5, .npz or .txt "
+        f"(write_recording writes AEDAT4 events with frames)"
     )
 
 
@@ -480,7 +481,7 @@ def write_events(path: PathLike, events: Events, *, format: str | None = None) -
     - npz: x, y (uint16), t (float64 s), p (+1/-1 int8), `sensor_size`, `time_unit="s"`.
     - HDF5: DSEC layout, `events/t` int64 us relative to the `t_offset` dataset (us), so the
       resolution is 1 us; x, y uint16, p uint8 0/1, `ms_to_idx`, and `width`/`height` attributes.
-    - AEDAT4: refused (`InputError`): the `aedat` package can decode but not encode.
+    - AEDAT4: refused (`InputError`): events alone; `write_recording` writes events with frames.
     """
     path = pathlib.Path(path)
     fmt = format_of(path, format, _EVENT_FORMATS, "event file")
