@@ -14,7 +14,8 @@ SHARED_DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "d
 
 @pytest.fixture(scope="session")
 def shared_data() -> pathlib.Path:
-    """The real DAVIS346 recordings in ../shared/data (skips where a clone has no ../shared)."""
+    """The real DAVIS346 recordings in the `shared/data` folder beside the checkout (CI has it; a
+    plain clone does not, and these tests then skip)."""
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real recordings not present ({SHARED_DATA} is absent in this clone)")
     return SHARED_DATA

@@ -1,4 +1,4 @@
-"""The public surface of CONTRACT.md: names exist, optional arguments are keyword-only."""
+"""The public surface of docs/contract.md: names exist, optional arguments are keyword-only."""
 
 import inspect
 

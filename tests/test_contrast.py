@@ -185,7 +185,7 @@ def test_warp_convention_true_displacement_has_the_most_contrast(canvas):
 
 
 def test_jitter_removes_the_cusp_at_zero_displacement(canvas):
-    """ALGORITHMS.md trap: integer event coordinates make the variance jump at exactly zero
+    """docs/algorithms.md trap: integer event coordinates make the variance jump at exactly zero
     displacement along an axis. Motion with a small y component: without jitter the best y
     on a fine scan sits at 0.00; with seeded sub-pixel jitter it moves to the truth."""
     u_true = np.array([3.0, 0.6])

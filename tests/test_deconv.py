@@ -1,6 +1,6 @@
 """Non-blind deconvolution: FFT machinery, the four methods, accuracy on simulated frames.
 
-References: scipy.signal.convolve2d (the CONTRACT.md blur model), scikit-image's `wiener` (same
+References: scipy.signal.convolve2d (the docs/contract.md blur model), scikit-image's `wiener` (same
 PSF centring), dense linear algebra for the masked least-squares solve, scipy's scalar
 minimiser for the hyper-Laplacian shrinkage, and simulated ground truth. Frames are 320x240
 blurred by valid-mode convolution of a larger sharp image (the border carries real content);

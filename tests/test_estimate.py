@@ -80,7 +80,7 @@ def test_accuracy_long_blur():
 def test_kernel_accuracy_short_blur():
     """20 px paths: 3 px per window. The kernel meets the issue's NCC and centre targets; the
     per-window velocity error does not (2 to 6 %: about 0.1 px per window, see
-    benchmarks/results/kernel_estimation.md), so it is not asserted here."""
+    docs/results_notes.md#kernel_estimationmd), so it is not asserted here."""
     sim = simulate("camera", "spiral", blur_length=20.0, seed=4)
     est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
     assert est.motion
@@ -89,7 +89,7 @@ def test_kernel_accuracy_short_blur():
 
 
 def test_kernel_reblurs_the_sharp_frame(clean):
-    """The CONTRACT blur model with the estimated kernel reproduces the simulated blurred frame
+    """The docs/contract.md blur model with the estimated kernel reproduces the simulated blurred frame
     (away from the border) nearly as well as the true kernel does, far better than no blur."""
     sim, est = clean["spiral"]
     sharp = sim.sharp.astype(np.float64)

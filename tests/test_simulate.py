@@ -72,7 +72,7 @@ def test_kernel_is_time_density_of_trajectory(name, request):
     d = sim.trajectory[inside]
     wts = np.ones(len(d))
     wts[[0, -1]] = 0.5  # trapezoid rule
-    # Bilinear splatting keeps the first moment: the kernel centroid, read with the CONTRACT
+    # Bilinear splatting keeps the first moment: the kernel centroid, read with the docs/contract.md
     # index convention K[r + dy, r + dx], is the time-mean displacement.
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
     mean_d = (wts[:, None] * d).sum(0) / wts.sum()

@@ -1,5 +1,5 @@
 """Velocity fit and integration (eq. 5) against np.polyfit, the dense curve, the midpoint
-correction, and the kernel rasteriser's CONTRACT conventions."""
+correction, and the kernel rasteriser's docs/contract.md conventions."""
 
 import jax
 import numpy as np
@@ -145,7 +145,7 @@ def test_point_velocities_extend_the_ends_along_the_turn():
 
 def test_kernel_conventions_shift():
     """Constant displacement (dx, dy) = (3, -2): K[c + dy, c + dx] = 1, and blurring moves
-    content from x to x + d (CONTRACT blur model with scipy.signal.convolve2d)."""
+    content from x to x + d (docs/contract.md blur model with scipy.signal.convolve2d)."""
     k = rasterise_kernel(np.array([[3.0, -2.0]]))
     c = k.shape[0] // 2
     assert k.shape[0] % 2 == 1 and k[c - 2, c + 3] == pytest.approx(1.0)
