@@ -3,8 +3,8 @@
     nice -n 10 python benchmarks/fuzz_readers.py [--cases 10000] [--seed 0] [--timeout 10]
 
 Seeds: a small valid file of every format `tests/helpers/fuzz.py` writes (text, csv, npz,
-compressed npz, DSEC and flat HDF5, HDF5 recording, PNG, npy) and, where ../shared/data has
-them, the real AEDAT4 recordings of at most 2 MB (the package has no AEDAT4 writer). Each case copies a seed, applies 1-3
+compressed npz, DSEC and flat HDF5, HDF5 recording, PNG, npy) and, where a `shared/data` folder
+beside the checkout has them, the real AEDAT4 recordings of at most 2 MB. Each case copies a seed, applies 1-3
 mutations drawn from a seeded RNG (byte flips, truncation, 0x00/0xFF runs, insertions, and the
 format's structural ones) and reads it with the public reader in a worker whose address space
 is capped (`RLIMIT_AS`), with a per-case deadline: a hang kills and restarts the worker.
@@ -107,8 +107,6 @@ def main():
         (d / fmt).mkdir()
         seeds[fmt] = fuzz.seed_file(fmt, d / fmt)
     shared = ROOT.parent / "shared" / "data"
-    if not shared.is_dir():
-        shared = pathlib.Path("/work/shared/data")
     for src in sorted(shared.glob("*.aedat4")):
         (d / f"aedat4_{src.stem}").mkdir()
         if (seed := aedat_seed(src, d / f"aedat4_{src.stem}" / "seed.aedat4")) is not None:
