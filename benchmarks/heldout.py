@@ -3,6 +3,7 @@
     python benchmarks/heldout.py                       # the held-out suite (32 scenes)
     python benchmarks/heldout.py --suite tuning        # Table 1's 9 + the refit's 18
     python benchmarks/heldout.py --quick               # a few scenes of the suite
+    python benchmarks/heldout.py --trajectory joint    # KernelConfig(trajectory="joint")
 
 Per scene, through the public API (`jaxdeblur.estimate_kernel` with the default `KernelConfig`,
 then `jaxdeblur.deconvolve(..., method="cho")`): the input's PSNR, ours (PSNR dB / SSIM), the
@@ -11,7 +12,8 @@ kernel NCC against the true kernel and the median per-window velocity error. Sum
 (ours minus oracle, dB: negative when ours is worse), fraction of scenes within 1 dB of the
 oracle, worst gap, median NCC. Grey frames, full frame.
 
-Writes `benchmarks/results/heldout_<suite>[_quick].json` and `.md`.
+Writes `benchmarks/results/heldout_<suite>[_<trajectory>][_quick].json` and `.md` (no
+trajectory suffix for the default route, "paper").
 """
 
 import argparse
@@ -131,12 +133,13 @@ def build(scene: suites.Scene):
     return sim, events
 
 
-def run_scene(scene: suites.Scene) -> dict:
+def run_scene(scene: suites.Scene, trajectory: str = "paper") -> dict:
     start = time.perf_counter()
     sim, events = build(scene)
     t_sim = time.perf_counter() - start
     start = time.perf_counter()
-    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
+    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end,
+                             config=jd.KernelConfig(trajectory=trajectory))
     t_est = time.perf_counter() - start
     sharp, blurred = grey(sim.sharp), grey(sim.blurred)
     ours = np.asarray(jd.deconvolve(blurred, est.kernel, method="cho"))
@@ -154,8 +157,15 @@ def run_scene(scene: suites.Scene) -> dict:
         "kernel_ncc": jd.kernel_ncc(est.kernel, sim.kernel),
         "velocity_error_median": float(np.median(err)),
         "results": sorted(set(est.result_names)),
-        "simulate_s": t_sim, "estimate_s": t_est,
+        "simulate_s": t_sim, "estimate_s": t_est, "trajectory": trajectory,
     }
+    if est.joint is not None:
+        row["joint"] = {k: est.joint.to_report()[k] for k in
+                        ("n_control", "control_reason", "contrast_start", "contrast_fit", "kept")}
+        # The per-window route's kernel of the same run (the joint fit's start).
+        start = np.asarray(jd.deconvolve(blurred, est.joint.start_kernel, method="cho"))
+        row["joint"]["start_gap_db"] = jd.psnr(sharp, start) - row["oracle_psnr"]
+        row["joint"]["start_ncc"] = jd.kernel_ncc(est.joint.start_kernel, sim.kernel)
     row["gap_db"] = row["ours_psnr"] - row["oracle_psnr"]
     return row
 
@@ -178,7 +188,8 @@ def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
     title = {"held_out": "Held-out suite", "tuning": "Tuning suite"}[suite]
     lines = [
         f"# {title}: kernel estimation against the true kernel",
-        "Scenes: `benchmarks/suites.py` (`" + suite.upper() + "`). Default `KernelConfig()`, Cho "
+        "Scenes: `benchmarks/suites.py` (`" + suite.upper() + "`). `KernelConfig(trajectory="
+        + repr(rows[0].get("trajectory", "paper") if rows else "paper") + ")`, Cho "
         "deconvolution; oracle = the same deconvolution with the true kernel; gap = ours minus "
         "oracle (negative: ours is worse). Grey, full frame.",
         "",
@@ -204,6 +215,8 @@ def main() -> None:
     ap.add_argument("--suite", choices=sorted(suites.SUITES), default="held_out")
     ap.add_argument("--quick", action="store_true", help="a few scenes of the suite")
     ap.add_argument("--scene", action="append", default=[], help="only these scenes (by name)")
+    ap.add_argument("--trajectory", choices=("paper", "joint"), default="paper",
+                    help="KernelConfig(trajectory=...) (default paper)")
     args = ap.parse_args()
     suites._check()
     rec = _common.record()
@@ -214,13 +227,18 @@ def main() -> None:
     start = time.perf_counter()
     rows = []
     for scene in chosen:
-        row = run_scene(scene)
+        row = run_scene(scene, args.trajectory)
         rows.append(row)
         print(f"{row['scene']:34s} {row['events']:>9,} ev  input {row['input_psnr']:5.2f}  ours "
               f"{row['ours_psnr']:5.2f}  oracle {row['oracle_psnr']:5.2f}  gap {row['gap_db']:+6.2f}  "
-              f"NCC {row['kernel_ncc']:.3f}  v.err {100 * row['velocity_error_median']:5.1f} %", flush=True)
+              f"NCC {row['kernel_ncc']:.3f}  v.err {100 * row['velocity_error_median']:5.1f} %"
+              + (f"  K {row['joint']['n_control']} C {row['joint']['contrast_start']:.3f}->"
+                 f"{row['joint']['contrast_fit']:.3f} {'kept' if row['joint']['kept'] else 'not kept'}"
+                 f"  paper gap {row['joint']['start_gap_db']:+.2f} NCC {row['joint']['start_ncc']:.3f}"
+                 if "joint" in row else ""), flush=True)
     summary = summarise(rows)
-    stem = f"heldout_{args.suite}" + ("_quick" if args.quick or args.scene else "")
+    stem = (f"heldout_{args.suite}" + ("" if args.trajectory == "paper" else f"_{args.trajectory}")
+            + ("_quick" if args.quick or args.scene else ""))
     paths = _common.write_results(stem, {"suite": args.suite, "summary": summary, "scenes": rows},
                                   markdown(args.suite, rows, summary), rec, time.perf_counter() - start)
     print(summary)

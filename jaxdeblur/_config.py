@@ -12,6 +12,7 @@ from ._trajectory import TAPERS
 SOLVERS = ("bfgs", "nonlinear_cg", "least_squares")
 IMAGES = ("polarity", "count")
 INITS = ("correlation", "grid")
+TRAJECTORIES = ("paper", "joint")
 
 
 _f32 = float32_scalar
@@ -105,6 +106,11 @@ class KernelConfig(eqx.Module):
             neighbours, as in the consistency pass) is below `max_inconsistency`. Otherwise
             the kernel is a delta and `motion` is False (thresholds between moving and still
             scenes: docs/calibration.md#min_improvement-and-max_inconsistency-motion-detection).
+        trajectory: the route from the windows to the kernel (static): `"paper"` (the refit
+            displacements, velocities at the window centres, the quadratic fit and eq. 5) or
+            `"joint"` (that route's trajectory as the start of one cubic B-spline over the
+            exposure fitted to all its events by contrast maximisation, `_joint.py`; the kernel
+            is that spline's; docs/algorithms.md#joint-trajectory-refinement).
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
     """
@@ -145,6 +151,7 @@ class KernelConfig(eqx.Module):
     min_improvement: Float[Array, ""] = eqx.field(default=0.05, converter=_f32)
     max_inconsistency: Float[Array, ""] = eqx.field(default=0.4, converter=_f32)
     motion_model: AbstractMotionModel = eqx.field(static=True, default=Translation())
+    trajectory: str = eqx.field(static=True, default="paper")
 
     def __check_init__(self):
         if self.n_windows < 1:
@@ -159,6 +166,8 @@ class KernelConfig(eqx.Module):
             raise ValueError(f"taper must be one of {TAPERS}, got {self.taper!r}")
         if self.init not in INITS:
             raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
+        if self.trajectory not in TRAJECTORIES:
+            raise ValueError(f"trajectory must be one of {TRAJECTORIES}, got {self.trajectory!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.grid_scale < 1 or self.grid_step <= 0 or self.max_displacement <= 0:

@@ -13,7 +13,9 @@ Paper sections 3.1.1 to 3.1.3. The seam every caller goes through (`estimate_ker
    (`_refit.curvature_weighted_fit`), velocities `u / T` corrected to the window centres
    (`point_velocities`), the quadratic fit and integration of eq. 5 (`_trajectory.py`), the
    dense position curve and the kernel (`_kernel.py`); a delta kernel when the windows show no
-   measurable motion.
+   measurable motion. With `KernelConfig(trajectory="joint")` that curve starts the joint
+   refinement (`_joint.joint_refinement`: one cubic B-spline over the exposure fitted to all
+   its events), and the kernel is the fitted spline's.
 
 Data flows one way: `_config` (settings) -> `_motion` (warp) -> `_solve` (jitted core) ->
 `_refit` (host refit) -> this module.
@@ -33,6 +35,7 @@ from ._config import KernelConfig as KernelConfig
 from ._custom_types import Array
 from ._errors import InputError
 from ._events import Events
+from ._joint import JointEvents, JointFit, joint_events, joint_refinement
 from ._kernel import rasterise_kernel
 from ._refit import curvature_weighted_fit as curvature_weighted_fit
 from ._refit import turning_differences as turning_differences
@@ -82,7 +85,10 @@ class KernelEstimate:
             (`curvature_weighted_fit`; 0 = polynomial motion).
         motion: False when the windows show no measurable motion (the kernel is then a
             delta); `motion_evidence` holds the two statistics it was decided on.
-        timings: seconds per stage (`windows`, `solve` (includes any compile), `kernel`).
+        timings: seconds per stage (`windows`, `solve` (includes any compile), `kernel`
+            (includes the joint refinement and its compile)).
+        joint: the joint route's spline (`_joint.JointFit`: control points, knot times, its
+            contrast and the start's, `K` and why); None on the paper route or without motion.
     """
 
     kernel: np.ndarray
@@ -106,6 +112,7 @@ class KernelEstimate:
     t_begin: float
     t_end: float
     timings: dict[str, float]
+    joint: JointFit | None = None
 
     @property
     def messages(self) -> tuple[str, ...]:
@@ -113,12 +120,12 @@ class KernelEstimate:
         return tuple(WindowResult[getattr(WindowResult, n)] for n in self.result_names)
 
     def to_report(self) -> dict[str, Any]:
-        """A JSON-able summary (lists and floats only)."""
+        """A JSON-able summary (lists and floats only); `joint` only on the joint route."""
 
         def fl(a):
             return [None if not np.isfinite(v) else float(v) for v in np.ravel(a)]
 
-        return {
+        out = {
             "t_begin": self.t_begin,
             "t_end": self.t_end,
             "n_windows": int(self.velocities.shape[0]),
@@ -143,6 +150,9 @@ class KernelEstimate:
             "kernel_centre_of_mass_px": fl(kernel_centre(self.kernel)),
             "timings_s": {k: float(v) for k, v in self.timings.items()},
         }
+        if self.joint is not None:
+            out["joint"] = self.joint.to_report()
+        return out
 
 
 def curvature_anisotropy(curvature: np.ndarray) -> np.ndarray:
@@ -174,6 +184,8 @@ class Exposure(typing.NamedTuple):
         info: host-side facts about them (centres, `T`, `D` in s, event counts).
         t_begin, t_end: the exposure, s (float64).
         timings: seconds of the preparation (`windows`).
+        joint: the exposure's events for the joint refinement (`trajectory="joint"`), else
+            None.
     """
 
     windows: Windows
@@ -181,6 +193,7 @@ class Exposure(typing.NamedTuple):
     t_begin: float
     t_end: float
     timings: dict[str, float]
+    joint: JointEvents | None = None
 
 
 def frame_key(config: KernelConfig) -> Array:
@@ -217,7 +230,10 @@ def prepare_exposure(events: Events, t_begin: float, t_end: float, config: Kerne
     inside = np.searchsorted(events.t, [t_begin, t_end])
     if inside[1] - inside[0] == 0:
         raise InputError(f"no events inside the exposure [{t_begin}, {t_end}] s")
-    return Exposure(windows, info, t_begin, t_end, {"windows": time.perf_counter() - t0})
+    joint = None
+    if config.trajectory == "joint":
+        joint = joint_events(events, t_begin, t_end, seed=config.seed)
+    return Exposure(windows, info, t_begin, t_end, {"windows": time.perf_counter() - t0}, joint)
 
 
 def solve_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
@@ -269,6 +285,13 @@ def finish_estimate(
     # numpy inputs: the trajectory functions run in numpy (float64, no dispatch cost).
     times, disp = dense_trajectory(v, float(info.spacing), samples_per_interval=S)
     disp = np.asarray(disp, np.float64)
+    times = exposure.t_begin + np.asarray(times, np.float64)
+    joint = None
+    if motion and exposure.joint is not None:
+        joint, times, disp = joint_refinement(
+            exposure.joint, times, disp, v, exposure.t_begin, exposure.t_end,
+            exposure.windows.sensor_size, fov_taper=config.fov_taper, objective=config.objective,
+        )
     kernel = rasterise_kernel(disp)
     d = interval_displacements(v, float(info.spacing))
     timings = dict(timings, kernel=time.perf_counter() - t2)
@@ -278,9 +301,7 @@ def finish_estimate(
         window_velocities=window_velocities,
         window_times=info.times,
         window_length=float(info.length),
-        trajectory=Trajectory(
-            times=exposure.t_begin + np.asarray(times, np.float64), displacements=disp
-        ),
+        trajectory=Trajectory(times=times, displacements=disp),
         displacements=d,
         result=codes,
         result_names=names,
@@ -296,6 +317,7 @@ def finish_estimate(
         t_begin=exposure.t_begin,
         t_end=exposure.t_end,
         timings=timings,
+        joint=joint,
     )
 
 

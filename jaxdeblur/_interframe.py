@@ -15,13 +15,13 @@ from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from . import _contrast
 from ._compile import jit
 from ._errors import InputError
 from ._estimate import KernelConfig, estimate_kernel, neighbour_prediction
 from ._events import Events
+from ._joint import scaled_bfgs
 from ._trajectory import interval_displacements, position_in_interval, quadratic_coefficients
 from ._windows import bucket_length
 
@@ -147,14 +147,7 @@ def _refine_stage(u0, x, y, tau, w, tau_ref, sigma, canvas: _contrast.Canvas, ma
     # Scale by the curvature along a 1 px change of the first interval (it moves almost
     # every event by 1 px), so the solver's unit initial Hessian is about right.
     e = jnp.zeros_like(u0).at[0, 0].set(1.0)
-    f0, fp, fm = loss(u0, None), loss(u0 + e, None), loss(u0 - e, None)
-    curv = jnp.maximum(jnp.abs(fp + fm - 2.0 * f0), 1e-6 * jnp.abs(f0) + 1e-12)
-    sol = optx.minimise(
-        lambda v, a: loss(v, a) / curv, optx.BFGS(rtol=1e-5, atol=1e-3), u0, max_steps=max_steps,
-        throw=False,
-    )
-    ok = jnp.all(jnp.isfinite(sol.value)) & (loss(sol.value, None) <= f0)
-    return jnp.where(ok, sol.value, u0), sol.stats["num_steps"]
+    return scaled_bfgs(loss, u0, e, max_steps=max_steps, rtol=1e-5, atol=1e-3)
 
 
 def _replace_outliers(u: np.ndarray, *, tolerance: float = 1.5, relative: float = 0.5):
@@ -251,7 +244,7 @@ def interframe_motion(
     n = m + before + after
     # The kernel estimator over the span, as for an exposure: same windows, solves, velocity
     # fit and eq. 5 integration, so the two stay in step.
-    est = estimate_kernel(events, begin, end, config=dataclasses.replace(config, n_windows=n))
+    est = estimate_kernel(events, begin, end, config=dataclasses.replace(config, n_windows=n, trajectory="paper"))
     timings = dict(est.timings)
     sign = 1.0 if t_b > t_a else -1.0
     u0 = np.asarray(est.velocities, np.float64) * D

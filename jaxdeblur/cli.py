@@ -36,6 +36,9 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-unit", choices=TIME_UNITS,
                    help="unit of the event file's timestamps and of --exposure (overrides the format's)")
     p.add_argument("--windows", type=int, metavar="N", help="number of velocity windows N in the exposure")
+    p.add_argument("--trajectory", choices=("paper", "joint"), default="paper",
+                   help="paper: per-window velocities, quadratic fit, eq. 5 (default); joint: that "
+                        "trajectory refined as one B-spline fitted to all the exposure's events")
     p.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"),
                    help="event sensor size, px, for files that store none (default: the file's; else, "
                         "for deblur, the frame's when every event fits inside it; else the largest "
@@ -220,11 +223,12 @@ def _events_and_exposure(args: argparse.Namespace):
 def _kernel_config(args: argparse.Namespace):
     from ._estimate import KernelConfig
 
+    trajectory = getattr(args, "trajectory", "paper")
     if args.windows is None:
-        return KernelConfig()
+        return KernelConfig(trajectory=trajectory)
     if args.windows < 1:
         raise InputError(f"--windows must be at least 1, got {args.windows}")
-    return KernelConfig(n_windows=args.windows)
+    return KernelConfig(n_windows=args.windows, trajectory=trajectory)
 
 
 def _cmd_deblur(args: argparse.Namespace) -> int:

@@ -67,6 +67,15 @@ def deblur_figure(path, frame: np.ndarray, result, events: Events) -> None:
         ax.set_ylabel("content velocity (px/s)")
         ax.legend(fontsize=7)
         ax.set_title("velocity per window and the quadratic fit")
+        if est.joint is not None:
+            # The joint route: the fitted spline's velocity (above), its knots, its contrast
+            # against the per-window route's start.
+            j = est.joint
+            for tk in j.knot_times[3:-3]:
+                ax.axvline(ms(tk), color="0.8", lw=0.8, zorder=0)
+            ax.set_title(f"joint spline K={j.n_control} ({j.reason['limited_by']}); contrast "
+                         f"{j.contrast_start:.3f} -> {j.contrast_fit:.3f}"
+                         + ("" if j.kept else " (start kept)"), fontsize=9)
         i = len(est.window_times) // 2
         ti, half = est.window_times[i], 0.5 * est.window_length
         window = events.time_slice(ti - half, ti + half)

@@ -264,6 +264,7 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
             "deconv": config.deconv.name,
             "n_windows": config.kernel.n_windows,
             "window_length_fraction": float(config.kernel.window_length),
+            "trajectory": config.kernel.trajectory,
             "frame_scale": config.frame_scale,
             "time_offset_s": config.time_offset,
         },

@@ -1,0 +1,344 @@
+"""Joint trajectory refinement: one cubic B-spline of the content displacement over the whole
+exposure, fitted to all of the exposure's events at once (`KernelConfig(trajectory="joint")`).
+
+The per-window route (`_solve`, `_refit`, `_trajectory`: per-window velocities, quadratic fit,
+eq. 5) constrains each window's displacement with that window's events only; their errors add
+up along the exposure, and a velocity that reverses inside a window is not representable. The
+joint route keeps that route as the start and then maximises the contrast of ONE image of all
+the exposure's events, each moved to mid-exposure along one continuous trajectory:
+
+    d(t) = sum_k B_k(s) c_k - sum_k B_k(1/2) c_k,    s = (t - t_begin) / (t_end - t_begin),
+
+`B_k` the uniform cubic B-spline basis of `K` control points `c_k` `[K, 2]` px (knots every
+`(t_end - t_begin) / (K - 3)` s over the exposure, three more beyond each end), so `d(t_mid) =
+0` holds by construction (the common offset of the control points is not observable and the
+solver never moves along it). The objective is the windows' family: the variance of the
+smoothed IWE with the field-of-view taper and seeded sub-pixel jitter, on a count image (on a
+path that reverses, an edge fires with both polarities, which cancel in a polarity image once
+the warp brings them together). BFGS (optimistix) over all control points at once, with a
+coarse-to-fine smoothing schedule (`JOINT_SIGMAS`), as the inter-frame span refinement does
+(`scaled_bfgs` is shared with it). The start is the least-squares fit of the spline to the
+per-window route's dense trajectory (`fit_spline`); the fit is kept only where its contrast at
+the finest smoothing beats the start's. The kernel is `rasterise_kernel` of the fitted spline
+sampled densely over the exposure (`spline_positions`), nothing in between.
+
+`K` follows what the events support (`choose_control_points`, docs/algorithms.md): one control
+point per 45 degrees of turning of the per-window velocities (a reversal is 180 degrees) on top
+of the four of a single cubic, at most one per `EVENTS_PER_CONTROL` events, within
+`[K_MIN, K_MAX]`.
+
+Pure JAX for the loss and the solve (`refine_spline`, compiled as `refine_spline_jit`; it
+`vmap`s over frames padded to one length); host-side numpy for the event subset, the start
+fit and the acceptance (`joint_refinement`).
+"""
+
+import dataclasses
+import math
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from . import _contrast
+from ._compile import jit
+from ._custom_types import Array, Float
+from ._events import Events
+from ._kernel import rasterise_kernel
+from ._windows import bucket_length
+
+#: Most events of the exposure the joint fit uses: a seeded, evenly spread subset (one event
+#: drawn at random from each of `JOINT_EVENTS` equal runs of the time-ordered events).
+JOINT_EVENTS = 65536
+#: Smoothing of the joint fit's IWE, px, coarse to fine (a wide first stage widens the basin,
+#: the narrow last one lowers the smoothing's bias).
+JOINT_SIGMAS = (2.0, 1.0, 0.5)
+#: BFGS step budget per smoothing stage.
+JOINT_STEPS = 64
+#: Smoothing kernel half-width, px (2 sigma at the coarse stage).
+JOINT_RADIUS = 4
+#: Control-point rule (`choose_control_points`): bounds, turning per extra control point
+#: (degrees) and events per control point.
+K_MIN, K_MAX = 5, 16
+TURN_PER_CONTROL_DEG = 45.0
+EVENTS_PER_CONTROL = 4000
+#: Fewest samples of the spline handed to `rasterise_kernel` (equal time steps).
+DENSE_SAMPLES = 2049
+
+
+class JointEvents(eqx.Module):
+    """The exposure's events for the joint fit, padded to a bucket length `L` (arrays only, so
+    frames of one length stack and `vmap`).
+
+    Attributes:
+        x, y: `[L]` jittered positions, px (float32).
+        s: `[L]` normalised time `(t - t_begin) / (t_end - t_begin)` in `[0, 1]`.
+        w: `[L]` vote, 1 for an event (a count image), 0 for padding.
+        available: `[]` int, events inside the exposure before the cap.
+    """
+
+    x: Float[Array, " L"]
+    y: Float[Array, " L"]
+    s: Float[Array, " L"]
+    w: Float[Array, " L"]
+    available: Array
+
+    @property
+    def used(self) -> int:
+        """Events in the fit (host int)."""
+        return int(np.sum(np.asarray(self.w) > 0))
+
+
+def joint_events(events: Events, t_begin: float, t_end: float, *, seed: int,
+                 cap: int = JOINT_EVENTS, image: str = "count") -> JointEvents:
+    """The events of `[t_begin, t_end]` (s): all when at most `cap`, else one drawn at random
+    (seeded) from each of `cap` equal runs of them in time order; jittered by a seeded uniform
+    +-0.5 px (integer coordinates make the contrast a staircase in sub-pixel motion); padded
+    to `bucket_length`."""
+    i0, i1 = np.searchsorted(events.t, [t_begin, t_end])
+    n = int(i1 - i0)
+    rng = np.random.default_rng(seed)
+    if n > cap:
+        idx = i0 + np.floor((np.arange(cap) + rng.uniform(0.0, 1.0, cap)) * (n / cap)).astype(np.int64)
+        idx = np.minimum(idx, i1 - 1)
+    else:
+        idx = np.arange(i0, i1)
+    k = idx.size
+    L = bucket_length(k)
+    x, y, s, w = (np.zeros(L, np.float32) for _ in range(4))
+    x[:k] = events.x[idx] + rng.uniform(-0.5, 0.5, k)
+    y[:k] = events.y[idx] + rng.uniform(-0.5, 0.5, k)
+    s[:k] = (events.t[idx] - t_begin) / (t_end - t_begin)
+    s[k:] = 0.5
+    w[:k] = 1.0 if image == "count" else events.p[idx]
+    return JointEvents(x, y, s, w, available=np.asarray(n, np.int32))
+
+
+# --------------------------------------------------------------------------------------------
+# The spline.
+
+
+def spline_basis(s, n_control: int):
+    """`[..., K]` uniform cubic B-spline basis at normalised times `s` (`[...]`, `[0, 1]` is
+    the exposure; `K - 3` segments). numpy in, numpy out (float64); jax in, jax out."""
+    xp = np if isinstance(s, (np.ndarray, float, int)) else jnp
+    s = xp.asarray(s)
+    m = n_control - 3
+    u = s * m
+    j = xp.clip(xp.floor(u), 0, m - 1)
+    f = u - j
+    b = [(1 - f) ** 3 / 6, (3 * f**3 - 6 * f**2 + 4) / 6, (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
+         f**3 / 6]
+    k = xp.arange(n_control)
+    ji = j[..., None]
+    out = sum(xp.where(k == ji + i, b[i][..., None], 0.0) for i in range(4))
+    return out
+
+
+def spline_positions(control, s):
+    """`[..., 2]` displacement px at normalised times `s` of the spline with `control` `[K, 2]`
+    px, 0 at `s = 1/2` (mid-exposure)."""
+    k = control.shape[0]
+    mid = spline_basis(0.5 if isinstance(control, np.ndarray) else jnp.float32(0.5), k)
+    return spline_basis(s, k) @ control - mid @ control
+
+
+def knot_times(n_control: int, t_begin: float, t_end: float) -> np.ndarray:
+    """`[K + 4]` knot times s of the uniform spline (`K - 2` inside `[t_begin, t_end]`)."""
+    m = n_control - 3
+    return t_begin + (t_end - t_begin) * np.arange(-3, m + 4) / m
+
+
+def fit_spline(times: np.ndarray, displacements: np.ndarray, n_control: int, t_begin: float,
+               t_end: float) -> np.ndarray:
+    """`[K, 2]` control points px of the least-squares spline through a dense curve (`times`
+    `[M]` s, `displacements` `[M, 2]` px), offset so that the spline is 0 at mid-exposure."""
+    s = (np.asarray(times, np.float64) - t_begin) / (t_end - t_begin)
+    B = spline_basis(s, n_control)
+    c, *_ = np.linalg.lstsq(B, np.asarray(displacements, np.float64), rcond=None)
+    return c - spline_basis(0.5, n_control) @ c
+
+
+def turning_deg(velocities: np.ndarray) -> float:
+    """Total turn of a sequence of `[N, 2]` velocities, degrees (sum of the angles between
+    consecutive ones; a reversal is 180)."""
+    v = np.asarray(velocities, np.float64)
+    if len(v) < 2:
+        return 0.0
+    a, b = v[:-1], v[1:]
+    na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+    ok = (na > 0) & (nb > 0)
+    cos = np.einsum("ij,ij->i", a, b)[ok] / (na[ok] * nb[ok])
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).sum())
+
+
+def choose_control_points(velocities: np.ndarray, n_events: int) -> tuple[int, dict[str, Any]]:
+    """`K` and the reason: `4 + ceil(turn / TURN_PER_CONTROL_DEG)` for the per-window
+    velocities' total turn (a cubic holds a straight or gently bent path; each further 45
+    degrees of turning, a reversal being 180, needs about one more control point), at most
+    `n_events / EVENTS_PER_CONTROL` (fewer events fix fewer parameters), within
+    `[K_MIN, K_MAX]`."""
+    turn = turning_deg(velocities)
+    by_turn = 4 + math.ceil(turn / TURN_PER_CONTROL_DEG - 1e-9)
+    by_events = n_events // EVENTS_PER_CONTROL
+    k = int(np.clip(min(by_turn, by_events), K_MIN, K_MAX))
+    limit = "turning" if by_turn <= by_events else "events"
+    if k in (K_MIN, K_MAX) and k != min(by_turn, by_events):
+        limit = "bound"
+    return k, {"turn_deg": turn, "by_turn": int(by_turn), "by_events": int(by_events),
+               "events": int(n_events), "limited_by": limit}
+
+
+# --------------------------------------------------------------------------------------------
+# Loss and solve (pure JAX).
+
+
+def spline_loss(control, ev: JointEvents, sigma, canvas: _contrast.Canvas, *, fov_taper: float,
+                objective: str = "variance"):
+    """Negative contrast (normalised by the event count) of the smoothed count IWE of `ev`
+    moved to mid-exposure along the spline `control` `[K, 2]` px, smoothing `sigma` px."""
+    d = spline_positions(control, ev.s)
+    return _contrast.warped_loss(
+        ev.x - d[:, 0], ev.y - d[:, 1], ev.w, sigma, canvas, radius=JOINT_RADIUS,
+        objective=objective, fov_taper=fov_taper,
+    )
+
+
+def scaled_bfgs(loss, u0, probe, *, max_steps: int, rtol: float, atol: float):
+    """BFGS of `loss(u, None)` from `u0`, the loss divided by its curvature along `probe` (a
+    1 px change that moves most events: the solver's unit initial Hessian is then about
+    right). Returns `(u, steps)`; `u` is the start unless the solve is finite and lowers the
+    loss. Pure JAX (jit, vmap)."""
+    f0, fp, fm = loss(u0, None), loss(u0 + probe, None), loss(u0 - probe, None)
+    curv = jnp.maximum(jnp.abs(fp + fm - 2.0 * f0), 1e-6 * jnp.abs(f0) + 1e-12)
+    sol = optx.minimise(
+        lambda v, a: loss(v, a) / curv, optx.BFGS(rtol=rtol, atol=atol), u0, max_steps=max_steps,
+        throw=False,
+    )
+    ok = jnp.all(jnp.isfinite(sol.value)) & (loss(sol.value, None) <= f0)
+    return jnp.where(ok, sol.value, u0), sol.stats["num_steps"]
+
+
+def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_taper: float,
+                  objective: str = "variance", sigmas: tuple[float, ...] = JOINT_SIGMAS,
+                  max_steps: int = JOINT_STEPS):
+    """The joint fit from `control0` `[K, 2]` px: one `scaled_bfgs` per smoothing of `sigmas`.
+
+    Returns `(control, loss_start, loss_fit, steps)`: the fitted control points (offset to 0 at
+    mid-exposure), the loss of the start and of the fit at the finest smoothing, and the
+    summed solver steps. Pure: `jax.vmap` over frames (stacked `control0` and `ev`) works."""
+    k = control0.shape[0]
+    # Probe: the middle control point along x (moves the events near mid-exposure by ~1 px).
+    probe = jnp.zeros_like(control0).at[k // 2, 0].set(1.0)
+    c = control0
+    steps = jnp.array(0)
+    for sigma in sigmas:
+        sg = jnp.float32(sigma)
+
+        def loss(v, _, sg=sg):
+            return spline_loss(v, ev, sg, canvas, fov_taper=fov_taper, objective=objective)
+
+        c, n = scaled_bfgs(loss, c, probe, max_steps=max_steps, rtol=1e-5, atol=1e-3)
+        steps = steps + n
+    last = jnp.float32(sigmas[-1])
+    f0 = spline_loss(control0, ev, last, canvas, fov_taper=fov_taper, objective=objective)
+    f1 = spline_loss(c, ev, last, canvas, fov_taper=fov_taper, objective=objective)
+    c = c - spline_basis(jnp.float32(0.5), k) @ c
+    return c, f0, f1, steps
+
+
+refine_spline_jit = jit(refine_spline)
+
+
+# --------------------------------------------------------------------------------------------
+# Host side.
+
+
+@dataclasses.dataclass(frozen=True)
+class JointFit:
+    """The joint route's spline (host-side numpy).
+
+    Attributes:
+        control_points: `[K, 2]` px, the kept spline's (the fit's, or the start's when the fit
+            did not beat it).
+        knot_times: `[K + 4]` s (`knot_times`).
+        start_control_points: `[K, 2]` px, the least-squares fit to the per-window route.
+        contrast_start, contrast_fit: normalised contrast (minus the loss, finest smoothing) of
+            the start and of the fit.
+        kept: whether the fit beat the start (its spline is the kernel's).
+        n_control: `K`; `reason`: the rule's inputs (`choose_control_points`).
+        events_used: events in the fit (after `JOINT_EVENTS`); `steps`: BFGS steps, all stages.
+        start_kernel: `[k, k]` the per-window route's kernel (`rasterise_kernel` of its dense
+            trajectory), for comparison.
+    """
+
+    control_points: np.ndarray
+    knot_times: np.ndarray
+    start_control_points: np.ndarray
+    contrast_start: float
+    contrast_fit: float
+    kept: bool
+    n_control: int
+    reason: dict[str, Any]
+    events_used: int
+    steps: int
+    start_kernel: np.ndarray
+
+    def positions(self, times: np.ndarray) -> np.ndarray:
+        """`[M, 2]` displacement px at `times` s (0 at mid-exposure)."""
+        t0, t1 = self.knot_times[3], self.knot_times[-4]
+        return spline_positions(self.control_points, (np.asarray(times, np.float64) - t0) / (t1 - t0))
+
+    def to_report(self) -> dict[str, Any]:
+        return {
+            "n_control": self.n_control,
+            "control_reason": {k: (float(v) if isinstance(v, float) else v) for k, v in self.reason.items()},
+            "control_points_px": self.control_points.tolist(),
+            "start_control_points_px": self.start_control_points.tolist(),
+            "knot_times_s": self.knot_times.tolist(),
+            "contrast_start": self.contrast_start,
+            "contrast_fit": self.contrast_fit,
+            "kept": self.kept,
+            "events_used": self.events_used,
+            "steps": self.steps,
+        }
+
+
+def joint_canvas(sensor_size: tuple[int, int], reach: float) -> _contrast.Canvas:
+    """The fit's canvas: a border for `reach` px of warp plus slack and the smoothing, rounded
+    up to a power of two times 8 px (few distinct compiles)."""
+    r = float(reach) + 8.0 + JOINT_RADIUS
+    margin = 8.0 * 2 ** math.ceil(math.log2(max(r, 8.0) / 8.0))
+    return _contrast.make_canvas(tuple(sensor_size), margin=margin)
+
+
+def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarray,
+                     velocities: np.ndarray, t_begin: float, t_end: float,
+                     sensor_size: tuple[int, int], *, fov_taper: float, objective: str
+                     ) -> tuple[JointFit, np.ndarray, np.ndarray]:
+    """The joint route from the per-window route's dense trajectory (`times` `[M]` s absolute,
+    `displacements` `[M, 2]` px) and velocities `[N, 2]` px/s (for `K`). Returns `(fit,
+    times, displacements)`: the kept spline sampled at the same `M` times."""
+    k, reason = choose_control_points(velocities, int(ev.available))
+    c0 = fit_spline(times, displacements, k, t_begin, t_end)
+    reach = float(np.max(np.abs(displacements))) if len(displacements) else 0.0
+    canvas = joint_canvas(sensor_size, reach)
+    c, f0, f1, steps = refine_spline_jit(jnp.asarray(c0, jnp.float32), ev, canvas,
+                                         fov_taper=float(fov_taper), objective=objective)
+    c = np.asarray(c, np.float64)
+    f0, f1 = float(f0), float(f1)
+    # Dense samples of the kept spline over the exposure (rasterise_kernel cuts longer steps
+    # into pieces of at most MAX_STEP px).
+    times = np.linspace(t_begin, t_end, max(len(times), DENSE_SAMPLES))
+    sd = (times - t_begin) / (t_end - t_begin)
+    kept = bool(np.all(np.isfinite(c)) and np.isfinite(f1) and f1 < f0)
+    control = c if kept else c0
+    fit = JointFit(
+        control_points=control, knot_times=knot_times(k, t_begin, t_end),
+        start_control_points=c0, contrast_start=-f0, contrast_fit=-f1, kept=kept, n_control=k,
+        reason=reason, events_used=ev.used, steps=int(steps),
+        start_kernel=rasterise_kernel(np.asarray(displacements, np.float64)),
+    )
+    return fit, times, spline_positions(control, sd)

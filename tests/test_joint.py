@@ -1,0 +1,151 @@
+"""The joint trajectory refinement (`KernelConfig(trajectory="joint")`, `jaxdeblur._joint`):
+the spline, its gradient against finite differences, `vmap` over frames, the control-point
+rule, and on a simulated shake (a smooth path whose velocity reverses) a kernel closer to the
+truth than the per-window route's."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdeblur as jd
+from jaxdeblur._joint import (
+    K_MAX, K_MIN, choose_control_points, fit_spline, joint_canvas, knot_times, refine_spline,
+    refine_spline_jit, spline_basis, spline_loss, spline_positions,
+)
+from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
+
+SENSOR = (128, 96)
+
+
+def _shake(s):
+    """Window centre (source px) of a smooth shake: two modes per axis, x reverses twice and
+    y once over the exposure; about 22 px of path."""
+    s = np.asarray(s, np.float64)
+    cx = 256.0 + 5.0 * np.sin(2 * np.pi * 1.1 * s + 0.3) + 2.0 * np.sin(2 * np.pi * 0.4 * s)
+    cy = 256.0 + 4.0 * np.sin(2 * np.pi * 0.7 * s + 1.0) + 1.5 * s
+    return cx, cy
+
+
+@pytest.fixture(scope="module")
+def shake():
+    return jd.simulate("camera", _shake, sensor_size=SENSOR, seed=3)
+
+
+@pytest.fixture(scope="module")
+def joint_estimate(shake):
+    return estimate_kernel(shake.events, shake.t_begin, shake.t_end,
+                           config=KernelConfig(trajectory="joint"))
+
+
+def test_spline_basis_partition_and_fit():
+    s = np.linspace(0.0, 1.0, 101)
+    for k in (4, 7, 12):
+        B = spline_basis(s, k)
+        np.testing.assert_allclose(B.sum(1), 1.0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(spline_basis(jnp.asarray(s, jnp.float32), k)),
+                                   B, atol=1e-6)
+    # A cubic is reproduced exactly by any cubic spline; d(t_mid) = 0 by construction.
+    t = 2.0 + 0.04 * s
+    d = np.stack([3 * (s - 0.5) ** 3 - (s - 0.5), 2 * (s - 0.5) ** 2 - 0.5], 1)
+    c = fit_spline(t, d, 6, 2.0, 2.04)
+    np.testing.assert_allclose(spline_positions(c, s), d - d[50], atol=1e-9)
+    assert np.allclose(spline_positions(c, np.array([0.5])), 0.0)
+    kt = knot_times(6, 2.0, 2.04)
+    assert kt.shape == (10,) and np.isclose(kt[3], 2.0) and np.isclose(kt[-4], 2.04)
+
+
+def test_control_point_rule():
+    line = np.tile([[100.0, 50.0]], (8, 1))
+    assert choose_control_points(line, 500_000)[0] == K_MIN
+    ang = np.radians(np.arange(8) * 45.0)  # 315 degrees of turning
+    circle = np.stack([np.cos(ang), np.sin(ang)], 1)
+    k, why = choose_control_points(circle, 500_000)
+    assert k == 4 + 7 and why["limited_by"] == "turning" and np.isclose(why["turn_deg"], 315.0)
+    k, why = choose_control_points(circle, 24_000)  # few events: fewer control points
+    assert k == 6 and why["limited_by"] == "events"
+    assert choose_control_points(circle, 1_000)[0] == K_MIN
+
+
+def test_loss_gradient_matches_finite_differences(shake):
+    config = KernelConfig(trajectory="joint")
+    ex = prepare_exposure(shake.events, shake.t_begin, shake.t_end, config)
+    t = np.linspace(shake.t_begin, shake.t_end, 201)
+    truth = shake.displacement(t) - shake.displacement(np.array([t[100]]))
+    c = jnp.asarray(fit_spline(t, truth, 8, shake.t_begin, shake.t_end), jnp.float32)
+    canvas = joint_canvas(SENSOR, 20.0)
+
+    def f(c, sigma):
+        return spline_loss(c, ex.joint, sigma, canvas, fov_taper=8.0)
+
+    f = jax.jit(f)
+    sigma = jnp.float32(1.0)
+    gc, gs = jax.grad(f, argnums=(0, 1))(c, sigma)
+    # Along a smooth direction of the control points (every event moves) and along sigma.
+    direction = jnp.asarray(np.stack([np.sin(np.arange(8.0)), np.cos(np.arange(8.0))], 1),
+                            jnp.float32)
+    h = 0.05
+    fd = (f(c + h * direction, sigma) - f(c - h * direction, sigma)) / (2 * h)
+    np.testing.assert_allclose(float(jnp.vdot(gc, direction)), float(fd), rtol=0.05)
+    h = 0.02
+    fd_s = (f(c, sigma + h) - f(c, sigma - h)) / (2 * h)
+    np.testing.assert_allclose(float(gs), float(fd_s), rtol=0.02)
+    assert abs(float(gs)) > 0.1 * abs(float(f(c, sigma)))
+
+
+def test_refine_under_vmap_matches_single(shake):
+    config = KernelConfig(trajectory="joint")
+    ex = prepare_exposure(shake.events, shake.t_begin, shake.t_end, config)
+    t = np.linspace(shake.t_begin, shake.t_end, 201)
+    truth = shake.displacement(t) - shake.displacement(np.array([t[100]]))
+    c0 = fit_spline(t, truth, 6, shake.t_begin, shake.t_end)
+    starts = jnp.asarray(np.stack([c0, c0 + np.array([[0.3, -0.2]]) * np.arange(6)[:, None] / 5]),
+                         jnp.float32)
+    canvas = joint_canvas(SENSOR, 20.0)
+    kw = dict(fov_taper=8.0, sigmas=(1.0,), max_steps=8)
+    evs = jax.tree.map(lambda a: jnp.stack([a, a]), ex.joint)
+    batched = jax.jit(jax.vmap(lambda c, e: refine_spline(c, e, canvas, **kw)))(starts, evs)
+    for i in range(2):
+        single = refine_spline_jit(starts[i], ex.joint, canvas, **kw)
+        np.testing.assert_allclose(np.asarray(batched[0][i]), np.asarray(single[0]), atol=2e-3)
+        np.testing.assert_allclose(float(batched[2][i]), float(single[2]), rtol=1e-4)
+        assert float(single[2]) <= float(single[1])  # the fit never loses contrast
+
+
+def test_joint_beats_paper_on_shake(shake, joint_estimate):
+    est = joint_estimate
+    fit = est.joint
+    assert fit is not None and fit.kept and fit.contrast_fit > fit.contrast_start
+    assert fit.control_points.shape == (fit.n_control, 2)
+    assert K_MIN <= fit.n_control <= K_MAX
+    # The kernel is the fitted spline's, sampled over the exposure.
+    np.testing.assert_allclose(est.trajectory.displacements, fit.positions(est.trajectory.times),
+                               atol=1e-9)
+    np.testing.assert_allclose(est.kernel, jd.rasterise_kernel(est.trajectory.displacements))
+    ncc_joint = jd.kernel_ncc(est.kernel, shake.kernel)
+    ncc_paper = jd.kernel_ncc(fit.start_kernel, shake.kernel)
+    blurred, sharp = shake.blurred, shake.sharp
+    psnr = {name: jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, k, method="cho")))
+            for name, k in (("joint", est.kernel), ("paper", fit.start_kernel),
+                            ("truth", shake.kernel))}
+    assert ncc_joint > ncc_paper + 0.02, (ncc_joint, ncc_paper)
+    assert psnr["joint"] > psnr["paper"] + 0.5, psnr
+    rep = est.to_report()["joint"]
+    assert rep["n_control"] == fit.n_control and len(rep["control_points_px"]) == fit.n_control
+    assert len(rep["knot_times_s"]) == fit.n_control + 4
+    assert rep["contrast_fit"] > rep["contrast_start"]
+
+
+def test_config_and_cli_route():
+    with pytest.raises(ValueError, match="trajectory"):
+        KernelConfig(trajectory="spline")
+    from jaxdeblur.cli import build_parser
+
+    for cmd in ("kernel", "deblur"):
+        args = build_parser().parse_args([cmd, "--events", "e.npz", "--exposure", "0", "1",
+                                          "--trajectory", "joint"])
+        assert args.trajectory == "joint"
+        args = build_parser().parse_args([cmd, "--events", "e.npz", "--exposure", "0", "1"])
+        assert args.trajectory == "paper"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["kernel", "--trajectory", "spline"])
