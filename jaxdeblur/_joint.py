@@ -15,12 +15,22 @@ the exposure's events, each moved to mid-exposure along one continuous trajector
 solver never moves along it). The objective is the windows' family: the variance of the
 smoothed IWE with the field-of-view taper and seeded sub-pixel jitter, on a count image (on a
 path that reverses, an edge fires with both polarities, which cancel in a polarity image once
-the warp brings them together). BFGS (optimistix) over all control points at once, with a
-coarse-to-fine smoothing schedule (`JOINT_SIGMAS`), as the inter-frame span refinement does
-(`scaled_bfgs` is shared with it). The start is the least-squares fit of the spline to the
-per-window route's dense trajectory (`fit_spline`); the fit is kept only where its contrast at
-the finest smoothing beats the start's. The kernel is `rasterise_kernel` of the fitted spline
-sampled densely over the exposure (`spline_positions`), nothing in between.
+the warp brings them together: a polarity image's maximum leaves the truth by about 2 px). BFGS
+(optimistix) over all control points at once, with a coarse-to-fine smoothing schedule
+(`JOINT_SIGMAS`), as the inter-frame span refinement does (`scaled_bfgs` is shared with it).
+The start is the least-squares fit of the spline to the per-window route's dense trajectory
+(`fit_spline`).
+
+Acceptance: the fit is kept only where its contrast at the finest smoothing beats the start's
+by more than `JOINT_MIN_GAIN` (relative). One image of the whole exposure is biased: an event
+fires a little after the edge passes (the pixel's threshold and bandwidth), a lag along the
+motion that is one constant offset inside a window but points opposite ways on the two sides
+of a turn, so the image is sharpest on a path somewhat off the truth. Measured on the tuning
+suite where the per-window start is right (within 0.1 to 0.3 px rms of the truth), the fit
+still gains 0.1 to 7 % of contrast over the start and over the truth while moving 0.3 to
+0.6 px away from it; where the start is wrong (a shake the windows cannot follow) the gain is
+tens of percent. The kernel is `rasterise_kernel` of the kept spline sampled densely over the
+exposure (`spline_positions`), nothing in between.
 
 `K` follows what the events support (`choose_control_points`, docs/algorithms.md): one control
 point per 45 degrees of turning of the per-window velocities (a reversal is 180 degrees) on top
@@ -55,6 +65,9 @@ JOINT_EVENTS = 65536
 #: Smoothing of the joint fit's IWE, px, coarse to fine (a wide first stage widens the basin,
 #: the narrow last one lowers the smoothing's bias).
 JOINT_SIGMAS = (2.0, 1.0, 0.5)
+#: Smallest relative contrast gain of the fit over its start for the fit to be kept (above the
+#: whole-exposure image's bias, see the module docstring).
+JOINT_MIN_GAIN = 0.10
 #: BFGS step budget per smoothing stage.
 JOINT_STEPS = 64
 #: Smoothing kernel half-width, px (2 sigma at the coarse stage).
@@ -261,13 +274,13 @@ class JointFit:
     """The joint route's spline (host-side numpy).
 
     Attributes:
-        control_points: `[K, 2]` px, the kept spline's (the fit's, or the start's when the fit
-            did not beat it).
+        control_points: `[K, 2]` px, the fit's when kept, else the start's.
         knot_times: `[K + 4]` s (`knot_times`).
         start_control_points: `[K, 2]` px, the least-squares fit to the per-window route.
         contrast_start, contrast_fit: normalised contrast (minus the loss, finest smoothing) of
             the start and of the fit.
-        kept: whether the fit beat the start (its spline is the kernel's).
+        kept: whether the fit beat the start by more than `JOINT_MIN_GAIN` (then its spline
+            is the kernel's; else the start's, the per-window route's curve as a spline).
         n_control: `K`; `reason`: the rule's inputs (`choose_control_points`).
         events_used: events in the fit (after `JOINT_EVENTS`); `steps`: BFGS steps, all stages.
         start_kernel: `[k, k]` the per-window route's kernel (`rasterise_kernel` of its dense
@@ -320,7 +333,8 @@ def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarr
                      ) -> tuple[JointFit, np.ndarray, np.ndarray]:
     """The joint route from the per-window route's dense trajectory (`times` `[M]` s absolute,
     `displacements` `[M, 2]` px) and velocities `[N, 2]` px/s (for `K`). Returns `(fit,
-    times, displacements)`: the kept spline sampled at the same `M` times."""
+    times, displacements)`: the fitted spline sampled densely over the exposure when kept,
+    else the per-window route's curve unchanged."""
     k, reason = choose_control_points(velocities, int(ev.available))
     c0 = fit_spline(times, displacements, k, t_begin, t_end)
     reach = float(np.max(np.abs(displacements))) if len(displacements) else 0.0
@@ -329,16 +343,19 @@ def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarr
                                          fov_taper=float(fov_taper), objective=objective)
     c = np.asarray(c, np.float64)
     f0, f1 = float(f0), float(f1)
-    # Dense samples of the kept spline over the exposure (rasterise_kernel cuts longer steps
-    # into pieces of at most MAX_STEP px).
-    times = np.linspace(t_begin, t_end, max(len(times), DENSE_SAMPLES))
-    sd = (times - t_begin) / (t_end - t_begin)
-    kept = bool(np.all(np.isfinite(c)) and np.isfinite(f1) and f1 < f0)
-    control = c if kept else c0
+
+    kept = bool(np.all(np.isfinite(c)) and np.isfinite(f1) and f0 < 0
+                and f1 < f0 * (1.0 + JOINT_MIN_GAIN))
     fit = JointFit(
-        control_points=control, knot_times=knot_times(k, t_begin, t_end),
+        control_points=c if kept else c0, knot_times=knot_times(k, t_begin, t_end),
         start_control_points=c0, contrast_start=-f0, contrast_fit=-f1, kept=kept, n_control=k,
         reason=reason, events_used=ev.used, steps=int(steps),
         start_kernel=rasterise_kernel(np.asarray(displacements, np.float64)),
     )
-    return fit, times, spline_positions(control, sd)
+    if not kept:
+        # The per-window route's own curve and kernel.
+        return fit, np.asarray(times, np.float64), np.asarray(displacements, np.float64)
+    # Dense samples of the fitted spline over the exposure (rasterise_kernel cuts longer steps
+    # into pieces of at most MAX_STEP px).
+    times = np.linspace(t_begin, t_end, max(len(times), DENSE_SAMPLES))
+    return fit, times, spline_positions(c, (times - t_begin) / (t_end - t_begin))
