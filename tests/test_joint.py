@@ -110,6 +110,7 @@ def test_refine_under_vmap_matches_single(shake):
     batched = jax.jit(jax.vmap(lambda c, e: refine_spline(c, e, canvas, **kw)))(starts, evs)
     for i in range(2):
         single = refine_spline_jit(starts[i], ex.joint, canvas, **kw)
+        # float32 sums run in another order under vmap: equal to about 1e-4 relative.
         np.testing.assert_allclose(np.asarray(batched[0][i]), np.asarray(single[0]), atol=1e-2)
         np.testing.assert_allclose(float(batched[2][i]), float(single[2]), rtol=1e-4)
         assert float(single[2]) <= float(single[1])  # the fit never loses contrast
@@ -152,3 +153,33 @@ def test_config_and_cli_route():
         assert args.trajectory == "paper"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["kernel", "--trajectory", "spline"])
+
+
+def test_cli_deblur_joint_writes_the_spline_into_the_report(shake, tmp_path, capsys):
+    import json
+
+    from jaxdeblur.cli import main
+    from jaxdeblur.io import write_events, write_image
+
+    write_events(tmp_path / "events.h5", shake.events)  # DSEC layout: microseconds
+    write_image(tmp_path / "blurred.npy", shake.blurred)
+    t0, t1 = shake.t_begin * 1e6, shake.t_end * 1e6
+    code = main(["deblur", "--events", str(tmp_path / "events.h5"), "--frame",
+                 str(tmp_path / "blurred.npy"), "--exposure", str(t0), str(t1), "--out",
+                 str(tmp_path / "out.npy"), "--report", str(tmp_path / "r.json"), "--figure",
+                 str(tmp_path / "f.png"), "--deconv", "wiener", "--trajectory", "joint"])
+    assert code == 0, capsys.readouterr().err
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["parameters"]["trajectory"] == "joint"
+    joint = report["kernel"]["joint"]
+    assert joint["kept"] and joint["contrast_fit"] > 1.1 * joint["contrast_start"]
+    assert K_MIN <= joint["n_control"] <= K_MAX
+    assert len(joint["control_points_px"]) == joint["n_control"]
+    assert joint["control_reason"]["limited_by"] in ("turning", "events", "bound")
+    # The report's trajectory is the spline's, 0 at mid-exposure.
+    times = np.asarray(report["trajectory"]["times_s"])
+    disp = np.asarray(report["trajectory"]["displacements_px"])
+    s = (times - times[0]) / (times[-1] - times[0])
+    np.testing.assert_allclose(disp, spline_positions(np.asarray(joint["control_points_px"]), s),
+                               atol=1e-6)
+    assert (tmp_path / "f.png").stat().st_size > 10_000
