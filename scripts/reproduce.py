@@ -37,6 +37,9 @@ BENCHMARKS = {
     "table1": (["benchmarks/table1.py"], ["benchmarks/table1.py", "--quick"], ["table1.json"]),
     "heldout": (["benchmarks/heldout.py", "--suite", "held_out"],
                 ["benchmarks/heldout.py", "--suite", "held_out", "--quick"], ["heldout_held_out.json"]),
+    "heldout_joint": (["benchmarks/heldout.py", "--suite", "held_out", "--trajectory", "joint"],
+                      ["benchmarks/heldout.py", "--suite", "held_out", "--trajectory", "joint", "--quick"],
+                      ["heldout_held_out_joint.json"]),
     "tuning": (["benchmarks/heldout.py", "--suite", "tuning"],
                ["benchmarks/heldout.py", "--suite", "tuning", "--quick"], ["heldout_tuning.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
@@ -151,6 +154,7 @@ def suite_text(d) -> str:
 
 def row_heldout(quick):
     held, tuning = load("heldout_held_out.json", quick), load("heldout_tuning.json", quick)
+    joint = load("heldout_held_out_joint.json", quick)
     if not held and not tuning:
         return ("held-out suite (`benchmarks/suites.py`)",
                 "not run yet: `python benchmarks/heldout.py` (held out) and "
@@ -162,6 +166,9 @@ def row_heldout(quick):
             prov.append(provenance(d))
         else:
             parts.append(f"{label}: not run yet")
+    if joint:
+        parts.append(f"held out, opt-in joint trajectory (`--trajectory joint`): {suite_text(joint)}")
+        prov.append(provenance(joint))
     return ("kernel estimation against the true kernel, held-out and tuning suites (`heldout_*.md`)",
             "; ".join(parts), prov)
 
