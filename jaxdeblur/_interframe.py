@@ -115,7 +115,7 @@ def _span_positions(u, tau):
     d = a + c / 12.0
     start = jnp.concatenate([jnp.zeros((1, 2), u.dtype), jnp.cumsum(d, axis=0)[:-1]])
     k = jnp.clip(jnp.floor(tau), 0, n - 1).astype(jnp.int32)
-    t = (tau - k - 0.5)[:, None]
+    t = (tau - k.astype(tau.dtype) - 0.5)[:, None]
     return start[k] + position_in_interval(a[k], b[k], c[k], t, 1.0)
 
 
