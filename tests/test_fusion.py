@@ -231,7 +231,7 @@ def test_fusing_good_neighbours_improves_psnr(restored):
     res = fusion.fuse(ref, [R[0], R[2]], shifts)
     assert res.used == (0, 1), [r.reason for r in res.neighbours]
     gain = psnr64(res.image, sharp) - psnr64(ref, sharp)
-    assert gain > 0.5, gain  # measured +0.8 dB (the paper's fusion on these frames loses)
+    assert gain > 0.5, gain  # measured +0.75 dB (the paper's fusion on these frames loses)
     for r, j in zip(res.neighbours, (0, 2)):
         assert r.reason == "used" and r.inliers >= 10
         # The final homography's translation is the true shift (to 0.2 px), not the offset
@@ -256,7 +256,7 @@ def test_fusing_good_neighbours_improves_psnr(restored):
 def test_paper_alignment_alone_is_not_accurate_enough(restored):
     # Documented in fusion.py: SIFT homographies without the ECC refinement are off by up to
     # a pixel at the frame corners; the refined ones are closer (measured on these frames:
-    # worst corner 0.48 / 0.22 px SIFT only, 0.21 / 0.11 px refined; PSNR 37.6 against 37.8).
+    # worst corner 0.68 / 0.23 px SIFT only, 0.20 / 0.13 px refined; PSNR 35.23 against 35.78 dB).
     q, R = restored
     ref, sharp = R[1], q.frames[1].sharp
     shifts = [q.shift(0, 1), q.shift(2, 1)]
@@ -273,7 +273,7 @@ def test_paper_alignment_alone_is_not_accurate_enough(restored):
         assert np.isnan(rp.refinement) and rp.refined_homography is None
         assert worst(ro.refined_homography, j) < 0.3
         assert worst(ro.refined_homography, j) < 0.6 * worst(rp.homography, j)
-    assert psnr64(ours.image, sharp) > psnr64(paper.image, sharp)
+    assert psnr64(ours.image, sharp) > psnr64(paper.image, sharp) + 0.3  # measured +0.55 dB
 
 
 @pytest.fixture(scope="module")
@@ -297,8 +297,10 @@ def bad_neighbours(restored):
 
 @pytest.mark.parametrize(
     "name, reason",
-    [("severe ringing", ""), ("ringing halos", "total variation"),
-     ("amplified noise", "total variation"), ("wrong kernel", ""), ("not deblurred", ""),
+    [("severe ringing", "the ECC-refined homography misses the SIFT inliers"),
+     ("ringing halos", "total variation"), ("amplified noise", "total variation"),
+     ("wrong kernel", "too few RANSAC inliers"),
+     ("not deblurred", "too few SIFT matches within 10 px of the event prediction"),
      ("garbage", "too few")],  # SIFT matches or RANSAC inliers, by chance
 )
 def test_gate_rejects_bad_neighbour_and_keeps_unfused(restored, bad_neighbours, name, reason):
