@@ -21,7 +21,7 @@ import pytest
 from jaxdeblur import ChoConfig, Events, InputError, deconvolve, kernel_ncc, simulate
 from jaxdeblur import _batch, pipeline
 from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
-from jaxdeblur._solve import OWN_RESULTS, result_names
+from jaxdeblur._solve import result_names
 from jaxdeblur.pipeline import DeblurConfig
 
 SENSOR = (96, 72)
@@ -263,18 +263,13 @@ def test_sharded_over_four_devices(sharded_run, blurred):
         assert all(s[0] == 1 for s in info[name]["shard_shapes"])  # one frame per device
     four = np.load(d / "solution.npz")
     one = jax.device_get(_batch.solve_frames(windows, CONFIG, devices=jax.devices()[:1]))
-    # Not bitwise: the partitioned program rounds some float32 sums differently. Most windows
-    # agree to rounding; a solve stops once its step is below `atol` (0.01 px), so a rounding
-    # difference that changes a line-search decision moves the stopping point by up to that, and
-    # can turn "successful" at the last step into "max_steps_reached" (measured over runs and
-    # inputs: 0 to 2 of 32 windows, at most 0.0076 px).
-    diff = np.abs(four["displacement"] - np.asarray(one.displacement))
-    assert diff.max() <= CONFIG.atol
-    assert np.median(diff) <= 1e-5 and (diff.max(-1) > 1e-5).mean() <= 0.25
-    own = list(OWN_RESULTS)
-    codes4, codes1 = four["result"], np.asarray(result_names(one.result))
-    np.testing.assert_array_equal(np.isin(codes4, own), np.isin(codes1, own))
-    np.testing.assert_array_equal(codes4[~np.isin(codes4, own)], codes1[~np.isin(codes1, own)])
+    # To float32 rounding, not bitwise: the partitioned program orders some float32 sums
+    # differently (measured: at most 1.5e-7 px on displacements of about 3 px, the same result
+    # codes and step counts in every window, improvement within 1.9e-6).
+    np.testing.assert_allclose(four["displacement"], np.asarray(one.displacement), rtol=1e-7, atol=4e-7)
+    np.testing.assert_array_equal(four["result"], np.asarray(result_names(one.result)))
+    np.testing.assert_array_equal(four["steps"], np.asarray(one.steps))
+    np.testing.assert_allclose(four["improvement"], np.asarray(one.improvement), rtol=1e-5, atol=5e-6)
     # Deconvolution on 4 devices against `deconvolve` per frame (kernels padded alike).
     images, kernels = blurred
     _, ks, _ = _batch.prepare_deconvolution(images, kernels, "cho", CHO)
