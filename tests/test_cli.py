@@ -1,6 +1,7 @@
 import subprocess
 import sys
 
+import jax
 import pytest
 
 from jaxdeblur.cli import build_parser, main
@@ -46,6 +47,7 @@ def test_bench_checks_accuracy_and_times_each_stage(tmp_path, capsys):
     import json
 
     out = tmp_path / "bench.json"
+    jax.clear_caches()  # the bench's first call compiles, whatever earlier tests compiled
     code = main(["bench", "--events", "100000", "--sensor-size", "320", "240", "--pattern", "circle",
                  "--repeats", "1", "--deconv", "wiener", "--no-peers", "--json", str(out)])
     assert code == 0, capsys.readouterr().err
@@ -56,7 +58,13 @@ def test_bench_checks_accuracy_and_times_each_stage(tmp_path, capsys):
     assert row["velocity_error_median"] < 0.05
     assert row["psnr_output_db"] > row["psnr_input_db"] + 5.0
     for stage in ("kernel_estimation", "deconvolution"):
-        assert row[stage]["steady_s"] > 0 and row[stage]["compile_s"] >= 0
+        t = row[stage]
+        assert t["steady_s"] > 0
+        # Compile time is the first call's excess over a steady call, and the first call did
+        # compile (measured: 190 s against 1.7 s steady for the estimator, 12.7 s against 0.13 s
+        # for the deconvolution, on a loaded machine: about 100x).
+        assert t["compile_s"] == pytest.approx(t["first_call_s"] - t["steady_s"])
+        assert t["compile_s"] > 20 * t["steady_s"], t
 
 
 def test_bench_refuses_too_few_events(capsys):
