@@ -62,9 +62,10 @@ def test_accuracy_clean(clean, pattern):
     sim, est = clean[pattern]
     err = _velocity_errors(est, sim)
     assert est.motion
+    # measured (seed 0): median error 0.44 to 0.92 %, NCC 0.9935 to 0.9983, centre 0.022 to 0.059 px
     assert np.median(err) <= 0.015, f"median velocity error {np.median(err):.4f}"
-    assert kernel_ncc(est.kernel, sim.kernel) >= 0.9
-    assert _centre_error(est, sim) <= 0.5
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.98
+    assert _centre_error(est, sim) <= 0.15
     assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
 
 
@@ -72,9 +73,10 @@ def test_accuracy_long_blur():
     sim = simulate("camera", "spiral", blur_length=60.0, seed=3)
     est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
     err = _velocity_errors(est, sim)
+    # measured: median error 0.64 %, NCC 0.9825, centre 0.090 px
     assert np.median(err) <= 0.015, f"median velocity error {np.median(err):.4f}"
-    assert kernel_ncc(est.kernel, sim.kernel) >= 0.9
-    assert _centre_error(est, sim) <= 0.5
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.96
+    assert _centre_error(est, sim) <= 0.2
 
 
 def test_kernel_accuracy_short_blur():
@@ -84,8 +86,9 @@ def test_kernel_accuracy_short_blur():
     sim = simulate("camera", "spiral", blur_length=20.0, seed=4)
     est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
     assert est.motion
-    assert kernel_ncc(est.kernel, sim.kernel) >= 0.9
-    assert _centre_error(est, sim) <= 0.5
+    # measured: NCC 0.9685, centre 0.044 px (median velocity error 6.7 %)
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.93
+    assert _centre_error(est, sim) <= 0.12
 
 
 def test_kernel_reblurs_the_sharp_frame(clean):
@@ -111,9 +114,10 @@ def test_accuracy_with_sensor_noise():
                    background_rate=20.0, hot_pixels=5, seed=1)
     est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
     err = _velocity_errors(est, sim)
-    assert np.median(err) <= 0.03, f"median velocity error {np.median(err):.4f}"
-    assert kernel_ncc(est.kernel, sim.kernel) >= 0.85
-    assert _centre_error(est, sim) <= 0.5
+    # measured: median error 0.68 %, NCC 0.9983, centre 0.011 px
+    assert np.median(err) <= 0.015, f"median velocity error {np.median(err):.4f}"
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.995
+    assert _centre_error(est, sim) <= 0.03
 
 
 def test_accuracy_sparse_events():
