@@ -7,6 +7,7 @@ in parallel on worker processes that are started once for the module.
 """
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -82,7 +83,7 @@ def test_sweep_matches_separate_deblur_calls(swept, references):
         assert float(r["velocity_error"]) == pytest.approx(err, abs=0.01)
         assert float(r["velocity_error"]) < 0.15
         # and deblurring helped against the truth
-        assert float(r["psnr"]) > float(r["psnr_blurred"]) + 0.5
+        assert float(r["psnr"]) > float(r["psnr_blurred"]) + 2.0  # measured +3.6 to +4.9 dB
 
 
 def test_summary_is_the_mean_per_config(swept):
@@ -100,6 +101,7 @@ def test_summary_is_the_mean_per_config(swept):
 
 def test_cli_sweep_reuses_the_workers(swept, client, tmp_path, capsys):
     grid_path, out, _ = swept
+    pids = client.run(os.getpid)  # worker address -> process id
     code = cli.main(["sweep", "--config-grid", str(grid_path), "--out-dir", str(tmp_path),
                      "--scheduler", client.scheduler.address])
     printed = capsys.readouterr().out
@@ -109,6 +111,13 @@ def test_cli_sweep_reuses_the_workers(swept, client, tmp_path, capsys):
     keys = ("config", "pattern", "status", "psnr", "ssim", "velocity_error", "kernel_ncc")
     ours = sorted(tuple(r[k] for k in keys) for r in read_rows(tmp_path / "sweep.csv"))
     assert ours == sorted(tuple(r[k] for k in keys) for r in read_rows(out / "sweep.csv"))
+    # The same worker processes ran it, with their compiled programs: the estimate no longer
+    # includes the compile.
+    assert client.run(os.getpid) == pids and len(pids) == 2
+    first = [float(r["time_estimate_s"]) for r in read_rows(out / "sweep.csv")]
+    again = [float(r["time_estimate_s"]) for r in read_rows(tmp_path / "sweep.csv")]
+    # (measured: 137 to 146 s per row with the compile, 1.0 to 1.2 s again)
+    assert max(again) < 0.1 * min(first), (first, again)
 
 
 def test_tasks_split_static_from_vmapped():
