@@ -144,7 +144,7 @@ def spline_basis(s, n_control: int):
     f = u - j
     b = [(1 - f) ** 3 / 6, (3 * f**3 - 6 * f**2 + 4) / 6, (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
          f**3 / 6]
-    k = xp.arange(n_control)
+    k = xp.arange(n_control).astype(j.dtype)  # compared with the float segment index
     ji = j[..., None]
     out = sum(xp.where(k == ji + i, b[i][..., None], 0.0) for i in range(4))
     return out
