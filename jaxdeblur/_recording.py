@@ -754,42 +754,50 @@ class RecordingWriter:
         self.n_frames = 0
 
     def __enter__(self) -> "RecordingWriter":
-        import h5py
-
         stack = contextlib.ExitStack()
         try:
-            tmp = stack.enter_context(atomic_write(self.path))
-            self._file = stack.enter_context(h5py.File(tmp, "w"))
-            g = self._file.create_group("events")
-            self._ds = {}
-            for name, dtype in (("x", np.uint16), ("y", np.uint16), ("t", np.int64), ("p", np.uint8)):
-                self._ds[name] = g.create_dataset(
-                    name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(_CHUNK_EVENTS,),
-                    compression=self._compression,
-                )
-            self._ds["t"].attrs["time_unit"] = "us"
+            self._open(stack, stack.enter_context(atomic_write(self.path)))
         except BaseException:
             stack.close()
             raise
         self._stack = stack
-        self._last_us = None
-        self._ms_to_idx: list[np.ndarray] = []
-        self._next_ms = 0
-        self._frame_times: list[tuple[float, float, float]] = []
-        self._images = None
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         stack, self._stack = self._stack, None
         if stack is None:
             return False
-        if exc_type is None:
-            try:
+        try:
+            if exc_type is None:
                 self._finish()
-            except BaseException:
-                stack.__exit__(*sys.exc_info())
-                raise
+        except BaseException:
+            self._release()
+            stack.__exit__(*sys.exc_info())
+            raise
+        self._release()
         return stack.__exit__(exc_type, exc, tb)
+
+    def _open(self, stack: contextlib.ExitStack, tmp: pathlib.Path) -> None:
+        """Open the temporary file `tmp` (closed by `stack`) and reset the writing state."""
+        import h5py
+
+        self._file = stack.enter_context(h5py.File(tmp, "w"))
+        g = self._file.create_group("events")
+        self._ds = {}
+        for name, dtype in (("x", np.uint16), ("y", np.uint16), ("t", np.int64), ("p", np.uint8)):
+            self._ds[name] = g.create_dataset(
+                name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(_CHUNK_EVENTS,),
+                compression=self._compression,
+            )
+        self._ds["t"].attrs["time_unit"] = "us"
+        self._last_us = None
+        self._ms_to_idx: list[np.ndarray] = []
+        self._next_ms = 0
+        self._frame_times: list[tuple[float, float, float]] = []
+        self._images = None
+
+    def _release(self) -> None:
+        """Drop what `stack` does not close, before the temporary file is renamed or removed."""
 
     def _check_writing(self) -> None:
         if self._stack is None:
@@ -1006,40 +1014,21 @@ class Aedat4RecordingWriter(RecordingWriter):
         self.n_events = 0
         self.n_frames = 0
 
-    def __enter__(self) -> "Aedat4RecordingWriter":
+    def _open(self, stack: contextlib.ExitStack, tmp: pathlib.Path) -> None:
         dv = self._dv
-        stack = contextlib.ExitStack()
-        try:
-            tmp = stack.enter_context(atomic_write(self.path))
-            with wrap_errors(self.path, "aedat4", "write"):
-                config = dv.io.MonoCameraWriter.Config("jaxdeblur", self._compression)
-                config.addEventStream(self.sensor_size)
-                config.addFrameStream(self.frame_size)
-                self._writer = dv.io.MonoCameraWriter(str(tmp), config)
-        except BaseException:
-            stack.close()
-            raise
-        self._stack = stack
+        with wrap_errors(self.path, "aedat4", "write"):
+            config = dv.io.MonoCameraWriter.Config("jaxdeblur", self._compression)
+            config.addEventStream(self.sensor_size)
+            config.addFrameStream(self.frame_size)
+            self._writer = dv.io.MonoCameraWriter(str(tmp), config)
         self._last_us = 0  # AEDAT4 event times are unsigned
         self._last_frame_us = 0
         self._frame_shape = None
-        return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        stack, self._stack = self._stack, None
-        if stack is None:
-            return False
-        try:
-            if exc_type is None:
-                self._finish()
-        except BaseException:
-            self._writer = None
-            stack.__exit__(*sys.exc_info())
-            raise
+    def _release(self) -> None:
         # Dropping the last reference runs the writer's destructor, which writes the file's
         # index and closes it (it has no close method), before atomic_write renames it.
         self._writer = None
-        return stack.__exit__(exc_type, exc, tb)
 
     def _times_us(self, t, what: str) -> np.ndarray:
         """Times s -> int64 us, rounded to the nearest; refuses negative ones."""
