@@ -769,6 +769,7 @@ class RecordingWriter:
             return False
         try:
             if exc_type is None:
+                self._check_complete()
                 self._finish()
         except BaseException:
             self._release()
@@ -803,13 +804,17 @@ class RecordingWriter:
         if self._stack is None:
             raise InputError(f"{self.path}: RecordingWriter is not open (use it in a `with` block)")
 
-    def add_events(self, events: Events) -> None:
-        """Append a packet of events; packets must come in time order (each sorted, as `Events` is)."""
+    def _check_packet(self, events: Events) -> None:
+        """Refuse a packet that is not `Events` of this recording's sensor, or a closed writer."""
         self._check_writing()
         if not isinstance(events, Events):
             raise InputError(f"{self.path}: add_events needs an Events packet, got {type(events).__name__}")
         if events.sensor_size != self.sensor_size:
             raise InputError(f"{self.path}: events are for a {events.sensor_size} sensor, the recording is {self.sensor_size}")
+
+    def add_events(self, events: Events) -> None:
+        """Append a packet of events; packets must come in time order (each sorted, as `Events` is)."""
+        self._check_packet(events)
         n = len(events)
         if n == 0:
             return
@@ -871,11 +876,15 @@ class RecordingWriter:
         self._frame_times.append((ts, t0, t1))
         self.n_frames += 1
 
-    def _finish(self) -> None:
+    def _check_complete(self) -> None:
+        """Refuse to close a recording without events or without frames."""
         if self.n_events == 0:
             raise InputError(f"{self.path}: no events were added (a recording needs events)")
         if self.n_frames == 0:
             raise InputError(f"{self.path}: no frames were added (a recording needs frames)")
+
+    def _finish(self) -> None:
+        """Write what is known only at the end: the ms index, `t_offset` and the frame times."""
         f = self._file
         ms = np.concatenate([*self._ms_to_idx, [self.n_events]])  # one past the last, as write_events
         f.create_dataset("ms_to_idx", data=ms.astype(np.uint64))
@@ -1042,11 +1051,7 @@ class Aedat4RecordingWriter(RecordingWriter):
 
     def add_events(self, events: Events) -> None:
         """Append a packet of events; packets must come in time order (each sorted, as `Events` is)."""
-        self._check_writing()
-        if not isinstance(events, Events):
-            raise InputError(f"{self.path}: add_events needs an Events packet, got {type(events).__name__}")
-        if events.sensor_size != self.sensor_size:
-            raise InputError(f"{self.path}: events are for a {events.sensor_size} sensor, the recording is {self.sensor_size}")
+        self._check_packet(events)
         if len(events):
             self._write_arrays(events.x, events.y, self._times_us(events.t, "an event packet"), events.p > 0)
 
@@ -1119,10 +1124,7 @@ class Aedat4RecordingWriter(RecordingWriter):
         self.n_frames += 1
 
     def _finish(self) -> None:
-        if self.n_events == 0:
-            raise InputError(f"{self.path}: no events were added (a recording needs events)")
-        if self.n_frames == 0:
-            raise InputError(f"{self.path}: no frames were added (a recording needs frames)")
+        """Nothing to add: the writer's destructor writes the index (`_release`)."""
 
 
 def _signature_of_init(cls) -> None:
