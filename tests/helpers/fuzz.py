@@ -4,23 +4,31 @@
 A case is a seed format (a small valid file written here) and a list of mutations: byte-level
 (`truncate`, `flip`, `fill`, `insert`) on any file, or structural, applied through the format's
 own library (an HDF5 dataset dropped, recast, reshaped or declared huge; an npz member replaced;
-a text line or header changed; an `.npy` header declaring another shape). `run_case` reads the
-result with the package's public reader and classifies it: "read" (and the result is valid),
-"InputError" (one line), or "other" (any other exception, a result that is not valid, or more
-memory than the bound) -- the last is a reader bug.
+a text line or header changed; an `.npy` header declaring another shape) or its byte layout (a
+Prophesee `%` header line changed, RAW words of an unknown type, a time high going backwards,
+coordinates past the geometry or trigger edges; a RAW file cut mid-word; DAT type/size bytes or
+records changed). `run_case` reads the result with the package's public reader and classifies
+it: "read" (and the result is valid), "InputError" (one line), or "other" (any other exception,
+a result that is not valid, or more memory than the bound) -- the last is a reader bug.
 """
 
+import contextlib
 import pathlib
 import struct
 import time
 import tracemalloc
+import warnings
 import zlib
 
 import h5py
 import numpy as np
 
-from jaxdeblur import Events, InputError, read_events, read_image, write_events, write_image, write_recording
-from jaxdeblur import open_recording
+from jaxdeblur import Events, InputError, UnsortedEventsWarning, read_events, read_image, write_events, write_image
+from jaxdeblur import write_recording
+from jaxdeblur import _prophesee, open_recording, open_trigger_recording, read_triggers
+from jaxdeblur.io import iter_events
+
+from . import prophesee as hp
 
 # ------------------------------------------------------------------------------------------
 # Seeds
@@ -59,13 +67,39 @@ def seed_file(fmt: str, d: pathlib.Path) -> pathlib.Path:
     elif fmt == "npy":
         path = d / "seed.npy"
         np.save(path, np.random.default_rng(3).random((12, 16), np.float32))
+    elif fmt in PROPHESEE:
+        path = d / ("seed.dat" if fmt == "dat" else "seed.raw")
+        path.write_bytes(_prophesee_bytes(fmt))
     else:
         raise ValueError(fmt)
     return path
 
 
+#: Prophesee seeds: RAW in each encoding (with trigger edges), and DAT.
+PROPHESEE = ("raw_evt2", "raw_evt21", "raw_evt3", "dat")
+#: Sensor size of the Prophesee seeds, px (width, height).
+PROPHESEE_SIZE = (64, 48)
+#: Trigger edges of the RAW seeds `(t_us, channel, value)`: on channel `TRIGGER_CHANNEL`, two
+#: exposures (10-20 ms, 30-40 ms); channel 1 carries an unrelated edge.
+PROPHESEE_TRIGGERS = ((10_000, 15_000, 20_000, 30_000, 40_000), (0, 1, 0, 0, 0), (1, 1, 0, 1, 0))
+TRIGGER_CHANNEL = 0
+
+
+def _prophesee_bytes(fmt: str) -> bytes:
+    """A seed file's bytes: 3000 events over 5-60 ms, encoded by the spec-based encoders of
+    `tests/helpers/prophesee.py` (RAW headers give the geometry, DAT the `Width`/`Height` lines)."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    ev = hp.canonical(rng.integers(0, PROPHESEE_SIZE[0], n), rng.integers(0, PROPHESEE_SIZE[1], n),
+                      np.sort(rng.integers(5_000, 60_000, n)), rng.integers(0, 2, n))
+    if fmt == "dat":
+        return hp.encode_dat(*ev, PROPHESEE_SIZE)
+    encoder = hp.ENCODERS[fmt.removeprefix("raw_")]
+    return encoder(*ev, PROPHESEE_SIZE, triggers=tuple(np.array(a) for a in PROPHESEE_TRIGGERS))
+
+
 #: Seed formats made here (AEDAT4 has no writer: the benchmark seeds it from real files).
-FORMATS = ("txt", "csv", "npz", "npz_compressed", "h5_dsec", "h5_flat", "h5_recording", "png", "npy")
+FORMATS = ("txt", "csv", "npz", "npz_compressed", "h5_dsec", "h5_flat", "h5_recording", "png", "npy", *PROPHESEE)
 
 # ------------------------------------------------------------------------------------------
 # Mutations. Each is a tuple: (name, *parameters), parameters in [0, 1) or small ints, so
@@ -284,6 +318,197 @@ def apply_png(path: pathlib.Path, op: tuple) -> None:
     path.write_bytes(bytes(data))
 
 
+# Prophesee RAW / DAT: the `%` header's lines, and the words (RAW) or records (DAT) after it
+
+#: Header lines put in place of, or before, one of the header's (each without its newline):
+#: unknown, empty or other encodings; missing, zero, negative, huge or non-ASCII sizes; an
+#: early `% end`; a line longer than the reader's line limit; more lines than its line limit.
+_PROPHESEE_LINES = (
+    b"% evt 9.9", b"% evt", b"% evt 2.0", b"% evt 2.1", b"% evt 3.0", b"% format EVT9", b"% format ",
+    b"% format EVT2", b"% format EVT21;endianness=legacy", b"% format EVT3;height=0;width=64",
+    b"% format EVT3;height=99999999999999999999;width=64", b"% format EVT2;height=-48;width=64",
+    b"% format EVT21;height=48", b"% geometry 0x0", b"% geometry 99999999999x48", b"% geometry -64x48",
+    b"% geometry 64x", b"% geometry 8x8", b"% geometry 65536x65536", b"% geometry 65537x1",
+    b"% geometry \xb2x\xb3", b"% Width 0", b"% Height -1", b"% Width 99999999999", b"% Height 3",
+    b"% Width \xb9", b"% end", b"%", b"%end", b"% " + b"x" * 70_000, b"\n".join([b"% c"] * 10_001),
+)
+#: Word bytes of each RAW encoding, by the names a `% evt` or `% format` line gives it.
+_RAW_WORD_BYTES = {b"2.0": 4, b"2": 4, b"evt2": 4, b"evt2.0": 4, b"2.1": 8, b"evt21": 8, b"evt2.1": 8,
+                   b"3.0": 2, b"3": 2, b"evt3": 2, b"evt3.0": 2}
+
+
+def _prophesee_header(data: bytes) -> tuple[list[bytes], int]:
+    """The `%` header lines of `data` (without newlines, `% end` included) and the offset of
+    the first byte after them, read independently of the package's reader: lines starting
+    with `%`, up to a `% end` or the first line that does not start with `%`."""
+    lines, off = [], 0
+    while data.startswith(b"%", off) and (end := data.find(b"\n", off)) >= 0:
+        lines.append(data[off:end])
+        off = end + 1
+        if lines[-1][1:].strip().lower() == b"end":
+            break
+    return lines, off
+
+
+def _raw_encoding(lines: list[bytes]) -> tuple[int, bool]:
+    """(word bytes, legacy EVT 2.1 word order) of the encoding the header lines name (the last
+    `% evt` / `% format` line that names a known one); a ValueError where none does."""
+    found = None
+    for line in lines:
+        key, _, value = line[1:].strip().partition(b" ")
+        if key.lower() == b"evt" and value.strip().lower() in _RAW_WORD_BYTES:
+            found = (_RAW_WORD_BYTES[value.strip().lower()], False)
+        elif key.lower() == b"format" and (name := value.split(b";")[0].strip().lower()) in _RAW_WORD_BYTES:
+            found = (_RAW_WORD_BYTES[name], b"endianness=legacy" in value.lower())
+    if found is None:
+        raise ValueError("no known RAW encoding in the header")
+    return found
+
+
+def apply_header(path: pathlib.Path, op: tuple) -> None:
+    """A Prophesee header mutation ("header", a, b, c): header line `a` replaced by, or preceded
+    by, a line of `_PROPHESEE_LINES` (`b`), deleted, or the file cut inside it (no newline, no
+    data after it): `c % 4` picks which."""
+    _, a, b, c = op
+    data = path.read_bytes()
+    lines, off = _prophesee_header(data)
+    if not lines:
+        raise ValueError("no header")
+    i = int(a * len(lines))
+    line = _PROPHESEE_LINES[int(b * len(_PROPHESEE_LINES))]
+    mode = c % 4
+    if mode == 3:  # the header does not end: the file stops inside line i
+        path.write_bytes(data[: sum(len(x) + 1 for x in lines[:i]) + len(lines[i])])
+        return
+    if mode == 0:
+        lines[i] = line
+    elif mode == 1:
+        lines.insert(i, line)
+    else:
+        del lines[i]
+    path.write_bytes(b"".join(x + b"\n" for x in lines) + data[off:])
+
+
+_RAW_KINDS = ("unknown_type", "time_back", "huge_xy", "trigger")
+
+
+def _raw_words(size: int, kind: str, c: int) -> list[int]:
+    """1-3 words of `size` bytes (4: EVT 2.0, 8: EVT 2.1, 2: EVT 3.0), by the published bit
+    layouts (see `tests/helpers/prophesee.py`) with values the seeds never hold."""
+    k = 1 + c % 3
+    ch = c % (16 if size == 2 else 32) if c % 3 == 0 else 0  # trigger edges: mostly on the seeds' channel 0
+
+    def edge(j):  # alternating edges, all at one time: a zero-length exposure, or unpaired edges
+        return (c // 3 + j) % 2
+
+    if size == 2:  # EVT 3.0: type in bits 15..12
+        if kind == "unknown_type":
+            return [([0x1, 0x7, 0x9, 0xB, 0xC, 0xD, 0xE, 0xF][(c + j) % 8] << 12) | (c * 37 + j) % 4096
+                    for j in range(k)]
+        if kind == "time_back":  # time high backwards (2048+: taken as a wrap), or time low backwards
+            value = [0, 1, 2048 + c % 100, 0xFFF][c % 4]
+            return [((0x8 if c % 5 else 0x6) << 12) | value] * k
+        if kind == "huge_xy":  # y / x / a vector base at the 11-bit limit, then 12 or more vectors past it
+            y, x = 2047 - c % 7, 2047 - c % 11
+            return [y, (0x2 << 12) | (c % 2) << 11 | x, (0x3 << 12) | x] + [(0x4 << 12) | 0xFFF] * (1 + c % 12)
+        return [(0xA << 12) | ch << 8 | edge(j) for j in range(k)]
+    top = 8 * size - 4  # EVT 2.x: type in the top nibble, time low in the next 6 bits
+    if kind == "unknown_type":
+        return [([0x2, 0x3, 0x4, 0x5, 0x6, 0x7, 0x9, 0xB, 0xC, 0xD, 0xE, 0xF][(c + j) % 12] << top)
+                | ((c * 2654435761 + j) % (1 << top)) for j in range(k)]
+    if kind == "time_back":  # a drop of 2^27 or more is taken as a wrap
+        value = [0, 1, (1 << 27) + c, 0x0FFFFFFF][c % 4]
+        return [(0x8 << top) | (value << (top - 28))] * k
+    if kind == "huge_xy":
+        x, y = 2047 - c % 11, 2047 - c % 7
+        if size == 4:
+            return [((c % 2) << 28) | (c % 64) << 22 | x << 11 | y] * k
+        return [((c % 2) << 60) | (c % 64) << 54 | x << 43 | y << 32 | (0xFFFFFFFF >> (c % 32))] * k
+    if size == 4:
+        return [(0xA << 28) | (c % 64) << 22 | ch << 8 | edge(j) for j in range(k)]
+    return [(0xA << 60) | (c % 64) << 54 | ch << 40 | edge(j) << 32 for j in range(k)]
+
+
+def apply_raw_word(path: pathlib.Path, op: tuple) -> None:
+    """A RAW word mutation ("raw_word", a, b, c): 1-3 words of an unknown type, a time high
+    (or EVT 3.0 time low) going backwards, coordinates past the geometry (and the 11-bit
+    limit, through EVT 2.1 masks and EVT 3.0 vectors) or trigger edges (`b` picks the kind, then
+    in the lower or upper half of the kind's share of [0, 1) writes over or inserts them) at
+    word `a`, in the encoding the header names."""
+    _, a, b, c = op
+    data = path.read_bytes()
+    lines, off = _prophesee_header(data)
+    size, legacy = _raw_encoding(lines)
+    words = _raw_words(size, _RAW_KINDS[int(b * len(_RAW_KINDS))], c)
+    if legacy:
+        words = [(w << 32 | w >> 32) & (1 << 64) - 1 for w in words]
+    new = b"".join(w.to_bytes(size, "little") for w in words)
+    n = (len(data) - off) // size
+    at = off + size * int(a * n)
+    end = at + (len(new) if int(b * 2 * len(_RAW_KINDS)) % 2 == 0 else 0)
+    path.write_bytes(data[:at] + new + data[min(end, len(data)):])
+
+
+def apply_raw_truncate(path: pathlib.Path, op: tuple) -> None:
+    """The RAW data cut inside a word ("raw_truncate", a, b, c): after word `a`, `1 + c %
+    (word bytes - 1)` bytes of the next one kept."""
+    _, a, b, c = op
+    data = path.read_bytes()
+    lines, off = _prophesee_header(data)
+    size, _ = _raw_encoding(lines)
+    n = (len(data) - off) // size
+    path.write_bytes(data[: off + size * int(a * n) + 1 + c % (size - 1)])
+
+
+def apply_dat_type(path: pathlib.Path, op: tuple) -> None:
+    """DAT event type or event size byte changed ("dat_type", a, b, c): `b` < 0.5 the type
+    (an unknown one, or none), else the size (anything but the 8 of CD events)."""
+    _, a, b, c = op
+    data = bytearray(path.read_bytes())
+    _, off = _prophesee_header(bytes(data))
+    if off + 2 > len(data):
+        raise ValueError("no type and size bytes")
+    if b < 0.5:
+        data[off] = (0x00, 0x01, 0x0C, 0x10, 0xFF)[c % 5]
+    else:
+        data[off + 1] = (0, 1, 4, 7, 9, 16, 255)[c % 7]
+    path.write_bytes(bytes(data))
+
+
+_DAT_KINDS = ("huge_x", "huge_y", "polarity", "time_back", "time_huge")
+
+
+def apply_dat_record(path: pathlib.Path, op: tuple) -> None:
+    """A DAT record changed ("dat_record", a, b, c): record `a` given x or y past the geometry
+    (up to the 14-bit limit), a polarity nibble of 2-15, a time of 0 (backwards) or 2^32 - 1."""
+    _, a, b, c = op
+    data = bytearray(path.read_bytes())
+    _, off = _prophesee_header(bytes(data))
+    off += 2
+    n = (len(data) - off) // 8
+    if n == 0:
+        raise ValueError("no records")
+    at = off + 8 * int(a * n)
+    t, d = struct.unpack_from("<II", data, at)
+    kind = _DAT_KINDS[int(b * len(_DAT_KINDS))]
+    if kind == "huge_x":
+        d = (d & ~0x3FFF) | (0x3FFF - c % 16)
+    elif kind == "huge_y":
+        d = (d & ~(0x3FFF << 14)) | (0x3FFF - c % 16) << 14
+    elif kind == "polarity":
+        d = (d & 0x0FFFFFFF) | (2 + c % 14) << 28
+    elif kind == "time_back":
+        t = 0
+    else:
+        t = 0xFFFFFFFF
+    struct.pack_into("<II", data, at, t, d & 0xFFFFFFFF)
+    path.write_bytes(bytes(data))
+
+
+_STRUCT_APPLY = {"text": apply_text, "npz": apply_npz, "npy": apply_npy, "png": apply_png, "header": apply_header,
+                 "raw_word": apply_raw_word, "raw_truncate": apply_raw_truncate, "dat_type": apply_dat_type,
+                 "dat_record": apply_dat_record}
+
 #: Structural mutation kinds per seed format.
 STRUCT_OPS = {
     "txt": ("text",), "csv": ("text",), "npz": ("npz",), "npz_compressed": ("npz",),
@@ -291,6 +516,8 @@ STRUCT_OPS = {
     "h5_flat": ("h5_drop", "h5_dtype", "h5_shape", "h5_attr"),
     "h5_recording": ("h5_drop", "h5_dtype", "h5_shape", "h5_attr"),
     "png": ("png",), "npy": ("npy",), "aedat4": (),
+    **{fmt: ("header", "raw_word", "raw_truncate") for fmt in PROPHESEE if fmt != "dat"},
+    "dat": ("header", "dat_type", "dat_record"),
 }
 
 
@@ -303,8 +530,7 @@ def mutate(path: pathlib.Path, ops: list[tuple]) -> None:
             path.write_bytes(apply_bytes(path.read_bytes(), op))
             continue
         try:
-            {"text": apply_text, "npz": apply_npz, "npy": apply_npy, "png": apply_png}.get(
-                name, apply_h5)(path, op)
+            _STRUCT_APPLY.get(name, apply_h5)(path, op)
         except Exception:  # noqa: BLE001 -- the seed is already broken for this library
             pass
 
@@ -351,6 +577,8 @@ def read_case(kind: str, path: pathlib.Path) -> bool:
                 ok = ok and _valid_image(fr.image) and _valid_events(fr.events) and fr.t_end > fr.t_begin
             ok = ok and _valid_events(rec.events_between(rec.exposures[0, 0], rec.exposures[-1, 1]))
         return ok
+    if kind in PROPHESEE:
+        return _read_prophesee(kind, path)
     ok = _valid_events(read_events(path))
     if kind.startswith("h5"):  # the binary-search path too
         ok = ok and _valid_events(read_events(path, t_range=(0.01, 0.03))) if _has_events_in(path) else ok
@@ -360,6 +588,92 @@ def read_case(kind: str, path: pathlib.Path) -> bool:
 def _has_events_in(path) -> bool:
     ev = read_events(path)
     return bool(np.any((ev.t >= 0.01) & (ev.t < 0.03)))
+
+
+#: Most frame files a trigger case gets: a mutated file with more exposures than this gets a
+#: folder of too few frames (an InputError from the pairing, after the scan of the file).
+MAX_TRIGGER_FRAMES = 8
+
+
+def _frames_dir(d: pathlib.Path, n: int) -> pathlib.Path:
+    """A folder under `d` of `n` grey PNG frames of the Prophesee seeds' size (made once)."""
+    folder = d / "frames" / str(n)
+    if not folder.is_dir():
+        folder.mkdir(parents=True)
+        w, h = PROPHESEE_SIZE
+        for k in range(n):
+            write_image(folder / f"f{k}.png", np.full((h, w), 0.1 * (k + 1), np.float32))
+    return folder
+
+
+def _valid_triggers(t, channel, edge) -> bool:
+    n = t.shape[0] if t.ndim == 1 else -1
+    return (t.dtype == np.float64 and channel.shape == edge.shape == (n,) and bool(np.all(np.isfinite(t)))
+            and bool(np.all((channel >= 0) & (channel < 32))) and bool(np.all((edge == 0) | (edge == 1))))
+
+
+#: Prophesee decoding block sizes for the fuzz cases: chunks of 4 KiB (a seed is 4-8 of them)
+#: and bisection blocks of 64 words, so the decoder state crosses chunk boundaries, slices
+#: resume from checkpoints and the bisection reads several blocks, as in a large file.
+PROPHESEE_CHUNK_BYTES, PROPHESEE_SEEK_BLOCK = 4096, 64
+
+
+@contextlib.contextmanager
+def _small_blocks():
+    """`jaxdeblur._prophesee`'s `CHUNK_BYTES` and `SEEK_BLOCK` set to the fuzz sizes, then restored."""
+    saved = _prophesee.CHUNK_BYTES, _prophesee.SEEK_BLOCK
+    _prophesee.CHUNK_BYTES, _prophesee.SEEK_BLOCK = PROPHESEE_CHUNK_BYTES, PROPHESEE_SEEK_BLOCK
+    try:
+        yield
+    finally:
+        _prophesee.CHUNK_BYTES, _prophesee.SEEK_BLOCK = saved
+
+
+def _read_prophesee(kind: str, path: pathlib.Path) -> bool:
+    """A Prophesee file read as the package offers it (in `_small_blocks`): `read_events` whole
+    and sliced (EVT 2.x bisects for the slice), `iter_events` (the same events, chunk by chunk)
+    and, for RAW, the trigger edges and the trigger-paired recording `deblur --frames
+    --trigger-channel` opens (a full scan, then each frame's slice resumed from a checkpoint).
+
+    Where the file's events come in time order (no `UnsortedEventsWarning`), the slice and
+    each frame's events must be exactly the whole read's events in their time range."""
+    with _small_blocks():
+        return _read_prophesee_blocks(kind, path)
+
+
+def _same_events(a: Events, b: Events) -> bool:
+    """The same events, field by field."""
+    return len(a) == len(b) and all(np.array_equal(getattr(a, k), getattr(b, k)) for k in "xytp")
+
+
+def _read_prophesee_blocks(kind: str, path: pathlib.Path) -> bool:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UnsortedEventsWarning)
+        ev = read_events(path)
+    in_order = not any(issubclass(w.category, UnsortedEventsWarning) for w in caught)
+    ok = _valid_events(ev)
+
+    def matches(part: Events, t0: float, t1: float) -> bool:
+        """`part` valid, in `[t0, t1)`, and (file in time order) all of the whole read's events there."""
+        return (_valid_events(part) and bool(np.all((part.t >= t0) & (part.t < t1)))
+                and (not in_order or _same_events(part, ev.time_slice(t0, t1))))
+
+    if np.any((ev.t >= 0.01) & (ev.t < 0.03)):
+        ok = ok and matches(read_events(path, t_range=(0.01, 0.03)), 0.01, 0.03)
+    chunks = list(iter_events(path, sensor_size=ev.sensor_size))
+    ok = ok and all(_valid_events(c) for c in chunks) and sum(len(c) for c in chunks) == len(ev)
+    if kind == "dat":
+        return ok
+    t, channel, edge = read_triggers(path)
+    ok = ok and _valid_triggers(t, channel, edge)
+    pairs = int(np.sum(channel == TRIGGER_CHANNEL)) // 2
+    frames = _frames_dir(path.parent, min(max(pairs, 1), MAX_TRIGGER_FRAMES))
+    margin = 0.001
+    with open_trigger_recording(path, frames, TRIGGER_CHANNEL) as rec:
+        for fr in rec.iter_frames(margin=margin):
+            ok = (ok and _valid_image(fr.image) and fr.t_end > fr.t_begin
+                  and matches(fr.events, fr.t_begin - margin, fr.t_end + margin))
+    return ok
 
 
 def run_case(kind: str, path: pathlib.Path) -> tuple[str, str, float, int]:
