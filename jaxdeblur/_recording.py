@@ -639,6 +639,9 @@ class TriggerRecording(Recording):
                 f"{self.path}: unpaired trigger edge on channel {channel} at {t[k] / 1e6:.6f} s: {what} "
                 f"(rising = begin, falling = end{', inverted' if invert else ''})"
             )
+        if (zero := np.flatnonzero(t[1::2] <= t[0::2])).size:  # edges sorted: only equal times
+            raise InputError(f"{self.path}: exposure {int(zero[0])} on trigger channel {channel} has end <= begin "
+                             f"(both edges at {t[2 * int(zero[0])] / 1e6:.6f} s)")
         return t[0::2].astype(np.float64), t[1::2].astype(np.float64)
 
     def _frame_files(self, folder: pathlib.Path, suffixes, n_pairs: int, channel) -> list[pathlib.Path]:

@@ -153,3 +153,25 @@ def test_decoder_panics_become_input_errors(tmp_path):
     with pytest.raises(KeyboardInterrupt):  # other BaseExceptions pass through
         with wrap_errors(path, "aedat4"):
             raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize(
+    "fmt, ops, message",
+    [
+        # a rising and a falling edge at one time, inserted between the seed's exposures
+        ("raw_evt2", [("raw_word", 0.24552867684475788, 0.08635618631452391, 479),
+                      ("raw_word", 0.8062941273401397, 0.8319076409130133, 502)],
+         r"exposure 2 on trigger channel 0 has end <= begin \(both edges at 0\.049974 s\)"),
+        ("raw_evt3", [("truncate", 0.32007442792649443, 0.36655929420921873, 533),
+                      ("raw_word", 0.09531643980445459, 0.8217786302717126, 520)],
+         r"exposure 0 on trigger channel 0 has end <= begin \(both edges at 0\.006623 s\)"),
+    ],
+)
+def test_zero_length_trigger_exposure_is_refused(seeds, tmp_path, fmt, ops, message):
+    """A trigger-paired recording took a rising and a falling edge at one time as an exposure
+    of zero length (`t_end == t_begin`), which an HDF5 recording refuses (`exposure end <=
+    begin`) and no writer makes."""
+    path = _mutated(seeds, tmp_path, fmt, ops)
+    with pytest.raises(InputError, match=message) as info:
+        fuzz.read_case(fmt, path)
+    assert "\n" not in str(info.value) and str(info.value).startswith(f"{path}: ")
