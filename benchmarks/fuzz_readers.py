@@ -1,10 +1,12 @@
 """Fuzzed readers: at least N mutated files, each read in a worker process.
 
-    nice -n 10 python benchmarks/fuzz_readers.py [--cases 10000] [--seed 0] [--timeout 10]
+    nice -n 10 python benchmarks/fuzz_readers.py [--cases 14000] [--seed 0] [--timeout 10]
 
 Seeds: a small valid file of every format `tests/helpers/fuzz.py` writes (text, csv, npz,
-compressed npz, DSEC and flat HDF5, HDF5 recording, PNG, npy) and, where a `shared/data` folder
-beside the checkout has them, the real AEDAT4 recordings of at most 2 MB. Each case copies a seed, applies 1-3
+compressed npz, DSEC and flat HDF5, HDF5 recording, PNG, npy, Prophesee RAW in EVT 2.0, 2.1 and
+3.0 with trigger edges, Prophesee DAT) and, where a `shared/data` folder beside the checkout has
+them, the real AEDAT4 recordings of at most 2 MB: 14 seeds, so the default 14,000 cases give each
+1000. The cases cycle through the seeds. Each case copies a seed, applies 1-3
 mutations drawn from a seeded RNG (byte flips, truncation, 0x00/0xFF runs, insertions, and the
 format's structural ones) and reads it with the public reader in a worker whose address space
 is capped (`RLIMIT_AS`), with a per-case deadline: a hang kills and restarts the worker.
@@ -94,7 +96,7 @@ class Worker:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", type=int, default=10_000)
+    ap.add_argument("--cases", type=int, default=14_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeout", type=float, default=10.0, help="per-case deadline, s")
     ap.add_argument("--memory-gib", type=float, default=6.0, help="worker address-space cap, GiB")
