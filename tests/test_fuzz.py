@@ -167,6 +167,7 @@ def test_decoder_panics_become_input_errors(tmp_path):
          r"exposure 0 on trigger channel 0 has end <= begin \(both edges at 0\.006623 s\)"),
     ],
 )
+@pytest.mark.filterwarnings("ignore::jaxdeblur.UnsortedEventsWarning")  # the evt2 case's time high goes back
 def test_zero_length_trigger_exposure_is_refused(seeds, tmp_path, fmt, ops, message):
     """A trigger-paired recording took a rising and a falling edge at one time as an exposure
     of zero length (`t_end == t_begin`), which an HDF5 recording refuses (`exposure end <=
