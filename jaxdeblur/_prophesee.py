@@ -130,9 +130,9 @@ def read_header(path: pathlib.Path, dat: bool) -> Header:
         key, value = key.lower(), value.strip()
         if key == "geometry" and (m := re.fullmatch(r"(\d+)\s*[xX]\s*(\d+)", value)):
             size = (int(m[1]), int(m[2]))
-        elif key == "width" and value.isdigit():
+        elif key == "width" and value.isdecimal():
             width = int(value)
-        elif key == "height" and value.isdigit():
+        elif key == "height" and value.isdecimal():
             height = int(value)
         elif key == "evt" and not dat:
             encoding = _EVT_NAMES.get(value.lower(), encoding)
@@ -145,7 +145,7 @@ def read_header(path: pathlib.Path, dat: bool) -> Header:
             encoding = _EVT_NAMES[name.lower()]
             opts = dict(f.split("=", 1) for f in fields if "=" in f)
             legacy = opts.get("endianness", "").lower() == "legacy"
-            if opts.get("width", "").isdigit() and opts.get("height", "").isdigit():
+            if opts.get("width", "").isdecimal() and opts.get("height", "").isdecimal():
                 size = (int(opts["width"]), int(opts["height"]))
     if size is None and width is not None and height is not None:
         size = (width, height)

@@ -176,3 +176,17 @@ def test_zero_length_trigger_exposure_is_refused(seeds, tmp_path, fmt, ops, mess
     with pytest.raises(InputError, match=message) as info:
         fuzz.read_case(fmt, path)
     assert "\n" not in str(info.value) and str(info.value).startswith(f"{path}: ")
+
+
+def test_header_size_in_non_ascii_digits_is_not_a_size(tmp_path):
+    """`% width ¹` (byte 0xB9; headers are read as latin-1): `str.isdigit` accepts superscript digits, which `int` refuses, so the header
+    parser raised a bare conversion error ("invalid literal for int()"). Such a field is now
+    no size at all: the header's other fields (here `geometry`) give it."""
+    from tests.helpers import prophesee
+
+    x, y, t, p = np.array([1, 5]), np.array([2, 3]), np.array([10, 20]), np.array([1, 0])
+    path = tmp_path / "case.raw"
+    data = prophesee.encode_evt2(x, y, t, p, (64, 48), header_lines=["evt 2.0", "width 1", "height 48", "geometry 64x48"])
+    path.write_bytes(data.replace(b"width 1", b"width \xb9"))  # latin-1 superscript one
+    events = read_events(path)
+    assert events.sensor_size == (64, 48) and len(events) == 2
