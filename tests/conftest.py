@@ -26,6 +26,14 @@ def shared_data() -> pathlib.Path:
 os.environ.setdefault("JAXDEBLUR_CACHE_DIR", "off")
 
 
+@pytest.fixture(scope="session")
+def cli_env(tmp_path_factory) -> dict:
+    """Environment for command-line runs in child processes: the persistent compilation cache
+    on, in one folder for the test run, so runs of the same shapes compile once between them
+    (as a user's repeated runs do)."""
+    return dict(os.environ, JAXDEBLUR_CACHE_DIR=str(tmp_path_factory.mktemp("jax_cache")))
+
+
 # Fixtures whose tests are `slow`: the real recordings, and the 4-device run in a subprocess.
 SLOW_FIXTURES = {"shared_data", "sharded_run"}
 

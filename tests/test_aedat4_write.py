@@ -220,12 +220,12 @@ def moving_aedat4(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fuse", [0, 1])
-def test_cli_deblurs_a_moving_aedat4_recording(moving_aedat4, tmp_path, fuse):
+def test_cli_deblurs_a_moving_aedat4_recording(moving_aedat4, tmp_path, fuse, cli_env):
     seq, path = moving_aedat4
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "jaxdeblur.cli", "deblur", "--recording", str(path), "--out-dir", str(out)]
     run = subprocess.run(cmd + ["--fuse", str(fuse)], capture_output=True, text=True, timeout=900,
-                         env=os.environ | {"PYTHONPATH": str(pathlib.Path(jaxdeblur.__file__).parent.parent)})
+                         env=cli_env | {"PYTHONPATH": str(pathlib.Path(jaxdeblur.__file__).parent.parent)})
     assert run.returncode == 0, run.stderr[-2000:]
     assert "3 frames written" in run.stdout and "3 deblurred" in run.stdout
     report = json.loads((out / "report.json").read_text())

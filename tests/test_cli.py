@@ -1,7 +1,7 @@
+import os
 import subprocess
 import sys
 
-import jax
 import pytest
 
 from jaxdeblur.cli import build_parser, main
@@ -43,15 +43,18 @@ def test_console_script_entry_point_runs():
     assert out.returncode == 0 and out.stdout.strip()
 
 
-def test_bench_checks_accuracy_and_times_each_stage(tmp_path, capsys):
+def test_bench_checks_accuracy_and_times_each_stage(tmp_path):
+    """In its own process: the bench's first call must compile, whatever this process compiled
+    (clearing this process's caches instead would make every later test compile again)."""
     import json
 
     out = tmp_path / "bench.json"
-    jax.clear_caches()  # the bench's first call compiles, whatever earlier tests compiled
-    code = main(["bench", "--events", "100000", "--sensor-size", "320", "240", "--pattern", "circle",
-                 "--repeats", "1", "--deconv", "wiener", "--no-peers", "--json", str(out)])
-    assert code == 0, capsys.readouterr().err
-    assert "frames/s" in capsys.readouterr().out
+    run = subprocess.run(
+        [sys.executable, "-m", "jaxdeblur.cli", "bench", "--events", "100000", "--sensor-size", "320", "240",
+         "--pattern", "circle", "--repeats", "1", "--deconv", "wiener", "--no-peers", "--json", str(out)],
+        capture_output=True, text=True, env=dict(os.environ, JAXDEBLUR_CACHE_DIR="off"), timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert "frames/s" in run.stdout
     (row,) = json.loads(out.read_text())["rows"]
     assert row["events"] == 100_000
     # the simulated truth, not a timing, is what can be asserted
