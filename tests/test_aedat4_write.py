@@ -3,7 +3,6 @@ the rules of the format, and a moving simulated recording deblurred through the 
 
 import inspect
 import json
-import os
 import pathlib
 import subprocess
 import sys

@@ -2,7 +2,6 @@
 `jaxdeblur deblur --method edi` on the scene the demo writes, each in its own process."""
 
 import json
-import os
 import re
 import subprocess
 import sys
