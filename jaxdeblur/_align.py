@@ -374,6 +374,9 @@ def fuse(
         if H is None or not np.all(np.isfinite(H)):
             done("RANSAC found no homography")
             continue
+        if np.linalg.matrix_rank(H) < 3:  # degenerate matches (e.g. collinear): no inverse to refine or warp by
+            done("RANSAC's homography is singular (degenerate matches)")
+            continue
         inl = inl.ravel().astype(bool)
         rep = float(np.sqrt(np.mean(np.sum((apply_homography(H, src[inl]) - dst[inl]) ** 2, axis=1))))
         info.update(inliers=int(inl.sum()), reprojection_error=rep, homography=H)
@@ -396,7 +399,7 @@ def fuse(
                 refined = np.linalg.inv(W.astype(np.float64))
                 refined /= refined[2, 2]
                 ok = bool(np.all(np.isfinite(refined)))
-            except cv2.error:
+            except (cv2.error, np.linalg.LinAlgError):  # ECC failed, or its map is singular
                 ok, cc = False, math.nan
             timings["refine"] += clock() - t3
             if not ok:

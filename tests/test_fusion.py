@@ -324,6 +324,25 @@ def test_gate_rejects_bad_neighbour_and_keeps_unfused(restored, bad_neighbours, 
     assert psnr64(both.image, sharp) > psnr64(ref, sharp)
 
 
+def test_singular_homography_is_refused_not_raised(restored, monkeypatch):
+    """RANSAC can return a rank-deficient homography from degenerate (collinear) matches;
+    `fuse` inverted it for the ECC start and raised `LinAlgError` (found by
+    `benchmarks/fusion.py --gate`). The neighbour is now refused with the reason."""
+    import cv2
+
+    q, R = restored
+    singular = np.array([[1.0, 0.0, 2.0], [1.0, 0.0, 2.0], [0.0, 0.0, 1.0]])
+
+    def find_homography(src, dst, *args, **kwargs):
+        return singular, np.ones((len(src), 1), np.uint8)
+
+    monkeypatch.setattr(cv2, "findHomography", find_homography)
+    for gate in (True, False):
+        res = fusion.fuse(R[1], [R[2]], [q.shift(2, 1)], config=fusion.FusionConfig(gate=gate))
+        assert res.used == () and res.neighbours[0].reason == "RANSAC's homography is singular (degenerate matches)"
+        np.testing.assert_array_equal(res.image, R[1])
+
+
 def test_gate_rejects_a_wrong_prediction(restored):
     q, R = restored
     wrong = np.add(q.shift(2, 1), (30.0, 0.0))
