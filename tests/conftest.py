@@ -37,24 +37,15 @@ def cli_env(tmp_path_factory) -> dict:
 # Fixtures whose tests are `slow`: the real recordings, and the 4-device run in a subprocess.
 SLOW_FIXTURES = {"shared_data", "sharded_run"}
 
-# The longest test files (about 50 to 200 s each on 2 cores), longest first: the two workers
-# take whole files in collection order (`--no-loadscope-reorder`), so starting with these
-# keeps one worker from being left with a long file at the end.
-LONGEST_FIRST = ("test_estimate.py", "test_pipeline.py", "test_aedat4_write.py", "test_core_api.py",
-                 "test_sweep.py", "test_batch.py", "test_joint.py")
-
 
 def pytest_collection_modifyitems(config, items):
     """Mark `slow` every test that reads the real recordings (through any fixture) or starts a
-    Python subprocess, so `pytest -m "not slow"` is the quick in-process run; put the files of
-    `LONGEST_FIRST` first (a stable sort: each file's own order is kept)."""
+    Python subprocess, so `pytest -m "not slow"` is the quick in-process run."""
     for item in items:
         fn = getattr(item, "function", None)
         source = inspect.getsource(fn) if fn is not None else ""
         if SLOW_FIXTURES & set(item.fixturenames) or "subprocess." in source:
             item.add_marker(pytest.mark.slow)
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture(scope="module")
