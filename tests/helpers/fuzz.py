@@ -29,6 +29,7 @@ from jaxdeblur import _prophesee, open_recording, open_trigger_recording, read_t
 from jaxdeblur.io import iter_events
 
 from . import prophesee as hp
+from .checks import events_equal
 
 # ------------------------------------------------------------------------------------------
 # Seeds
@@ -641,11 +642,6 @@ def _read_prophesee(kind: str, path: pathlib.Path) -> bool:
         return _read_prophesee_blocks(kind, path)
 
 
-def _same_events(a: Events, b: Events) -> bool:
-    """The same events, field by field."""
-    return len(a) == len(b) and all(np.array_equal(getattr(a, k), getattr(b, k)) for k in "xytp")
-
-
 def _read_prophesee_blocks(kind: str, path: pathlib.Path) -> bool:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UnsortedEventsWarning)
@@ -656,7 +652,7 @@ def _read_prophesee_blocks(kind: str, path: pathlib.Path) -> bool:
     def matches(part: Events, t0: float, t1: float) -> bool:
         """`part` valid, in `[t0, t1)`, and (file in time order) all of the whole read's events there."""
         return (_valid_events(part) and bool(np.all((part.t >= t0) & (part.t < t1)))
-                and (not in_order or _same_events(part, ev.time_slice(t0, t1))))
+                and (not in_order or events_equal(part, ev.time_slice(t0, t1))))
 
     if np.any((ev.t >= 0.01) & (ev.t < 0.03)):
         ok = ok and matches(read_events(path, t_range=(0.01, 0.03)), 0.01, 0.03)
