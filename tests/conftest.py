@@ -1,9 +1,14 @@
 import inspect
 import os
 import pathlib
+import shutil
+import tempfile
+import uuid
 
 import jax
 import pytest
+
+from jaxdeblur import enable_compilation_cache
 
 # Strict dtype promotion: an implicit mix of dtypes in a JAX operation (int with float, real
 # with complex) raises in the tests instead of promoting silently: every cast in the package is explicit.
@@ -21,17 +26,30 @@ def shared_data() -> pathlib.Path:
     return SHARED_DATA
 
 
-# Tests run without the persistent compilation cache unless a test sets its own directory, so
-# the suite writes nothing to the user's cache folder (the CLI enables it by default).
-os.environ.setdefault("JAXDEBLUR_CACHE_DIR", "off")
+# One persistent compilation cache for the whole test run, in a fresh temporary folder: the two
+# xdist workers, and the command-line runs they start as child processes, compile each program
+# once between them (tests in different files often build the same estimator for the same
+# shapes). Nothing is written to the user's cache folder. The first process of the run (the
+# xdist controller, or the only process) names the folder; the workers inherit its environment;
+# it removes the folder at the end. A test that needs the cache off or elsewhere sets
+# `JAXDEBLUR_CACHE_DIR` for its child process.
+_RUN_ID = "JAXDEBLUR_TEST_RUN_ID"
 
 
-@pytest.fixture(scope="session")
-def cli_env(tmp_path_factory) -> dict:
-    """Environment for command-line runs in child processes: the persistent compilation cache
-    on, in one folder for the test run, so runs of the same shapes compile once between them
-    (as a user's repeated runs do)."""
-    return dict(os.environ, JAXDEBLUR_CACHE_DIR=str(tmp_path_factory.mktemp("jax_cache")))
+def _run_cache_dir() -> pathlib.Path:
+    return pathlib.Path(tempfile.gettempdir()) / f"jaxdeblur-tests-{os.environ[_RUN_ID]}"
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput"):
+        os.environ[_RUN_ID] = uuid.uuid4().hex
+    os.environ["JAXDEBLUR_CACHE_DIR"] = str(_run_cache_dir())
+    enable_compilation_cache(_run_cache_dir())
+
+
+def pytest_unconfigure(config):
+    if not hasattr(config, "workerinput"):  # the workers have finished
+        shutil.rmtree(_run_cache_dir(), ignore_errors=True)
 
 
 # Fixtures whose tests are `slow`: the real recordings, and the 4-device run in a subprocess.

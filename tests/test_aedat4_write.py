@@ -3,6 +3,7 @@ the rules of the format, and a moving simulated recording deblurred through the 
 
 import inspect
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from jaxdeblur import (
     read_recording,
     write_recording,
 )
+from helpers.scenes import moving_sequence, write_moving_recording
 
 SENSOR = (20, 15)
 
@@ -193,43 +195,36 @@ def test_without_dv_processing_writing_aedat4_says_what_to_install(tmp_path, mon
 # ------------------------------------------------------------------------------------------
 # A moving simulated recording in AEDAT4, deblurred through the command line
 
-MOVING_SENSOR = (96, 72)
-MOVING_BLUR = 14.0  # px per exposure
-# PSNR (dB) against the sharp reference, measured on this recording (frames 0, 1, 2):
-#   blurred input (8-bit, as stored)   20.85  20.97  20.45
-#   deblurred, --fuse 0                27.45  24.45  27.01   (gain 6.60  3.48  6.56)
-#   deblurred, --fuse 1                27.45  24.45  27.01   (every neighbour refused by the
-#                                      fusion checks: total variation, or misaligned)
-# The asserted gain is half the measured one, per frame. With blur_length=10 px (seed 0) the
-# estimator found no motion in two frames and lost 3.9 dB on the third, so 14 px is used.
-MIN_GAIN_DB = (3.3, 1.7, 3.3)
+# PSNR (dB) against the sharp reference, measured on `moving_sequence()` (frames 0, 1, 2):
+#   blurred input (8-bit, as stored)   19.47  19.15  18.67
+#   deblurred, --fuse 0                32.53  32.69  37.93   (gain 13.06 13.54 19.26)
+#   deblurred, --fuse 1                33.05  35.06  37.56   (gain 13.58 15.91 18.89; all four
+#                                      neighbours used)
+# The asserted gain is half the measured one, per frame.
+MIN_GAIN_DB = (6.5, 6.7, 9.4)
 
 
 @pytest.fixture(scope="module")
 def moving_aedat4(tmp_path_factory):
-    """A camera moving on a circle (3 exposures of 40 ms, 10 ms apart), written as AEDAT4 with
-    its ground truth; `t_begin` keeps every event time >= 0, as AEDAT4 needs."""
-    seq = jaxdeblur.simulate_sequence("camera", "circle", n_frames=3, sensor_size=MOVING_SENSOR,
-                                      blur_length=MOVING_BLUR, t_begin=0.1, seed=1)
-    path = tmp_path_factory.mktemp("aedat4") / "moving.aedat4"
-    write_recording(path, seq.events, np.stack([f.blurred for f in seq.frames]),
-                    [f.t_begin for f in seq.frames], [f.t_end for f in seq.frames])
-    return seq, path
+    """The shared moving scene (tests/helpers/scenes.py) written as AEDAT4, and its truth."""
+    path = write_moving_recording(tmp_path_factory.mktemp("aedat4") / "moving.aedat4")
+    return moving_sequence(), path
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fuse", [0, 1])
-def test_cli_deblurs_a_moving_aedat4_recording(moving_aedat4, tmp_path, fuse, cli_env):
+def test_cli_deblurs_a_moving_aedat4_recording(moving_aedat4, tmp_path, fuse):
     seq, path = moving_aedat4
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "jaxdeblur.cli", "deblur", "--recording", str(path), "--out-dir", str(out)]
     run = subprocess.run(cmd + ["--fuse", str(fuse)], capture_output=True, text=True, timeout=900,
-                         env=cli_env | {"PYTHONPATH": str(pathlib.Path(jaxdeblur.__file__).parent.parent)})
+                         env=os.environ | {"PYTHONPATH": str(pathlib.Path(jaxdeblur.__file__).parent.parent)})
     assert run.returncode == 0, run.stderr[-2000:]
     assert "3 frames written" in run.stdout and "3 deblurred" in run.stdout
     report = json.loads((out / "report.json").read_text())
     assert report["fuse"] == fuse
     assert [e["status"] for e in report["frames"]] == ["deblurred"] * 3
+    used = 0
     for i, (entry, frame) in enumerate(zip(report["frames"], seq.frames)):
         assert entry["frame"] == i
         assert entry["exposure_s"] == [round(frame.t_begin, 6), round(frame.t_end, 6)]
@@ -242,5 +237,7 @@ def test_cli_deblurs_a_moving_aedat4_recording(moving_aedat4, tmp_path, fuse, cl
             assert fusion["neighbour_frames"] == [j for j in (i - 1, i + 1) if 0 <= j < 3]
             assert len(fusion["neighbours"]) == len(fusion["neighbour_frames"])
             assert all(isinstance(n["used"], bool) and n["reason"] for n in fusion["neighbours"])
+            used += sum(n["used"] for n in fusion["neighbours"])
         else:
             assert "fusion" not in entry
+    assert used >= 3 or not fuse  # measured: all 4 neighbours pass the fusion checks

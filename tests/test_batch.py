@@ -10,7 +10,6 @@ and `min_length` elsewhere), so the batched estimator compiles once for the modu
 
 import json
 import os
-import pathlib
 import subprocess
 import sys
 

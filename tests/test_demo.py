@@ -17,17 +17,17 @@ def _image(path):
     return jaxdeblur.read_image(path)[0]
 
 
-def _cli(*args, cwd, env):
+def _cli(*args, cwd):
     out = subprocess.run([sys.executable, "-m", "jaxdeblur.cli", *args], capture_output=True, text=True,
-                         cwd=cwd, env=env, timeout=600)
+                         cwd=cwd, timeout=600)
     assert out.returncode == 0, out.stderr
     return out.stdout
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory, cli_env):
+def demo(tmp_path_factory):
     d = tmp_path_factory.mktemp("demo")
-    stdout = _cli("demo", "--out-dir", str(d / "demo_out"), cwd=d, env=cli_env)
+    stdout = _cli("demo", "--out-dir", str(d / "demo_out"), cwd=d)
     return d / "demo_out", stdout
 
 
@@ -49,12 +49,12 @@ def test_demo_prints_and_writes_its_psnr_gain(demo):
     assert report["exposure_s"] == pytest.approx([meta["t_begin"], meta["t_end"]])
 
 
-def test_edi_end_to_end_on_the_demo_scene(demo, tmp_path, cli_env):
+def test_edi_end_to_end_on_the_demo_scene(demo, tmp_path):
     out, _ = demo
     meta = json.loads((out / "meta.json").read_text())
     _cli("deblur", "--events", str(out / meta["events_file"]), "--frame", str(out / "blurred.png"),
          "--exposure", str(meta["t_begin"]), str(meta["t_end"]), "--method", "edi",
-         "--out", str(tmp_path / "edi.png"), cwd=tmp_path, env=cli_env)
+         "--out", str(tmp_path / "edi.png"), cwd=tmp_path)
     sharp = _image(out / "sharp.png")
     gain = jaxdeblur.psnr(sharp, _image(tmp_path / "edi.png")) - jaxdeblur.psnr(
         sharp, _image(out / "blurred.png"))

@@ -1,8 +1,10 @@
 """Kernel estimation end to end on the simulator (accuracy targets of issue 3), result codes,
 transforms (jit, vmap over sigma, grad), the host API and the still DAVIS346 recordings.
 
-One `KernelConfig` (the defaults) for the simulated scenes, so the estimator compiles once per
-bucket; each scene is simulated once per module.
+The simulated accuracy scenes (320x240, the default `KernelConfig`) are estimated together in
+one `estimate_kernels` call: one padded length, one compiled program for all of them (the
+batched route equals `estimate_kernel` frame by frame, tests/test_batch.py; on these scenes it
+gives the same figures to the digits quoted). Each scene is simulated once per module.
 """
 
 import json
@@ -16,7 +18,7 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from jaxdeblur import simulate
+from jaxdeblur import estimate_kernels, simulate
 from jaxdeblur import compiler_options
 from jaxdeblur._errors import InputError
 from jaxdeblur._estimate import (
@@ -47,14 +49,32 @@ def _centre_error(est: KernelEstimate, sim) -> float:
     return float(np.hypot(*(kernel_centre(est.kernel) - kernel_centre(sim.kernel))))
 
 
+# name -> simulate(image, pattern, **settings): the accuracy scenes.
+SCENES = {
+    **{pattern: ("camera", pattern, dict(blur_length=40.0, seed=0)) for pattern in PATTERNS},
+    "long": ("camera", "spiral", dict(blur_length=60.0, seed=3)),
+    "short": ("camera", "spiral", dict(blur_length=20.0, seed=4)),
+    "noise": ("camera", "circle", dict(blur_length=40.0, threshold_sigma=0.03, background_rate=20.0,
+                                       hot_pixels=5, seed=1)),
+    # about 100k events per exposure with thresholds near 0.5 (DAVIS346-like sparsity)
+    "sparse": ("coffee", "wave", dict(blur_length=40.0, contrast_threshold=(0.7, 0.7), seed=2)),
+    "fov": ("brick", "line", dict(blur_length=40.0, seed=2, render="bandlimited", optical_blur=0.5)),
+}
+
+
 @pytest.fixture(scope="module")
-def clean():
-    """The four paths, 40 px blur, 320x240, noise-free, and their estimates."""
-    out = {}
-    for pattern in PATTERNS:
-        sim = simulate("camera", pattern, blur_length=40.0, seed=0)
-        out[pattern] = (sim, estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG))
-    return out
+def estimated():
+    """name -> (the simulated scene, its estimate), all scenes in one batched call."""
+    sims = {name: simulate(image, pattern, **kw) for name, (image, pattern, kw) in SCENES.items()}
+    ests = estimate_kernels([(sim.events, sim.t_begin, sim.t_end) for sim in sims.values()],
+                            config=CONFIG)
+    return {name: (sim, est) for (name, sim), est in zip(sims.items(), ests)}
+
+
+@pytest.fixture(scope="module")
+def clean(estimated):
+    """The four paths, 40 px blur, noise-free, and their estimates."""
+    return {pattern: estimated[pattern] for pattern in PATTERNS}
 
 
 @pytest.mark.parametrize("pattern", PATTERNS)
@@ -69,9 +89,8 @@ def test_accuracy_clean(clean, pattern):
     assert all(r in ("successful", "max_steps_reached", "re_solved") for r in est.result_names)
 
 
-def test_accuracy_long_blur():
-    sim = simulate("camera", "spiral", blur_length=60.0, seed=3)
-    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+def test_accuracy_long_blur(estimated):
+    sim, est = estimated["long"]
     err = _velocity_errors(est, sim)
     # measured: median error 0.64 %, NCC 0.9825, centre 0.090 px
     assert np.median(err) <= 0.015, f"median velocity error {np.median(err):.4f}"
@@ -79,12 +98,11 @@ def test_accuracy_long_blur():
     assert _centre_error(est, sim) <= 0.2
 
 
-def test_kernel_accuracy_short_blur():
+def test_kernel_accuracy_short_blur(estimated):
     """20 px paths: 3 px per window. The kernel meets the issue's NCC and centre targets; the
     per-window velocity error does not (2 to 6 %: about 0.1 px per window, see
     docs/results_notes.md#kernel_estimationmd), so it is not asserted here."""
-    sim = simulate("camera", "spiral", blur_length=20.0, seed=4)
-    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+    sim, est = estimated["short"]
     assert est.motion
     # measured: NCC 0.9685, centre 0.044 px (median velocity error 6.7 %)
     assert kernel_ncc(est.kernel, sim.kernel) >= 0.93
@@ -109,10 +127,8 @@ def test_kernel_reblurs_the_sharp_frame(clean):
     assert e_est < 0.1 * e_none, (e_est, e_none)
 
 
-def test_accuracy_with_sensor_noise():
-    sim = simulate("camera", "circle", blur_length=40.0, threshold_sigma=0.03,
-                   background_rate=20.0, hot_pixels=5, seed=1)
-    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+def test_accuracy_with_sensor_noise(estimated):
+    sim, est = estimated["noise"]
     err = _velocity_errors(est, sim)
     # measured: median error 0.68 %, NCC 0.9983, centre 0.011 px
     assert np.median(err) <= 0.015, f"median velocity error {np.median(err):.4f}"
@@ -120,14 +136,15 @@ def test_accuracy_with_sensor_noise():
     assert _centre_error(est, sim) <= 0.03
 
 
-def test_accuracy_sparse_events():
+def test_accuracy_sparse_events(estimated):
     """About 100k events per exposure with thresholds near 0.5 (DAVIS346-like sparsity)."""
-    sim = simulate("coffee", "wave", blur_length=40.0, contrast_threshold=(0.7, 0.7), seed=2)
+    sim, est = estimated["sparse"]
     n = len(sim.events.time_slice(sim.t_begin, sim.t_end))
     assert 80_000 <= n <= 150_000, n
-    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
     err = _velocity_errors(est, sim)
+    # measured: median error 1.27 %, NCC 0.9814
     assert np.median(err) <= 0.03, f"median velocity error {np.median(err):.4f}"
+    assert kernel_ncc(est.kernel, sim.kernel) >= 0.96
 
 
 # ---------------------------------------------------------------------------- result codes
@@ -300,18 +317,17 @@ def test_curvature_weighted_fit_follows_a_turning_path():
     np.testing.assert_allclose(fit, spiral, atol=1e-3)
 
 
-def test_field_of_view_does_not_pull_a_weak_direction():
+def test_field_of_view_does_not_pull_a_weak_direction(estimated):
     """Brick's texture barely constrains y (its x gradients hold 4x the energy): along a
     straight 30 degree path the sensor border's edge (fixed in the IWE at zero motion)
     pulled vy 6 % short (`fov_taper=0`); with the taper the median error is about 1 %."""
-    sim = simulate("brick", "line", blur_length=40.0, seed=2, render="bandlimited",
-                   optical_blur=0.5)
-    est = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=CONFIG)
+    sim, est = estimated["fov"]
     err = _velocity_errors(est, sim)
+    # measured: median error 0.78 %, vy bias +0.38 %
     assert np.median(err) <= 0.015, err
     truth = sim.velocity(est.window_times)
     bias = np.mean(est.velocities[:, 1] - truth[:, 1]) / abs(truth[0, 1])
-    assert abs(bias) < 0.02, bias
+    assert abs(bias) < 0.01, bias
 
 
 def test_neighbour_prediction_is_exact_for_cubic_motion():
@@ -378,7 +394,6 @@ def test_config_fields():
 def test_still_recordings_give_a_delta_or_no_motion(shared_data):
     """The first four frames of both still DAVIS346 recordings, all in one batched call (one
     compile; the batched path equals the per-frame one, tests/test_batch.py)."""
-    from jaxdeblur._batch import estimate_kernels
     from jaxdeblur.io import read_recording
 
     items = []

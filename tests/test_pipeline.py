@@ -8,6 +8,7 @@ import pytest
 from jaxdeblur import DeblurConfig, Events, deblur, psnr, read_image, simulate, write_events
 from jaxdeblur.cli import main
 from jaxdeblur.io import ImageInfo, write_image
+from helpers.scenes import moving_sequence, write_moving_recording
 
 
 @pytest.fixture(scope="module")
@@ -179,14 +180,10 @@ def test_a_chunk_of_a_recording_deblurs_only_its_frames(shared_data, tmp_path):
 
 @pytest.fixture(scope="module")
 def moving_recording(tmp_path_factory):
-    """A simulated moving camera written as an HDF5 recording (frames + events)."""
-    from jaxdeblur import simulate_sequence, write_recording
-
-    seq = simulate_sequence("camera", "circle", n_frames=3, sensor_size=(160, 120), blur_length=20.0, seed=1)
-    path = tmp_path_factory.mktemp("rec") / "moving.h5"
-    write_recording(path, seq.events, np.stack([f.blurred for f in seq.frames]),
-                    [f.t_begin for f in seq.frames], [f.t_end for f in seq.frames])
-    return seq, path
+    """The shared moving scene (tests/helpers/scenes.py) as an HDF5 recording, and its truth.
+    Its deblurring with and without fusion through the command line is tested on the same scene
+    in AEDAT4 (tests/test_aedat4_write.py)."""
+    return moving_sequence(), write_moving_recording(tmp_path_factory.mktemp("rec") / "moving.h5")
 
 
 def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_path):
@@ -208,22 +205,6 @@ def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_p
         out, _ = read_image(tmp_path / entry["output"])
         np.testing.assert_allclose(out, ref.image, atol=0.5 / 255 + 1e-6)
         assert psnr(frame.sharp, out) > psnr(frame.sharp, frame.blurred) + 3.0
-
-
-def test_cli_fuses_neighbours_of_a_moving_recording(moving_recording, tmp_path, capsys):
-    seq, path = moving_recording
-    assert main(["deblur", "--recording", str(path), "--out-dir", str(tmp_path), "--fuse", "1"]) == 0
-    assert "3 deblurred" in capsys.readouterr().out
-    report = json.loads((tmp_path / "report.json").read_text())
-    assert report["fuse"] == 1
-    for i, entry in enumerate(report["frames"]):
-        fusion = entry["fusion"]
-        expected = [j for j in (i - 1, i + 1) if 0 <= j < 3]
-        assert fusion["neighbour_frames"] == expected
-        assert len(fusion["neighbours"]) == len(expected)
-        assert all(isinstance(n["used"], bool) and n["reason"] for n in fusion["neighbours"])
-        out, _ = read_image(tmp_path / entry["output"])
-        assert psnr(seq.frames[i].sharp, out) > psnr(seq.frames[i].sharp, seq.frames[i].blurred) + 3.0
 
 
 def test_cli_shards_a_recording_over_forced_host_devices(moving_recording, tmp_path):
