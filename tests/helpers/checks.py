@@ -7,10 +7,11 @@ import numpy as np
 from jaxdeblur import Events
 
 
-def events_equal(a: Events, b: Events) -> bool:
-    """Whether two event sets are identical (sensor size and every `x`, `y`, `t`, `p` value);
-    `same_events` asserts it field by field."""
-    return a.sensor_size == b.sensor_size and all(np.array_equal(getattr(a, k), getattr(b, k)) for k in "xytp")
+def events_equal(a: Events, b: Events, *, sensor_size: bool = True) -> bool:
+    """Whether two event sets are identical: every `x`, `y`, `t`, `p` value, and the sensor size
+    unless `sensor_size=False`; `same_events` asserts it field by field."""
+    return ((not sensor_size or a.sensor_size == b.sensor_size)
+            and all(np.array_equal(getattr(a, k), getattr(b, k)) for k in "xytp"))
 
 
 def same_events(a: Events, b: Events) -> None:

@@ -650,9 +650,12 @@ def _read_prophesee_blocks(kind: str, path: pathlib.Path) -> bool:
     ok = _valid_events(ev)
 
     def matches(part: Events, t0: float, t1: float) -> bool:
-        """`part` valid, in `[t0, t1)`, and (file in time order) all of the whole read's events there."""
+        """`part` valid, in `[t0, t1)`, and (file in time order) all of the whole read's events
+        there. Not necessarily the whole read's sensor size: where a header states no geometry,
+        the size is inferred from the events read (docs/contract.md, formats), so a slice
+        without the file's outermost events infers a smaller one."""
         return (_valid_events(part) and bool(np.all((part.t >= t0) & (part.t < t1)))
-                and (not in_order or events_equal(part, ev.time_slice(t0, t1))))
+                and (not in_order or events_equal(part, ev.time_slice(t0, t1), sensor_size=False)))
 
     if np.any((ev.t >= 0.01) & (ev.t < 0.03)):
         ok = ok and matches(read_events(path, t_range=(0.01, 0.03)), 0.01, 0.03)
