@@ -97,9 +97,10 @@ def thin(events: jd.Events, n: int, seed: int) -> jd.Events:
                      events.sensor_size, source="thinned")
 
 
-def eventcv_events(sim, scene: suites.Scene) -> jd.Events:
-    """Events from `eventcv.simulate` (its default pixel model and noise) on the simulation's own
-    noise-free sub-frames over the simulated span, so that jaxdeblur's ground truth holds."""
+def eventcv_events(sim, scene: suites.Scene, **pixel) -> jd.Events:
+    """Events from `eventcv.simulate` (its default pixel model and noise, or the settings in
+    `pixel`, e.g. `cutoff_hz`) on the simulation's own noise-free sub-frames over the simulated
+    span, so that jaxdeblur's ground truth holds."""
     import eventcv
 
     t0 = sim.t_begin - MARGIN * scene.exposure
@@ -109,14 +110,15 @@ def eventcv_events(sim, scene: suites.Scene) -> jd.Events:
     n = int(np.ceil(steps.sum() / 0.25)) + 1  # <= 0.25 px of motion between frames
     times = np.linspace(t0 + 1e-9, t1 - 1e-9, max(n, 16))
     frames = np.stack([np.clip(grey(sim.frame_at(float(t))), 0, 1) for t in times])
-    stream = eventcv.simulate(frames, fps=1.0 / (times[1] - times[0]), seed=scene.seed)
+    stream = eventcv.simulate(frames, fps=1.0 / (times[1] - times[0]), seed=scene.seed, **pixel)
     a = stream.numpy()  # [n, 4] x, y, t (us from the first frame), p
     return jd.Events(a[:, 0].astype(np.int32), a[:, 1].astype(np.int32), times[0] + a[:, 2] * 1e-6,
                      np.where(a[:, 3] > 0, 1, -1).astype(np.int8), scene.sensor_size, source="eventcv")
 
 
-def build(scene: suites.Scene):
-    """`(sim, events)`: the jaxdeblur simulation (frames and truth) and the events to estimate from."""
+def build(scene: suites.Scene, **pixel):
+    """`(sim, events)`: the jaxdeblur simulation (frames and truth) and the events to estimate from
+    (`pixel`: `eventcv.simulate` settings for an eventcv scene)."""
     img, path = source(scene.image), scene.path  # a built-in path scales and centres itself
     if isinstance(path, suites.Shake):
         img = fit_source(img, scene)
@@ -126,7 +128,7 @@ def build(scene: suites.Scene):
                       blur_length=scene.blur_length, margin=MARGIN, contrast_threshold=threshold,
                       threshold_sigma=scene.threshold_sigma, background_rate=scene.background_rate,
                       seed=scene.seed, **CAMERA)
-    events = eventcv_events(sim, scene) if scene.simulator == "eventcv" else sim.events
+    events = eventcv_events(sim, scene, **pixel) if scene.simulator == "eventcv" else sim.events
     if scene.events:  # the count is per exposure: scale it to the simulated span
         n_exp = max(len(events.time_slice(sim.t_begin, sim.t_end)), 1)
         events = thin(events, round(scene.events * len(events) / n_exp), scene.seed)

@@ -1,0 +1,91 @@
+"""How the photoreceptor's bandwidth shortens the estimated speed (issue 14, item 2).
+
+    python benchmarks/bandwidth.py           # 2 images x 2 paths x 4 cut-offs x 2 speeds
+    python benchmarks/bandwidth.py --quick   # gravel, wave, 3 cut-offs, 2500 px/s
+
+Events from `eventcv.simulate`, whose pixel is a first-order low-pass of log intensity with the
+cut-off `cutoff_hz` for a white pixel (lower in darker pixels), with its default noise otherwise;
+the frames and the truth from jaxdeblur's simulator (`benchmarks/heldout.py`'s `build`: the same
+sub-frames, at most 0.25 px apart). Paths: a straight line at constant speed, and the wave (its
+velocity turning inside the exposure); images: camera (large structures) and gravel (fine
+texture); 240x180, 40 ms exposures; the speed is the path length over the exposure. All scenes
+are estimated in one `estimate_kernels` call with the default `KernelConfig`.
+
+Per (cut-off, speed): the median over the windows of |v_est| / |v_true|, for the per-window
+solves (raw) and after the refit, next to speed x tau, the white pixel's lag in px
+(tau = 1 / (2 pi cutoff)). Nothing here is tuned. Writes
+`benchmarks/results/bandwidth{,_quick}.{json,md}`.
+"""
+
+import argparse
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402
+import heldout  # noqa: E402
+import suites  # noqa: E402
+
+import jaxdeblur as jd  # noqa: E402
+
+EXPOSURE = 0.04  # s
+SENSOR = (240, 180)
+
+
+def speed_ratio(velocities: np.ndarray, truth: np.ndarray) -> float:
+    """Median over windows of |v| / |v_true| (`[N, 2]` px/s each)."""
+    return float(np.median(np.linalg.norm(velocities, axis=1) / np.linalg.norm(truth, axis=1)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    rec = _common.record()
+    start = time.time()
+    images, paths = (("gravel",), ("wave",)) if args.quick else (("camera", "gravel"), ("line", "wave"))
+    cutoffs = (30.0, 200.0, 1e5) if args.quick else (30.0, 100.0, 200.0, 1e5)  # Hz
+    speeds = (2500.0,) if args.quick else (750.0, 2500.0)  # px/s
+    grid = [(i, p, c, v) for i in images for p in paths for c in cutoffs for v in speeds]
+    items, sims = [], []
+    for k, (image, path, cutoff, speed) in enumerate(grid):
+        scene = suites.Scene(f"{image}/{path}/{cutoff:g}Hz/{speed:g}", image, path, seed=k,
+                             sensor_size=SENSOR, blur_length=speed * EXPOSURE, exposure=EXPOSURE,
+                             simulator="eventcv")
+        sim, events = heldout.build(scene, cutoff_hz=cutoff)
+        sims.append(sim)
+        items.append((events, sim.t_begin, sim.t_end))
+        print(f"{scene.name}: {len(events.time_slice(sim.t_begin, sim.t_end)):,} events", flush=True)
+    estimates = jd.estimate_kernels(items, config=jd.KernelConfig())
+    rows = []
+    for (image, path, cutoff, speed), sim, est, (events, t0, t1) in zip(grid, sims, estimates, items):
+        truth = sim.velocity(est.window_times)
+        row = {"image": image, "path": path, "cutoff_hz": cutoff, "speed_px_per_s": speed, "events": len(events.time_slice(t0, t1)),
+               "lag_px": speed / (2 * np.pi * cutoff), "motion": bool(est.motion),
+               "ratio_raw": speed_ratio(est.window_velocities, truth),
+               "ratio_refit": speed_ratio(est.velocities, truth),
+               "kernel_ncc": float(jd.kernel_ncc(est.kernel, sim.kernel))}
+        rows.append(row)
+        print(f"{image:7s} {path:5s} cutoff {cutoff:8g} Hz  speed {speed:6g} px/s  lag {row['lag_px']:6.2f} px  "
+              f"ratio raw {row['ratio_raw']:.3f} refit {row['ratio_refit']:.3f}  NCC {row['kernel_ncc']:.3f}",
+              flush=True)
+    wall = time.time() - start
+    md = ["# Speed shortfall under the photoreceptor's low-pass (eventcv.simulate)", "",
+          f"{SENSOR[0]}x{SENSOR[1]}, {1e3 * EXPOSURE:g} ms exposures, default `KernelConfig`; events from `eventcv.simulate` "
+          "with the cut-off below and its default noise. Ratio: median over windows of |v_est| / "
+          "|v_true| (1 is right). Lag: speed / (2 pi cut-off), the white pixel's delay in px "
+          "(darker pixels lag more).", "",
+          "| image | path | cut-off, Hz | speed, px/s | lag, px | events | ratio, per-window | ratio, refit | kernel NCC |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    md += [f"| {r['image']} | {r['path']} | {r['cutoff_hz']:g} | {r['speed_px_per_s']:g} | {r['lag_px']:.2f} | {r['events']:,} | "
+           f"{r['ratio_raw']:.3f} | {r['ratio_refit']:.3f} | {r['kernel_ncc']:.3f} |" for r in rows]
+    stem = "bandwidth_quick" if args.quick else "bandwidth"
+    js, mdp = _common.write_results(stem, {"rows": rows}, md, rec, wall)
+    print("wrote", js, mdp)
+
+
+if __name__ == "__main__":
+    main()
