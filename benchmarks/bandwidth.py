@@ -13,7 +13,9 @@ are estimated in one `estimate_kernels` call with the default `KernelConfig`.
 
 Per (cut-off, speed): the median over the windows of |v_est| / |v_true|, for the per-window
 solves (raw) and after the refit, next to speed x tau, the white pixel's lag in px
-(tau = 1 / (2 pi cutoff)). Nothing here is tuned. Writes
+(tau = 1 / (2 pi cutoff)), and the kernel NCC against the true kernel. Then the delay test: the
+wave scenes at 200 Hz estimated again with every event time moved earlier by `d` (0 to 2.4 ms),
+to see whether the pixel's delay explains the error. Nothing here is tuned. Writes
 `benchmarks/results/bandwidth{,_quick}.{json,md}`.
 """
 
@@ -33,6 +35,8 @@ import jaxdeblur as jd  # noqa: E402
 
 EXPOSURE = 0.04  # s
 SENSOR = (240, 180)
+DELAY_CUTOFF = 200.0  # Hz, eventcv's default
+SHIFTS = (0.0, 0.4e-3, 0.8e-3, 1.2e-3, 1.6e-3, 2.4e-3)  # s, event times moved earlier
 
 
 def speed_ratio(velocities: np.ndarray, truth: np.ndarray) -> float:
@@ -59,6 +63,12 @@ def main() -> None:
         sims.append(sim)
         items.append((events, sim.t_begin, sim.t_end))
         print(f"{scene.name}: {len(events.time_slice(sim.t_begin, sim.t_end)):,} events", flush=True)
+    # (scene index, shift) of the delay test's extra estimates
+    shifted = [(k, d) for k, (_, path, cutoff, _) in enumerate(grid)
+               if path == "wave" and cutoff == DELAY_CUTOFF for d in SHIFTS[1:]]
+    for k, d in shifted:
+        ev = items[k][0]
+        items.append((jd.Events(ev.x, ev.y, ev.t - d, ev.p, ev.sensor_size), *items[k][1:]))
     estimates = jd.estimate_kernels(items, config=jd.KernelConfig())
     rows = []
     for (image, path, cutoff, speed), sim, est, (events, t0, t1) in zip(grid, sims, estimates, items):
@@ -72,6 +82,20 @@ def main() -> None:
         print(f"{image:7s} {path:5s} cutoff {cutoff:8g} Hz  speed {speed:6g} px/s  lag {row['lag_px']:6.2f} px  "
               f"ratio raw {row['ratio_raw']:.3f} refit {row['ratio_refit']:.3f}  NCC {row['kernel_ncc']:.3f}",
               flush=True)
+    unshifted = sorted({k for k, _ in shifted})
+    delay_cases = [(k, 0.0, estimates[k]) for k in unshifted]
+    delay_cases += [(k, d, est) for (k, d), est in zip(shifted, estimates[len(grid):])]
+    delays = []
+    for k, d, est in delay_cases:
+        image, _, _, speed = grid[k]
+        truth = sims[k].velocity(est.window_times)
+        delays.append({"image": image, "speed_px_per_s": speed, "shift_s": d,
+                       "ratio_refit": speed_ratio(est.velocities, truth),
+                       "kernel_ncc": float(jd.kernel_ncc(est.kernel, sims[k].kernel))})
+    delays.sort(key=lambda r: (r["image"], r["speed_px_per_s"], r["shift_s"]))
+    for r in delays:
+        print(f"delay {r['image']:7s} {r['speed_px_per_s']:6g} px/s  events {1e3 * r['shift_s']:.1f} ms earlier: "
+              f"ratio {r['ratio_refit']:.3f}  NCC {r['kernel_ncc']:.3f}", flush=True)
     wall = time.time() - start
     md = ["# Speed shortfall under the photoreceptor's low-pass (eventcv.simulate)", "",
           f"{SENSOR[0]}x{SENSOR[1]}, {1e3 * EXPOSURE:g} ms exposures, default `KernelConfig`; events from `eventcv.simulate` "
@@ -82,8 +106,13 @@ def main() -> None:
           "|---|---|---|---|---|---|---|---|---|"]
     md += [f"| {r['image']} | {r['path']} | {r['cutoff_hz']:g} | {r['speed_px_per_s']:g} | {r['lag_px']:.2f} | {r['events']:,} | "
            f"{r['ratio_raw']:.3f} | {r['ratio_refit']:.3f} | {r['kernel_ncc']:.3f} |" for r in rows]
+    md += ["", f"Delay test: the wave scenes at {DELAY_CUTOFF:g} Hz (white pixel time constant "
+           f"{1e3 / (2 * np.pi * DELAY_CUTOFF):.2f} ms) with every event time moved earlier by the shift.", "",
+           "| image | speed, px/s | shift, ms | ratio, refit | kernel NCC |", "|---|---|---|---|---|"]
+    md += [f"| {r['image']} | {r['speed_px_per_s']:g} | {1e3 * r['shift_s']:.1f} | {r['ratio_refit']:.3f} | "
+           f"{r['kernel_ncc']:.3f} |" for r in delays]
     stem = "bandwidth_quick" if args.quick else "bandwidth"
-    js, mdp = _common.write_results(stem, {"rows": rows}, md, rec, wall)
+    js, mdp = _common.write_results(stem, {"rows": rows, "delays": delays}, md, rec, wall)
     print("wrote", js, mdp)
 
 
