@@ -9,7 +9,7 @@ the frames and the truth from jaxdeblur's simulator (`benchmarks/heldout.py`'s `
 sub-frames, at most 0.25 px apart). Paths: a straight line at constant speed, and the wave (its
 velocity turning inside the exposure); images: camera (large structures) and gravel (fine
 texture); 240x180, 40 ms exposures; the speed is the path length over the exposure. All scenes
-are estimated in one `estimate_kernels` call with the default `KernelConfig`.
+are estimated in `estimate_kernels` calls of 8 frames with the default `KernelConfig`.
 
 Per (cut-off, speed): the median over the windows of |v_est| / |v_true|, for the per-window
 solves (raw) and after the refit, next to speed x tau, the white pixel's lag in px
@@ -69,7 +69,9 @@ def main() -> None:
     for k, d in shifted:
         ev = items[k][0]
         items.append((jd.Events(ev.x, ev.y, ev.t - d, ev.p, ev.sensor_size), *items[k][1:]))
-    estimates = jd.estimate_kernels(items, config=jd.KernelConfig())
+    # 8 frames per compiled call: all 52 at once pad to the longest window (3.5 M events in the
+    # fastest gravel scene) and need more memory than the machine has.
+    estimates = jd.estimate_kernels(items, config=jd.KernelConfig(), batch_size=8)
     rows = []
     for (image, path, cutoff, speed), sim, est, (events, t0, t1) in zip(grid, sims, estimates, items):
         truth = sim.velocity(est.window_times)
