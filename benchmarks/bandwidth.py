@@ -63,38 +63,33 @@ def main() -> None:
         sims.append(sim)
         items.append((events, sim.t_begin, sim.t_end))
         print(f"{scene.name}: {len(events.time_slice(sim.t_begin, sim.t_end)):,} events", flush=True)
-    # (scene index, shift) of the delay test's extra estimates
-    shifted = [(k, d) for k, (_, path, cutoff, _) in enumerate(grid)
-               if path == "wave" and cutoff == DELAY_CUTOFF for d in SHIFTS[1:]]
-    for k, d in shifted:
+    # (scene index, shift): every scene unshifted, then the delay test's shifted copies
+    cases = [(k, 0.0) for k in range(len(grid))]
+    cases += [(k, d) for k, (_, path, cutoff, _) in enumerate(grid)
+              if path == "wave" and cutoff == DELAY_CUTOFF for d in SHIFTS[1:]]
+    for k, d in cases[len(grid):]:
         ev = items[k][0]
         items.append((jd.Events(ev.x, ev.y, ev.t - d, ev.p, ev.sensor_size), *items[k][1:]))
     # 8 frames per compiled call: all 52 at once pad to the longest window (3.5 M events in the
     # fastest gravel scene) and need more memory than the machine has.
     estimates = jd.estimate_kernels(items, config=jd.KernelConfig(), batch_size=8)
-    rows = []
-    for (image, path, cutoff, speed), sim, est, (events, t0, t1) in zip(grid, sims, estimates, items):
+    measured = []
+    for (k, d), est, (events, t0, t1) in zip(cases, estimates, items):
+        (image, path, cutoff, speed), sim = grid[k], sims[k]
         truth = sim.velocity(est.window_times)
-        row = {"image": image, "path": path, "cutoff_hz": cutoff, "speed_px_per_s": speed, "events": len(events.time_slice(t0, t1)),
-               "lag_px": speed / (2 * np.pi * cutoff), "motion": bool(est.motion),
-               "ratio_raw": speed_ratio(est.window_velocities, truth),
-               "ratio_refit": speed_ratio(est.velocities, truth),
-               "kernel_ncc": float(jd.kernel_ncc(est.kernel, sim.kernel))}
-        rows.append(row)
-        print(f"{image:7s} {path:5s} cutoff {cutoff:8g} Hz  speed {speed:6g} px/s  lag {row['lag_px']:6.2f} px  "
-              f"ratio raw {row['ratio_raw']:.3f} refit {row['ratio_refit']:.3f}  NCC {row['kernel_ncc']:.3f}",
-              flush=True)
-    unshifted = sorted({k for k, _ in shifted})
-    delay_cases = [(k, 0.0, estimates[k]) for k in unshifted]
-    delay_cases += [(k, d, est) for (k, d), est in zip(shifted, estimates[len(grid):])]
-    delays = []
-    for k, d, est in delay_cases:
-        image, _, _, speed = grid[k]
-        truth = sims[k].velocity(est.window_times)
-        delays.append({"image": image, "speed_px_per_s": speed, "shift_s": d,
-                       "ratio_refit": speed_ratio(est.velocities, truth),
-                       "kernel_ncc": float(jd.kernel_ncc(est.kernel, sims[k].kernel))})
-    delays.sort(key=lambda r: (r["image"], r["speed_px_per_s"], r["shift_s"]))
+        measured.append({"image": image, "path": path, "cutoff_hz": cutoff, "speed_px_per_s": speed,
+                         "shift_s": d, "events": len(events.time_slice(t0, t1)),
+                         "lag_px": speed / (2 * np.pi * cutoff), "motion": bool(est.motion),
+                         "ratio_raw": speed_ratio(est.window_velocities, truth),
+                         "ratio_refit": speed_ratio(est.velocities, truth),
+                         "kernel_ncc": float(jd.kernel_ncc(est.kernel, sim.kernel))})
+    rows = measured[:len(grid)]
+    for r in rows:
+        print(f"{r['image']:7s} {r['path']:5s} cutoff {r['cutoff_hz']:8g} Hz  speed {r['speed_px_per_s']:6g} px/s  "
+              f"lag {r['lag_px']:6.2f} px  ratio raw {r['ratio_raw']:.3f} refit {r['ratio_refit']:.3f}  "
+              f"NCC {r['kernel_ncc']:.3f}", flush=True)
+    delays = sorted((r for r in measured if r["path"] == "wave" and r["cutoff_hz"] == DELAY_CUTOFF),
+                    key=lambda r: (r["image"], r["speed_px_per_s"], r["shift_s"]))
     for r in delays:
         print(f"delay {r['image']:7s} {r['speed_px_per_s']:6g} px/s  events {1e3 * r['shift_s']:.1f} ms earlier: "
               f"ratio {r['ratio_refit']:.3f}  NCC {r['kernel_ncc']:.3f}", flush=True)
