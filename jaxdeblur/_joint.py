@@ -21,15 +21,16 @@ the warp brings them together: a polarity image's maximum leaves the truth by ab
 The start is the least-squares fit of the spline to the per-window route's dense trajectory
 (`fit_spline`).
 
-Acceptance: the fit is kept only where its contrast at the finest smoothing beats the start's
-by more than `JOINT_MIN_GAIN` (relative). One image of the whole exposure is biased: an event
-fires a little after the edge passes (the pixel's threshold and bandwidth), a lag along the
-motion that is one constant offset inside a window but points opposite ways on the two sides
-of a turn, so the image is sharpest on a path somewhat off the truth. Measured on the tuning
-suite where the per-window start is right (within 0.1 to 0.3 px rms of the truth), the fit
-still gains 0.1 to 7 % of contrast over the start and over the truth while moving 0.3 to
-0.6 px away from it; where the start is wrong (a shake the windows cannot follow) the gain is
-tens of percent. The kernel is `rasterise_kernel` of the kept spline sampled densely over the
+Event times: an event marks the END of a threshold step of its pixel's log intensity, so one
+image of the whole exposure warped at the raw times is biased: each event lags the edge that
+fired it by about half its pixel's inter-event interval, along the motion, a constant offset
+inside a short window but one that points opposite ways on the two sides of a turn, and the
+image is then sharpest on a path off the truth. The fit therefore warps each event at the middle
+of its step (`step_centre_times`). What bias remains (the pixel's bandwidth, weakly textured
+directions) still lets the fit wander from a start that was already right, so it is kept only
+where its contrast at the finest smoothing beats the start's by more than `JOINT_MIN_GAIN`
+(relative), as where the windows could not follow the motion (docs/algorithms.md, section 4).
+The kernel is `rasterise_kernel` of the kept spline sampled densely over the
 exposure (`spline_positions`), nothing in between.
 
 `K` follows what the events support (`choose_control_points`, docs/algorithms.md): one control
@@ -67,7 +68,7 @@ JOINT_EVENTS = 65536
 JOINT_SIGMAS = (2.0, 1.0, 0.5)
 #: Smallest relative contrast gain of the fit over its start for the fit to be kept (above the
 #: whole-exposure image's bias, see the module docstring).
-JOINT_MIN_GAIN = 0.10
+JOINT_MIN_GAIN = 0.03
 #: BFGS step budget per smoothing stage.
 JOINT_STEPS = 64
 #: Smoothing kernel half-width, px (2 sigma at the coarse stage).
@@ -77,6 +78,9 @@ JOINT_RADIUS = 4
 K_MIN, K_MAX = 5, 16
 TURN_PER_CONTROL_DEG = 45.0
 EVENTS_PER_CONTROL = 4000
+#: Longest interval, as a share of the exposure, between two events of one pixel and polarity
+#: that still belong to one run of level steps (`step_centre_times`).
+STEP_GAP = 0.05
 #: Fewest samples of the spline handed to `rasterise_kernel` (equal time steps).
 DENSE_SAMPLES = 2049
 
@@ -104,28 +108,57 @@ class JointEvents(eqx.Module):
         return int(np.sum(np.asarray(self.w) > 0))
 
 
+def step_centre_times(x, y, t, p, sensor_width: int, gap: float) -> np.ndarray:
+    """`[n]` event times moved back to the middle of the level step each event closes, s.
+
+    An event fires when its pixel's log intensity has changed by the threshold since the
+    pixel's previous event, so it marks the END of a step of change that took place over the
+    interval since that previous event: warped as if it were the whole step, it lags the edge
+    that fired it by half an interval, along the motion (docs/algorithms.md). The step's middle
+    is `t - dt/2`, `dt` the interval to the pixel's previous event of the same polarity; for
+    the first event of a run (no such event within `gap` s: the intensity has just turned, or
+    the pixel was quiet) the next interval of the run stands in for it, and an isolated event
+    keeps its time. `x, y, t, p` `[n]` in any order; returns times in the same order."""
+    key = (np.asarray(y, np.int64) * int(sensor_width) + np.asarray(x, np.int64)) * 2 + (np.asarray(p) > 0)
+    order = np.lexsort((t, key))
+    ks, ts = key[order], np.asarray(t, np.float64)[order]
+    same = ks[1:] == ks[:-1]
+    dt = np.diff(ts)
+    before = np.r_[np.inf, np.where(same, dt, np.inf)]
+    after = np.r_[np.where(same, dt, np.inf), np.inf]
+    lag = np.where(before <= gap, before, np.where(after <= gap, after, 0.0)) / 2
+    out = np.empty_like(ts)
+    out[order] = ts - lag
+    return out
+
+
 def joint_events(events: Events, t_begin: float, t_end: float, *, seed: int,
                  cap: int = JOINT_EVENTS, image: str = "count") -> JointEvents:
-    """The events of `[t_begin, t_end]` (s): all when at most `cap`, else one drawn at random
-    (seeded) from each of `cap` equal runs of them in time order; jittered by a seeded uniform
-    +-0.5 px (integer coordinates make the contrast a staircase in sub-pixel motion); padded
-    to `bucket_length`."""
-    i0, i1 = np.searchsorted(events.t, [t_begin, t_end])
+    """The events of `[t_begin, t_end]` (s) at their step-centre times (`step_centre_times`,
+    gap `STEP_GAP` of the exposure): all when at most `cap`, else one drawn at random (seeded)
+    from each of `cap` equal runs of them in time order; jittered by a seeded uniform +-0.5 px
+    (integer coordinates make the contrast a staircase in sub-pixel motion); padded to
+    `bucket_length`."""
+    gap = STEP_GAP * (t_end - t_begin)
+    # The pixels' previous events up to `gap` before the exposure count as neighbours.
+    j0, i0, i1 = np.searchsorted(events.t, [t_begin - gap, t_begin, t_end])
+    t_step = step_centre_times(events.x[j0:i1], events.y[j0:i1], events.t[j0:i1],
+                               events.p[j0:i1], events.sensor_size[0], gap)[i0 - j0:]
     n = int(i1 - i0)
     rng = np.random.default_rng(seed)
     if n > cap:
-        idx = i0 + np.floor((np.arange(cap) + rng.uniform(0.0, 1.0, cap)) * (n / cap)).astype(np.int64)
-        idx = np.minimum(idx, i1 - 1)
+        idx = np.floor((np.arange(cap) + rng.uniform(0.0, 1.0, cap)) * (n / cap)).astype(np.int64)
+        idx = np.minimum(idx, n - 1)
     else:
-        idx = np.arange(i0, i1)
+        idx = np.arange(n)
     k = idx.size
     L = bucket_length(k)
     x, y, s, w = (np.zeros(L, np.float32) for _ in range(4))
-    x[:k] = events.x[idx] + rng.uniform(-0.5, 0.5, k)
-    y[:k] = events.y[idx] + rng.uniform(-0.5, 0.5, k)
-    s[:k] = (events.t[idx] - t_begin) / (t_end - t_begin)
+    x[:k] = events.x[i0 + idx] + rng.uniform(-0.5, 0.5, k)
+    y[:k] = events.y[i0 + idx] + rng.uniform(-0.5, 0.5, k)
+    s[:k] = (t_step[idx] - t_begin) / (t_end - t_begin)
     s[k:] = 0.5
-    w[:k] = 1.0 if image == "count" else events.p[idx]
+    w[:k] = 1.0 if image == "count" else events.p[i0 + idx]
     return JointEvents(x, y, s, w, available=np.asarray(n, np.int32))
 
 

@@ -42,6 +42,10 @@ BENCHMARKS = {
                       ["heldout_held_out_joint.json"]),
     "tuning": (["benchmarks/heldout.py", "--suite", "tuning"],
                ["benchmarks/heldout.py", "--suite", "tuning", "--quick"], ["heldout_tuning.json"]),
+    "tuning_joint": (["benchmarks/heldout.py", "--suite", "tuning", "--trajectory", "joint"],
+                     ["benchmarks/heldout.py", "--suite", "tuning", "--trajectory", "joint", "--quick"],
+                     ["heldout_tuning_joint.json"]),
+    "joint_bias": (["benchmarks/joint_bias.py"], ["benchmarks/joint_bias.py", "--quick"], ["joint_bias.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
                       ["deconvolution.json"]),
     "bench": (["benchmarks/bench.py"], ["benchmarks/bench.py", "--quick"], ["bench.json"]),
@@ -159,6 +163,7 @@ def suite_text(d) -> str:
 def row_heldout(quick):
     held, tuning = load("heldout_held_out.json", quick), load("heldout_tuning.json", quick)
     joint = load("heldout_held_out_joint.json", quick)
+    tuning_joint = load("heldout_tuning_joint.json", quick)
     if not held and not tuning:
         return ("held-out suite (`benchmarks/suites.py`)",
                 "not run yet: `python benchmarks/heldout.py` (held out) and "
@@ -170,9 +175,11 @@ def row_heldout(quick):
             prov.append(provenance(d))
         else:
             parts.append(f"{label}: not run yet")
-    if joint:
-        parts.append(f"held out, opt-in joint trajectory (`--trajectory joint`): {suite_text(joint)}")
-        prov.append(provenance(joint))
+    for label, d in (("held out, opt-in joint trajectory (`--trajectory joint`)", joint),
+                     ("tuning set, joint trajectory", tuning_joint)):
+        if d:
+            parts.append(f"{label}: {suite_text(d)}")
+            prov.append(provenance(d))
     return ("kernel estimation against the true kernel, held-out and tuning suites (`heldout_*.md`)",
             "; ".join(parts), prov)
 

@@ -11,7 +11,7 @@ import pytest
 import jaxdeblur as jd
 from jaxdeblur._joint import (
     K_MAX, K_MIN, choose_control_points, fit_spline, joint_canvas, knot_times, refine_spline,
-    refine_spline_jit, spline_basis, spline_loss, spline_positions,
+    refine_spline_jit, spline_basis, spline_loss, spline_positions, step_centre_times,
 )
 from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
 
@@ -53,6 +53,20 @@ def test_spline_basis_partition_and_fit():
     assert np.allclose(spline_positions(c, np.array([0.5])), 0.0)
     kt = knot_times(6, 2.0, 2.04)
     assert kt.shape == (10,) and np.isclose(kt[3], 2.0) and np.isclose(kt[-4], 2.04)
+
+
+def test_step_centre_times():
+    # Pixel (1, 0): a run of three positive events, then one negative event with no other of
+    # its polarity; pixel (0, 0): two positive events further apart than the gap. Given out of
+    # order: the times come back in the input's order.
+    x = np.array([1, 0, 1, 1, 1, 0])
+    y = np.zeros(6, int)
+    t = np.array([1.2, 1.1, 1.5, 1.0, 1.4, 5.0])
+    p = np.array([1, 1, -1, 1, 1, 1])
+    out = step_centre_times(x, y, t, p, sensor_width=2, gap=1.0)
+    # The run's events move back half the interval before them (the first: the one after it);
+    # isolated events keep their times.
+    np.testing.assert_allclose(out, [1.1, 1.1, 1.5, 0.9, 1.3, 5.0], atol=1e-12)
 
 
 def test_control_point_rule():
