@@ -17,8 +17,9 @@ state (median of repeats after that warm-up, `block_until_ready` inside the func
 - `deconvolve_batch(frames, kernels, batch_size=16)` (Cho defaults, noise-adaptive): one
   sharded program with D > 1; with D = 1 both the default loop and `vmap=True`.
 
-With D = 1 it also times the per-frame loop of `estimate_kernel` (each frame at its own bucket:
-one compile per distinct bucket), the batched-vs-loop comparison the brief asks for.
+With D = 1 it also times the per-frame loop of `estimate_kernel`, each frame at its own bucket
+(one compile per distinct bucket) and each padded to the batch's length (`min_length=L`, one
+compile: what `deblur_recording` does on one device).
 
 Forced host devices share the machine's cores (2 here): expect no speed-up beyond 2 devices, and
 on a loaded machine none at all. Writes `benchmarks/results/devices.json` and `devices.md` (`devices_quick.*` with --quick).
@@ -142,6 +143,17 @@ def worker(path: str, repeats: int) -> dict:
                 np.array_equal(a.velocities, b.velocities) for a, b in zip(ests, ests1))),
             "frames_at_batch_length": int(sum(o == length for o in own)),
         }
+        # The loop as `deblur_recording` runs it: every frame padded to the recording's longest
+        # window length (one compile), against each at its own bucket above.
+        padded = lambda: [estimate_kernel(*it, config=cfg, min_length=length) for it in items]  # noqa: E731
+        ests4, first4, steady4, ts4 = timed(padded)
+        out["estimate_loop_padded"] = {
+            "velocity_error_median": err(ests4)[0],
+            "first_call_s": first4, "compile_s": first4 - steady4, "steady_s": steady4,
+            "repeats_s": ts4, "frames_per_s": n / steady4,
+            "frames_identical_to_loop": int(sum(
+                np.array_equal(a.velocities, b.velocities) for a, b in zip(ests1, ests4))),
+        }
         # Padding apart from vmap: the frames that share the most common bucket, batched at
         # that bucket (identical results expected) against the loop over the same frames.
         common = max(set(own), key=own.count)
@@ -230,7 +242,8 @@ def table(r: dict) -> str:
         d = run["devices"]
         load = f"{run['load_start']:.1f}-{run['load_end']:.1f}"
         for key, label in (("estimate", "estimate_kernels (batched)"),
-                           ("estimate_loop", "estimate_kernel loop"),
+                           ("estimate_loop", "estimate_kernel loop, each frame at its own bucket"),
+                           ("estimate_loop_padded", "estimate_kernel loop, padded to the batch length"),
                            ("deconvolve_loop", "deconvolve_batch, loop (default on 1 device)"),
                            ("deconvolve_vmap", "deconvolve_batch, vmap"),
                            ("deconvolve_sharded", "deconvolve_batch, sharded")):
@@ -252,6 +265,14 @@ def table(r: dict) -> str:
             f"({lp['frames_at_batch_length']} have the batch's length on their own); largest velocity "
             f"difference {lp['max_velocity_difference_batched_px_per_s']:.1f} px/s, from the jitter and "
             "the strided subsets that depend on the padded length (see `jaxdeblur/_batch.py`).",
+        ]
+    if "estimate_loop_padded" in one:
+        lp = one["estimate_loop_padded"]
+        lines += [
+            "",
+            f"The loop with every frame padded to {one['batch_length']} (`min_length`, what "
+            f"`deblur_recording` does: one compile per recording): {lp['frames_identical_to_loop']} of "
+            f"{r['frames']} frames identical to the loop at their own buckets.",
         ]
     if "same_bucket" in one:
         sb = one["same_bucket"]

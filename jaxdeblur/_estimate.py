@@ -47,7 +47,7 @@ from ._solve import estimate_windows_jit as estimate_windows_jit
 from ._solve import neighbour_prediction as neighbour_prediction
 from ._solve import result_names
 from ._trajectory import dense_trajectory, interval_displacements, point_velocities, samples_for
-from ._windows import WindowInfo, Windows, make_windows
+from ._windows import WindowInfo, Windows, bucket_length, make_windows, pad_windows
 
 
 class Trajectory(typing.NamedTuple):
@@ -322,7 +322,8 @@ def finish_estimate(
 
 
 def estimate_kernel(
-    events: Events, t_begin: float, t_end: float, *, config: KernelConfig = KernelConfig()
+    events: Events, t_begin: float, t_end: float, *, config: KernelConfig = KernelConfig(),
+    min_length: int | None = None,
 ) -> KernelEstimate:
     """Estimate the blur kernel of the exposure `[t_begin, t_end]` (s) from `events`.
 
@@ -330,6 +331,9 @@ def estimate_kernel(
         events: the event packet (`t` in s). It may extend beyond the exposure.
         t_begin, t_end: exposure, s (float64 host times).
         config: estimator settings.
+        min_length: pad every window to at least this many events (rounded up to a bucket
+            length), as `estimate_kernels` does: frames of one recording padded to one length
+            share one compiled program. Padding changes no result.
 
     Returns:
         A `KernelEstimate`. Windows with too few events are interpolated from their
@@ -340,7 +344,10 @@ def estimate_kernel(
             events inside the exposure.
     """
     exposure = prepare_exposure(events, t_begin, t_end, config)
+    windows = exposure.windows
+    if min_length:
+        windows = pad_windows(windows, bucket_length(max(int(min_length), windows.length)))
     t1 = time.perf_counter()
-    solution = solve_windows(exposure.windows, config, frame_key(config))
+    solution = solve_windows(windows, config, frame_key(config))
     timings = dict(exposure.timings, solve=time.perf_counter() - t1)
     return finish_estimate(solution, exposure, config, timings)

@@ -532,4 +532,12 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
     )
 
 
-estimate_windows_jit = jit(estimate_windows)
+# Counted (`num_traces`), so that tests can guard retracing across the frames of a recording.
+_estimate_windows_counted = eqx.debug.assert_max_traces(estimate_windows, max_traces=None)
+estimate_windows_jit = jit(_estimate_windows_counted)
+
+
+def num_traces() -> int:
+    """How many times the per-frame estimator `estimate_windows_jit` has been traced (one per
+    new window shape `[N, L]`, sensor size or static config)."""
+    return eqx.debug.get_num_traces(_estimate_windows_counted)

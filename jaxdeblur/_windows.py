@@ -77,6 +77,17 @@ class Windows(eqx.Module):
         return int(self.x.shape[1])
 
 
+def pad_windows(windows: Windows, length: int) -> Windows:
+    """`windows` zero-padded (polarity 0: no votes) to `length` events per window (unchanged
+    when already that long or longer)."""
+    extra = int(length) - windows.length
+    if extra <= 0:
+        return windows
+    pad = lambda a: np.pad(np.asarray(a), ((0, 0), (0, extra)))  # noqa: E731
+    return Windows(x=pad(windows.x), y=pad(windows.y), s=pad(windows.s), p=pad(windows.p),
+                   count=windows.count, sensor_size=windows.sensor_size)
+
+
 class WindowInfo(eqx.Module):
     """Host-side facts about the windows of one frame (float64 times).
 

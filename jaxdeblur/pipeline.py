@@ -132,7 +132,8 @@ def check_frame(
 
 
 def deblur(
-    events: Events, frame, t_begin: float, t_end: float, *, config: DeblurConfig = DeblurConfig()
+    events: Events, frame, t_begin: float, t_end: float, *, config: DeblurConfig = DeblurConfig(),
+    min_length: int | None = None,
 ) -> DeblurResult:
     """Deblur one frame from the events of its exposure.
 
@@ -142,6 +143,8 @@ def deblur(
             sensor's size times `config.frame_scale`.
         t_begin, t_end: the exposure on the frame's clock, s.
         config: `DeblurConfig`.
+        min_length: as `estimate_kernel` (one padded window length, one compiled estimator,
+            for all the frames of a recording).
 
     Returns:
         A `DeblurResult`. With no measurable motion the frame is returned unchanged.
@@ -159,7 +162,7 @@ def deblur(
         timings["edi"] = time.perf_counter() - start
         return DeblurResult(image, None, None, FrameStatus.DEBLURRED, timings, edi_threshold=c)
 
-    estimate = estimate_kernel(events, t0, t1, config=config.kernel)
+    estimate = estimate_kernel(events, t0, t1, config=config.kernel, min_length=min_length)
     timings.update({f"kernel_{k}": v for k, v in estimate.timings.items()})
     if not estimate.motion:
         return DeblurResult(frame, estimate, estimate.kernel, FrameStatus.NO_MOTION, timings)
@@ -323,11 +326,11 @@ def deblur_recording(
     neighbours) is restored, so memory holds a few frames' events whatever the file's length.
 
     `devices` (default `jax.devices()`): with one device and no `batch_size`, frames are
-    deblurred one at a time (`deblur`; on a CPU this is faster than a batch, which pads every
-    frame's windows to the busiest one's length: `docs/calibration.md#one-device-frame-by-frame`); otherwise
-    `batch_size` frames (default: one per device) at a time go through `deblur_batch`,
-    sharded over the devices, with one compiled program for the whole recording (every frame's
-    windows are padded to the recording's busiest window).
+    deblurred one at a time (`deblur`; on a CPU this is faster than a vmapped batch:
+    `docs/calibration.md#one-device-frame-by-frame`); otherwise `batch_size` frames (default:
+    one per device) at a time go through `deblur_batch`, sharded over the devices. Either way
+    every frame's windows are padded to the recording's longest window length (a first pass
+    over the frames finds it), so the recording compiles the estimator once.
 
     With `frames = (start, stop)` only that chunk of the recording is deblurred (frame indices
     as in the whole recording, `stop` exclusive and clipped to the frame count; a chunk of a
@@ -373,8 +376,8 @@ def deblur_recording(
         margin += abs(config.time_offset)  # slices are cut on the frame clock
         out.mkdir(parents=True, exist_ok=True)
         like = ImageInfo(8, rec.channels)
-        # One padded window length for every batch of the recording: one compiled program.
-        min_length = _recording_min_length(rec, start, stop, config, margin) if batched else None
+        # One padded window length for every frame of the recording: one compiled estimator.
+        min_length = _recording_min_length(rec, start, stop, config, margin)
         items = _restore(rec.iter_frames(start, stop, margin=margin), config, batch_size, devices,
                          batched, min_length)
         items = _fuse_stream(items, fuse, config, window) if fuse > 0 else ((r.entry, r.image) for r in items)
@@ -391,22 +394,17 @@ def deblur_recording(
 
 
 def _recording_min_length(rec, start: int, stop: int, config: DeblurConfig, margin: float) -> int:
-    """The padded window length that holds the busiest window of frames `start..stop-1` that
-    hold events in their exposure (the others are never estimated): one pass over the frames
-    (`iter_frames` without keeping anything), each sliced by `prepare_exposure`."""
-    from ._windows import bucket_length
-
-    k = config.kernel
+    """The longest padded window length among frames `start..stop-1` that hold events in their
+    exposure (the others are never estimated): one pass over the frames (`iter_frames` without
+    keeping anything), each sliced by `prepare_exposure`. Every frame padded to it, the
+    recording compiles the estimator once."""
     most = 1
     for fr in rec.iter_frames(start, stop, margin=margin):
         t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
         if not np.diff(np.searchsorted(fr.events.t, [t0, t1]))[0]:
             continue
-        exposure = prepare_exposure(fr.events, t0, t1, k)
-        most = max(most, int(exposure.info.available.max()))
-    if k.max_events is not None:
-        most = min(most, k.max_events)
-    return bucket_length(most)
+        most = max(most, prepare_exposure(fr.events, t0, t1, config.kernel).windows.length)
+    return most
 
 
 def _restore(stream, config: DeblurConfig, batch_size: int, devices: tuple, batched: bool,
@@ -440,7 +438,7 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
         results = deblur_batch(items, config=config, devices=devices, batch_size=batch_size,
                                min_length=min_length)
     else:
-        results = [deblur(*item, config=config) for item in items]
+        results = [deblur(*item, config=config, min_length=min_length) for item in items]
     images = [fr.image for fr in frames]
     for i, result in zip(todo, results):
         entry = entries[i]

@@ -207,6 +207,42 @@ def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_p
         assert psnr(frame.sharp, out) > psnr(frame.sharp, frame.blurred) + 3.0
 
 
+def test_recording_with_varying_event_counts_compiles_the_estimator_once(moving_recording, tmp_path,
+                                                                         monkeypatch):
+    """Frames whose windows fall in different buckets on their own (the middle frame thinned
+    to a third of its events) are all padded to the recording's longest window length: one
+    window shape, hence one trace of the per-frame estimator, for the whole recording."""
+    from jaxdeblur import KernelConfig, write_recording
+    from jaxdeblur import _estimate, _solve
+    from jaxdeblur.pipeline import deblur_recording
+
+    seq, _ = moving_recording
+    ev, mid = seq.events, seq.frames[1]
+    inside = (ev.t >= mid.t_begin) & (ev.t < mid.t_end)
+    keep = ~inside | (np.cumsum(inside) % 3 == 0)
+    events = Events(ev.x[keep], ev.y[keep], ev.t[keep], ev.p[keep], ev.sensor_size)
+    path = tmp_path / "varying.h5"
+    write_recording(path, events, np.stack([f.blurred for f in seq.frames]),
+                    [f.t_begin for f in seq.frames], [f.t_end for f in seq.frames])
+    own = [_estimate.prepare_exposure(events, f.t_begin, f.t_end, KernelConfig()).windows.length
+           for f in seq.frames]
+    assert own[1] < own[0] == own[2], own  # on their own, two buckets
+
+    shapes = []
+    solve = _estimate.solve_windows
+
+    def spy(windows, config, key):
+        shapes.append(windows.x.shape)
+        return solve(windows, config, key)
+
+    monkeypatch.setattr(_estimate, "solve_windows", spy)
+    before = _solve.num_traces()
+    entries = deblur_recording(path, tmp_path / "out", config=DeblurConfig(deconv="wiener"), progress=False)
+    assert [e["status"] for e in entries] == ["deblurred"] * 3
+    assert shapes == [(KernelConfig().n_windows, max(own))] * 3
+    assert _solve.num_traces() - before <= 1
+
+
 def test_cli_shards_a_recording_over_forced_host_devices(moving_recording, tmp_path):
     """`--devices 2` on a CPU makes two host devices and shards each batch of frames over them:
     the same outputs as the same batches on one device, to the solver's stopping tolerance (the
