@@ -81,3 +81,43 @@ def kernel_ncc(k_est, k_true) -> float:
     b = _centre_pad(b, rows, cols)
     den = np.linalg.norm(a) * np.linalg.norm(b)
     return float(np.sum(a * b) / den) if den > 0 else 0.0
+
+
+def edge_agreement(image, events, t_mid: float, half_window: float, *, sigma: float = 1.0,
+                   border: int = 4) -> float:
+    """How well an image's edges agree with the events fired around one instant: the Pearson
+    correlation, over the frame less `border` px, between the image's gradient magnitude and
+    the count image of the events of `[t_mid - half_window, t_mid + half_window)` s, both
+    smoothed by a Gaussian of `sigma` px. A no-reference score for a restored frame against its
+    input (the sharp frame at `t_mid` has its edges where those events fired; a blurred frame
+    spreads them, ringing and ghost edges add gradient where none fired). It rewards
+    smoothness too: a denoised frame scores higher than a noisy one with the same edges.
+
+    Args:
+        image: `[h, w]` or `[h, w, 3]` float in `[0, 1]`; resampled (area) to the event
+            sensor's size when it differs.
+        events: an `Events` packet holding the instant.
+        t_mid: s; half_window: s (> 0).
+    """
+    import cv2
+    import scipy.ndimage
+    import skimage.color
+
+    img = np.asarray(image, np.float64)
+    if img.ndim == 3:
+        img = skimage.color.rgb2gray(img)
+    w, h = events.sensor_size
+    if img.shape != (h, w):
+        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    if not half_window > 0:
+        raise InputError(f"edge_agreement: half_window must be positive, got {half_window}")
+    sl = events.time_slice(t_mid - half_window, t_mid + half_window)
+    counts = np.zeros((h, w), np.float64)
+    np.add.at(counts, (np.asarray(sl.y, np.intp), np.asarray(sl.x, np.intp)), 1.0)
+    counts = scipy.ndimage.gaussian_filter(counts, sigma)
+    grad = scipy.ndimage.gaussian_gradient_magnitude(img, sigma)
+    a = grad[border:h - border, border:w - border].ravel()
+    b = counts[border:h - border, border:w - border].ravel()
+    if a.std() == 0 or b.std() == 0:
+        return 0.0
+    return float(np.corrcoef(a, b)[0, 1])

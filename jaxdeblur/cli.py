@@ -317,6 +317,10 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         deblur_figure(args.figure, frame, result, events)
     if result.status == FrameStatus.NO_MOTION:
         print("no measurable motion in the exposure: the frame was written unchanged")
+    score = result.edge_agreement
+    if score is not None and score["output"] < score["input"]:
+        print(f"warning: the restored frame's edges agree less with the events than the input's "
+              f"(edge agreement {score['output']:.3f} < {score['input']:.3f}): the kernel may be wrong")
     print(f"wrote {args.out} ({result.status}; " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings.items()) + ")")
     return 0
 

@@ -26,6 +26,7 @@ from ._estimate import KernelConfig, KernelEstimate, estimate_kernel, prepare_ex
 from ._events import Events
 from ._image import as_float_image
 from ._kernel import rasterise_kernel
+from ._metrics import edge_agreement
 
 
 class DeblurConfig(eqx.Module):
@@ -88,6 +89,11 @@ class DeblurResult:
             unchanged).
         timings: seconds per stage.
         edi_threshold: the contrast threshold EDI chose (EDI only).
+        edge_agreement: deblurred frames only: `{"input": a, "output": b, "half_window_s": h}`,
+            the no-reference score `jaxdeblur.edge_agreement` of the input and of the restored
+            frame against the events of mid-exposure +- h (`EDGE_HALF_WINDOW` of the
+            exposure); a restoration scoring below its input is suspect (ringing, ghost edges,
+            a wrong kernel), though the score also rewards smoothness (docs/algorithms.md).
     """
 
     image: np.ndarray
@@ -96,6 +102,12 @@ class DeblurResult:
     status: str
     timings: dict[str, float]
     edi_threshold: float | None = None
+    edge_agreement: dict[str, float] | None = None
+
+
+#: Half the slice of events `deblur` scores its input and output against, as a share of the
+#: exposure (about a pixel or two of motion at the blur lengths the estimator handles).
+EDGE_HALF_WINDOW = 0.04
 
 
 def check_frame(
@@ -172,7 +184,17 @@ def deblur(
     start = time.perf_counter()
     image = np.asarray(deconvolve(frame, kernel, method=config.deconv))
     timings["deconvolve"] = time.perf_counter() - start
-    return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings)
+    return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings,
+                        edge_agreement=edge_scores(events, frame, image, t0, t1))
+
+
+def edge_scores(events: Events, frame, image, t_begin: float, t_end: float) -> dict[str, float]:
+    """`DeblurResult.edge_agreement` of a frame and its restoration (exposure on the event
+    clock, s)."""
+    h = EDGE_HALF_WINDOW * (t_end - t_begin)
+    mid = 0.5 * (t_begin + t_end)
+    return {"input": edge_agreement(frame, events, mid, h), "output": edge_agreement(image, events, mid, h),
+            "half_window_s": h}
 
 
 def deblur_batch(
@@ -240,7 +262,10 @@ def deblur_batch(
             for j, i in enumerate(part):
                 kernel, timings = kernels[i]
                 timings.update(deconvolve=elapsed / len(part), deconvolve_batch=elapsed)
-                results[i] = DeblurResult(images[j], estimates[i], kernel, FrameStatus.DEBLURRED, timings)
+                events, _, t_begin, t_end = items[i]
+                score = edge_scores(events, frames[i], images[j], float(t_begin) - off, float(t_end) - off)
+                results[i] = DeblurResult(images[j], estimates[i], kernel, FrameStatus.DEBLURRED, timings,
+                                          edge_agreement=score)
     return results
 
 
@@ -284,6 +309,8 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
         }
     if result.edi_threshold is not None:
         out["edi_threshold"] = result.edi_threshold
+    if result.edge_agreement is not None:
+        out["edge_agreement"] = dict(result.edge_agreement)
     if result.status == FrameStatus.NO_MOTION:
         out["message"] = "no measurable motion in the exposure: the frame is passed through unchanged"
     return out
@@ -446,6 +473,8 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
         entry["timings_s"] = {k: float(v) for k, v in result.timings.items()}
         if result.status == FrameStatus.DEBLURRED and result.kernel is not None:  # the PSF deconvolved with
             entry["kernel_size"] = int(result.kernel.shape[0])
+        if result.edge_agreement is not None:
+            entry["edge_agreement"] = dict(result.edge_agreement)
         if result.kernel_estimate is not None:
             est = result.kernel_estimate
             entry["velocities_px_per_s"] = est.velocities.tolist()

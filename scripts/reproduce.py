@@ -46,6 +46,8 @@ BENCHMARKS = {
                      ["benchmarks/heldout.py", "--suite", "tuning", "--trajectory", "joint", "--quick"],
                      ["heldout_tuning_joint.json"]),
     "joint_bias": (["benchmarks/joint_bias.py"], ["benchmarks/joint_bias.py", "--quick"], ["joint_bias.json"]),
+    "edge_agreement": (["benchmarks/edge_agreement.py"], ["benchmarks/edge_agreement.py", "--quick"],
+                       ["edge_agreement.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
                       ["deconvolution.json"]),
     "bench": (["benchmarks/bench.py"], ["benchmarks/bench.py", "--quick"], ["bench.json"]),

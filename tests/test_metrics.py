@@ -17,7 +17,7 @@ def pair():
 
 
 def test_public_names():
-    for name in ("psnr", "ssim", "kernel_ncc"):
+    for name in ("psnr", "ssim", "kernel_ncc", "edge_agreement"):
         assert callable(getattr(jaxdeblur, name))
 
 
@@ -86,3 +86,30 @@ def test_kernel_ncc_identity_padding_and_shift():
 def test_kernel_ncc_rejects_even():
     with pytest.raises(InputError, match="odd"):
         kernel_ncc(np.ones((4, 4)), np.ones((3, 3)))
+
+
+def test_edge_agreement_prefers_the_sharp_frame_and_ignores_brightness():
+    import cv2
+    import scipy.ndimage
+
+    from jaxdeblur import edge_agreement
+
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=(96, 72), blur_length=20.0, seed=0)
+    mid, h = 0.5 * (sim.t_begin + sim.t_end), 0.04 * (sim.t_end - sim.t_begin)
+    sharp = edge_agreement(sim.sharp, sim.events, mid, h)
+    blurred = edge_agreement(sim.blurred, sim.events, mid, h)
+    assert sharp > blurred + 0.1, (sharp, blurred)
+    # The numpy reference: Pearson correlation of the smoothed gradient magnitude and the
+    # smoothed count image of the slice, inside a 4 px border.
+    sl = sim.events.time_slice(mid - h, mid + h)
+    counts = np.zeros((72, 96))
+    np.add.at(counts, (sl.y, sl.x), 1.0)
+    g = scipy.ndimage.gaussian_gradient_magnitude(sim.sharp.astype(np.float64), 1.0)[4:-4, 4:-4]
+    c = scipy.ndimage.gaussian_filter(counts, 1.0)[4:-4, 4:-4]
+    assert sharp == pytest.approx(np.corrcoef(g.ravel(), c.ravel())[0, 1], abs=1e-12)
+    # A brighter, lower-contrast copy scores the same; a 2x frame is scored on the sensor grid.
+    assert edge_agreement(0.2 + 0.5 * sim.sharp, sim.events, mid, h) == pytest.approx(sharp, abs=1e-6)
+    up = cv2.resize(sim.sharp, (192, 144), interpolation=cv2.INTER_LINEAR)
+    assert edge_agreement(up, sim.events, mid, h) == pytest.approx(sharp, abs=0.05)
+    with pytest.raises(InputError, match="half_window"):
+        edge_agreement(sim.sharp, sim.events, mid, 0.0)
