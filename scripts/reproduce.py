@@ -46,6 +46,7 @@ BENCHMARKS = {
                      ["benchmarks/heldout.py", "--suite", "tuning", "--trajectory", "joint", "--quick"],
                      ["heldout_tuning_joint.json"]),
     "joint_bias": (["benchmarks/joint_bias.py"], ["benchmarks/joint_bias.py", "--quick"], ["joint_bias.json"]),
+    "joint_speed": (["benchmarks/joint_speed.py"], ["benchmarks/joint_speed.py", "--quick"], ["joint_speed.json"]),
     "edge_agreement": (["benchmarks/edge_agreement.py"], ["benchmarks/edge_agreement.py", "--quick"],
                        ["edge_agreement.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
