@@ -103,14 +103,14 @@ def edge_agreement(image, events, t_mid: float, half_window: float, *, sigma: fl
     import scipy.ndimage
     import skimage.color
 
+    if not half_window > 0:
+        raise InputError(f"edge_agreement: half_window must be positive, got {half_window}")
     img = np.asarray(image, np.float64)
     if img.ndim == 3:
         img = skimage.color.rgb2gray(img)
     w, h = events.sensor_size
     if img.shape != (h, w):
         img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-    if not half_window > 0:
-        raise InputError(f"edge_agreement: half_window must be positive, got {half_window}")
     sl = events.time_slice(t_mid - half_window, t_mid + half_window)
     counts = np.zeros((h, w), np.float64)
     np.add.at(counts, (np.asarray(sl.y, np.intp), np.asarray(sl.x, np.intp)), 1.0)

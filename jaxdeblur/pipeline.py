@@ -106,7 +106,7 @@ class DeblurResult:
 
 
 #: Half the slice of events `deblur` scores its input and output against, as a share of the
-#: exposure (about a pixel or two of motion at the blur lengths the estimator handles).
+#: exposure (a few pixels of motion at the blur lengths the estimator handles).
 EDGE_HALF_WINDOW = 0.04
 
 
