@@ -110,7 +110,8 @@ class KernelConfig(eqx.Module):
             displacements, velocities at the window centres, the quadratic fit and eq. 5) or
             `"joint"` (that route's trajectory as the start of one cubic B-spline over the
             exposure fitted to all its events by contrast maximisation, `_joint.py`; the kernel
-            is that spline's; docs/algorithms.md#joint-trajectory-refinement).
+            is that spline's where the fit clearly beats its start, else the paper route's;
+            docs/algorithms.md, section 4).
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
     """

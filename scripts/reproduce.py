@@ -330,8 +330,45 @@ def row_fusion(quick):
     return "fusion quality gate (`fusion_gate.md`)", text, [provenance(g)]
 
 
+def row_joint(quick):
+    bias, speed = load("joint_bias.json", quick), load("joint_speed.json", quick)
+    parts, prov = [], []
+    if bias:
+        rows = bias["scenes"]
+        med = lambda key: sorted(r[key] for r in rows)[len(rows) // 2]  # noqa: E731
+        parts.append(f"fitted from the true path on {len(rows)} tuning scenes, median distance from it "
+                     f"{med('raw_rms_px'):.3f} px at the raw event times, {med('step_centre_rms_px'):.3f} px at "
+                     f"the step centres (what the route uses); every fit from the per-window start gains "
+                     f"{100 * min(r['fit_gain_over_start'] for r in rows):.2f} to "
+                     f"{100 * max(r['fit_gain_over_start'] for r in rows):.2f} % (gate: 3 %)")
+        prov.append(provenance(bias))
+    if speed:
+        for r in speed["rows"]:
+            if r["trajectory"] == "joint":
+                paper = next(p for p in speed["rows"] if p["events"] == r["events"] and p["trajectory"] == "paper")
+                parts.append(f"{r['events']:,} events: {1e3 * r['steady_s']:.0f} ms steady, "
+                             f"{r['steady_s'] / paper['steady_s']:.1f}x the paper route")
+        prov.append(provenance(speed))
+    if not parts:
+        return None
+    return ("joint trajectory route (`joint_bias.md`, `joint_speed.md`)", "; ".join(parts), prov)
+
+
+def row_edge_agreement(quick):
+    d = load("edge_agreement.json", quick)
+    if not d:
+        return None
+    parts = []
+    for name, s in d["summary"].items():
+        parts.append(f"{name} frames: {s['worse_flagged']} of {s['worse_than_input']} restorations below the "
+                     f"input's PSNR flagged, {s['better_flagged']} of {s['better']} above it flagged wrongly, "
+                     f"rank correlation {s['spearman']:.2f}")
+    return ("edge agreement, a no-reference score, against PSNR (`edge_agreement.md`)",
+            "tuning scenes, true, estimated and wrong kernels: " + "; ".join(parts), [provenance(d)])
+
+
 ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
-        row_sensitivity, row_fusion)
+        row_sensitivity, row_fusion, row_joint, row_edge_agreement)
 
 
 def table(quick: bool = False) -> str:
