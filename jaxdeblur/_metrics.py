@@ -3,7 +3,8 @@
 `psnr` and `ssim` wrap scikit-image's implementations with `data_range=1` (images are float
 in `[0, 1]`, docs/contract.md) and an optional border crop; `kernel_ncc` scores a blur kernel
 against the true one at zero shift, so that a kernel of the right shape but the wrong centring
-(e.g. not aligned with mid-exposure) scores low.
+(e.g. not aligned with mid-exposure) scores low. `edge_agreement` needs no reference image: it
+scores an image's edges against the events fired around an instant (real recordings).
 """
 
 import numpy as np
