@@ -39,16 +39,6 @@ from jaxdeblur._kernel import rasterise_kernel  # noqa: E402
 QUICK = ("camera/circle", "brick/circle", "brick/shake")
 
 
-def raw_time_events(events: jd.Events, t_begin: float, t_end: float) -> _joint.JointEvents:
-    """`joint_events` with the raw event times (every step-centre shift undone)."""
-    saved = _joint.STEP_GAP
-    _joint.STEP_GAP = 0.0  # no neighbour within a gap of 0: every event keeps its time
-    try:
-        return _joint.joint_events(events, t_begin, t_end, seed=0)
-    finally:
-        _joint.STEP_GAP = saved
-
-
 def run_scene(scene: suites.Scene) -> dict:
     sim, events = heldout.build(scene)
     T = sim.t_end - sim.t_begin
@@ -74,8 +64,8 @@ def run_scene(scene: suites.Scene) -> dict:
     truth = sim.displacement(t) - sim.displacement(np.array([0.5 * (sim.t_begin + sim.t_end)]))
     c_true = _joint.fit_spline(t, truth, fit.n_control, sim.t_begin, sim.t_end)
     canvas = _joint.joint_canvas(events.sensor_size, float(np.max(np.abs(truth))))
-    for name, ev in (("raw", raw_time_events(events, sim.t_begin, sim.t_end)),
-                     ("step_centre", _joint.joint_events(events, sim.t_begin, sim.t_end, seed=0))):
+    for name, gap in (("raw", 0.0), ("step_centre", _joint.STEP_GAP)):
+        ev = _joint.joint_events(events, sim.t_begin, sim.t_end, seed=0, step_gap=gap)
         c, f_true, f_fit, _ = _joint.refine_spline_jit(jnp.asarray(c_true, jnp.float32), ev, canvas,
                                                        fov_taper=8.0, objective="variance")
         d = _joint.spline_positions(np.asarray(c, np.float64), (t - sim.t_begin) / T)

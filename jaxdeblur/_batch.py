@@ -70,7 +70,7 @@ from ._estimate import (
     prepare_exposure,
 )
 from ._events import Events
-from ._windows import Windows, bucket_length
+from ._windows import Windows, bucket_length, pad_windows
 
 AXIS = "frames"
 
@@ -164,8 +164,8 @@ def solve_frames(windows: Windows, config: KernelConfig, *, devices=None) -> Win
 
 
 def stack_windows(windows: Sequence[Windows], length: int, batch: int) -> Windows:
-    """Stack frames' windows `[B, N, L]`, each zero-padded (polarity 0: no votes) to `length`,
-    and pad to `batch` frames with empty ones (count 0)."""
+    """Stack frames' windows `[B, N, L]`, each zero-padded (polarity 0: no votes) to `length`
+    (`pad_windows`), and pad to `batch` frames with empty ones (count 0)."""
     if not windows:
         raise InputError("no frames to stack")
     n = windows[0].n_windows
@@ -175,16 +175,12 @@ def stack_windows(windows: Sequence[Windows], length: int, batch: int) -> Window
             raise InputError(f"frames of one batch must share a sensor size: {w.sensor_size} != {sensor}")
         if w.n_windows != n or w.length > length:
             raise InputError("frames of one batch must have the same window count and fit the length")
-    out = {}
-    for name in ("x", "y", "s", "p"):
-        a = np.zeros((batch, n, length), np.float32)
-        for i, w in enumerate(windows):
-            a[i, :, : w.length] = getattr(w, name)
-        out[name] = a
-    count = np.zeros((batch, n), np.int32)
-    for i, w in enumerate(windows):
-        count[i] = w.count
-    return Windows(**out, count=count, sensor_size=sensor)
+    padded = [pad_windows(w, length) for w in windows]
+    empty = batch - len(padded)
+    out = {name: np.concatenate([np.stack([np.asarray(getattr(w, name), np.float32) for w in padded]),
+                                 np.zeros((empty, n, length), np.float32)]) for name in ("x", "y", "s", "p")}
+    count = np.concatenate([np.stack([np.asarray(w.count) for w in padded]), np.zeros((empty, n), np.int32)])
+    return Windows(**out, count=count.astype(np.int32), sensor_size=sensor)
 
 
 def estimate_kernels(

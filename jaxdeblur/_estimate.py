@@ -47,7 +47,7 @@ from ._solve import estimate_windows_jit as estimate_windows_jit
 from ._solve import neighbour_prediction as neighbour_prediction
 from ._solve import result_names
 from ._trajectory import dense_trajectory, interval_displacements, point_velocities, samples_for
-from ._windows import WindowInfo, Windows, bucket_length, make_windows, pad_windows
+from ._windows import WindowInfo, Windows, bucket_length, make_windows, pad_windows, padded_length
 
 
 class Trajectory(typing.NamedTuple):
@@ -234,6 +234,14 @@ def prepare_exposure(events: Events, t_begin: float, t_end: float, config: Kerne
     if config.trajectory == "joint":
         joint = joint_events(events, t_begin, t_end, seed=config.seed)
     return Exposure(windows, info, t_begin, t_end, {"windows": time.perf_counter() - t0}, joint)
+
+
+def padded_window_length(events: Events, t_begin: float, t_end: float, config: KernelConfig) -> int:
+    """The window length `L` `prepare_exposure` pads this exposure to, from the window counts
+    alone (nothing is gathered or validated)."""
+    return padded_length(events, t_begin, t_end, n_windows=config.n_windows,
+                         window_length=float(config.window_length), max_events=config.max_events,
+                         round_down=config.round_down)
 
 
 def solve_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:

@@ -133,13 +133,13 @@ def step_centre_times(x, y, t, p, sensor_width: int, gap: float) -> np.ndarray:
 
 
 def joint_events(events: Events, t_begin: float, t_end: float, *, seed: int,
-                 cap: int = JOINT_EVENTS, image: str = "count") -> JointEvents:
+                 cap: int = JOINT_EVENTS, image: str = "count", step_gap: float = STEP_GAP) -> JointEvents:
     """The events of `[t_begin, t_end]` (s) at their step-centre times (`step_centre_times`,
-    gap `STEP_GAP` of the exposure): all when at most `cap`, else one drawn at random (seeded)
-    from each of `cap` equal runs of them in time order; jittered by a seeded uniform +-0.5 px
-    (integer coordinates make the contrast a staircase in sub-pixel motion); padded to
-    `bucket_length`."""
-    gap = STEP_GAP * (t_end - t_begin)
+    gap `step_gap` of the exposure; 0 keeps the raw times): all when at most `cap`, else one
+    drawn at random (seeded) from each of `cap` equal runs of them in time order; jittered by a
+    seeded uniform +-0.5 px (integer coordinates make the contrast a staircase in sub-pixel
+    motion); padded to `bucket_length`."""
+    gap = step_gap * (t_end - t_begin)
     # The pixels' previous events up to `gap` before the exposure count as neighbours.
     j0, i0, i1 = np.searchsorted(events.t, [t_begin - gap, t_begin, t_end])
     t_step = step_centre_times(events.x[j0:i1], events.y[j0:i1], events.t[j0:i1],

@@ -104,6 +104,37 @@ class WindowInfo(eqx.Module):
     available: Int[np.ndarray, " n"]
 
 
+def _window_bounds(events, t_begin: float, t_end: float, n_windows: int, window_length: float):
+    """`(times, spacing, length, lo, hi)`: window centres `[N]` s, spacing `D` and length `T` s,
+    and each window's first and one-past-last event index `[N]`."""
+    times = window_times(t_begin, t_end, n_windows)
+    spacing = (t_end - t_begin) / n_windows
+    length = window_length * spacing
+    lo = np.searchsorted(events.t, times - 0.5 * length, side="left")
+    hi = np.searchsorted(events.t, times + 0.5 * length, side="left")
+    return times, spacing, length, lo, hi
+
+
+def _window_cap(available: np.ndarray, max_events: int | None, min_length: int, round_down: bool):
+    """Most events kept per window (`None`: all), from the windows' counts `available`."""
+    if not round_down:
+        return max_events
+    most = int(available.max()) if max_events is None else min(int(available.max()), max_events)
+    return bucket_length(most, min_length=min_length, down=True)
+
+
+def padded_length(events: Events, t_begin: float, t_end: float, *, n_windows: int,
+                  window_length: float = 1.0, max_events: int | None = None,
+                  min_length: int = MIN_BUCKET, round_down: bool = False) -> int:
+    """The `L` that `make_windows` with the same arguments pads to, from the window counts
+    alone (no events are gathered); arguments assumed valid."""
+    *_, lo, hi = _window_bounds(events, float(t_begin), float(t_end), n_windows, float(window_length))
+    available = (hi - lo).astype(np.int64)
+    cap = _window_cap(available, max_events, min_length, round_down)
+    most = int(available.max()) if cap is None else min(int(available.max()), cap)
+    return bucket_length(most, min_length=min_length)
+
+
 def make_windows(
     events: Events,
     t_begin: float,
@@ -146,17 +177,10 @@ def make_windows(
     if max_events is not None and max_events < 1:
         raise InputError(f"max_events must be at least 1 or None, got {max_events}")
 
-    times = window_times(t_begin, t_end, n_windows)
-    spacing = (t_end - t_begin) / n_windows
-    length = window_length * spacing
-    lo = np.searchsorted(events.t, times - 0.5 * length, side="left")
-    hi = np.searchsorted(events.t, times + 0.5 * length, side="left")
+    times, spacing, length, lo, hi = _window_bounds(events, t_begin, t_end, n_windows, window_length)
     available = (hi - lo).astype(np.int64)
     rng = np.random.default_rng(seed)
-    cap = max_events
-    if round_down:
-        most = int(available.max()) if max_events is None else min(int(available.max()), max_events)
-        cap = bucket_length(most, min_length=min_length, down=True)
+    cap = _window_cap(available, max_events, min_length, round_down)
     picks = []
     for i in range(n_windows):
         idx = np.arange(lo[i], hi[i])
@@ -164,7 +188,7 @@ def make_windows(
             idx = np.sort(rng.choice(idx, size=cap, replace=False))
         picks.append(idx)
     count = np.array([len(ix) for ix in picks], dtype=np.int32)
-    L = bucket_length(int(count.max()) if n_windows else 1, min_length=min_length)
+    L = bucket_length(int(count.max()), min_length=min_length)
 
     x = np.zeros((n_windows, L), np.float32)
     y = np.zeros((n_windows, L), np.float32)

@@ -22,7 +22,7 @@ from ._status import FrameStatus
 from ._batch import deconvolve_batch, estimate_kernels
 from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, as_method, deconvolve
 from ._errors import InputError
-from ._estimate import KernelConfig, KernelEstimate, estimate_kernel, prepare_exposure
+from ._estimate import KernelConfig, KernelEstimate, estimate_kernel, padded_window_length
 from ._events import Events
 from ._image import as_float_image
 from ._kernel import rasterise_kernel
@@ -423,14 +423,14 @@ def deblur_recording(
 def _recording_min_length(rec, start: int, stop: int, config: DeblurConfig, margin: float) -> int:
     """The longest padded window length among frames `start..stop-1` that hold events in their
     exposure (the others are never estimated): one pass over the frames (`iter_frames` without
-    keeping anything), each sliced by `prepare_exposure`. Every frame padded to it, the
-    recording compiles the estimator once."""
+    keeping anything), counting each frame's window events (`padded_window_length`). Every
+    frame padded to it, the recording compiles the estimator once."""
     most = 1
     for fr in rec.iter_frames(start, stop, margin=margin):
         t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
         if not np.diff(np.searchsorted(fr.events.t, [t0, t1]))[0]:
             continue
-        most = max(most, prepare_exposure(fr.events, t0, t1, config.kernel).windows.length)
+        most = max(most, padded_window_length(fr.events, t0, t1, config.kernel))
     return most
 
 

@@ -98,7 +98,7 @@ def test_edge_agreement_prefers_the_sharp_frame_and_ignores_brightness():
     mid, h = 0.5 * (sim.t_begin + sim.t_end), 0.04 * (sim.t_end - sim.t_begin)
     sharp = edge_agreement(sim.sharp, sim.events, mid, h)
     blurred = edge_agreement(sim.blurred, sim.events, mid, h)
-    assert sharp > blurred + 0.1, (sharp, blurred)
+    assert sharp > blurred + 0.1, (sharp, blurred)  # measured 0.558 against 0.347
     # The numpy reference: Pearson correlation of the smoothed gradient magnitude and the
     # smoothed count image of the slice, inside a 4 px border.
     sl = sim.events.time_slice(mid - h, mid + h)
@@ -108,8 +108,8 @@ def test_edge_agreement_prefers_the_sharp_frame_and_ignores_brightness():
     c = scipy.ndimage.gaussian_filter(counts, 1.0)[4:-4, 4:-4]
     assert sharp == pytest.approx(np.corrcoef(g.ravel(), c.ravel())[0, 1], abs=1e-12)
     # A brighter, lower-contrast copy scores the same; a 2x frame is scored on the sensor grid.
-    assert edge_agreement(0.2 + 0.5 * sim.sharp, sim.events, mid, h) == pytest.approx(sharp, abs=1e-6)
+    assert edge_agreement(0.2 + 0.5 * sim.sharp, sim.events, mid, h) == pytest.approx(sharp, abs=1e-6)  # float32 frame: 1.7e-9
     up = cv2.resize(sim.sharp, (192, 144), interpolation=cv2.INTER_LINEAR)
-    assert edge_agreement(up, sim.events, mid, h) == pytest.approx(sharp, abs=0.05)
+    assert edge_agreement(up, sim.events, mid, h) == pytest.approx(sharp, abs=0.01)  # measured 0.0044
     with pytest.raises(InputError, match="half_window"):
         edge_agreement(sim.sharp, sim.events, mid, 0.0)

@@ -227,6 +227,9 @@ def test_recording_with_varying_event_counts_compiles_the_estimator_once(moving_
     own = [_estimate.prepare_exposure(events, f.t_begin, f.t_end, KernelConfig()).windows.length
            for f in seq.frames]
     assert own[1] < own[0] == own[2], own  # on their own, two buckets
+    # The recording's pre-scan counts them without building the windows.
+    assert own == [_estimate.padded_window_length(events, f.t_begin, f.t_end, KernelConfig())
+                   for f in seq.frames]
 
     shapes = []
     solve = _estimate.solve_windows
