@@ -143,6 +143,69 @@ HELD_OUT: tuple[Scene, ...] = (
 
 SUITES = {"tuning": TUNING, "held_out": HELD_OUT}
 
+
+@dataclasses.dataclass(frozen=True)
+class RotationScene:
+    """One exposure of a turning camera (`jaxdeblur._simulate_rotation.simulate_rotation`).
+
+    Attributes:
+        name: unique, `image/path/variant`.
+        image: scikit-image sample name.
+        path: "shake" (smooth random, three modes of 0.2 to 2 cycles per exposure per axis) or
+            "linear" (constant angular velocity).
+        rotation_deg: range over the exposure of (pitch, yaw, roll), degrees.
+        seed: the simulator's seed (the path and every noise source).
+        sensor_size: `(width, height)` px.
+        focal_error: the estimator is given `fx, fy` times `1 + focal_error` (a wrong
+            calibration); 0 = the true intrinsics.
+        threshold_sigma, background_rate, frame_noise: as `simulate_rotation`.
+    """
+
+    name: str
+    image: str
+    path: str
+    rotation_deg: tuple[float, float, float]
+    seed: int
+    sensor_size: tuple[int, int] = DAVIS
+    focal_error: float = 0.0
+    threshold_sigma: float = 0.0
+    background_rate: float = 0.0
+    frame_noise: float = 0.0
+
+
+# Rotational shake (issue: roll up to 3 degrees, yaw and pitch up to 2 degrees over the
+# exposure; 346x260 and 640x480). Tuning images are the estimator's tuning images; held-out
+# images and seeds are disjoint from them, as for HELD_OUT.
+VGA = (640, 480)
+ROTATION_TUNING: tuple[RotationScene, ...] = (
+    RotationScene("camera/shake", "camera", "shake", (1.0, 1.0, 3.0), seed=1),
+    RotationScene("brick/shake", "brick", "shake", (2.0, 1.0, 2.0), seed=2),
+    RotationScene("gravel/linear", "gravel", "linear", (0.5, 0.5, 3.0), seed=3),
+    RotationScene("coffee/shake", "coffee", "shake", (1.5, 2.0, 1.0), seed=4),
+    RotationScene("astronaut/linear", "astronaut", "linear", (1.0, 2.0, 2.0), seed=5),
+    RotationScene("chelsea/shake/vga", "chelsea", "shake", (1.0, 1.5, 2.5), seed=6, sensor_size=VGA),
+)
+ROTATION_HELD_OUT: tuple[RotationScene, ...] = (
+    RotationScene("rocket/shake", "rocket", "shake", (1.0, 1.5, 3.0), seed=401),
+    RotationScene("grass/shake", "grass", "shake", (2.0, 2.0, 2.0), seed=402),
+    RotationScene("coins/linear", "coins", "linear", (0.5, 1.0, 3.0), seed=403),
+    RotationScene("page/shake", "page", "shake", (1.5, 1.0, 2.5), seed=404),
+    RotationScene("clock/linear", "clock", "linear", (1.0, 0.5, 2.0), seed=405),
+    RotationScene("hubble_deep_field/shake", "hubble_deep_field", "shake", (2.0, 1.0, 3.0), seed=406),
+    RotationScene("rocket/shake/vga", "rocket", "shake", (1.0, 2.0, 3.0), seed=407, sensor_size=VGA),
+    RotationScene("grass/linear/vga", "grass", "linear", (2.0, 1.0, 2.0), seed=408, sensor_size=VGA),
+    RotationScene("coins/shake/noisy", "coins", "shake", (1.5, 1.5, 3.0), seed=409,
+                  threshold_sigma=0.1, background_rate=1.0, frame_noise=0.01),
+    RotationScene("rocket/shake/focal+20", "rocket", "shake", (1.0, 1.5, 3.0), seed=401, focal_error=0.2),
+    RotationScene("rocket/shake/focal-20", "rocket", "shake", (1.0, 1.5, 3.0), seed=401, focal_error=-0.2),
+)
+# Uniform (translating) scenes `auto` must leave on the translation route.
+ROTATION_UNIFORM = {
+    "tuning": ("camera/circle", "brick/wave", "gravel/spiral"),
+    "held_out": ("rocket/line", "coins/shake", "page/wave", "rocket/circle/davis"),
+}
+ROTATION_SUITES = {"tuning": ROTATION_TUNING, "held_out": ROTATION_HELD_OUT}
+
 # The few scenes `--quick` runs (one per simulator, one shake, one sparse), by name.
 QUICK = {"tuning": ("camera/circle",),
          "held_out": ("coins/line", "coins/shake", "coins/circle/sparse", "coins/line/eventcv")}

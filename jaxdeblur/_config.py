@@ -114,6 +114,8 @@ class KernelConfig(eqx.Module):
             docs/algorithms.md, section 4).
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
+        field_grid: `(gx, gy)` regions of the kernel field that a spatially varying model
+            (`Rotation`, `Affine`) gives (`KernelEstimate.field`; host side, static).
     """
 
     n_windows: int = eqx.field(static=True, default=8)
@@ -153,6 +155,7 @@ class KernelConfig(eqx.Module):
     max_inconsistency: Float[Array, ""] = eqx.field(default=0.4, converter=_f32)
     motion_model: AbstractMotionModel = eqx.field(static=True, default=Translation())
     trajectory: str = eqx.field(static=True, default="paper")
+    field_grid: tuple[int, int] = eqx.field(static=True, default=(6, 4))
 
     def __check_init__(self):
         if self.n_windows < 1:
@@ -177,5 +180,7 @@ class KernelConfig(eqx.Module):
             raise ValueError(
                 f"motion_model must be an AbstractMotionModel, got {type(self.motion_model).__name__}"
             )
+        if len(self.field_grid) != 2 or min(self.field_grid) < 1:
+            raise ValueError(f"field_grid must be (gx, gy) >= 1, got {self.field_grid!r}")
         if self.max_events is not None and self.max_events < 1:
             raise ValueError(f"max_events must be None or at least 1, got {self.max_events}")

@@ -27,6 +27,7 @@ import typing
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
@@ -35,8 +36,10 @@ from ._config import KernelConfig as KernelConfig
 from ._custom_types import Array
 from ._errors import InputError
 from ._events import Events
+from ._field import KernelField, pad_kernels, region_centres
 from ._joint import JointEvents, JointFit, joint_events, joint_refinement
 from ._kernel import rasterise_kernel
+from ._motion import LinearFlow
 from ._refit import curvature_weighted_fit as curvature_weighted_fit
 from ._refit import turning_differences as turning_differences
 from ._solve import OWN_RESULTS, RESULT_NAMES
@@ -89,6 +92,9 @@ class KernelEstimate:
             (includes the joint refinement and its compile)).
         joint: the joint route's spline (`_joint.JointFit`: control points, knot times, its
             contrast and the start's, `K` and why); None on the paper route or without motion.
+        field: the kernel of each region (`_field.KernelField`) for a motion model whose blur
+            varies over the frame (`Rotation`, `Affine`); None for `Translation`. `kernel` is
+            then the frame centre's.
     """
 
     kernel: np.ndarray
@@ -113,6 +119,7 @@ class KernelEstimate:
     t_end: float
     timings: dict[str, float]
     joint: JointFit | None = None
+    field: KernelField | None = None
 
     @property
     def messages(self) -> tuple[str, ...]:
@@ -152,6 +159,15 @@ class KernelEstimate:
         }
         if self.joint is not None:
             out["joint"] = self.joint.to_report()
+        if self.field is not None:
+            out["kernel_field"] = {
+                "model": self.field.model,
+                "grid": list(self.field.grid),
+                "centres_px": [[fl(c) for c in row] for row in self.field.centres],
+                "kernel_size": int(self.field.kernels.shape[-1]),
+                "kernel_centre_of_mass_px": [[fl(kernel_centre(k)) for k in row]
+                                             for row in self.field.kernels],
+            }
         return out
 
 
@@ -250,6 +266,46 @@ def solve_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowS
     return jax.block_until_ready(estimate_windows_jit(windows, config, key))
 
 
+class WindowPath(typing.NamedTuple):
+    """The paper route's path of one point from its windows' displacements (`window_path`).
+
+    Attributes:
+        velocities: `[N, 2]` px/s at the window centres (zero without motion).
+        window_velocities: `[N, 2]` px/s, the refitted displacements over `T`.
+        cos_turn: `[2]` the refit's turn per window spacing (cosine), x and y.
+        times: `[M]` s from the exposure's start; `displacements` `[M, 2]` px (mid-exposure 0).
+    """
+
+    velocities: np.ndarray
+    window_velocities: np.ndarray
+    cos_turn: np.ndarray
+    times: np.ndarray
+    displacements: np.ndarray
+
+
+def window_path(
+    u: np.ndarray, curvature: np.ndarray, own: np.ndarray, motion: bool, info: WindowInfo,
+    config: KernelConfig, samples_per_interval: int | None = None,
+) -> WindowPath:
+    """Eq. 5 for one point: the curvature-weighted refit of its windows' displacements `u`
+    `[N, 2]` px (curvatures `[N, 2, 2]`, `own` `[N]` the windows solved on their own), the
+    velocities at the window centres and the dense displacement curve (zero without motion),
+    sampled `samples_per_interval` times per window spacing (`None`: `samples_for`)."""
+    u, cos_turn = curvature_weighted_fit(u, curvature, own, float(config.trajectory_stiffness))
+    window_velocities = u / info.length
+    v = window_velocities
+    if config.midpoint_correction:
+        v = point_velocities(v, float(info.length / info.spacing), taper=config.taper,
+                             cos_turn=cos_turn)
+    if not motion:
+        v = np.zeros_like(v)
+    S = samples_per_interval or samples_for(v, info.spacing)
+    # numpy inputs: the trajectory functions run in numpy (float64, no dispatch cost).
+    times, disp = dense_trajectory(v, float(info.spacing), samples_per_interval=S)
+    return WindowPath(v, window_velocities, cos_turn, np.asarray(times, np.float64),
+                      np.asarray(disp, np.float64))
+
+
 def finish_estimate(
     solution: WindowSolution, exposure: Exposure, config: KernelConfig, timings: dict[str, float]
 ) -> KernelEstimate:
@@ -281,19 +337,10 @@ def finish_estimate(
         gain > 0.0 and inconsistency < float(config.max_inconsistency)
     )
     curvature = np.asarray(solution.curvature, np.float64)
-    u, cos_turn = curvature_weighted_fit(u, curvature, own, float(config.trajectory_stiffness))
-    window_velocities = u / info.length
-    v = window_velocities
-    if config.midpoint_correction:
-        v = point_velocities(v, float(info.length / info.spacing), taper=config.taper,
-                             cos_turn=cos_turn)
-    if not motion:
-        v = np.zeros_like(v)
-    S = samples_for(v, info.spacing)
-    # numpy inputs: the trajectory functions run in numpy (float64, no dispatch cost).
-    times, disp = dense_trajectory(v, float(info.spacing), samples_per_interval=S)
-    disp = np.asarray(disp, np.float64)
-    times = exposure.t_begin + np.asarray(times, np.float64)
+    path = window_path(u, curvature, own, motion, info, config)
+    v, window_velocities, cos_turn = path.velocities, path.window_velocities, path.cos_turn
+    times = exposure.t_begin + path.times
+    disp = path.displacements
     joint = None
     if motion and exposure.joint is not None:
         joint, times, disp = joint_refinement(
@@ -301,6 +348,9 @@ def finish_estimate(
             exposure.windows.sensor_size, fov_taper=config.fov_taper, objective=config.objective,
         )
     kernel = rasterise_kernel(disp)
+    field = None
+    if isinstance(config.motion_model, LinearFlow):
+        field = kernel_field(solution, own, motion, info, exposure.windows.sensor_size, config)
     d = interval_displacements(v, float(info.spacing))
     timings = dict(timings, kernel=time.perf_counter() - t2)
     return KernelEstimate(
@@ -326,7 +376,40 @@ def finish_estimate(
         t_end=exposure.t_end,
         timings=timings,
         joint=joint,
+        field=field,
     )
+
+
+def kernel_field(
+    solution: WindowSolution, own: np.ndarray, motion: bool, info: WindowInfo,
+    sensor_size: tuple[int, int], config: KernelConfig,
+) -> KernelField:
+    """The kernel of every region of `config.field_grid`: the windows' motion-model parameters
+    turned into each region centre's displacements and curvatures, then that point's own refit,
+    path (eq. 5) and kernel (`window_path`), all padded to one size."""
+    model = config.motion_model
+    centres = region_centres(sensor_size, config.field_grid)
+    points = jnp.asarray(centres.reshape(-1, 2), jnp.float32)
+    params = jnp.asarray(solution.params, jnp.float32)
+    hessians = jnp.asarray(solution.param_curvature, jnp.float32)
+
+    def at(point):
+        u = jax.vmap(lambda q: model.displacement(q, point))(params)
+        c = jax.vmap(lambda q, h: model.displacement_curvature(q, h, point))(params, hessians)
+        return u, c
+
+    u, curv = (np.asarray(a, np.float64) for a in jax.vmap(at)(points))
+    # One time grid for every region (the fastest region's sampling), so the paths stack.
+    first = [window_path(u[r], curv[r], own, motion, info, config) for r in range(len(u))]
+    S = max(samples_for(p.velocities, info.spacing) for p in first)
+    paths = np.stack([window_path(u[r], curv[r], own, motion, info, config, S).displacements
+                      for r in range(len(u))])
+    kernels = [rasterise_kernel(d) for d in paths]
+    side = max(k.shape[0] for k in kernels)
+    gy, gx = centres.shape[:2]
+    return KernelField(kernels=pad_kernels(kernels, side).reshape(gy, gx, side, side),
+                       centres=centres, sensor_size=tuple(sensor_size), model=model.name,
+                       paths=paths.reshape(gy, gx, *paths.shape[1:]))
 
 
 def estimate_kernel(

@@ -11,6 +11,13 @@ default; a rotation or affine model is a new subclass, with no change to the sol
 batching or the report. A model is a static field of `KernelConfig` (it sets shapes), so it
 must be hashable: give it static fields only.
 
+Beyond translation, `Rotation` (the camera turning about its optical centre, three angles
+with the intrinsics) and `Affine` (a first-order image-plane field, six numbers) are linear
+flows: the displacement of the content at `(x, y)` over the window is `basis(x, y) @ params`,
+so the blur varies over the frame (`_field.py` turns them into a kernel per region).
+Their parameters are px too (displacements at reference points, docs/algorithms.md#motion-models),
+so the solver's px tolerances, start grid and curvature probes mean the same for every model.
+
 Conventions: `x, y` event positions px, `s = (t - t_ref) / T` normalised time in the window
 (`[-1/2, 1/2]`), `params = 0` is no motion.
 """
@@ -27,6 +34,11 @@ from ._custom_types import Array, Float
 
 class AbstractMotionModel(eqx.Module):
     """The motion of the content over one window, as `n_params` numbers (see the module)."""
+
+    @property
+    def name(self) -> str:
+        """The model's name in reports and on the command line (`--motion`)."""
+        return type(self).__name__.lower()
 
     @property
     @abc.abstractmethod
@@ -94,6 +106,129 @@ class Translation(AbstractMotionModel):
 
     def displacement_curvature(self, params, curvature, point):
         return curvature
+
+
+class LinearFlow(AbstractMotionModel):
+    """A motion whose displacement over the window is linear in its parameters:
+    `d(x, y) = basis(x, y) @ params` px, and `x' = x - s d(x, y)` (first order in the window's
+    motion, like eq. 1). Subclasses give `basis`, `n_params` and `from_translation`."""
+
+    @abc.abstractmethod
+    def basis(self, x, y) -> tuple[tuple[Array, ...], tuple[Array, ...]]:
+        """The `[2, P]` flow basis at positions `x, y` (any shape, px), as two rows of `P`
+        arrays shaped like `x`: `d_x = sum_j rows[0][j] params[j]`, likewise `d_y`."""
+
+    def flow(self, params, x, y):
+        """Displacement `(d_x, d_y)` px over the window of the content at `x, y` (any shape)."""
+        bx, by = self.basis(x, y)
+        dx = sum(b * params[j] for j, b in enumerate(bx))
+        dy = sum(b * params[j] for j, b in enumerate(by))
+        return dx, dy
+
+    def warp(self, params, x, y, s):
+        dx, dy = self.flow(params, x, y)
+        return x - s * dx, y - s * dy
+
+    def start_grid(self, max_displacement, step):
+        grid = translation_grid(max_displacement, step)
+        return np.stack([np.asarray(self.from_translation(jnp.asarray(u))) for u in grid])
+
+    def jacobian(self, point) -> Float[Array, "2 P"]:
+        """`[2, P]` derivative of the displacement at `point` `(x, y)` px in the parameters."""
+        bx, by = self.basis(point[0], point[1])
+        return jnp.stack([jnp.stack([jnp.asarray(b, jnp.float32) * jnp.ones((), jnp.float32)
+                                     for b in row]) for row in (bx, by)])
+
+    def displacement(self, params, point):
+        return self.jacobian(point) @ params
+
+    def displacement_curvature(self, params, curvature, point):
+        # The information the window's loss holds about the displacement at `point`: invert the
+        # covariance `J H^-1 J'` of the displacement that the parameters' curvature `H` implies
+        # (the Laplace approximation marginalised over the other directions). A small ridge
+        # keeps a flat direction (no events along it) finite.
+        j = self.jacobian(point)
+        h = 0.5 * (curvature + curvature.T)
+        ridge = 1e-6 * (jnp.trace(jnp.abs(h)) / h.shape[0] + 1e-12)
+        cov = j @ jnp.linalg.solve(h + ridge * jnp.eye(h.shape[0], dtype=h.dtype), j.T)
+        return jnp.linalg.inv(0.5 * (cov + cov.T))
+
+
+class Rotation(LinearFlow):
+    """The camera turning about its optical centre (a scene far away, or any scene while the
+    camera only rotates): three small angles per window, as px.
+
+    With `(xn, yn) = ((x - cx) / fx, (y - cy) / fy)` and the content's rotation `theta` (rad
+    over the window, about the camera's x, y and z axes; `b' = b + theta x b` for a bearing
+    `b = (xn, yn, 1)`), the content moves by `fx (theta_y (1 + xn^2) - theta_x xn yn -
+    theta_z yn)` along x and `fy (-theta_x (1 + yn^2) + theta_y xn yn + theta_z xn)` along y.
+    The parameters are `(fx theta_y, -fy theta_x, r theta_z)`: the displacement at the
+    principal point (px) and the roll's displacement at `r = hypot(cx, cy)` px from it (about
+    the frame's corner).
+
+    Attributes:
+        fx, fy: focal lengths, px.
+        cx, cy: principal point, px (pixel centres at integers).
+    """
+
+    fx: float = eqx.field(static=True)
+    fy: float = eqx.field(static=True)
+    cx: float = eqx.field(static=True)
+    cy: float = eqx.field(static=True)
+
+    @property
+    def n_params(self) -> int:
+        return 3
+
+    @property
+    def radius(self) -> float:
+        """`r`, px: the roll parameter's reference distance from the principal point."""
+        return max(math.hypot(self.cx, self.cy), 1.0)
+
+    def angles(self, params):
+        """`(theta_x, theta_y, theta_z)` rad over the window of the parameters `[3]` px."""
+        return -params[1] / self.fy, params[0] / self.fx, params[2] / self.radius
+
+    def basis(self, x, y):
+        xn, yn = (x - self.cx) / self.fx, (y - self.cy) / self.fy
+        r = self.radius
+        # Columns: p0 = fx theta_y, p1 = -fy theta_x, p2 = r theta_z.
+        bx = (1.0 + xn * xn, (self.fx / self.fy) * xn * yn, -(self.fx / r) * yn)
+        by = ((self.fy / self.fx) * xn * yn, 1.0 + yn * yn, (self.fy / r) * xn)
+        return bx, by
+
+    def from_translation(self, u):
+        return jnp.stack([u[0], u[1], jnp.zeros((), jnp.asarray(u).dtype)])
+
+
+class Affine(LinearFlow):
+    """A first-order image-plane field (translation, rotation, scale and shear of the content;
+    a plane's motion to first order, or a mild parallax): six numbers per window, px.
+
+    `d_x = p0 + p2 xr + p3 yr`, `d_y = p1 + p4 xr + p5 yr` with `(xr, yr) = ((x - cx) / r,
+    (y - cy) / r)` and `r = hypot(cx, cy)`: `p0, p1` are the displacement at `(cx, cy)` and
+    `p2..p5` the field's change at `r` px from it (about the frame's corner).
+
+    Attributes:
+        cx, cy: the field's centre, px (the frame centre).
+    """
+
+    cx: float = eqx.field(static=True)
+    cy: float = eqx.field(static=True)
+
+    @property
+    def n_params(self) -> int:
+        return 6
+
+    def basis(self, x, y):
+        r = max(math.hypot(self.cx, self.cy), 1.0)
+        xr, yr = (x - self.cx) / r, (y - self.cy) / r
+        one, zero = 1.0 + 0.0 * xr, 0.0 * xr
+        return (one, zero, xr, yr, zero, zero), (zero, one, zero, zero, xr, yr)
+
+    def from_translation(self, u):
+        z = jnp.zeros((), jnp.asarray(u).dtype)
+        return jnp.stack([u[0], u[1], z, z, z, z])
 
 
 def frame_centre(sensor_size: tuple[int, int]) -> Float[Array, "2"]:

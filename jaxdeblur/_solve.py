@@ -90,6 +90,8 @@ class WindowSolution(eqx.Module):
             and events, scaled to the full loss): how well the events determine each direction
             (on anisotropic texture one eigenvalue is much larger: docs/algorithms.md, aperture
             problem).
+        param_curvature: `[N, P, P]` the same Hessian in the motion model's parameters (what
+            `curvature` is derived from; a kernel field converts it at other points).
     """
 
     params: Float[Array, "n p"]
@@ -99,6 +101,7 @@ class WindowSolution(eqx.Module):
     result: WindowResult
     steps: Int[Array, " n"]
     curvature: Float[Array, "n 2 2"]
+    param_curvature: Float[Array, "n p p"]
 
 
 class Canvases(typing.NamedTuple):
@@ -525,10 +528,11 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
     f = jnp.where(own, f, jnp.nan)
     centre = frame_centre(windows.sensor_size)
     displacement = jax.vmap(lambda q: model.displacement(q, centre))(u)
-    curvature = jax.vmap(lambda q, c: model.displacement_curvature(q, c, centre))(u, curvature)
+    centre_curvature = jax.vmap(lambda q, c: model.displacement_curvature(q, c, centre))(
+        u, curvature)
     return WindowSolution(
         params=u, displacement=displacement, loss=f, improvement=improvement, result=result,
-        steps=steps, curvature=curvature,
+        steps=steps, curvature=centre_curvature, param_curvature=curvature,
     )
 
 

@@ -17,6 +17,8 @@ from ._status import FrameStatus
 PATTERNS = ("circle", "wave", "spiral", "line")
 DECONV_METHODS = ("cho", "wiener", "hyperlaplacian", "rl")
 TIME_UNITS = ("s", "ms", "us", "ns")
+MOTIONS = ("translation", "rotation", "affine", "auto")  # _select.MOTIONS (kept light: no JAX import)
+DEFAULT_FOV_DEG = 70.0  # _simulate_rotation.DEFAULT_FOV_DEG
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,6 +41,16 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory", choices=("paper", "joint"), default="paper",
                    help="paper: per-window velocities, quadratic fit, eq. 5 (default); joint: that "
                         "trajectory refined as one B-spline fitted to all the exposure's events")
+    p.add_argument("--motion", choices=MOTIONS, default="translation",
+                   help="motion model: translation (one kernel, default), rotation (the camera turning: "
+                        "a kernel per region, deconvolved patch-wise), affine (a first-order image-plane "
+                        "field), auto (rotation only where it fits clearly better and the blur varies)")
+    p.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"),
+                   help="event camera intrinsics, px, for --motion rotation/auto (default: a "
+                        f"{DEFAULT_FOV_DEG:g} degree horizontal field of view, centred; a warning says so)")
+    p.add_argument("--field-out", metavar="F.npz",
+                   help="with --motion rotation/affine/auto: write the kernel field (kernels, region "
+                        "centres, sensor size; KernelField.load reads it; deconvolve --kernel takes it)")
     p.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"),
                    help="event sensor size, px, for files that store none (default: the file's; else, "
                         "for deblur, the frame's when every event fits inside it; else the largest "
@@ -112,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("deconvolve", help="non-blind deconvolution of a frame with a given kernel")
     p.add_argument("--frame", metavar="FRAME", required=True)
-    p.add_argument("--kernel", metavar="K.npy", required=True)
+    p.add_argument("--kernel", metavar="K.npy", required=True,
+                   help="a kernel (.npy), or a kernel field (.npz, as kernel/deblur --field-out write)")
     p.add_argument("--out", metavar="OUT", required=True)
     _add_deconv_option(p)
     p.set_defaults(handler=_cmd_deconvolve)
@@ -238,6 +251,29 @@ def _kernel_config(args: argparse.Namespace):
     return KernelConfig(n_windows=args.windows, trajectory=trajectory)
 
 
+def _motion_options(args: argparse.Namespace) -> dict:
+    """`DeblurConfig`'s `motion` and `intrinsics` from `--motion` and `--intrinsics`."""
+    if args.intrinsics is not None and args.motion not in ("rotation", "auto"):
+        raise InputError("--intrinsics goes with --motion rotation or auto")
+    if args.field_out is not None and args.motion == "translation":
+        raise InputError("--field-out needs --motion rotation, affine or auto (translation gives one kernel)")
+    return {"motion": args.motion, "intrinsics": args.intrinsics}
+
+
+def _write_field(path, field) -> None:
+    """Write a kernel field to `path` (`.npz`) if both are given; a note when there is none."""
+    if path is None:
+        return
+    if field is None:
+        print(f"no kernel field to write to {path}: the frame got one kernel (translation, or no motion)")
+        return
+    from .io import atomic_write
+
+    with atomic_write(path) as tmp:
+        with open(tmp, "wb") as f:
+            field.save(f)
+
+
 def _cmd_deblur(args: argparse.Namespace) -> int:
     from .pipeline import DeblurConfig, check_frame, deblur, deblur_recording, report, write_json
 
@@ -258,7 +294,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
             raise InputError(f"--batch must be at least 1, got {args.batch}")
         # recordings (AEDAT4, HDF5) store microseconds: --time-offset is in that unit
         config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
-                              method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
+                              method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
+                              **_motion_options(args))
         recording = args.recording
         if args.frames is not None or args.trigger_channel is not None:
             if args.frames is None or args.trigger_channel is None:
@@ -287,7 +324,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     frame, info = read_image(args.frame)
     offset = args.time_offset * _UNIT_SECONDS[unit]
     config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
-                          method=args.method, frame_scale=args.frame_scale, time_offset=offset)
+                          method=args.method, frame_scale=args.frame_scale, time_offset=offset,
+                          **_motion_options(args))
     sensor_note = None
     stated = args.sensor_size is not None or stored_sensor_size(args.events, format=args.format) is not None
     if not stated:
@@ -308,6 +346,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     write_image(args.out, result.image, like=info)
     if args.kernel_out is not None and result.kernel is not None:
         _write_npy(args.kernel_out, result.kernel)
+    estimate = result.kernel_estimate
+    _write_field(args.field_out, None if estimate is None else estimate.field)
     if args.report is not None:
         inputs = {"events": args.events, "frame": args.frame, "exposure": list(args.exposure), "time_unit": unit}
         write_json(args.report, report(result, t_begin=t0, t_end=t1, config=config, inputs=inputs))
@@ -362,7 +402,8 @@ def _deblur_recordings(args: argparse.Namespace) -> int:
         raise InputError(f"--chunk-frames must be at least 1, got {args.chunk_frames}")
     # as for --recording: AEDAT4 stores microseconds, --time-offset is in that unit
     config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
-                          method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6)
+                          method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
+                          **_motion_options(args))
     path = cluster.deblur_recordings(args.recordings, args.out_dir, config=config, scheduler=args.scheduler,
                                      n_workers=args.workers, chunk_frames=args.chunk_frames, fuse=args.fuse)
     run = cluster.last_run
@@ -387,19 +428,23 @@ def _write_npy(path: str, array) -> None:
 
 
 def _cmd_kernel(args: argparse.Namespace) -> int:
-    from ._estimate import estimate_kernel
+    from ._select import estimate_with_motion
     from .pipeline import versions, write_json
 
     _require(args, "events", "exposure", "out")
     events, t0, t1, unit = _events_and_exposure(args)
+    motion = _motion_options(args)
     try:
-        est = estimate_kernel(events, t0, t1, config=_kernel_config(args))
+        est, selection = estimate_with_motion(events, t0, t1, config=_kernel_config(args), **motion)
     except InputError as err:
         raise InputError(f"{args.events}: {err}") from err
     _write_npy(args.out, est.kernel)
+    _write_field(args.field_out, est.field)
     if args.report is not None:
         rep = est.to_report() | {"inputs": {"events": args.events, "exposure": list(args.exposure),
                                             "time_unit": unit}, "versions": versions()}
+        if selection is not None:
+            rep["motion_selection"] = selection.to_report()
         write_json(args.report, rep)
     if not est.motion:
         print("no measurable motion in the exposure: the kernel is a delta")
@@ -415,6 +460,20 @@ def _cmd_deconvolve(args: argparse.Namespace) -> int:
     from .io import read_image, write_image
 
     frame, info = read_image(args.frame)
+    if args.kernel.endswith(".npz"):
+        from ._deconv._field import deconvolve_field
+        from ._field import KernelField
+
+        if not pathlib.Path(args.kernel).is_file():
+            raise InputError(f"{args.kernel}: no such file")
+        field = KernelField.load(args.kernel)
+        try:
+            image = deconvolve_field(frame, field, method=_deconv_method(args.deconv))
+        except InputError as err:
+            raise InputError(f"{args.kernel}: {err}") from err
+        write_image(args.out, np.asarray(image), like=info)
+        print(f"wrote {args.out} (kernel field, {field.grid[0]}x{field.grid[1]} regions)")
+        return 0
     try:
         kernel = np.load(args.kernel, allow_pickle=False)
     except FileNotFoundError:

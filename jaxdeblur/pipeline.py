@@ -21,12 +21,14 @@ import numpy as np
 from ._status import FrameStatus
 from ._batch import deconvolve_batch, estimate_kernels
 from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, as_method, deconvolve
+from ._deconv._field import deconvolve_field
 from ._errors import InputError
 from ._estimate import KernelConfig, KernelEstimate, estimate_kernel, padded_window_length
 from ._events import Events
 from ._image import as_float_image
 from ._kernel import rasterise_kernel
 from ._metrics import edge_agreement
+from ._select import MOTIONS, Selection, check_intrinsics, estimate_with_motion
 
 
 class DeblurConfig(eqx.Module):
@@ -44,6 +46,13 @@ class DeblurConfig(eqx.Module):
         frame_scale: frame pixels per event pixel (hybrid rigs); the kernel is resampled by it.
         time_offset: frame clock minus event clock, s (added to the event clock to get the
             frame's).
+        motion: the motion model (`_select.MOTIONS`): `"translation"` (default: one kernel,
+            `kernel.motion_model` as given), `"rotation"` (the camera turning: a kernel field,
+            deconvolved patch-wise), `"affine"` (a first-order image-plane field), or
+            `"auto"` (translation unless a rotation clearly fits better and blurs the frame
+            unevenly; docs/algorithms.md#model-selection).
+        intrinsics: `(fx, fy, cx, cy)` px of the event camera for `"rotation"`/`"auto"`; None
+            assumes a `DEFAULT_FOV_DEG` field of view (with a warning).
     """
 
     kernel: KernelConfig
@@ -51,6 +60,8 @@ class DeblurConfig(eqx.Module):
     method: str = eqx.field(static=True)
     frame_scale: float = eqx.field(static=True)
     time_offset: float = eqx.field(static=True)
+    motion: str = eqx.field(static=True)
+    intrinsics: tuple[float, float, float, float] | None = eqx.field(static=True)
 
     def __init__(
         self,
@@ -60,6 +71,8 @@ class DeblurConfig(eqx.Module):
         method: str = "ours",
         frame_scale: float = 1.0,
         time_offset: float = 0.0,
+        motion: str = "translation",
+        intrinsics=None,
     ):
         if isinstance(deconv, str) and deconv not in DECONV_METHODS:
             raise InputError(f"unknown deconvolution method {deconv!r}; choose one of {sorted(DECONV_METHODS)}")
@@ -68,10 +81,14 @@ class DeblurConfig(eqx.Module):
         self.method = method
         self.frame_scale = frame_scale
         self.time_offset = time_offset
+        self.motion = motion
+        self.intrinsics = None if intrinsics is None else check_intrinsics(intrinsics)
 
     def __check_init__(self):
         if self.method not in ("ours", "edi"):
             raise InputError(f"unknown method {self.method!r}; choose 'ours' or 'edi'")
+        if self.motion not in MOTIONS:
+            raise InputError(f"unknown motion model {self.motion!r}; choose one of {', '.join(MOTIONS)}")
         if not (np.isfinite(self.frame_scale) and self.frame_scale > 0):
             raise InputError(f"frame scale must be positive, got {self.frame_scale}")
 
@@ -89,6 +106,7 @@ class DeblurResult:
             unchanged).
         timings: seconds per stage.
         edi_threshold: the contrast threshold EDI chose (EDI only).
+        selection: `motion="auto"` only: why the model was chosen (`_select.Selection`).
         edge_agreement: deblurred frames only: `{"input": a, "output": b, "half_window_s": h}`,
             the no-reference score `jaxdeblur.edge_agreement` of the input and of the restored
             frame against the events of mid-exposure +- h (`EDGE_HALF_WINDOW` of the
@@ -103,6 +121,7 @@ class DeblurResult:
     timings: dict[str, float]
     edi_threshold: float | None = None
     edge_agreement: dict[str, float] | None = None
+    selection: Selection | None = None
 
 
 #: Half the slice of events `deblur` scores its input and output against, as a share of the
@@ -174,18 +193,30 @@ def deblur(
         timings["edi"] = time.perf_counter() - start
         return DeblurResult(image, None, None, FrameStatus.DEBLURRED, timings, edi_threshold=c)
 
-    estimate = estimate_kernel(events, t0, t1, config=config.kernel, min_length=min_length)
+    start = time.perf_counter()
+    estimate, selection = estimate_with_motion(
+        events, t0, t1, config=config.kernel, motion=config.motion, intrinsics=config.intrinsics,
+        min_length=min_length)
     timings.update({f"kernel_{k}": v for k, v in estimate.timings.items()})
+    if selection is not None:
+        timings["kernel_total"] = time.perf_counter() - start  # both candidates
     if not estimate.motion:
-        return DeblurResult(frame, estimate, estimate.kernel, FrameStatus.NO_MOTION, timings)
+        return DeblurResult(frame, estimate, estimate.kernel, FrameStatus.NO_MOTION, timings,
+                            selection=selection)
     kernel = estimate.kernel
     if config.frame_scale != 1.0:
+        if estimate.field is not None:
+            raise InputError("a kernel field needs the frame on the event sensor's pixel grid (frame scale 1)")
         kernel = rasterise_kernel(estimate.trajectory.displacements * config.frame_scale)
     start = time.perf_counter()
-    image = np.asarray(deconvolve(frame, kernel, method=config.deconv))
+    if estimate.field is not None:
+        image = deconvolve_field(frame, estimate.field, method=config.deconv)
+    else:
+        image = np.asarray(deconvolve(frame, kernel, method=config.deconv))
     timings["deconvolve"] = time.perf_counter() - start
     return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings,
-                        edge_agreement=edge_scores(events, frame, image, t0, t1))
+                        edge_agreement=edge_scores(events, frame, image, t0, t1),
+                        selection=selection)
 
 
 def edge_scores(events: Events, frame, image, t_begin: float, t_end: float) -> dict[str, float]:
@@ -210,7 +241,8 @@ def deblur_batch(
 
     Arguments:
         items: `(events, frame, t_begin, t_end)` per frame, as `deblur` (frame clock, s).
-        config: `DeblurConfig` (default: its defaults). `method="edi"` runs `deblur` per frame.
+        config: `DeblurConfig` (default: its defaults). `method="edi"`, and a motion other
+            than `"translation"` (a kernel field per frame), run `deblur` per frame.
         devices, batch_size, min_length: as `estimate_kernels` (deconvolution batches hold up
             to `batch_size` motion frames of one shape).
 
@@ -221,8 +253,9 @@ def deblur_batch(
     """
     config = DeblurConfig() if config is None else config
     items = list(items)
-    if config.method == "edi":
-        return [deblur(ev, fr, t0, t1, config=config) for ev, fr, t0, t1 in items]
+    if config.method == "edi" or config.motion != "translation":
+        return [deblur(ev, fr, t0, t1, config=config, min_length=min_length)
+                for ev, fr, t0, t1 in items]
     frames = []
     for i, (events, frame, _, _) in enumerate(items):
         try:
@@ -293,6 +326,11 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
             "n_windows": config.kernel.n_windows,
             "window_length_fraction": float(config.kernel.window_length),
             "trajectory": config.kernel.trajectory,
+            "motion": config.motion,
+            "motion_model": (result.kernel_estimate.field.model
+                             if result.kernel_estimate is not None and result.kernel_estimate.field is not None
+                             else "translation"),
+            "intrinsics_px": None if config.intrinsics is None else list(config.intrinsics),
             "frame_scale": config.frame_scale,
             "time_offset_s": config.time_offset,
         },
@@ -307,6 +345,8 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
             "times_s": est.trajectory.times.tolist(),
             "displacements_px": est.trajectory.displacements.tolist(),
         }
+    if result.selection is not None:
+        out["motion_selection"] = result.selection.to_report()
     if result.edi_threshold is not None:
         out["edi_threshold"] = result.edi_threshold
     if result.edge_agreement is not None:
@@ -479,6 +519,9 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
             est = result.kernel_estimate
             entry["velocities_px_per_s"] = est.velocities.tolist()
             entry["window_results"] = list(est.result_names)
+            entry["motion_model"] = est.field.model if est.field is not None else "translation"
+        if result.selection is not None:
+            entry["motion_selection"] = result.selection.to_report()
     return [_Restored(e, im, fr) for e, im, fr in zip(entries, images, frames)]
 
 

@@ -1,0 +1,166 @@
+"""Rotational camera shake: the kernel field against one uniform kernel, and `auto`'s choice.
+
+Each scene of `suites.ROTATION_SUITES` is simulated with `simulate_rotation` (a camera turning
+about its optical centre; exact ground truth) and restored five ways, all with Cho:
+
+- `uniform`: today's default (`DeblurConfig()`: translation, one kernel);
+- `field`: `motion="rotation"` (per-window rotation, a kernel field, patch-wise deconvolution),
+  given the scene's intrinsics (times `1 + focal_error`);
+- `auto`: `motion="auto"` (the same intrinsics);
+- `true field`: the true kernel field on the same grid, patch-wise (the oracle of `field`);
+- `true centre`: the true kernel at the frame centre, one kernel for the whole frame.
+
+The uniform scenes of `suites.ROTATION_UNIFORM` (translating cameras from `benchmarks/heldout.py`)
+check that `auto` keeps them on the translation route, unchanged. PSNR on the full grey frame.
+
+    python benchmarks/rotation.py --suite tuning|held_out [--scene NAME ...]
+"""
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+import _common
+import heldout
+import suites
+
+import jaxdeblur as jd
+from jaxdeblur._deconv._field import deconvolve_field
+from jaxdeblur._field import KernelField, pad_kernels, region_centres
+from jaxdeblur._simulate_rotation import simulate_rotation
+
+
+def true_field(sim, grid: tuple[int, int]) -> KernelField:
+    """The simulation's exact kernels at the centres of a `grid` of regions."""
+    centres = region_centres(sim.params["sensor_size"], grid)
+    ks = pad_kernels([sim.kernel_at(c) for c in centres.reshape(-1, 2)])
+    return KernelField(ks.reshape(*centres.shape[:2], *ks.shape[1:]), centres,
+                       tuple(sim.params["sensor_size"]), model="true")
+
+
+def run_rotation(scene: suites.RotationScene) -> dict:
+    start = time.perf_counter()
+    sim = simulate_rotation(heldout.source(scene.image), sensor_size=scene.sensor_size,
+                            rotation_deg=scene.rotation_deg, path=scene.path, seed=scene.seed,
+                            threshold_sigma=scene.threshold_sigma,
+                            background_rate=scene.background_rate, frame_noise=scene.frame_noise)
+    t_sim = time.perf_counter() - start
+    fx, fy, cx, cy = sim.intrinsics
+    intrinsics = (fx * (1 + scene.focal_error), fy * (1 + scene.focal_error), cx, cy)
+    row = {"scene": scene.name, "sensor_size": list(scene.sensor_size),
+           "rotation_deg": list(scene.rotation_deg), "focal_error": scene.focal_error,
+           "events": int(len(sim.events.time_slice(sim.t_begin, sim.t_end))),
+           "input_psnr": jd.psnr(sim.blurred, sim.sharp), "simulate_s": t_sim}
+    grid = jd.KernelConfig().field_grid
+    truth = true_field(sim, grid)
+    row["true_field_psnr"] = jd.psnr(deconvolve_field(sim.blurred, truth), sim.sharp)
+    centre = sim.kernel_at((cx, cy))
+    row["true_centre_psnr"] = jd.psnr(np.asarray(jd.deconvolve(sim.blurred, centre)), sim.sharp)
+    for name, motion in (("uniform", "translation"), ("field", "rotation"), ("auto", "auto")):
+        config = jd.DeblurConfig(motion=motion, intrinsics=intrinsics)
+        t0 = time.perf_counter()
+        res = jd.deblur(sim.events, sim.blurred, sim.t_begin, sim.t_end, config=config)
+        row[f"{name}_s"] = time.perf_counter() - t0
+        row[f"{name}_psnr"] = jd.psnr(res.image, sim.sharp)
+        est = res.kernel_estimate
+        if est.field is not None:
+            row[f"{name}_ncc"] = float(np.median(
+                [jd.kernel_ncc(k, t) for k, t in zip(est.field.kernels.reshape(-1, *est.field.kernels.shape[2:]),
+                                                     truth.kernels.reshape(-1, *truth.kernels.shape[2:]))]))
+            row[f"{name}_spread_px"] = est.field.spread()
+        if res.selection is not None:
+            row["auto_choice"] = res.selection.chosen
+            row["auto_gains"] = res.selection.gains
+    row["field_gap_db"] = row["field_psnr"] - row["true_field_psnr"]
+    row["field_over_uniform_db"] = row["field_psnr"] - row["uniform_psnr"]
+    return row
+
+
+def run_uniform(name: str) -> dict:
+    """A translating scene of `benchmarks/heldout.py`: `auto` against the default."""
+    scene = next(s for s in suites.TUNING + suites.HELD_OUT if s.name == name)
+    sim, events = heldout.build(scene)
+    sharp, blurred = heldout.grey(sim.sharp), heldout.grey(sim.blurred)
+    row = {"scene": name}
+    for label, motion in (("uniform", "translation"), ("auto", "auto")):
+        res = jd.deblur(events, blurred, sim.t_begin, sim.t_end, config=jd.DeblurConfig(motion=motion))
+        row[f"{label}_psnr"] = jd.psnr(res.image, sharp)
+        if res.selection is not None:
+            row["auto_choice"] = res.selection.chosen
+            row["auto_gains"] = res.selection.gains
+            row["auto_spread_px"] = res.selection.field_spread
+    row["auto_minus_uniform_db"] = row["auto_psnr"] - row["uniform_psnr"]
+    return row
+
+
+def markdown(suite: str, rows: list[dict], uniform: list[dict]) -> list[str]:
+    gap = np.array([r["field_gap_db"] for r in rows])
+    over = np.array([r["field_over_uniform_db"] for r in rows])
+    lines = [
+        f"# Rotational shake ({suite.replace('_', '-')} suite): kernel field against one kernel",
+        "",
+        "Scenes: `benchmarks/suites.py` (`ROTATION_" + suite.upper() + "`), `simulate_rotation`; "
+        "Cho throughout; grid " + "x".join(map(str, jd.KernelConfig().field_grid)) + "; PSNR dB, "
+        "full grey frame. uniform = today's default (translation, one kernel); field = "
+        "`--motion rotation`; auto = `--motion auto`; true field / true centre = the exact "
+        "kernels on the same grid / the exact centre kernel for the whole frame.",
+        "",
+        f"Field minus true field: median {np.median(gap):+.2f} dB, worst {gap.min():+.2f} dB; "
+        f"field minus uniform: median {np.median(over):+.2f} dB, least {over.min():+.2f} dB.",
+        "",
+        "| scene | sensor | events | input | uniform | field | auto (choice) | true field | true centre | field NCC | field - true field |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['scene']} | {r['sensor_size'][0]}x{r['sensor_size'][1]} | {r['events']:,} | "
+            f"{r['input_psnr']:.2f} | {r['uniform_psnr']:.2f} | {r['field_psnr']:.2f} | "
+            f"{r['auto_psnr']:.2f} ({r['auto_choice']}) | {r['true_field_psnr']:.2f} | "
+            f"{r['true_centre_psnr']:.2f} | {r.get('field_ncc', float('nan')):.3f} | {r['field_gap_db']:+.2f} |")
+    if uniform:
+        lines += ["", "Translating scenes (`benchmarks/heldout.py`): `auto` against the default.", "",
+                  "| scene | uniform | auto (choice) | auto - uniform |", "|---|---|---|---|"]
+        for r in uniform:
+            lines.append(f"| {r['scene']} | {r['uniform_psnr']:.2f} | {r['auto_psnr']:.2f} "
+                         f"({r['auto_choice']}) | {r['auto_minus_uniform_db']:+.2f} |")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--suite", choices=sorted(suites.ROTATION_SUITES), default="held_out")
+    ap.add_argument("--scene", action="append", default=[], help="only these scenes (by name)")
+    args = ap.parse_args()
+    rec = _common.record()
+    chosen = suites.ROTATION_SUITES[args.suite]
+    uniform_names = suites.ROTATION_UNIFORM[args.suite]
+    if args.scene:
+        chosen = tuple(s for s in chosen if s.name in args.scene)
+        uniform_names = tuple(n for n in uniform_names if n in args.scene)
+    start = time.perf_counter()
+    rows, uniform = [], []
+    for scene in chosen:
+        row = run_rotation(scene)
+        rows.append(row)
+        print(f"{row['scene']:28s} {row['events']:>9,} ev  input {row['input_psnr']:5.2f}  uniform "
+              f"{row['uniform_psnr']:5.2f}  field {row['field_psnr']:5.2f}  auto {row['auto_psnr']:5.2f} "
+              f"({row['auto_choice']})  true field {row['true_field_psnr']:5.2f}  true centre "
+              f"{row['true_centre_psnr']:5.2f}  NCC {row.get('field_ncc', float('nan')):.3f}", flush=True)
+    for name in uniform_names:
+        row = run_uniform(name)
+        uniform.append(row)
+        print(f"{name:28s} uniform {row['uniform_psnr']:5.2f}  auto {row['auto_psnr']:5.2f} "
+              f"({row['auto_choice']}, gains {row['auto_gains']}, spread {row['auto_spread_px']:.2f} px)",
+              flush=True)
+    stem = f"rotation_{args.suite}" + ("_partial" if args.scene else "")
+    data = {"suite": args.suite, "scenes": rows, "uniform": uniform,
+            "scene_specs": [dataclasses.asdict(s) for s in chosen]}
+    paths = _common.write_results(stem, data, markdown(args.suite, rows, uniform), rec,
+                                  time.perf_counter() - start)
+    print("wrote", *paths)
+
+
+if __name__ == "__main__":
+    main()
