@@ -32,9 +32,8 @@ from jaxdeblur._field import KernelField, pad_kernels, region_centres
 from jaxdeblur._simulate_rotation import simulate_rotation
 
 
-def true_field(sim, grid: tuple[int, int]) -> KernelField:
-    """The simulation's exact kernels at the centres of a `grid` of regions."""
-    centres = region_centres(sim.params["sensor_size"], grid)
+def true_field(sim, centres: np.ndarray) -> KernelField:
+    """The simulation's exact kernels at region `centres` `[gy, gx, 2]`."""
     ks = pad_kernels([sim.kernel_at(c) for c in centres.reshape(-1, 2)])
     return KernelField(ks.reshape(*centres.shape[:2], *ks.shape[1:]), centres,
                        tuple(sim.params["sensor_size"]), model="true")
@@ -53,26 +52,29 @@ def run_rotation(scene: suites.RotationScene) -> dict:
            "rotation_deg": list(scene.rotation_deg), "focal_error": scene.focal_error,
            "events": int(len(sim.events.time_slice(sim.t_begin, sim.t_end))),
            "input_psnr": jd.psnr(sim.blurred, sim.sharp), "simulate_s": t_sim}
-    grid = jd.KernelConfig().field_grid
-    truth = true_field(sim, grid)
-    row["true_field_psnr"] = jd.psnr(deconvolve_field(sim.blurred, truth), sim.sharp)
     centre = sim.kernel_at((cx, cy))
     row["true_centre_psnr"] = jd.psnr(np.asarray(jd.deconvolve(sim.blurred, centre)), sim.sharp)
-    for name, motion in (("uniform", "translation"), ("field", "rotation"), ("auto", "auto")):
+    truth = None
+    for name, motion in (("field", "rotation"), ("uniform", "translation"), ("auto", "auto")):
         config = jd.DeblurConfig(motion=motion, intrinsics=intrinsics)
         t0 = time.perf_counter()
         res = jd.deblur(sim.events, sim.blurred, sim.t_begin, sim.t_end, config=config)
         row[f"{name}_s"] = time.perf_counter() - t0
         row[f"{name}_psnr"] = jd.psnr(res.image, sim.sharp)
         est = res.kernel_estimate
-        if est.field is not None:
+        if truth is None:  # the oracle: the exact kernels at the estimated field's centres
+            truth = true_field(sim, est.field.centres if est.field is not None
+                               else region_centres(scene.sensor_size, jd.KernelConfig().field_grid))
+            row["field_grid"] = list(truth.grid)
+            row["true_field_psnr"] = jd.psnr(deconvolve_field(sim.blurred, truth), sim.sharp)
+        if est.field is not None and est.field.grid == truth.grid:
             row[f"{name}_ncc"] = float(np.median(
                 [jd.kernel_ncc(k, t) for k, t in zip(est.field.kernels.reshape(-1, *est.field.kernels.shape[2:]),
                                                      truth.kernels.reshape(-1, *truth.kernels.shape[2:]))]))
             row[f"{name}_spread_px"] = est.field.spread()
         if res.selection is not None:
             row["auto_choice"] = res.selection.chosen
-            row["auto_gains"] = res.selection.gains
+            row["auto_contrast_ratio"] = res.selection.contrast_ratio
     row["field_gap_db"] = row["field_psnr"] - row["true_field_psnr"]
     row["field_over_uniform_db"] = row["field_psnr"] - row["uniform_psnr"]
     return row
@@ -89,7 +91,7 @@ def run_uniform(name: str) -> dict:
         row[f"{label}_psnr"] = jd.psnr(res.image, sharp)
         if res.selection is not None:
             row["auto_choice"] = res.selection.chosen
-            row["auto_gains"] = res.selection.gains
+            row["auto_contrast_ratio"] = res.selection.contrast_ratio
             row["auto_spread_px"] = res.selection.field_spread
     row["auto_minus_uniform_db"] = row["auto_psnr"] - row["uniform_psnr"]
     return row
@@ -102,21 +104,23 @@ def markdown(suite: str, rows: list[dict], uniform: list[dict]) -> list[str]:
         f"# Rotational shake ({suite.replace('_', '-')} suite): kernel field against one kernel",
         "",
         "Scenes: `benchmarks/suites.py` (`ROTATION_" + suite.upper() + "`), `simulate_rotation`; "
-        "Cho throughout; grid " + "x".join(map(str, jd.KernelConfig().field_grid)) + "; PSNR dB, "
+        "Cho throughout; PSNR dB, "
         "full grey frame. uniform = today's default (translation, one kernel); field = "
-        "`--motion rotation`; auto = `--motion auto`; true field / true centre = the exact "
-        "kernels on the same grid / the exact centre kernel for the whole frame.",
+        "`--motion rotation` (grid refined from " + "x".join(map(str, jd.KernelConfig().field_grid))
+        + " as the field needs: the grid column); auto = `--motion auto`; true field / true centre "
+        "= the exact kernels at the field's centres / the exact centre kernel for the whole frame.",
         "",
         f"Field minus true field: median {np.median(gap):+.2f} dB, worst {gap.min():+.2f} dB; "
         f"field minus uniform: median {np.median(over):+.2f} dB, least {over.min():+.2f} dB.",
         "",
-        "| scene | sensor | events | input | uniform | field | auto (choice) | true field | true centre | field NCC | field - true field |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | sensor | events | input | uniform | field | grid | auto (choice) | true field | true centre | field NCC | field - true field |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['scene']} | {r['sensor_size'][0]}x{r['sensor_size'][1]} | {r['events']:,} | "
             f"{r['input_psnr']:.2f} | {r['uniform_psnr']:.2f} | {r['field_psnr']:.2f} | "
+            f"{r['field_grid'][0]}x{r['field_grid'][1]} | "
             f"{r['auto_psnr']:.2f} ({r['auto_choice']}) | {r['true_field_psnr']:.2f} | "
             f"{r['true_centre_psnr']:.2f} | {r.get('field_ncc', float('nan')):.3f} | {r['field_gap_db']:+.2f} |")
     if uniform:
@@ -152,7 +156,7 @@ def main() -> None:
         row = run_uniform(name)
         uniform.append(row)
         print(f"{name:28s} uniform {row['uniform_psnr']:5.2f}  auto {row['auto_psnr']:5.2f} "
-              f"({row['auto_choice']}, gains {row['auto_gains']}, spread {row['auto_spread_px']:.2f} px)",
+              f"({row['auto_choice']}, ratio {row['auto_contrast_ratio']:.4f}, spread {row['auto_spread_px']:.2f} px)",
               flush=True)
     stem = f"rotation_{args.suite}" + ("_partial" if args.scene else "")
     data = {"suite": args.suite, "scenes": rows, "uniform": uniform,

@@ -114,8 +114,10 @@ class KernelConfig(eqx.Module):
             docs/algorithms.md, section 4).
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
-        field_grid: `(gx, gy)` regions of the kernel field that a spatially varying model
-            (`Rotation`, `Affine`) gives (`KernelEstimate.field`; host side, static).
+        field_grid: `(gx, gy)` regions the kernel field of a spatially varying model
+            (`Rotation`, `Affine`; `KernelEstimate.field`) starts from; an axis is refined while
+            neighbouring kernels differ by more than `_estimate.MAX_NEIGHBOUR_SHIFT` (host
+            side, static).
     """
 
     n_windows: int = eqx.field(static=True, default=8)

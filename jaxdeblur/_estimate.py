@@ -22,6 +22,7 @@ Data flows one way: `_config` (settings) -> `_motion` (warp) -> `_solve` (jitted
 """
 
 import dataclasses
+import functools
 import time
 import typing
 from typing import Any
@@ -36,7 +37,7 @@ from ._config import KernelConfig as KernelConfig
 from ._custom_types import Array
 from ._errors import InputError
 from ._events import Events
-from ._field import KernelField, pad_kernels, region_centres
+from ._field import KernelField, pad_kernels, refine_paths, region_centres
 from ._joint import JointEvents, JointFit, joint_events, joint_refinement
 from ._kernel import rasterise_kernel
 from ._motion import LinearFlow
@@ -325,9 +326,13 @@ def finish_estimate(
     # its neighbours predict), counts as motion.
     gain = float(np.median(improvement[own])) if own.any() else 0.0
     inconsistency = float("inf")
+    # The parameters (px, for every model; the displacement itself for a translation): a
+    # camera that only rolls does not move the frame centre.
+    params = np.asarray(solution.params, np.float64)
     if own.sum() >= 3 and len(u) >= 3:
         idx = np.arange(len(u))
-        filled = np.stack([np.interp(idx, idx[own], u[own, k]) for k in range(2)], axis=-1)
+        filled = np.stack([np.interp(idx, idx[own], params[own, k])
+                           for k in range(params.shape[1])], axis=-1)
         pred = neighbour_prediction(filled)
         ratio = np.linalg.norm(filled - pred, axis=1) / np.maximum(
             np.linalg.norm(filled, axis=1), 1e-6
@@ -380,36 +385,51 @@ def finish_estimate(
     )
 
 
+#: A kernel field is refined until neighbouring regions' paths differ by at most this, px rms
+#: (the filter flow blends neighbouring kernels linearly, which holds only for kernels about a
+#: pixel apart: docs/algorithms.md#kernel-fields), or it would exceed `MAX_FIELD_REGIONS`.
+MAX_NEIGHBOUR_SHIFT = 1.0
+MAX_FIELD_REGIONS = 400
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def point_motion(model, params, hessians, points):
+    """`([R, N, 2], [R, N, 2, 2])`: each window's displacement px at each of `R` points and the
+    loss's curvature in it (the model's own conversion of `params` `[N, P]`, `hessians`
+    `[N, P, P]`)."""
+    def at(point):
+        return jax.vmap(lambda q, h: (model.displacement(q, point),
+                                      model.displacement_curvature(q, h, point)))(params, hessians)
+
+    return jax.vmap(at)(points)
+
+
 def kernel_field(
     solution: WindowSolution, own: np.ndarray, motion: bool, info: WindowInfo,
     sensor_size: tuple[int, int], config: KernelConfig,
 ) -> KernelField:
-    """The kernel of every region of `config.field_grid`: the windows' motion-model parameters
-    turned into each region centre's displacements and curvatures, then that point's own refit,
-    path (eq. 5) and kernel (`window_path`), all padded to one size."""
+    """The kernel of every region: at the centres of `config.field_grid`, the windows'
+    motion-model parameters turned into that point's displacements and curvatures, then its own
+    refit and path (eq. 5, `window_path`); the grid then refined (`refine_paths`) and each
+    region's kernel rasterised from its path, all padded to one size."""
     model = config.motion_model
-    centres = region_centres(sensor_size, config.field_grid)
-    points = jnp.asarray(centres.reshape(-1, 2), jnp.float32)
-    params = jnp.asarray(solution.params, jnp.float32)
-    hessians = jnp.asarray(solution.param_curvature, jnp.float32)
-
-    def at(point):
-        u = jax.vmap(lambda q: model.displacement(q, point))(params)
-        c = jax.vmap(lambda q, h: model.displacement_curvature(q, h, point))(params, hessians)
-        return u, c
-
-    u, curv = (np.asarray(a, np.float64) for a in jax.vmap(at)(points))
-    # One time grid for every region (the fastest region's sampling), so the paths stack.
-    first = [window_path(u[r], curv[r], own, motion, info, config) for r in range(len(u))]
-    S = max(samples_for(p.velocities, info.spacing) for p in first)
+    grid = tuple(config.field_grid)
+    centres = region_centres(sensor_size, grid)
+    points = centres.reshape(-1, 2)
+    u, curv = (np.asarray(a, np.float64) for a in point_motion(
+        model, jnp.asarray(solution.params, jnp.float32),
+        jnp.asarray(solution.param_curvature, jnp.float32), jnp.asarray(points, jnp.float32)))
+    # One time grid for every region, sampled for the fastest one, so the paths stack.
+    S = max(samples_for(u[r] / info.length, info.spacing) for r in range(len(u)))
     paths = np.stack([window_path(u[r], curv[r], own, motion, info, config, S).displacements
-                      for r in range(len(u))])
-    kernels = [rasterise_kernel(d) for d in paths]
+                      for r in range(len(u))]).reshape(grid[1], grid[0], -1, 2)
+    centres, paths = refine_paths(centres, paths, sensor_size, MAX_NEIGHBOUR_SHIFT, MAX_FIELD_REGIONS)
+    kernels = [rasterise_kernel(d) for d in paths.reshape(-1, *paths.shape[2:])]
     side = max(k.shape[0] for k in kernels)
     gy, gx = centres.shape[:2]
     return KernelField(kernels=pad_kernels(kernels, side).reshape(gy, gx, side, side),
                        centres=centres, sensor_size=tuple(sensor_size), model=model.name,
-                       paths=paths.reshape(gy, gx, *paths.shape[1:]))
+                       paths=paths)
 
 
 def estimate_kernel(

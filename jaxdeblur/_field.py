@@ -102,6 +102,43 @@ class KernelField:
             raise InputError(f"{path}: not a kernel field .npz ({type(e).__name__}: {e})") from None
 
 
+def _interp_axis(values: np.ndarray, old: np.ndarray, new: np.ndarray, axis: int) -> np.ndarray:
+    """Linear interpolation of `values` along `axis` from positions `old` to `new`, extended
+    linearly beyond the outer positions."""
+    if len(old) == 1:
+        return np.repeat(values, len(new), axis=axis)
+    i = np.clip(np.searchsorted(old, new) - 1, 0, len(old) - 2)
+    t = (new - old[i]) / (old[i + 1] - old[i])
+    a, b = np.take(values, i, axis=axis), np.take(values, i + 1, axis=axis)
+    shape = [1] * values.ndim
+    shape[axis] = len(new)
+    t = t.reshape(shape)
+    return (1 - t) * a + t * b
+
+
+def refine_paths(centres: np.ndarray, paths: np.ndarray, sensor_size: tuple[int, int],
+                 max_shift: float, max_regions: int) -> tuple[np.ndarray, np.ndarray]:
+    """A finer grid for a field whose neighbouring paths differ by more than `max_shift` px rms:
+    each axis along which they do is doubled (paths interpolated linearly between the old
+    centres: a camera's motion field is smooth, while a blend of two different kernels is
+    not the kernel between them) until they do not, or the grid would exceed `max_regions`.
+    `centres` `[gy, gx, 2]`, `paths` `[gy, gx, M, 2]`; returns the new pair."""
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1), axis=-1)).max()) if a.size else 0.0
+
+    while True:
+        gy, gx = paths.shape[:2]
+        fx = 2 if rms(paths[:, 1:], paths[:, :-1]) > max_shift else 1
+        fy = 2 if rms(paths[1:], paths[:-1]) > max_shift else 1
+        if (fx, fy) == (1, 1) or gx * fx * gy * fy > max_regions:
+            return centres, paths
+        new = region_centres(sensor_size, (gx * fx, gy * fy))
+        paths = _interp_axis(paths, centres[0, :, 0], new[0, :, 0], axis=1)
+        paths = _interp_axis(paths, centres[:, 0, 1], new[:, 0, 1], axis=0)
+        centres = new
+
+
 def pad_kernels(kernels, size: int | None = None) -> np.ndarray:
     """`[..., s, s]` float32: square odd kernels zero-padded (centred) to a common side `s`
     (the largest, or `size`)."""

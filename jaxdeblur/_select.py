@@ -22,9 +22,12 @@ from ._simulate_rotation import DEFAULT_FOV_DEG, default_intrinsics
 
 MOTIONS = ("translation", "rotation", "affine", "auto")
 
-#: `auto` keeps the rotation when its windows' median contrast gain over zero motion exceeds
-#: the translation's by this factor (`1 + gain`)...
-MIN_CONTRAST_RATIO = 1.02
+#: `auto` keeps the rotation when its windows' contrast beats the translation's (median over
+#: the windows of the ratio of their objectives, both on the same canvas and events) by this
+#: factor: the two models are not nested (a rotation's pan is not uniform over the frame), so on
+#: a translating camera the rotation's contrast is lower, and on a turning one higher
+#: (docs/calibration.md#min_contrast_ratio)...
+MIN_CONTRAST_RATIO = 1.0
 #: ...and its kernel field varies: some region's path leaves the centre's by this many px rms.
 MIN_FIELD_SPREAD = 0.5
 
@@ -65,33 +68,35 @@ def check_intrinsics(intrinsics) -> tuple[float, float, float, float]:
 
 @dataclasses.dataclass(frozen=True)
 class Selection:
-    """Why `auto` chose its model: each candidate's median window gain and the rotation's
-    field spread (px rms of the furthest region's path from the centre's)."""
+    """Why `auto` chose its model: the windows' median contrast ratio of rotation to
+    translation, and the rotation's field spread (px rms of the furthest region's path from
+    the centre's, `KernelField.spread`)."""
 
     chosen: str
-    gains: dict[str, float]
+    contrast_ratio: float
     field_spread: float
 
     def to_report(self) -> dict:
-        return {"chosen": self.chosen, "median_gain": dict(self.gains),
+        return {"chosen": self.chosen, "contrast_ratio": float(self.contrast_ratio),
                 "field_spread_px": float(self.field_spread),
                 "rule": {"min_contrast_ratio": MIN_CONTRAST_RATIO, "min_field_spread_px": MIN_FIELD_SPREAD}}
 
 
-def median_gain(estimate: KernelEstimate) -> float:
-    """Median contrast gain over zero motion of the windows solved on their own."""
-    own = np.isfinite(estimate.objective)
-    return float(np.median(estimate.improvement[own])) if own.any() else 0.0
+def contrast_ratio(translation: KernelEstimate, rotation: KernelEstimate) -> float:
+    """Median over the windows solved by both of the rotation's contrast over the
+    translation's (their objectives are negative contrasts on the same canvas and events)."""
+    ratio = rotation.objective / translation.objective
+    ok = np.isfinite(ratio)
+    return float(np.median(ratio[ok])) if ok.any() else 0.0
 
 
 def select(translation: KernelEstimate, rotation: KernelEstimate) -> Selection:
-    """The rule of `auto` (see the constants): rotation only with clearly more contrast and a
-    field that varies."""
-    gains = {"translation": median_gain(translation), "rotation": median_gain(rotation)}
-    spread = rotation.field.spread() if rotation.field is not None else 0.0
-    better = (1.0 + gains["rotation"]) > MIN_CONTRAST_RATIO * (1.0 + gains["translation"])
-    chosen = "rotation" if rotation.motion and better and spread > MIN_FIELD_SPREAD else "translation"
-    return Selection(chosen, gains, spread)
+    """The rule of `auto` (see the constants): rotation only with more contrast and a field
+    that varies."""
+    ratio = contrast_ratio(translation, rotation)
+    spread = rotation.field.spread() if rotation.field is not None and rotation.motion else 0.0
+    chosen = "rotation" if ratio > MIN_CONTRAST_RATIO and spread > MIN_FIELD_SPREAD else "translation"
+    return Selection(chosen, ratio, spread)
 
 
 def estimate_with_motion(

@@ -217,7 +217,9 @@ def simulate_rotation(
     need_w, need_h = int(math.ceil(2 * reach_x)) + 1, int(math.ceil(2 * reach_y)) + 1
     scale = max(need_w / grey.shape[1], need_h / grey.shape[0])
     size = (int(math.ceil(grey.shape[1] * scale)), int(math.ceil(grey.shape[0] * scale)))
-    grey = np.clip(cv2.resize(grey, size, interpolation=cv2.INTER_CUBIC), 0.0, 1.0).astype(np.float32)
+    # Area averaging when shrinking (no aliasing), bicubic when enlarging.
+    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC
+    grey = np.clip(cv2.resize(grey, size, interpolation=interp), 0.0, 1.0).astype(np.float32)
     src_intr = (fx, fy, 0.5 * (size[0] - 1), 0.5 * (size[1] - 1))
 
     def frame(phi_k):

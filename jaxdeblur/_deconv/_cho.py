@@ -20,12 +20,12 @@ Re-implemented from the algorithm as the paper describes it (docs/algorithms.md#
 
 import dataclasses
 from collections.abc import Callable
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Complex, Float
 
 from . import _fft, _linalg, _noise
 from ._config import as_optional_scalar, as_scalar
@@ -141,16 +141,34 @@ def _prior_terms(x, cfg: Cho, gaussian: bool):
     return terms
 
 
-def _m_step(b, data_w, otf, xf0, lam, terms, powers, weights, iterations, shape):
+class UniformBlur(NamedTuple):
+    """One kernel for the whole latent grid (its OTF): the blur operator of `em_solve`."""
+
+    otf: Complex[Array, "H W//2+1"]
+
+    def forward(self, p: Float[Array, "H W"], pf: Complex[Array, "H W//2+1"]) -> Float[Array, "H W"]:
+        """The blurred latent `k * p` (given `p` and its spectrum `pf`)."""
+        return jnp.fft.irfft2(self.otf * pf, s=p.shape)
+
+    def adjoint_spectrum(self, r: Float[Array, "H W"]) -> Complex[Array, "H W//2+1"]:
+        """The spectrum of the adjoint blur of `r`."""
+        return jnp.conj(self.otf) * jnp.fft.rfft2(r)
+
+    def power(self) -> Float[Array, "H W//2+1"]:
+        """`|H|^2`, the preconditioner's data part."""
+        return jnp.abs(self.otf) ** 2
+
+
+def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
     """Weighted least squares for the latent grid: warm-started preconditioned CG.
 
-    `b`: spectrum of `k^T (data_w * y)`; `xf0`: spectrum of the previous latent. The
-    preconditioner is the circulant approximation with every weight map replaced by its mean,
-    `1 / (mean(W) |H|^2 + lam sum_d mean(W_d) |D_d|^2)`; exact for the Gaussian-prior solve up
-    to the frame mask, and held in the Fourier domain it costs no FFT.
+    `b`: spectrum of `k^T (data_w * y)`; `xf0`: spectrum of the previous latent; `op` the blur
+    (`UniformBlur`, or a kernel field's). The preconditioner is the circulant approximation
+    with every weight map replaced by its mean, `1 / (mean(W) |H|^2 + lam sum_d mean(W_d)
+    |D_d|^2)`; exact for the Gaussian-prior solve of one kernel up to the frame mask, and held
+    in the Fourier domain it costs no FFT.
     """
-    h2 = jnp.abs(otf) ** 2
-    approx = jnp.mean(data_w) * h2
+    approx = jnp.mean(data_w) * op.power()
     for (_, _, wmap), power in zip(terms, powers):
         approx = approx + lam * jnp.mean(wmap) * power
     inv_precond = 1.0 / jnp.maximum(approx, 1e-12)
@@ -158,9 +176,8 @@ def _m_step(b, data_w, otf, xf0, lam, terms, powers, weights, iterations, shape)
 
     def apply_a(pf):
         p = jnp.fft.irfft2(pf, s=shape)
-        blurred = jnp.fft.irfft2(otf * pf, s=shape)
         prior = _linalg.apply_stencil(p, stencil)
-        return jnp.conj(otf) * jnp.fft.rfft2(data_w * blurred) + jnp.fft.rfft2(prior)
+        return op.adjoint_spectrum(data_w * op.forward(p, pf)) + jnp.fft.rfft2(prior)
 
     return _linalg.pcg_fourier(apply_a, b, xf0, inv_precond, weights, iterations)
 
@@ -170,15 +187,26 @@ def cho_latent(
 ) -> Float[Array, "H W"]:
     """The enlarged latent grid (unclipped) for one channel; `cfg.lam`, `cfg.sigma` resolved."""
     geom, otf, mask = _fft.problem(y, kernel)
+    return em_solve(y, geom, mask, UniformBlur(otf), cfg)
+
+
+def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H W"], op,
+             cfg: Cho) -> Float[Array, "H W"]:
+    """Cho's EM on the latent grid of `geom` for the blur operator `op` (`forward(p, pf)`,
+    `adjoint_spectrum(r)`, `power()`): the Gaussian-prior start, then `outer_iterations` rounds
+    of E-step, IRLS weights and M-step."""
     shape = geom.latent
     y_lat = _fft.embed(y, geom)
     powers = _fft.filter_power(shape)
     weights = _linalg.rfft_weights(shape)
     lam = cfg.lam
 
+    def blur(x):
+        return op.forward(x, jnp.fft.rfft2(x))
+
     def solve(x, data_w, terms, iterations):
-        b = jnp.conj(otf) * jnp.fft.rfft2(data_w * y_lat)
-        xf = _m_step(b, data_w, otf, jnp.fft.rfft2(x), lam, terms, powers, weights, iterations, shape)
+        b = op.adjoint_spectrum(data_w * y_lat)
+        xf = _m_step(b, data_w, op, jnp.fft.rfft2(x), lam, terms, powers, weights, iterations, shape)
         return jnp.fft.irfft2(xf, s=shape)
 
     x = _fft.periodic_fill(y, geom)
@@ -186,7 +214,7 @@ def cho_latent(
 
     def outer(_, x):
         if cfg.outliers:
-            w = inlier_weights(y_lat, _fft.blur(x, otf), mask, cfg.sigma, cfg.outlier_prob)
+            w = inlier_weights(y_lat, blur(x), mask, cfg.sigma, cfg.outlier_prob)
         else:
             w = mask
         return solve(x, w, _prior_terms(x, cfg, False), cfg.cg_iterations)

@@ -1,26 +1,128 @@
-"""Spatially varying deconvolution: a kernel field restored patch by patch.
+"""Spatially varying deconvolution: a frame blurred by a kernel field.
 
 Efficient filter flow (Hirsch et al., CVPR 2010) models a frame whose blur varies smoothly as
 `sum_r K_r * (w_r x)`, with blending weights `w_r` that form a partition of unity
-(`_field.hat_weights`). Its inverse here is patch-wise: each region's patch (the support of its
-weight plus a margin of one kernel side) is deconvolved with the region's kernel by the method
-(Cho et al. by default, with its unknown boundary, so a patch edge is handled like the frame's),
-all patches in one program (`vmap` over patches of one size, per-patch FFTs); the restored
-patches are then blended with the same weights. Inside a region's support the blur differs
-from the region's kernel by at most the change to the neighbouring centres, and the blend
-follows the kernels' own interpolation, so there are no seams.
+(`_field.hat_weights`). With Cho et al.'s method (the default), that model is the data term of
+Cho's EM (`_cho.em_solve`) on the enlarged latent grid (unknown boundary, outliers, saturation):
+`FieldBlur` applies it with one FFT pair per region patch (the support of its weight plus the
+kernel's reach, all patches of one size, `vmap`ped), and its adjoint likewise. Every pixel is
+then explained by the blend of its neighbouring kernels, so the restored frame has no seams
+and no patch sees another region's blur.
+
+Other methods have no field solver: each region's patch is deconvolved with its own kernel
+and the restored patches are blended with the same weights (`blend_patches`).
 """
+
+import typing
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Complex, Float
 
 from .._errors import InputError
 from .._field import KernelField, pad_kernels
 from .._image import as_float_image
-from . import apply_method, as_method, check_kernel, estimate_noise, pad_kernel
+from . import _fft, apply_method, as_method, check_kernel, estimate_noise, pad_kernel
+from ._cho import Cho, em_solve
 from ._method import AbstractDeconvolver
+
+
+class FieldBlur(typing.NamedTuple):
+    """The filter-flow blur `sum_r K_r * (w_r x)` on a latent grid (`_cho.em_solve`'s operator).
+
+    Attributes:
+        otfs: `[R, Ly, Lx//2+1]` each region's kernel on its patch grid.
+        weights: `[R, Ly, Lx]` each region's blending weight over its patch.
+        rows, cols: `[R, Ly]`, `[R, Lx]` latent-grid rows and columns of each patch, offset by
+            `pad` (patches may reach past the grid: those parts carry zero weight).
+        pad: px of zeros around the latent grid that the patches index into (static).
+        h2: `[H, W//2+1]` the regions' mean `|H_r|^2` on the latent grid (preconditioner).
+    """
+
+    otfs: Complex[Array, "r ly lx2"]
+    weights: Float[Array, "r ly lx"]
+    rows: Array
+    cols: Array
+    pad: int
+    h2: Float[Array, "H W2"]
+
+    def _gather(self, x):
+        xp = jnp.pad(x, self.pad)
+        return xp[self.rows[:, :, None], self.cols[:, None, :]]
+
+    def _scatter(self, patches, shape):
+        big = (shape[0] + 2 * self.pad, shape[1] + 2 * self.pad)
+        out = jnp.zeros(big, patches.dtype).at[self.rows[:, :, None], self.cols[:, None, :]].add(patches)
+        return out[self.pad:self.pad + shape[0], self.pad:self.pad + shape[1]]
+
+    def forward(self, p, pf):
+        del pf  # the patches have their own grids
+        ly, lx = self.weights.shape[1:]
+        blurred = jnp.fft.irfft2(jnp.fft.rfft2(self._gather(p) * self.weights) * self.otfs, s=(ly, lx))
+        return self._scatter(blurred, p.shape)
+
+    def adjoint_spectrum(self, r):
+        ly, lx = self.weights.shape[1:]
+        back = jnp.fft.irfft2(jnp.fft.rfft2(self._gather(r)) * jnp.conj(self.otfs), s=(ly, lx))
+        return jnp.fft.rfft2(self._scatter(back * self.weights, r.shape))
+
+    def power(self):
+        return self.h2
+
+
+def field_geometry(frame_shape: tuple[int, int], field: KernelField, side: int):
+    """Host side: the latent geometry for kernels of side `side`, and each region's patch on
+    it: `(geom, (ly, lx), rows [R, ly], cols [R, lx], weights [R, ly, lx], pad)`."""
+    geom = _fft.geometry(frame_shape, side)
+    c, q = geom.offset, side // 2
+    (big_h, big_w), (gx, gy) = geom.latent, field.grid
+    axes = []
+    for n_lat, centres in ((big_h, field.centres[:, 0, 1]), (big_w, field.centres[0, :, 0])):
+        # Weights on the latent grid in frame coordinates (constant beyond the outer centres).
+        w = hat_weights_at(np.arange(n_lat) - c, centres)
+        supports = [np.nonzero(wi)[0] for wi in w]
+        length = _fft.fft_size(max(s[-1] - s[0] + 1 for s in supports) + 2 * q + 1)
+        starts = np.array([s[0] - q for s in supports])
+        axes.append((w, length, starts))
+    (wy, ly, y0), (wx, lx, x0) = axes
+    pad = max(ly, lx)
+    rows = np.stack([y0[j] + np.arange(ly) for j in range(gy) for i in range(gx)]) + pad
+    cols = np.stack([x0[i] + np.arange(lx) for j in range(gy) for i in range(gx)]) + pad
+
+    def window(w, start, length):
+        padded = np.pad(w, pad)
+        return padded[start + pad:start + pad + length]
+
+    weights = np.stack([window(wy[j], y0[j], ly)[:, None] * window(wx[i], x0[i], lx)[None, :]
+                        for j in range(gy) for i in range(gx)])
+    return geom, (ly, lx), rows, cols, weights.astype(np.float32), pad
+
+
+def hat_weights_at(positions: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """`[g, n]` the `_field.hat_weights` of sorted `centres` at arbitrary `positions` `[n]`."""
+    g = len(centres)
+    out = np.zeros((g, len(positions)))
+    for i in range(g):
+        e = np.zeros(g)
+        e[i] = 1.0
+        out[i] = np.interp(positions, centres, e)
+    return out
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)  # counts traces (tests guard retracing)
+def cho_field(y: Float[Array, "h w"], kernels: Float[Array, "r k k"], weights, rows, cols,
+              cfg: Cho, *, latent: tuple[int, int], patch: tuple[int, int], pad: int):
+    """One channel deconvolved with Cho's EM under the filter-flow blur (see the module),
+    clipped to `[0, 1]`; `cfg.lam`, `cfg.sigma` resolved."""
+    geom = _fft.geometry(y.shape, kernels.shape[-1])
+    otfs = jax.vmap(lambda k: _fft.psf_to_otf(k, patch))(kernels)
+    h2 = jnp.mean(jax.vmap(lambda k: jnp.abs(_fft.psf_to_otf(k, latent)) ** 2)(kernels), axis=0)
+    op = FieldBlur(otfs, weights, rows, cols, pad, h2)
+    x = em_solve(y, geom, _fft.frame_mask(geom), op, cfg)
+    return jnp.clip(_fft.crop(x, geom), 0.0, 1.0)
 
 
 def patch_layout(n: int, centres: np.ndarray, margin: int) -> tuple[int, np.ndarray]:
@@ -52,8 +154,9 @@ def deconvolve_field(
         image: `[h, w]` or `[h, w, c]` float in `[0, 1]` (uint8/uint16 scaled), the blurred
             frame; `(w, h)` must be the field's `sensor_size`.
         field: the kernel of each region (`KernelField`).
-        method: as `deconvolve` (`None` = `Cho()`); settings left `None` are set from the
-            frame's noise level with the field's centre kernel, once for every patch.
+        method: as `deconvolve` (`None` = `Cho()`: the filter-flow solve; other methods run
+            patch by patch); settings left `None` are set from the frame's noise level (the
+            wavelet estimate: one kernel's spectrum does not describe the whole frame).
 
     Returns:
         `[h, w(, c)]` float32 numpy array in `[0, 1]`.
@@ -64,14 +167,31 @@ def deconvolve_field(
     if tuple(field.sensor_size) != (w, h):
         raise InputError(f"deconvolve_field: the field is for a {field.sensor_size[0]}x"
                          f"{field.sensor_size[1]} frame, the image is {w}x{h}")
-    gx, gy = field.grid
     ks = [check_kernel(k) for k in field.kernels.reshape(-1, *field.kernels.shape[2:])]
     side = max(k.shape[0] for k in ks)
+    method = method.resolve(lambda: estimate_noise(img))
+    if not isinstance(method, Cho):
+        return blend_patches(img, field, pad_kernels(ks, side), method)
+    kernels = pad_kernels(ks, _fft.padded_kernel_size((h, w), side))
+    geom, patch, rows, cols, weights, pad = field_geometry((h, w), field, kernels.shape[-1])
+    args = (jnp.asarray(kernels), jnp.asarray(weights), jnp.asarray(rows), jnp.asarray(cols), method)
+    static = dict(latent=geom.latent, patch=patch, pad=pad)
+    if img.ndim == 2:
+        return np.asarray(cho_field(jnp.asarray(img), *args, **static))
+    return np.stack([np.asarray(cho_field(jnp.asarray(img[..., ch]), *args, **static))
+                     for ch in range(img.shape[2])], axis=-1)
+
+
+def blend_patches(img: np.ndarray, field: KernelField, kernels: np.ndarray,
+                  method: AbstractDeconvolver) -> np.ndarray:
+    """Each region's patch (its weight's support plus one kernel side) deconvolved with its
+    own kernel by `method` (all in one `vmap`), blended with the weights."""
+    h, w = img.shape[:2]
+    gx, gy = field.grid
+    side = kernels.shape[-1]
     lx, x0 = patch_layout(w, field.centres[0, :, 0], side)
     ly, y0 = patch_layout(h, field.centres[:, 0, 1], side)
-    kernels = np.stack([pad_kernel(k, (ly, lx)) for k in pad_kernels(ks, side)])
-    centre = kernels[(gy // 2) * gx + gx // 2]
-    method = method.resolve(lambda: estimate_noise(img, centre))
+    kernels = np.stack([pad_kernel(k, (ly, lx)) for k in kernels])
     patches = np.stack([img[y0[j]:y0[j] + ly, x0[i]:x0[i] + lx]
                         for j in range(gy) for i in range(gx)])
     restored = np.asarray(solve_patches(jnp.asarray(patches), jnp.asarray(kernels), method))

@@ -1,0 +1,170 @@
+"""Spatially varying blur: the rotation and affine motion models, the rotational-shake
+simulator, kernel fields and their patch-wise deconvolution, model selection."""
+
+import numpy as np
+import pytest
+from scipy.signal import convolve2d
+
+import jaxdeblur as jd
+from jaxdeblur._deconv._field import deconvolve_field, patch_layout
+from jaxdeblur._errors import InputError
+from jaxdeblur._field import KernelField, blur_field, hat_weights, pad_kernels, region_centres
+from jaxdeblur._motion import Affine, Rotation
+from jaxdeblur._select import MOTIONS, check_intrinsics, motion_model
+from jaxdeblur._simulate_rotation import default_intrinsics, rotated_points, simulate_rotation
+
+SIZE = (96, 72)
+
+
+@pytest.fixture(scope="module")
+def roll_scene():
+    """A small turning camera: mostly roll, so the blur grows towards the corners."""
+    return simulate_rotation("camera", sensor_size=SIZE, rotation_deg=(0.5, 0.5, 12.0),
+                             path="linear", seed=3, intrinsics=(70.0, 70.0, 47.5, 35.5))
+
+
+def true_field(sim, grid):
+    centres = region_centres(SIZE, grid)
+    ks = pad_kernels([sim.kernel_at(c) for c in centres.reshape(-1, 2)])
+    return KernelField(ks.reshape(*centres.shape[:2], *ks.shape[1:]), centres, SIZE, model="true")
+
+
+def test_rotation_flow_is_the_exact_rotation_to_first_order():
+    """The model's displacement against the exact homography of a small rotation (0.2 degree
+    per axis): the first-order error is ~angle^2, far below the displacement itself."""
+    fx, fy, cx, cy = default_intrinsics((346, 260))
+    model = Rotation(fx, fy, cx, cy)
+    phi = np.radians([0.2, -0.15, 0.2])
+    params = np.array([fx * phi[1], -fy * phi[0], model.radius * phi[2]], np.float32)
+    points = np.array([[0.0, 0.0], [cx, cy], [345.0, 10.0], [100.0, 250.0]])
+    exact = rotated_points(points, phi[None], (fx, fy, cx, cy))[0] - points
+    ours = np.stack([np.asarray(model.displacement(params, p)) for p in points])
+    assert np.abs(exact).max() > 1.0
+    np.testing.assert_allclose(ours, exact, atol=0.02 * np.abs(exact).max())
+    # warp moves an event at s back by s times its flow
+    x, y = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
+    xw, yw = model.warp(params, x, y, np.full(4, 0.5, np.float32))
+    np.testing.assert_allclose(np.stack([xw, yw], -1), points - 0.5 * ours, atol=1e-4)
+
+
+@pytest.mark.parametrize("model", [Rotation(250.0, 240.0, 170.0, 130.0), Affine(170.0, 130.0)])
+def test_displacement_curvature_marginalises_the_parameters(model):
+    """The curvature in the displacement at a point is the inverse of the covariance the
+    parameters' curvature implies there (numpy reference), and the displacement at the centre
+    of a translation start is that translation."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(model.n_params, model.n_params))
+    h = (a @ a.T + model.n_params * np.eye(model.n_params)).astype(np.float32)
+    point = np.array([20.0, 200.0], np.float32)
+    j = np.asarray(model.jacobian(point), np.float64)
+    expected = np.linalg.inv(j @ np.linalg.inv(h.astype(np.float64)) @ j.T)
+    got = np.asarray(model.displacement_curvature(np.zeros(model.n_params, np.float32), h, point))
+    np.testing.assert_allclose(got, expected, rtol=1e-3)
+    u = np.array([3.0, -2.0], np.float32)
+    centre = np.array([170.0, 130.0], np.float32)
+    np.testing.assert_allclose(model.displacement(model.from_translation(u), centre), u, atol=1e-5)
+
+
+def test_hat_weights_are_a_partition_of_unity():
+    centres = region_centres((100, 60), (4, 3))
+    wx = hat_weights(100, centres[0, :, 0])
+    assert wx.shape == (4, 100) and wx.min() >= 0
+    np.testing.assert_allclose(wx.sum(0), 1.0, atol=1e-12)
+    assert wx[0, 0] == 1.0 and wx[-1, -1] == 1.0
+    # every patch holds its region's weight support plus the margin
+    length, starts = patch_layout(100, centres[0, :, 0], margin=5)
+    for i, lo in enumerate(starts):
+        support = np.nonzero(wx[i])[0]
+        assert lo <= max(support[0] - 5, 0) and lo + length >= min(support[-1] + 5, 99)
+
+
+def test_blur_field_of_one_kernel_is_a_convolution():
+    rng = np.random.default_rng(1)
+    sharp = rng.uniform(size=(40, 50))
+    k = rng.uniform(size=(5, 5))
+    k /= k.sum()
+    field = KernelField(np.broadcast_to(k, (3, 2, 5, 5)).astype(np.float32), region_centres((50, 40), (2, 3)),
+                        (50, 40), model="true")
+    np.testing.assert_allclose(blur_field(sharp, field), convolve2d(sharp, k, "same"), atol=1e-6)
+
+
+def test_simulated_rotation_obeys_its_kernel_field(roll_scene):
+    """The exact model (a sum of rotated sharp frames) against the field's filter flow with the
+    true kernels on a fine grid, and against the centre kernel alone: the field explains the
+    blurred frame several times better, and the blur is larger at the corners."""
+    sim = roll_scene
+    b = 8
+    field = true_field(sim, (8, 6))
+    eff = blur_field(sim.sharp.astype(np.float64), field)[b:-b, b:-b]
+    centre = convolve2d(sim.sharp, sim.kernel_at((47.5, 35.5)), "same")[b:-b, b:-b]
+    blurred = sim.blurred[b:-b, b:-b]
+    err_field, err_centre = np.abs(eff - blurred).mean(), np.abs(centre - blurred).mean()
+    assert err_field < 0.4 * err_centre, (err_field, err_centre)
+    corner, middle = sim.displacement((0.0, 0.0)), sim.displacement((47.5, 35.5))
+    assert np.ptp(corner, axis=0).max() > 3 * np.ptp(middle, axis=0).max()
+
+
+def test_field_deconvolution_beats_one_kernel_and_matches_uniform(roll_scene):
+    """Cho under the filter-flow blur with the true field restores the turning camera's frame
+    better than Cho with the true centre kernel; and a field of one kernel repeated gives what
+    `deconvolve` gives with it."""
+    sim = roll_scene
+    field = true_field(sim, (8, 6))
+    ours = deconvolve_field(sim.blurred, field)
+    one = np.asarray(jd.deconvolve(sim.blurred, sim.kernel_at((47.5, 35.5))))
+    assert jd.psnr(ours, sim.sharp) > jd.psnr(one, sim.sharp) + 1.0
+    k = field.kernels[2, 3]
+    uniform = KernelField(np.broadcast_to(k, field.kernels.shape).copy(), field.centres, SIZE)
+    a = deconvolve_field(sim.blurred, uniform)
+    ref = np.asarray(jd.deconvolve(sim.blurred, k))
+    assert np.abs(a - ref).max() < 1e-3
+
+
+def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
+    """`estimate_kernel` with the `Rotation` model (vmapped per-window solves, as translation):
+    the field's kernels match the true ones at every region, and `to_report` describes it."""
+    sim = roll_scene
+    cfg = jd.KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none",
+                          motion_model=Rotation(*sim.intrinsics), field_grid=(3, 2))
+    est = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=cfg)
+    assert est.motion and est.field is not None
+    truth = true_field(sim, est.field.grid)
+    r = est.field.grid[0] * est.field.grid[1]
+    nccs = [jd.kernel_ncc(a, b) for a, b in zip(est.field.kernels.reshape(r, *est.field.kernels.shape[2:]),
+                                                truth.kernels.reshape(r, *truth.kernels.shape[2:]))]
+    assert min(nccs) > 0.8, nccs
+    assert est.field.spread() > 1.0
+    rep = est.to_report()["kernel_field"]
+    assert rep["model"] == "rotation" and rep["grid"] == list(est.field.grid)
+
+
+def test_kernel_field_round_trips_and_rejects_bad_files(tmp_path):
+    field = KernelField(np.full((2, 3, 3, 3), 1 / 9, np.float32), region_centres((30, 20), (3, 2)), (30, 20))
+    path = tmp_path / "f.npz"
+    field.save(path)
+    back = KernelField.load(path)
+    np.testing.assert_array_equal(back.kernels, field.kernels)
+    assert back.sensor_size == (30, 20) and back.grid == (3, 2)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, kernels=np.ones((2, 2)))
+    with pytest.raises(InputError, match="bad.npz"):
+        KernelField.load(bad)
+    with pytest.raises(InputError, match="odd"):
+        KernelField(np.ones((2, 3, 4, 4)), region_centres((30, 20), (3, 2)), (30, 20))
+    with pytest.raises(InputError, match="30x20 frame"):
+        deconvolve_field(np.zeros((21, 30)), field)
+
+
+def test_motion_names_and_intrinsics():
+    from jaxdeblur import cli
+
+    assert cli.MOTIONS == MOTIONS
+    with pytest.warns(UserWarning, match="field of view"):
+        model = motion_model("rotation", (346, 260))
+    assert model == Rotation(*default_intrinsics((346, 260)))
+    assert motion_model("affine", (346, 260), (1.0, 1.0, 10.0, 20.0)) == Affine(10.0, 20.0)
+    for bad in ((1.0, 2.0, 3.0), (0.0, 1.0, 2.0, 3.0), ("a", 1, 2, 3), (np.nan, 1, 2, 3)):
+        with pytest.raises(InputError, match="intrinsics"):
+            check_intrinsics(bad)
+    with pytest.raises(InputError, match="motion"):
+        jd.DeblurConfig(motion="spin")
