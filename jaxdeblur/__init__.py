@@ -32,6 +32,7 @@ from ._recording import open_recording as open_recording, write_recording as wri
 # --- simulator (_simulate.py) ---
 from ._simulate import Simulation as Simulation, simulate as simulate, write_simulation as write_simulation
 from ._simulate import SimulatedSequence as SimulatedSequence, simulate_sequence as simulate_sequence
+from ._simulate_rotation import RotationSimulation as RotationSimulation, simulate_rotation as simulate_rotation
 # --- fusion (fusion.py; _interframe.py, _align.py) ---
 from .fusion import FusionConfig as FusionConfig, FusionResult as FusionResult, fuse as fuse
 from .fusion import interframe_shift as interframe_shift
@@ -45,6 +46,11 @@ from ._estimate import (
     estimate_kernel as estimate_kernel,
 )
 from ._kernel import rasterise_kernel as rasterise_kernel
+# --- motion models and kernel fields (_motion.py, _field.py, _deconv/_field.py) ---
+from ._motion import AbstractMotionModel as AbstractMotionModel, Affine as Affine
+from ._motion import Rotation as Rotation, Translation as Translation
+from ._field import KernelField as KernelField
+from ._deconv._field import deconvolve_field as deconvolve_field
 # --- the pure core (jit, vmap, grad): padded windows in, displacements and the kernel out ---
 from ._windows import WindowInfo as WindowInfo, Windows as Windows, make_windows as make_windows
 from ._estimate import WindowSolution as WindowSolution, estimate_windows as estimate_windows

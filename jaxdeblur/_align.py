@@ -228,7 +228,7 @@ def _fusion_image(img, what: str) -> np.ndarray:
     return as_float_image(img, f"fuse: {what}", channels=(3,), min_side=8, check_range=False)
 
 
-def _grey(img: np.ndarray) -> np.ndarray:
+def luminance(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
 
 
@@ -330,7 +330,7 @@ def fuse(
     timings = dict.fromkeys(("sift", "match", "homography", "refine", "warp", "gate"), 0.0)
 
     t0 = clock()
-    g_ref = _grey(ref)
+    g_ref = luminance(ref)
     p_ref, d_ref = _sift(_to_8bit(g_ref))
     timings["sift"] += clock() - t0
     ones = np.ones((h, w), np.float32)
@@ -352,7 +352,7 @@ def fuse(
             reports.append(NeighbourReport(used=used, reason=reason, **{**info, **kw}))
 
         t0 = clock()
-        g_nb = _grey(nb)
+        g_nb = luminance(nb)
         p_nb, d_nb = _sift(_to_8bit(g_nb))
         t1 = clock()
         m = _match(p_nb, d_nb, p_ref, d_ref, shift, radius, ratio)
@@ -439,7 +439,7 @@ def fuse(
         if gate and overlap < min_overlap:
             done(f"the warped neighbour covers {overlap:.0%} of the frame (< {min_overlap:.0%})")
             continue
-        g_w = _grey(warped)
+        g_w = luminance(warped)
         inner = valid[:-1, :-1] & valid[1:, :-1] & valid[:-1, 1:]
         tv_ref = _tv(g_ref, valid)
         tv_r = _tv(g_w, valid) / tv_ref if tv_ref > 0 else math.inf

@@ -16,7 +16,8 @@ import numpy as np
 from ._config import KernelConfig
 from ._errors import InputError
 from ._events import Events
-from ._estimate import KernelEstimate, estimate_kernel
+from . import _estimate
+from ._estimate import KernelEstimate
 from ._motion import AbstractMotionModel, Affine, Rotation, Translation
 from ._simulate_rotation import DEFAULT_FOV_DEG, default_intrinsics
 
@@ -112,7 +113,9 @@ def estimate_with_motion(
         cfg = config
         if name != "translation":
             cfg = dataclasses.replace(config, motion_model=motion_model(name, events.sensor_size, intrinsics))
-        return estimate_kernel(events, t_begin, t_end, config=cfg, min_length=min_length)
+        if min_length is None:
+            return _estimate.estimate_kernel(events, t_begin, t_end, config=cfg)
+        return _estimate.estimate_kernel(events, t_begin, t_end, config=cfg, min_length=min_length)
 
     if motion != "auto":
         return run(motion), None

@@ -174,7 +174,7 @@ class _Path:
 # ---------------------------------------------------------------------------------- source
 
 
-def _load_source(image) -> tuple[np.ndarray, str]:
+def load_source(image) -> tuple[np.ndarray, str]:
     """The source as float64 in [0, 1], `[H, W]` or `[H, W, 3]`, and a description."""
     if isinstance(image, str):
         if image not in _SAMPLE_NAMES:
@@ -208,7 +208,7 @@ def _load_source(image) -> tuple[np.ndarray, str]:
     return np.ascontiguousarray(out), desc
 
 
-def _grey(src: np.ndarray) -> np.ndarray:
+def luminance(src: np.ndarray) -> np.ndarray:
     """Luminance (scikit-image's rgb2gray weights, Rec. 709) of a `[H, W, 3]` image."""
     if src.ndim == 2:
         return src
@@ -359,7 +359,7 @@ def rasterise_path_kernel(d: np.ndarray, weights: np.ndarray | None = None) -> n
 # ------------------------------------------------------------------------------------ ESIM
 
 
-class _Esim:
+class Esim:
     """ESIM event generation, streamed over sub-frames, vectorised over pixels.
 
     Invariant (as in ESIM): `ref - C- < L < ref + C+` after every step, so within one interval
@@ -454,7 +454,7 @@ def esim(log_frames: np.ndarray, times: np.ndarray, c_pos=0.2, c_neg=0.2, refrac
     Returns:
         `(x, y, t, p)`, sorted by time (stable).
     """
-    sim = _Esim(log_frames[0], times[0], c_pos, c_neg, refractory)
+    sim = Esim(log_frames[0], times[0], c_pos, c_neg, refractory)
     w = log_frames.shape[2]
     out = [sim.step(log_frames[k], times[k]) for k in range(1, len(times))]
     pix = np.concatenate([o[0] for o in out]) if out else np.zeros(0, np.int64)
@@ -541,7 +541,7 @@ def _events_and_params(
     c_pos, c_neg = setup.c_pos, setup.c_neg
     rng_mismatch, rng_bg, rng_hot, _ = setup.rngs
     hot_pixels = int(o["hot_pixels"])
-    cp, cn = _mismatched_thresholds(rng_mismatch, o["threshold_sigma"], c_pos, c_neg, w * h)
+    cp, cn = mismatched_thresholds(rng_mismatch, o["threshold_sigma"], c_pos, c_neg, w * h)
     events, n_signal = _events(
         renderer, grey, tl_k, times, w, h, cp, cn, o["refractory"], o["background_rate"],
         hot_pixels, rng_bg, rng_hot, timings,
@@ -688,9 +688,9 @@ def simulate(
     timings = {"setup": clock() - t_start}
     t0 = clock()
     colour = src.ndim == 3
-    grey = _grey(src)
+    grey = luminance(src)
     exp_idx = np.arange(n_m, n_m + n_exp + 1)
-    wts = _trapezoid_weights(n_exp)
+    wts = trapezoid_weights(n_exp)
     sharp = renderer.crop(src, tl_mid, h, w)
     blurred = _integrate(renderer, src, tl_k[exp_idx], wts, h, w)
     if frame_noise > 0:
@@ -788,7 +788,7 @@ class _Setup(NamedTuple):
 def _setup(name: str, image, sensor_size, contrast_threshold, seed, **options) -> _Setup:
     """Load the source, check the options (`_check_options`), build the renderer and the
     random streams: what `simulate` and `simulate_sequence` share before their paths."""
-    src, src_desc = _load_source(image)
+    src, src_desc = load_source(image)
     w, h, c_pos, c_neg = _check_options(name, sensor_size, contrast_threshold, **options)
     renderer = Renderer(options["render"], options["optical_blur"])
     rngs = tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
@@ -842,7 +842,7 @@ def _check_inside(name: str, tl_k: np.ndarray, src: np.ndarray, w: int, h: int, 
         )
 
 
-def _trapezoid_weights(n_exp: int) -> np.ndarray:
+def trapezoid_weights(n_exp: int) -> np.ndarray:
     """`[n_exp + 1]` trapezoid-rule weights of the sub-frames of one exposure (sum 1)."""
     wts = np.full(n_exp + 1, 1.0 / n_exp)
     wts[[0, -1]] *= 0.5
@@ -864,7 +864,7 @@ def _integrate(
     return blurred
 
 
-def _mismatched_thresholds(rng, threshold_sigma: float, c_pos: float, c_neg: float, n: int):
+def mismatched_thresholds(rng, threshold_sigma: float, c_pos: float, c_neg: float, n: int):
     """Per-pixel thresholds `C (1 + N(0, sigma))` (clipped), or the scalars without mismatch."""
     if threshold_sigma > 0:
         mism = rng.normal(0.0, threshold_sigma, (2, n))
@@ -888,7 +888,7 @@ def _events(
     t0 = clock()
     log_first = np.log(renderer(grey, tl_k[0], h, w) + LOG_EPS)
     t_render, t_events = clock() - t0, 0.0
-    esim = _Esim(log_first, times[0], cp, cn, refractory)
+    esim = Esim(log_first, times[0], cp, cn, refractory)
     parts = []
     for i in range(1, len(times)):
         t1 = clock()
@@ -1209,8 +1209,8 @@ def simulate_sequence(
     timings = {"setup": clock() - t_start}
     t0 = clock()
     colour = src.ndim == 3
-    grey = _grey(src)
-    wts = _trapezoid_weights(n_exp)
+    grey = luminance(src)
+    wts = trapezoid_weights(n_exp)
     frames = []
     for i in range(n_frames):
         idx = exp_idx[i]

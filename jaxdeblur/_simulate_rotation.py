@@ -5,8 +5,9 @@ The camera turns about its optical centre (pitch, yaw and roll) while the source
 infinity, so every sub-frame is a homography of the mid-exposure view, `q = K R(t) K^-1 p`:
 the blur varies over the frame (roll turns the corners; with a short focal length, yaw and
 pitch move the edges further than the centre). The source is imaged by a virtual camera of
-the same focal length whose view contains every rotated view; sub-frames are sampled from it
-bilinearly (`cv2.remap`) and fed to the same ESIM as `simulate`. The ground truth is exact in
+`OVERSAMPLE` times the focal length whose view contains every rotated view; sub-frames are sampled from it
+bilinearly at `OVERSAMPLE` samples per pixel and axis (`cv2.remap`), averaged over each
+pixel's area, and fed to the same ESIM as `simulate`. The ground truth is exact in
 the model the simulator renders: the sharp frame at mid-exposure, the blurred frame (the
 trapezoid rule over the sub-frames), and the PSF at any point, rasterised from that point's
 own path (`Simulation.kernel_at`, `kernel_field`).
@@ -26,7 +27,7 @@ import numpy as np
 from ._errors import InputError
 from ._events import Events
 from ._simulate import (
-    LOG_EPS, _Esim, _grey, _load_source, _mismatched_thresholds, _trapezoid_weights,
+    LOG_EPS, Esim, luminance, load_source, mismatched_thresholds, trapezoid_weights,
     rasterise_path_kernel,
 )
 
@@ -35,6 +36,13 @@ from ._simulate import (
 DEFAULT_FOV_DEG = 70.0
 
 PATHS = ("shake", "linear")
+
+#: Samples per sensor px along each axis (the source is imaged at that many times the sensor's
+#: resolution, then each pixel's samples are averaged: pixel-area integration) and the optics'
+#: Gaussian blur, sensor px. Plain bilinear sampling at the sensor's resolution makes fine
+#: texture flicker with the sub-pixel phase of the warp, which fires events that carry no motion.
+OVERSAMPLE = 4
+OPTICAL_BLUR = 0.5
 
 
 def default_intrinsics(sensor_size: tuple[int, int], fov_deg: float = DEFAULT_FOV_DEG):
@@ -128,14 +136,18 @@ class RotationSimulation:
     def kernel_at(self, point) -> np.ndarray:
         """`[k, k]` float32, the true PSF at `point` (docs/contract.md convention)."""
         idx = self._exposure_index
-        return rasterise_path_kernel(self.displacement(point)[idx], _trapezoid_weights(len(idx) - 1))
+        return rasterise_path_kernel(self.displacement(point)[idx], trapezoid_weights(len(idx) - 1))
 
 
-def _sampling_maps(phi: np.ndarray, intrinsics, src_intrinsics, w: int, h: int):
-    """`cv2.remap` maps of the sub-frame seen under `phi` `[3]`: source px of every sensor px."""
+def _sampling_maps(phi: np.ndarray, intrinsics, src_intrinsics, w: int, h: int, oversample: int):
+    """`cv2.remap` maps of the sub-frame seen under `phi` `[3]`: the source px of each of the
+    `oversample^2` samples per sensor px (`[oversample h, oversample w]`, sample centres spread
+    evenly over the pixel's area)."""
     fx, fy, cx, cy = intrinsics
     sfx, sfy, scx, scy = src_intrinsics
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    offs_x = (np.arange(w * oversample) + 0.5) / oversample - 0.5
+    offs_y = (np.arange(h * oversample) + 0.5) / oversample - 0.5
+    xs, ys = np.meshgrid(offs_x, offs_y)
     b = np.stack([(xs - cx) / fx, (ys - cy) / fy, np.ones_like(xs)], axis=-1)
     # Sensor px q at time t sees the mid-exposure bearing R(phi)^T K^-1 q.
     b0 = b @ rotation_matrix(phi)  # row vectors: (R^T b)^T = b^T R
@@ -205,32 +217,38 @@ def simulate_rotation(
     times = t_begin + s_k * exposure
     exp_idx = np.arange(n_m, n_m + n_exp + 1)
 
-    # The virtual source camera: same focal length, a view holding every rotated view.
+    # The virtual source camera: `OVERSAMPLE` times the focal length (its px are that much
+    # smaller than the sensor's), a view holding every rotated view.
     corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
     fx, fy, cx, cy = intr
     b = np.stack([(corners[:, 0] - cx) / fx, (corners[:, 1] - cy) / fy, np.ones(4)], axis=-1)
     b0 = np.einsum("pi,mij->mpi", b, rotation_matrix(phi))
-    reach_x = np.max(np.abs(fx * b0[..., 0] / b0[..., 2])) + 3.0
-    reach_y = np.max(np.abs(fy * b0[..., 1] / b0[..., 2])) + 3.0
-    src, desc = _load_source(image)
-    grey = _grey(src)
+    reach_x = OVERSAMPLE * (np.max(np.abs(fx * b0[..., 0] / b0[..., 2])) + 3.0)
+    reach_y = OVERSAMPLE * (np.max(np.abs(fy * b0[..., 1] / b0[..., 2])) + 3.0)
+    src, desc = load_source(image)
+    grey = luminance(src)
     need_w, need_h = int(math.ceil(2 * reach_x)) + 1, int(math.ceil(2 * reach_y)) + 1
     scale = max(need_w / grey.shape[1], need_h / grey.shape[0])
     size = (int(math.ceil(grey.shape[1] * scale)), int(math.ceil(grey.shape[0] * scale)))
     # Area averaging when shrinking (no aliasing), bicubic when enlarging.
     interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC
-    grey = np.clip(cv2.resize(grey, size, interpolation=interp), 0.0, 1.0).astype(np.float32)
-    src_intr = (fx, fy, 0.5 * (size[0] - 1), 0.5 * (size[1] - 1))
+    grey = np.clip(cv2.resize(grey, size, interpolation=interp), 0.0, 1.0)
+    if OPTICAL_BLUR > 0:  # the optics, in source px
+        grey = cv2.GaussianBlur(grey, (0, 0), OPTICAL_BLUR * OVERSAMPLE)
+    grey = grey.astype(np.float32)
+    src_intr = (OVERSAMPLE * fx, OVERSAMPLE * fy, 0.5 * (size[0] - 1), 0.5 * (size[1] - 1))
 
     def frame(phi_k):
-        mx, my = _sampling_maps(phi_k, intr, src_intr, w, h)
-        return cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT).astype(np.float64)
+        mx, my = _sampling_maps(phi_k, intr, src_intr, w, h, OVERSAMPLE)
+        samples = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        # Pixel-area integration: the mean of each pixel's samples.
+        return samples.reshape(h, OVERSAMPLE, w, OVERSAMPLE).mean(axis=(1, 3), dtype=np.float64)
 
-    wts = _trapezoid_weights(n_exp)
-    cp, cn = _mismatched_thresholds(rng_mismatch, threshold_sigma, contrast_threshold,
+    wts = trapezoid_weights(n_exp)
+    cp, cn = mismatched_thresholds(rng_mismatch, threshold_sigma, contrast_threshold,
                                     contrast_threshold, w * h)
     first = frame(phi[0])
-    sim = _Esim(np.log(first + LOG_EPS), times[0], cp, cn, 0.0)
+    sim = Esim(np.log(first + LOG_EPS), times[0], cp, cn, 0.0)
     blurred = np.zeros((h, w))
     sharp = None
     parts = []

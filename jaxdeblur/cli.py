@@ -257,13 +257,19 @@ def _motion_options(args: argparse.Namespace) -> dict:
         raise InputError("--intrinsics goes with --motion rotation or auto")
     if args.field_out is not None and args.motion == "translation":
         raise InputError("--field-out needs --motion rotation, affine or auto (translation gives one kernel)")
-    return {"motion": args.motion, "intrinsics": args.intrinsics}
+    if args.intrinsics is None:
+        return {"motion": args.motion, "intrinsics": None}
+    from ._select import check_intrinsics
+
+    return {"motion": args.motion, "intrinsics": check_intrinsics(args.intrinsics)}
 
 
-def _write_field(path, field) -> None:
-    """Write a kernel field to `path` (`.npz`) if both are given; a note when there is none."""
+def _write_field(path, estimate) -> None:
+    """Write the estimate's kernel field to `path` (`.npz`) if one is asked for; a note when the
+    frame got one kernel."""
     if path is None:
         return
+    field = None if estimate is None else estimate.field
     if field is None:
         print(f"no kernel field to write to {path}: the frame got one kernel (translation, or no motion)")
         return
@@ -346,8 +352,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     write_image(args.out, result.image, like=info)
     if args.kernel_out is not None and result.kernel is not None:
         _write_npy(args.kernel_out, result.kernel)
-    estimate = result.kernel_estimate
-    _write_field(args.field_out, None if estimate is None else estimate.field)
+    _write_field(args.field_out, result.kernel_estimate)
     if args.report is not None:
         inputs = {"events": args.events, "frame": args.frame, "exposure": list(args.exposure), "time_unit": unit}
         write_json(args.report, report(result, t_begin=t0, t_end=t1, config=config, inputs=inputs))
@@ -439,7 +444,7 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
     except InputError as err:
         raise InputError(f"{args.events}: {err}") from err
     _write_npy(args.out, est.kernel)
-    _write_field(args.field_out, est.field)
+    _write_field(args.field_out, est)
     if args.report is not None:
         rep = est.to_report() | {"inputs": {"events": args.events, "exposure": list(args.exposure),
                                             "time_unit": unit}, "versions": versions()}

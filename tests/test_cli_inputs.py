@@ -19,6 +19,12 @@ def files(tmp_path_factory):
     (d / "bad.txt").write_text("0.1 1 2 1\n0.2 3 4\n")
     (d / "ev.xyz").write_text("nothing")
     (d / "trunc.h5").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 20)
+    np.savez(d / "notfield.npz", kernels=np.ones((3, 3)))
+    from jaxdeblur import KernelField
+    from jaxdeblur._field import region_centres
+
+    KernelField(np.full((2, 2, 3, 3), 1 / 9, np.float32), region_centres((30, 20), (2, 2)), (30, 20)).save(d / "field.npz")
+    write_image(d / "frame.png", np.full((24, 32), 0.5, np.float32))
     return d
 
 
@@ -44,6 +50,16 @@ def run(capsys, argv):
         (["kernel", "--events", "{d}/ev.npz", "--out", "{d}/k.npy"], "kernel", "missing required option(s) --exposure"),
         (["deconvolve", "--frame", "{d}/missing.png", "--kernel", "{d}/k.npy", "--out", "{d}/o.png"],
          "missing.png", "no such file"),
+        (["deconvolve", "--frame", "{d}/frame.png", "--kernel", "{d}/notfield.npz", "--out", "{d}/o.png"],
+         "notfield.npz", "not a kernel field"),
+        (["deconvolve", "--frame", "{d}/frame.png", "--kernel", "{d}/field.npz", "--out", "{d}/o.png"],
+         "field.npz", "30x20 frame"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
+          "--intrinsics", "1", "1", "1", "1"], "--intrinsics", "--motion rotation"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
+          "--motion", "rotation", "--intrinsics", "0", "1", "1", "1"], "intrinsics", "fx, fy > 0"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
+          "--field-out", "{d}/f.npz"], "--field-out", "needs --motion"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_naming_the_file(files, capsys, argv, where, message):

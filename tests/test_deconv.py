@@ -46,7 +46,7 @@ SCENES = (("astronaut", "circle", 60.0), ("camera", "wave", 45.0), ("brick", "sp
 COMMON_K = 65  # side every accuracy kernel is padded to
 
 
-def _grey(name):
+def luminance(name):
     a = getattr(skimage.data, name)()
     if a.ndim == 3:
         a = skimage.color.rgb2gray(a)
@@ -59,7 +59,7 @@ def frames():
     out = {}
     for i, (scene, pattern, extent) in enumerate(SCENES):
         k = syn.path_kernel(pattern, extent)
-        b, s = syn.blurred_frame(_grey(scene), k, offset=(100, 80))
+        b, s = syn.blurred_frame(luminance(scene), k, offset=(100, 80))
         k = np.pad(k, (COMMON_K - k.shape[0]) // 2)  # zero padding, centred: same kernel
         out[scene, 0.0] = (syn.degrade(b, 0.0, bits=16, seed=i), s, k)
         out[scene, 0.01] = (syn.degrade(b, 0.01, bits=8, seed=i), s, k)
@@ -449,7 +449,7 @@ def test_one_sided_kernel_no_shift():
     """A one-sided line kernel: the right kernel restores the frame; its mirror (a flipped
     convention) leaves a shifted, ghosted result several dB worse."""
     k = syn.path_kernel("line", 20)
-    b, s = syn.blurred_frame(_grey("astronaut"), k, offset=(100, 80))
+    b, s = syn.blurred_frame(luminance("astronaut"), k, offset=(100, 80))
     cfg = WienerConfig(lam=1e-3)
     right = psnr(np.asarray(deconvolve(b, k, method="wiener", config=cfg)), s)
     mirrored = psnr(np.asarray(deconvolve(b, k[::-1, ::-1], method="wiener", config=cfg)), s)
@@ -463,7 +463,7 @@ def test_saturation_outlier_handling():
     import scipy.ndimage as ndi
 
     rng = np.random.default_rng(3)
-    big = _grey("astronaut") * 0.6
+    big = luminance("astronaut") * 0.6
     yy, xx = np.mgrid[0 : big.shape[0], 0 : big.shape[1]]
     for _ in range(25):
         cy, cx = rng.uniform(60, big.shape[0] - 60), rng.uniform(60, big.shape[1] - 60)

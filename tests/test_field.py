@@ -120,12 +120,16 @@ def test_field_deconvolution_beats_one_kernel_and_matches_uniform(roll_scene):
     assert np.abs(a - ref).max() < 1e-3
 
 
+# The command line's estimator for `--windows 4 --motion rotation` (one compiled program
+# shared by the API and the command-line tests below).
+ROTATION_CONFIG = dict(n_windows=4)
+
+
 def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
     """`estimate_kernel` with the `Rotation` model (vmapped per-window solves, as translation):
     the field's kernels match the true ones at every region, and `to_report` describes it."""
     sim = roll_scene
-    cfg = jd.KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none",
-                          motion_model=Rotation(*sim.intrinsics), field_grid=(3, 2))
+    cfg = jd.KernelConfig(**ROTATION_CONFIG, motion_model=Rotation(*sim.intrinsics))
     est = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=cfg)
     assert est.motion and est.field is not None
     truth = true_field(sim, est.field.grid)
@@ -136,6 +140,37 @@ def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
     assert est.field.spread() > 1.0
     rep = est.to_report()["kernel_field"]
     assert rep["model"] == "rotation" and rep["grid"] == list(est.field.grid)
+
+
+def test_command_line_rotation_writes_the_field_that_deconvolve_takes(roll_scene, tmp_path):
+    """`deblur --motion rotation --field-out` restores as the API does, reports the field,
+    and `deconvolve --kernel F.npz` with that field gives the same frame."""
+    import json
+
+    from jaxdeblur.cli import main
+
+    sim = roll_scene
+    jd.write_events(tmp_path / "ev.npz", sim.events)
+    np.save(tmp_path / "blurred.npy", sim.blurred)
+    intr = [str(v) for v in sim.intrinsics]
+    code = main(["deblur", "--events", str(tmp_path / "ev.npz"), "--frame", str(tmp_path / "blurred.npy"),
+                 "--exposure", str(sim.t_begin), str(sim.t_end), "--out", str(tmp_path / "out.npy"),
+                 "--windows", "4", "--motion", "rotation", "--intrinsics", *intr,
+                 "--field-out", str(tmp_path / "field.npz"), "--report", str(tmp_path / "r.json")])
+    assert code == 0
+    config = jd.DeblurConfig(kernel=jd.KernelConfig(**ROTATION_CONFIG), motion="rotation",
+                             intrinsics=sim.intrinsics)
+    api = jd.deblur(sim.events, sim.blurred, sim.t_begin, sim.t_end, config=config)
+    np.testing.assert_array_equal(np.load(tmp_path / "out.npy"), api.image)
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["parameters"]["motion_model"] == "rotation"
+    assert report["kernel"]["kernel_field"]["grid"] == list(api.kernel_estimate.field.grid)
+    field = KernelField.load(tmp_path / "field.npz")
+    np.testing.assert_array_equal(field.kernels, api.kernel_estimate.field.kernels)
+    code = main(["deconvolve", "--frame", str(tmp_path / "blurred.npy"), "--kernel", str(tmp_path / "field.npz"),
+                 "--out", str(tmp_path / "again.npy")])
+    assert code == 0
+    np.testing.assert_array_equal(np.load(tmp_path / "again.npy"), api.image)
 
 
 def test_kernel_field_round_trips_and_rejects_bad_files(tmp_path):
