@@ -39,7 +39,8 @@ def true_field(sim, centres: np.ndarray) -> KernelField:
                        tuple(sim.params["sensor_size"]), model="true")
 
 
-def run_rotation(scene: suites.RotationScene) -> dict:
+def run_rotation(scene: suites.RotationScene, figure=None) -> dict:
+    """One scene's row; with `figure` (a path), also its side-by-side figure."""
     start = time.perf_counter()
     sim = simulate_rotation(heldout.source(scene.image), sensor_size=scene.sensor_size,
                             rotation_deg=scene.rotation_deg, path=scene.path, seed=scene.seed,
@@ -55,12 +56,14 @@ def run_rotation(scene: suites.RotationScene) -> dict:
     centre = sim.kernel_at((cx, cy))
     row["true_centre_psnr"] = jd.psnr(np.asarray(jd.deconvolve(sim.blurred, centre)), sim.sharp)
     truth = None
+    images = {}
     for name, motion in (("field", "rotation"), ("uniform", "translation"), ("auto", "auto")):
         config = jd.DeblurConfig(motion=motion, intrinsics=intrinsics)
         t0 = time.perf_counter()
         res = jd.deblur(sim.events, sim.blurred, sim.t_begin, sim.t_end, config=config)
         row[f"{name}_s"] = time.perf_counter() - t0
         row[f"{name}_psnr"] = jd.psnr(res.image, sim.sharp)
+        images[name] = res
         est = res.kernel_estimate
         if truth is None:  # the oracle: the exact kernels at the estimated field's centres
             truth = true_field(sim, est.field.centres if est.field is not None
@@ -75,6 +78,14 @@ def run_rotation(scene: suites.RotationScene) -> dict:
         if res.selection is not None:
             row["auto_choice"] = res.selection.chosen
             row["auto_contrast_ratio"] = res.selection.contrast_ratio
+    if figure is not None:
+        from jaxdeblur.figures import field_comparison_figure
+
+        field_comparison_figure(figure, [
+            (f"blurred {row['input_psnr']:.2f} dB", sim.blurred),
+            (f"one kernel (translation, default) {row['uniform_psnr']:.2f} dB", images["uniform"].image),
+            (f"kernel field (--motion rotation) {row['field_psnr']:.2f} dB", images["field"].image),
+            ("sharp (truth)", sim.sharp)], images["field"].kernel_estimate.field)
     row["field_gap_db"] = row["field_psnr"] - row["true_field_psnr"]
     row["field_over_uniform_db"] = row["field_psnr"] - row["uniform_psnr"]
     return row
@@ -136,6 +147,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--suite", choices=sorted(suites.ROTATION_SUITES), default="held_out")
     ap.add_argument("--scene", action="append", default=[], help="only these scenes (by name)")
+    ap.add_argument("--figure", metavar="PNG", help="the side-by-side figure of --figure-scene")
+    ap.add_argument("--figure-scene", default="astronaut/linear", help="(default astronaut/linear)")
     args = ap.parse_args()
     rec = _common.record()
     chosen = suites.ROTATION_SUITES[args.suite]
@@ -146,7 +159,7 @@ def main() -> None:
     start = time.perf_counter()
     rows, uniform = [], []
     for scene in chosen:
-        row = run_rotation(scene)
+        row = run_rotation(scene, args.figure if scene.name == args.figure_scene else None)
         rows.append(row)
         print(f"{row['scene']:28s} {row['events']:>9,} ev  input {row['input_psnr']:5.2f}  uniform "
               f"{row['uniform_psnr']:5.2f}  field {row['field_psnr']:5.2f}  auto {row['auto_psnr']:5.2f} "

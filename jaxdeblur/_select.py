@@ -113,8 +113,6 @@ def estimate_with_motion(
         cfg = config
         if name != "translation":
             cfg = dataclasses.replace(config, motion_model=motion_model(name, events.sensor_size, intrinsics))
-        if min_length is None:
-            return _estimate.estimate_kernel(events, t_begin, t_end, config=cfg)
         return _estimate.estimate_kernel(events, t_begin, t_end, config=cfg, min_length=min_length)
 
     if motion != "auto":

@@ -23,9 +23,55 @@ def warped_event_image(events: Events, t_ref: float, velocity: np.ndarray) -> np
     return img
 
 
+def draw_kernel_field(ax, frame: np.ndarray, field) -> None:
+    """The kernel field's kernels drawn over the (dimmed) frame, each at its region's centre,
+    magnified to fill most of its cell (brightest = the kernel's peak)."""
+    from matplotlib.colors import to_rgba
+
+    grey = frame if frame.ndim == 2 else frame.mean(axis=2)
+    ax.imshow(0.35 * np.clip(grey, 0, 1), cmap="gray", vmin=0, vmax=1)
+    w, h = field.sensor_size
+    gx, gy = field.grid
+    half = 0.45 * min(w / gx, h / gy)
+    colour = np.array(to_rgba("gold"))
+    for j in range(gy):
+        for i in range(gx):
+            k = field.kernels[j, i]
+            rgba = np.broadcast_to(colour, k.shape + (4,)).copy()
+            rgba[..., 3] = k / max(float(k.max()), 1e-12)
+            cx, cy = field.centres[j, i]
+            ax.imshow(rgba, extent=(cx - half, cx + half, cy + half, cy - half), interpolation="nearest")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_title(f"kernel field {gx}x{gy} ({field.model}; each kernel magnified in its cell)", fontsize=9)
+    ax.set_axis_off()
+
+
+def field_comparison_figure(path, panels: list[tuple[str, np.ndarray]], field) -> None:
+    """Frames side by side (`(title, image)` each), then the kernel field over the first.
+    Written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_write
+
+    fig, axes = plt.subplots(1, len(panels) + 1, figsize=(4.2 * (len(panels) + 1), 3.6), layout="constrained")
+    for ax, (title, img) in zip(axes, panels):
+        ax.imshow(np.clip(img, 0, 1), cmap="gray", vmin=0, vmax=1)
+        ax.set_title(title, fontsize=9)
+        ax.set_axis_off()
+    draw_kernel_field(axes[-1], panels[0][1], field)
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, format=pathlib.Path(path).suffix.lstrip(".") or "png", dpi=80)
+    plt.close(fig)
+
+
 def deblur_figure(path, frame: np.ndarray, result, events: Events) -> None:
-    """Blurred, deblurred, kernel, velocities with the fitted curve, and one window's
-    image of warped events at zero and at the estimated velocity. Written atomically."""
+    """Blurred, deblurred, kernel (or the kernel field over the frame), velocities with the
+    fitted curve, and one window's image of warped events at zero and at the estimated velocity
+    (at the frame centre for a spatially varying model). Written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -40,7 +86,9 @@ def deblur_figure(path, frame: np.ndarray, result, events: Events) -> None:
     axes[0, 0].set_title("blurred input")
     axes[0, 1].imshow(np.clip(result.image, 0, 1), **grey)
     axes[0, 1].set_title("deblurred" if result.status == FrameStatus.DEBLURRED else "passed through: no measurable motion")
-    if result.kernel is not None:
+    if est is not None and est.field is not None:
+        draw_kernel_field(axes[0, 2], frame, est.field)
+    elif result.kernel is not None:
         k = result.kernel
         r = k.shape[0] // 2
         axes[0, 2].imshow(k, cmap="magma", extent=(-r - 0.5, r + 0.5, r + 0.5, -r - 0.5))

@@ -23,7 +23,7 @@ from ._batch import deconvolve_batch, estimate_kernels
 from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, as_method, deconvolve
 from ._deconv._field import deconvolve_field
 from ._errors import InputError
-from ._estimate import KernelConfig, KernelEstimate, estimate_kernel, padded_window_length
+from ._estimate import KernelConfig, KernelEstimate, padded_window_length
 from ._events import Events
 from ._image import as_float_image
 from ._kernel import rasterise_kernel

@@ -49,6 +49,12 @@ BENCHMARKS = {
     "joint_speed": (["benchmarks/joint_speed.py"], ["benchmarks/joint_speed.py", "--quick"], ["joint_speed.json"]),
     "edge_agreement": (["benchmarks/edge_agreement.py"], ["benchmarks/edge_agreement.py", "--quick"],
                        ["edge_agreement.json"]),
+    "rotation": (["benchmarks/rotation.py", "--suite", "held_out"],
+                 ["benchmarks/rotation.py", "--suite", "held_out", "--scene", "rocket/shake",
+                  "--scene", "coins/linear", "--scene", "rocket/line"], ["rotation_held_out.json"]),
+    "rotation_tuning": (["benchmarks/rotation.py", "--suite", "tuning", "--figure", "docs/rotation_field.png"],
+                        ["benchmarks/rotation.py", "--suite", "tuning", "--scene", "astronaut/linear"],
+                        ["rotation_tuning.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
                       ["deconvolution.json"]),
     "bench": (["benchmarks/bench.py"], ["benchmarks/bench.py", "--quick"], ["bench.json"]),
@@ -367,8 +373,31 @@ def row_edge_agreement(quick):
             "tuning scenes, true, estimated and wrong kernels: " + "; ".join(parts), [provenance(d)])
 
 
+def row_rotation(quick):
+    parts, prov = [], []
+    for suite in ("held_out", "tuning"):
+        d = load(f"rotation_{suite}.json")
+        if not d:
+            continue
+        rows = d["scenes"]
+        med = lambda key: sorted(r[key] for r in rows)[len(rows) // 2]  # noqa: E731
+        auto = sum(r["auto_choice"] == "rotation" for r in rows)
+        kept = sum(r["auto_choice"] == "translation" for r in d["uniform"])
+        parts.append(
+            f"{suite.replace('_', '-')} ({len(rows)} turning scenes): kernel field minus one kernel median "
+            f"{med('field_over_uniform_db'):+.2f} dB (least {min(r['field_over_uniform_db'] for r in rows):+.2f}), "
+            f"minus the true field median {med('field_gap_db'):+.2f} dB (worst {min(r['field_gap_db'] for r in rows):+.2f}); "
+            f"`auto` chose rotation on {auto} of {len(rows)} and kept translation on {kept} of {len(d['uniform'])} "
+            f"translating scenes")
+        prov.append(provenance(d))
+    if not parts:
+        return None
+    return ("rotational shake: kernel field against one kernel (`rotation_held_out.md`, `rotation_tuning.md`)",
+            "; ".join(parts), prov)
+
+
 ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
-        row_sensitivity, row_fusion, row_joint, row_edge_agreement)
+        row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_rotation)
 
 
 def table(quick: bool = False) -> str:

@@ -120,7 +120,7 @@ def captured(monkeypatch):
         seen["events"] = events
         return pipeline.DeblurResult(np.asarray(frame), None, None, "no_motion", {})
 
-    def fake_estimate(events, t0, t1, *, config):
+    def fake_estimate(events, t0, t1, *, config, min_length=None):
         seen["events"] = events
         return types.SimpleNamespace(kernel=np.ones((1, 1), np.float32), motion=False, result_names=[])
 

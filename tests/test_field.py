@@ -120,14 +120,15 @@ def test_field_deconvolution_beats_one_kernel_and_matches_uniform(roll_scene):
     assert np.abs(a - ref).max() < 1e-3
 
 
-# The command line's estimator for `--windows 4 --motion rotation` (one compiled program
-# shared by the API and the command-line tests below).
-ROTATION_CONFIG = dict(n_windows=4)
+# A cheap rotation estimator (no consistency pass, no full-resolution refinement: fewer solver
+# instances to compile), shared by the API and the command-line test below.
+ROTATION_CONFIG = dict(n_windows=4, consistency=False, refine_steps=0)
 
 
 def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
-    """`estimate_kernel` with the `Rotation` model (vmapped per-window solves, as translation):
-    the field's kernels match the true ones at every region, and `to_report` describes it."""
+    """A motion model beyond translation through the extension point: `estimate_kernel` with
+    `Rotation` (vmapped per-window solves, as translation); the field's kernels match the true
+    ones at every region, and `to_report` describes it."""
     sim = roll_scene
     cfg = jd.KernelConfig(**ROTATION_CONFIG, motion_model=Rotation(*sim.intrinsics))
     est = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=cfg)
@@ -142,33 +143,36 @@ def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
     assert rep["model"] == "rotation" and rep["grid"] == list(est.field.grid)
 
 
-def test_command_line_rotation_writes_the_field_that_deconvolve_takes(roll_scene, tmp_path):
-    """`deblur --motion rotation --field-out` restores as the API does, reports the field,
-    and `deconvolve --kernel F.npz` with that field gives the same frame."""
+def test_command_line_rotation_writes_the_field_that_deconvolve_takes(roll_scene, tmp_path, monkeypatch):
+    """`deblur --motion rotation --field-out` restores as the API does and reports the field;
+    `deconvolve --kernel F.npz` with that field gives the same frame. (The command line's
+    estimator settings are the cheap ones above, so no program is compiled twice.)"""
     import json
 
-    from jaxdeblur.cli import main
+    from jaxdeblur import cli
 
     sim = roll_scene
+    monkeypatch.setattr(cli, "_kernel_config", lambda args: jd.KernelConfig(**ROTATION_CONFIG))
     jd.write_events(tmp_path / "ev.npz", sim.events)
     np.save(tmp_path / "blurred.npy", sim.blurred)
     intr = [str(v) for v in sim.intrinsics]
-    code = main(["deblur", "--events", str(tmp_path / "ev.npz"), "--frame", str(tmp_path / "blurred.npy"),
-                 "--exposure", str(sim.t_begin), str(sim.t_end), "--out", str(tmp_path / "out.npy"),
-                 "--windows", "4", "--motion", "rotation", "--intrinsics", *intr,
-                 "--field-out", str(tmp_path / "field.npz"), "--report", str(tmp_path / "r.json")])
+    code = cli.main(["deblur", "--events", str(tmp_path / "ev.npz"), "--frame", str(tmp_path / "blurred.npy"),
+                     "--exposure", str(sim.t_begin), str(sim.t_end), "--out", str(tmp_path / "out.npy"),
+                     "--motion", "rotation", "--intrinsics", *intr,
+                     "--field-out", str(tmp_path / "field.npz"), "--report", str(tmp_path / "r.json")])
     assert code == 0
     config = jd.DeblurConfig(kernel=jd.KernelConfig(**ROTATION_CONFIG), motion="rotation",
                              intrinsics=sim.intrinsics)
     api = jd.deblur(sim.events, sim.blurred, sim.t_begin, sim.t_end, config=config)
     np.testing.assert_array_equal(np.load(tmp_path / "out.npy"), api.image)
+    assert jd.psnr(api.image, sim.sharp) > jd.psnr(sim.blurred, sim.sharp) + 1.0
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["parameters"]["motion_model"] == "rotation"
     assert report["kernel"]["kernel_field"]["grid"] == list(api.kernel_estimate.field.grid)
     field = KernelField.load(tmp_path / "field.npz")
     np.testing.assert_array_equal(field.kernels, api.kernel_estimate.field.kernels)
-    code = main(["deconvolve", "--frame", str(tmp_path / "blurred.npy"), "--kernel", str(tmp_path / "field.npz"),
-                 "--out", str(tmp_path / "again.npy")])
+    code = cli.main(["deconvolve", "--frame", str(tmp_path / "blurred.npy"), "--kernel", str(tmp_path / "field.npz"),
+                     "--out", str(tmp_path / "again.npy")])
     assert code == 0
     np.testing.assert_array_equal(np.load(tmp_path / "again.npy"), api.image)
 
@@ -203,3 +207,5 @@ def test_motion_names_and_intrinsics():
             check_intrinsics(bad)
     with pytest.raises(InputError, match="motion"):
         jd.DeblurConfig(motion="spin")
+    with pytest.raises(ValueError, match="motion_model"):
+        jd.KernelConfig(motion_model="translation")

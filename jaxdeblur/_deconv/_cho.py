@@ -150,6 +150,10 @@ class UniformBlur(NamedTuple):
         """The blurred latent `k * p` (given `p` and its spectrum `pf`)."""
         return jnp.fft.irfft2(self.otf * pf, s=p.shape)
 
+    def blur(self, x: Float[Array, "H W"]) -> Float[Array, "H W"]:
+        """`k * x` (the E-step's prediction)."""
+        return _fft.blur(x, self.otf)
+
     def adjoint_spectrum(self, r: Float[Array, "H W"]) -> Complex[Array, "H W//2+1"]:
         """The spectrum of the adjoint blur of `r`."""
         return jnp.conj(self.otf) * jnp.fft.rfft2(r)
@@ -176,8 +180,9 @@ def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
 
     def apply_a(pf):
         p = jnp.fft.irfft2(pf, s=shape)
+        blurred = op.forward(p, pf)
         prior = _linalg.apply_stencil(p, stencil)
-        return op.adjoint_spectrum(data_w * op.forward(p, pf)) + jnp.fft.rfft2(prior)
+        return op.adjoint_spectrum(data_w * blurred) + jnp.fft.rfft2(prior)
 
     return _linalg.pcg_fourier(apply_a, b, xf0, inv_precond, weights, iterations)
 
@@ -193,16 +198,13 @@ def cho_latent(
 def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H W"], op,
              cfg: Cho) -> Float[Array, "H W"]:
     """Cho's EM on the latent grid of `geom` for the blur operator `op` (`forward(p, pf)`,
-    `adjoint_spectrum(r)`, `power()`): the Gaussian-prior start, then `outer_iterations` rounds
-    of E-step, IRLS weights and M-step."""
+    `blur(x)`, `adjoint_spectrum(r)`, `power()`): the Gaussian-prior start, then
+    `outer_iterations` rounds of E-step, IRLS weights and M-step."""
     shape = geom.latent
     y_lat = _fft.embed(y, geom)
     powers = _fft.filter_power(shape)
     weights = _linalg.rfft_weights(shape)
     lam = cfg.lam
-
-    def blur(x):
-        return op.forward(x, jnp.fft.rfft2(x))
 
     def solve(x, data_w, terms, iterations):
         b = op.adjoint_spectrum(data_w * y_lat)
@@ -214,7 +216,7 @@ def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H 
 
     def outer(_, x):
         if cfg.outliers:
-            w = inlier_weights(y_lat, blur(x), mask, cfg.sigma, cfg.outlier_prob)
+            w = inlier_weights(y_lat, op.blur(x), mask, cfg.sigma, cfg.outlier_prob)
         else:
             w = mask
         return solve(x, w, _prior_terms(x, cfg, False), cfg.cg_iterations)

@@ -63,6 +63,9 @@ class FieldBlur(typing.NamedTuple):
         blurred = jnp.fft.irfft2(jnp.fft.rfft2(self._gather(p) * self.weights) * self.otfs, s=(ly, lx))
         return self._scatter(blurred, p.shape)
 
+    def blur(self, x):
+        return self.forward(x, None)
+
     def adjoint_spectrum(self, r):
         ly, lx = self.weights.shape[1:]
         back = jnp.fft.irfft2(jnp.fft.rfft2(self._gather(r)) * jnp.conj(self.otfs), s=(ly, lx))
@@ -172,7 +175,7 @@ def deconvolve_field(
     method = method.resolve(lambda: estimate_noise(img))
     if not isinstance(method, Cho):
         return blend_patches(img, field, pad_kernels(ks, side), method)
-    kernels = pad_kernels(ks, _fft.padded_kernel_size((h, w), side))
+    kernels = pad_kernels(ks, side)
     geom, patch, rows, cols, weights, pad = field_geometry((h, w), field, kernels.shape[-1])
     args = (jnp.asarray(kernels), jnp.asarray(weights), jnp.asarray(rows), jnp.asarray(cols), method)
     static = dict(latent=geom.latent, patch=patch, pad=pad)
