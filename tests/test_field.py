@@ -8,7 +8,7 @@ from scipy.signal import convolve2d
 import jaxdeblur as jd
 from jaxdeblur._deconv._field import deconvolve_field, patch_layout
 from jaxdeblur._errors import InputError
-from jaxdeblur._field import KernelField, blur_field, hat_weights, pad_kernels, region_centres
+from jaxdeblur._field import KernelField, blur_field, hat_weights, pad_kernels, refine_paths, region_centres
 from jaxdeblur._motion import Affine, Rotation
 from jaxdeblur._select import MOTIONS, check_intrinsics, motion_model
 from jaxdeblur._simulate_rotation import default_intrinsics, rotated_points, simulate_rotation
@@ -76,6 +76,27 @@ def test_hat_weights_are_a_partition_of_unity():
     for i, lo in enumerate(starts):
         support = np.nonzero(wx[i])[0]
         assert lo <= max(support[0] - 5, 0) and lo + length >= min(support[-1] + 5, 99)
+
+
+def test_refine_paths_doubles_the_grid_until_neighbours_are_a_pixel_apart():
+    """Paths that grow linearly across the frame (a roll's arc length grows with the radius):
+    the grid is refined along x only, to the first grid whose neighbours are within 1 px, and
+    the interpolated paths are the linear field's own, extended beyond the outer centres."""
+    size = (120, 60)
+    s = np.linspace(-0.5, 0.5, 9)
+
+    def paths_at(centres):  # displacement along y growing with x: 0.2 px per px of x
+        x = centres[..., 0][..., None]
+        return np.stack([np.zeros_like(x * s), 0.2 * x * s], axis=-1)
+
+    centres = region_centres(size, (3, 2))
+    new_c, new_p = refine_paths(centres, paths_at(centres), size, 1.0, 400)
+    assert new_p.shape[:2] == (2, 12)  # 3 -> 6 -> 12 along x; y never needs it
+    np.testing.assert_allclose(new_p, paths_at(new_c), atol=1e-9)
+    step = np.sqrt(np.mean(np.sum((new_p[:, 1:] - new_p[:, :-1]) ** 2, -1), -1)).max()
+    assert step <= 1.0
+    _, capped = refine_paths(centres, paths_at(centres), size, 1.0, 10)
+    assert capped.shape[:2] == (2, 3)
 
 
 def test_blur_field_of_one_kernel_is_a_convolution():
