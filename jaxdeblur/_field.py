@@ -24,17 +24,11 @@ def region_centres(sensor_size: tuple[int, int], grid: tuple[int, int]) -> np.nd
     return np.stack([cx, cy], axis=-1)
 
 
-def hat_weights(n: int, centres: np.ndarray) -> np.ndarray:
-    """`[g, n]` weights of `g` sorted `centres` along an axis of `n` px: piecewise linear
-    between neighbouring centres, 1 beyond the outer ones; they sum to 1 at every px."""
-    pos = np.arange(n, dtype=np.float64)
-    g = len(centres)
-    out = np.zeros((g, n))
-    for i in range(g):
-        e = np.zeros(g)
-        e[i] = 1.0
-        out[i] = np.interp(pos, centres, e)
-    return out
+def hat_weights(positions: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """`[g, n]` weights of `g` sorted `centres` at `n` `positions` along an axis (px):
+    piecewise linear between neighbouring centres, 1 beyond the outer ones; they sum to 1
+    everywhere."""
+    return np.stack([np.interp(positions, centres, e) for e in np.eye(len(centres))])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +66,8 @@ class KernelField:
     def weights(self) -> tuple[np.ndarray, np.ndarray]:
         """`([gx, w], [gy, h])` the blending weights along x and along y (`hat_weights`)."""
         w, h = self.sensor_size
-        return hat_weights(w, self.centres[0, :, 0]), hat_weights(h, self.centres[:, 0, 1])
+        return (hat_weights(np.arange(w), self.centres[0, :, 0]),
+                hat_weights(np.arange(h), self.centres[:, 0, 1]))
 
     def spread(self) -> float:
         """How differently the regions blur: the largest rms distance, px, between a region's

@@ -136,8 +136,7 @@ class LinearFlow(AbstractMotionModel):
     def jacobian(self, point) -> Float[Array, "2 P"]:
         """`[2, P]` derivative of the displacement at `point` `(x, y)` px in the parameters."""
         bx, by = self.basis(point[0], point[1])
-        return jnp.stack([jnp.stack([jnp.asarray(b, jnp.float32) * jnp.ones((), jnp.float32)
-                                     for b in row]) for row in (bx, by)])
+        return jnp.stack([jnp.stack([jnp.asarray(b, jnp.float32) for b in row]) for row in (bx, by)])
 
     def displacement(self, params, point):
         return self.jacobian(point) @ params
@@ -184,10 +183,6 @@ class Rotation(LinearFlow):
     def radius(self) -> float:
         """`r`, px: the roll parameter's reference distance from the principal point."""
         return max(math.hypot(self.cx, self.cy), 1.0)
-
-    def angles(self, params):
-        """`(theta_x, theta_y, theta_z)` rad over the window of the parameters `[3]` px."""
-        return -params[1] / self.fy, params[0] / self.fx, params[2] / self.radius
 
     def basis(self, x, y):
         xn, yn = (x - self.cx) / self.fx, (y - self.cy) / self.fy

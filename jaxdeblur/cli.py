@@ -465,32 +465,30 @@ def _cmd_deconvolve(args: argparse.Namespace) -> int:
     from .io import read_image, write_image
 
     frame, info = read_image(args.frame)
-    if args.kernel.endswith(".npz"):
+    method = _deconv_method(args.deconv)
+    if args.kernel.endswith(".npz"):  # a kernel field (`--field-out`)
         from ._deconv._field import deconvolve_field
         from ._field import KernelField
 
         if not pathlib.Path(args.kernel).is_file():
             raise InputError(f"{args.kernel}: no such file")
         field = KernelField.load(args.kernel)
+        run, note = (lambda: deconvolve_field(frame, field, method=method),
+                     f" (kernel field, {field.grid[0]}x{field.grid[1]} regions)")
+    else:
         try:
-            image = deconvolve_field(frame, field, method=_deconv_method(args.deconv))
-        except InputError as err:
-            raise InputError(f"{args.kernel}: {err}") from err
-        write_image(args.out, np.asarray(image), like=info)
-        print(f"wrote {args.out} (kernel field, {field.grid[0]}x{field.grid[1]} regions)")
-        return 0
+            kernel = np.load(args.kernel, allow_pickle=False)
+        except FileNotFoundError:
+            raise InputError(f"{args.kernel}: no such file") from None
+        except (OSError, ValueError) as err:
+            raise InputError(f"{args.kernel}: cannot read as a .npy kernel ({_one_line(err)})") from None
+        run, note = (lambda: deconvolve(frame, kernel, method=method)), ""
     try:
-        kernel = np.load(args.kernel, allow_pickle=False)
-    except FileNotFoundError:
-        raise InputError(f"{args.kernel}: no such file") from None
-    except (OSError, ValueError) as err:
-        raise InputError(f"{args.kernel}: cannot read as a .npy kernel ({_one_line(err)})") from None
-    try:
-        image = deconvolve(frame, kernel, method=_deconv_method(args.deconv))
+        image = run()
     except InputError as err:
         raise InputError(f"{args.kernel}: {err}") from err
     write_image(args.out, np.asarray(image), like=info)
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}{note}")
     return 0
 
 

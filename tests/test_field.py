@@ -67,7 +67,7 @@ def test_displacement_curvature_marginalises_the_parameters(model):
 
 def test_hat_weights_are_a_partition_of_unity():
     centres = region_centres((100, 60), (4, 3))
-    wx = hat_weights(100, centres[0, :, 0])
+    wx = hat_weights(np.arange(100), centres[0, :, 0])
     assert wx.shape == (4, 100) and wx.min() >= 0
     np.testing.assert_allclose(wx.sum(0), 1.0, atol=1e-12)
     assert wx[0, 0] == 1.0 and wx[-1, -1] == 1.0

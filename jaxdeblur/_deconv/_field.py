@@ -22,7 +22,7 @@ import numpy as np
 from jaxtyping import Array, Complex, Float
 
 from .._errors import InputError
-from .._field import KernelField, pad_kernels
+from .._field import KernelField, hat_weights, pad_kernels
 from .._image import as_float_image
 from . import _fft, apply_method, as_method, check_kernel, estimate_noise, pad_kernel
 from ._cho import Cho, em_solve
@@ -84,7 +84,7 @@ def field_geometry(frame_shape: tuple[int, int], field: KernelField, side: int):
     axes = []
     for n_lat, centres in ((big_h, field.centres[:, 0, 1]), (big_w, field.centres[0, :, 0])):
         # Weights on the latent grid in frame coordinates (constant beyond the outer centres).
-        w = hat_weights_at(np.arange(n_lat) - c, centres)
+        w = hat_weights(np.arange(n_lat) - c, centres)
         supports = [np.nonzero(wi)[0] for wi in w]
         length = _fft.fft_size(max(s[-1] - s[0] + 1 for s in supports) + 2 * q + 1)
         starts = np.array([s[0] - q for s in supports])
@@ -101,17 +101,6 @@ def field_geometry(frame_shape: tuple[int, int], field: KernelField, side: int):
     weights = np.stack([window(wy[j], y0[j], ly)[:, None] * window(wx[i], x0[i], lx)[None, :]
                         for j in range(gy) for i in range(gx)])
     return geom, (ly, lx), rows, cols, weights.astype(np.float32), pad
-
-
-def hat_weights_at(positions: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """`[g, n]` the `_field.hat_weights` of sorted `centres` at arbitrary `positions` `[n]`."""
-    g = len(centres)
-    out = np.zeros((g, len(positions)))
-    for i in range(g):
-        e = np.zeros(g)
-        e[i] = 1.0
-        out[i] = np.interp(positions, centres, e)
-    return out
 
 
 @eqx.filter_jit
