@@ -22,6 +22,7 @@ import argparse
 import ast
 import json
 import pathlib
+import statistics
 import subprocess
 import sys
 import time
@@ -380,7 +381,7 @@ def row_rotation(quick):
         if not d:
             continue
         rows = d["scenes"]
-        med = lambda key: sorted(r[key] for r in rows)[len(rows) // 2]  # noqa: E731
+        med = lambda key: statistics.median(r[key] for r in rows)  # noqa: E731
         auto = sum(r["auto_choice"] == "rotation" for r in rows)
         kept = sum(r["auto_choice"] == "translation" for r in d["uniform"])
         parts.append(

@@ -81,13 +81,14 @@ def test_hat_weights_are_a_partition_of_unity():
 def test_refine_paths_doubles_the_grid_until_neighbours_are_a_pixel_apart():
     """Paths that grow linearly across the frame (a roll's arc length grows with the radius):
     the grid is refined along x only, to the first grid whose neighbours are within 1 px, and
-    the interpolated paths are the linear field's own, extended beyond the outer centres."""
-    size = (120, 60)
+    the interpolated paths are the linear field's own, extended beyond the outer centres; it
+    stops where a cell would be narrower than the paths' extent, and at the region cap."""
+    size = (480, 60)
     s = np.linspace(-0.5, 0.5, 9)
 
-    def paths_at(centres):  # displacement along y growing with x: 0.2 px per px of x
+    def paths_at(centres, slope=0.05):  # displacement along y growing with x
         x = centres[..., 0][..., None]
-        return np.stack([np.zeros_like(x * s), 0.2 * x * s], axis=-1)
+        return np.stack([np.zeros_like(x * s), slope * x * s], axis=-1)
 
     centres = region_centres(size, (3, 2))
     new_c, new_p = refine_paths(centres, paths_at(centres), size, 1.0, 400)
@@ -97,6 +98,8 @@ def test_refine_paths_doubles_the_grid_until_neighbours_are_a_pixel_apart():
     assert step <= 1.0
     _, capped = refine_paths(centres, paths_at(centres), size, 1.0, 10)
     assert capped.shape[:2] == (2, 3)
+    _, wide = refine_paths(centres, paths_at(centres, 0.4), size, 1.0, 400)  # kernels ~190 px
+    assert wide.shape[:2] == (2, 3)
 
 
 def test_blur_field_of_one_kernel_is_a_convolution():
