@@ -117,19 +117,19 @@ def refine_paths(centres: np.ndarray, paths: np.ndarray, sensor_size: tuple[int,
     each axis along which they do is doubled (paths interpolated linearly between the old
     centres: a camera's motion field is smooth, while a blend of two different kernels is
     not the kernel between them) until they do not, the grid would exceed `max_regions`, or
-    a cell would be narrower than the paths' extent (a region smaller than its kernel is no
-    longer local, and its patch costs the kernel's area however small the cell).
+    a cell would be narrower than the paths' reach (a region much smaller than its kernel is
+    no longer local, and its patch costs the kernel's area however small the cell).
     `centres` `[gy, gx, 2]`, `paths` `[gy, gx, M, 2]`; returns the new pair."""
 
     def rms(a, b):
         return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1), axis=-1)).max()) if a.size else 0.0
 
     (w, h) = sensor_size
-    extent = 2.0 * float(np.max(np.abs(paths))) + 1.0
+    reach = float(np.max(np.abs(paths))) + 0.5
     while True:
         gy, gx = paths.shape[:2]
-        fx = 2 if rms(paths[:, 1:], paths[:, :-1]) > max_shift and w / (2 * gx) >= extent else 1
-        fy = 2 if rms(paths[1:], paths[:-1]) > max_shift and h / (2 * gy) >= extent else 1
+        fx = 2 if rms(paths[:, 1:], paths[:, :-1]) > max_shift and w / (2 * gx) >= reach else 1
+        fy = 2 if rms(paths[1:], paths[:-1]) > max_shift and h / (2 * gy) >= reach else 1
         if (fx, fy) == (1, 1) or gx * fx * gy * fy > max_regions:
             return centres, paths
         new = region_centres(sensor_size, (gx * fx, gy * fy))

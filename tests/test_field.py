@@ -98,7 +98,7 @@ def test_refine_paths_doubles_the_grid_until_neighbours_are_a_pixel_apart():
     assert step <= 1.0
     _, capped = refine_paths(centres, paths_at(centres), size, 1.0, 10)
     assert capped.shape[:2] == (2, 3)
-    _, wide = refine_paths(centres, paths_at(centres, 0.4), size, 1.0, 400)  # kernels ~190 px
+    _, wide = refine_paths(centres, paths_at(centres, 0.8), size, 1.0, 400)  # kernels ~380 px
     assert wide.shape[:2] == (2, 3)
 
 
