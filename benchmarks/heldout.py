@@ -135,16 +135,21 @@ def build(scene: suites.Scene, **pixel):
     return sim, events
 
 
-def run_scene(scene: suites.Scene, trajectory: str = "paper") -> dict:
+def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "translation") -> dict:
+    from jaxdeblur._select import estimate_with_motion
+
     start = time.perf_counter()
     sim, events = build(scene)
     t_sim = time.perf_counter() - start
     start = time.perf_counter()
-    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end,
-                             config=jd.KernelConfig(trajectory=trajectory))
+    est, selection = estimate_with_motion(events, sim.t_begin, sim.t_end, motion=motion,
+                                          config=jd.KernelConfig(trajectory=trajectory))
     t_est = time.perf_counter() - start
     sharp, blurred = grey(sim.sharp), grey(sim.blurred)
-    ours = np.asarray(jd.deconvolve(blurred, est.kernel, method="cho"))
+    if est.field is not None:  # a spatially varying model was chosen
+        ours = jd.deconvolve_field(blurred, est.field)
+    else:
+        ours = np.asarray(jd.deconvolve(blurred, est.kernel, method="cho"))
     oracle = np.asarray(jd.deconvolve(blurred, sim.kernel, method="cho"))
     truth = sim.velocity(est.window_times)
     err = np.linalg.norm(est.velocities - truth, axis=1) / np.maximum(np.linalg.norm(truth, axis=1), 1e-9)
@@ -159,8 +164,10 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper") -> dict:
         "kernel_ncc": jd.kernel_ncc(est.kernel, sim.kernel),
         "velocity_error_median": float(np.median(err)),
         "results": sorted(set(est.result_names)),
-        "simulate_s": t_sim, "estimate_s": t_est, "trajectory": trajectory,
+        "simulate_s": t_sim, "estimate_s": t_est, "trajectory": trajectory, "motion": motion,
     }
+    if selection is not None:
+        row["motion_selection"] = selection.to_report()
     if est.joint is not None:
         row["joint"] = {k: est.joint.to_report()[k] for k in
                         ("n_control", "control_reason", "contrast_start", "contrast_fit", "kept")}
@@ -219,6 +226,8 @@ def main() -> None:
     ap.add_argument("--scene", action="append", default=[], help="only these scenes (by name)")
     ap.add_argument("--trajectory", choices=("paper", "joint"), default="paper",
                     help="KernelConfig(trajectory=...) (default paper)")
+    ap.add_argument("--motion", choices=("translation", "rotation", "affine", "auto"), default="translation",
+                    help="DeblurConfig(motion=...) (default translation); a field is deconvolved by filter flow")
     args = ap.parse_args()
     suites._check()
     rec = _common.record()
@@ -229,7 +238,7 @@ def main() -> None:
     start = time.perf_counter()
     rows = []
     for scene in chosen:
-        row = run_scene(scene, args.trajectory)
+        row = run_scene(scene, args.trajectory, args.motion)
         rows.append(row)
         print(f"{row['scene']:34s} {row['events']:>9,} ev  input {row['input_psnr']:5.2f}  ours "
               f"{row['ours_psnr']:5.2f}  oracle {row['oracle_psnr']:5.2f}  gap {row['gap_db']:+6.2f}  "
@@ -240,6 +249,7 @@ def main() -> None:
                  if "joint" in row else ""), flush=True)
     summary = summarise(rows)
     stem = (f"heldout_{args.suite}" + ("" if args.trajectory == "paper" else f"_{args.trajectory}")
+            + ("" if args.motion == "translation" else f"_{args.motion}")
             + ("_quick" if args.quick or args.scene else ""))
     paths = _common.write_results(stem, {"suite": args.suite, "summary": summary, "scenes": rows},
                                   markdown(args.suite, rows, summary), rec, time.perf_counter() - start)
