@@ -1,10 +1,13 @@
 """Kernel estimation end to end on the simulator (accuracy targets of issue 3), result codes,
-transforms (jit, vmap over sigma, grad), the host API and the still DAVIS346 recordings.
+the host API and the still DAVIS346 recordings.
 
 The simulated accuracy scenes (320x240, the default `KernelConfig`) are estimated together in
 one `estimate_kernels` call: one padded length, one compiled program for all of them (the
 batched route equals `estimate_kernel` frame by frame, tests/test_batch.py; on these scenes it
-gives the same figures to the digits quoted). Each scene is simulated once per module.
+gives the same figures to the digits quoted). Each scene is simulated once per module. The
+estimator under the caller's `vmap` over a batched config is checked against separate calls by
+tests/test_sweep.py (every sweep lane against its own `deblur`), under `jit`, `vmap` over frames
+and `grad` by tests/test_core_api.py.
 """
 
 import json
@@ -19,7 +22,6 @@ import scipy.linalg
 import scipy.signal
 
 from jaxdeblur import estimate_kernels, simulate
-from jaxdeblur import compiler_options
 from jaxdeblur._errors import InputError
 from jaxdeblur._estimate import (
     KernelConfig,
@@ -28,13 +30,11 @@ from jaxdeblur._estimate import (
     estimate_kernel,
     curvature_weighted_fit,
     turning_differences,
-    estimate_windows,
     kernel_centre,
 )
 from jaxdeblur._events import Events
 from jaxdeblur._solve import RESULT_NAMES
 from jaxdeblur._metrics import kernel_ncc
-from jaxdeblur._windows import make_windows
 
 CONFIG = KernelConfig()
 PATTERNS = ("circle", "wave", "spiral", "line")
@@ -342,38 +342,6 @@ def test_neighbour_prediction_is_exact_for_cubic_motion():
     np.testing.assert_allclose(np.asarray(neighbour_prediction(jnp.asarray(u))), got, atol=1e-4)
     q = np.stack([i**2, 3 - 0.5 * i**2], axis=-1)  # quadratic: the ends extrapolate exactly
     np.testing.assert_allclose(neighbour_prediction(q)[[0, -1]], q[[0, -1]], atol=1e-9)
-
-
-# ------------------------------------------------------------------------------ transforms
-
-
-@pytest.fixture(scope="module")
-def small_windows():
-    ev, v = _dots(n=40000)
-    win, info = make_windows(ev, 0.0, 0.04, n_windows=4)
-    return win, info, v
-
-
-def test_vmap_over_sigma_equals_separate_calls(small_windows):
-    """Six smoothing sigmas in one vmapped call (sigma is an array field: no recompile)."""
-    win, info, _ = small_windows
-    cfg = SMALL_NO_CONSISTENCY
-    key = jr.PRNGKey(0)
-    sigmas = jnp.linspace(0.6, 2.1, 6)
-
-    def run(sigma):
-        return estimate_windows(win, eqx.tree_at(lambda c: c.sigma, cfg, sigma), key).displacement
-
-    batched = jax.jit(jax.vmap(run), compiler_options=compiler_options())(sigmas)
-    single = eqx.filter_jit(eqx.debug.assert_max_traces(run, max_traces=1),
-                            compiler_options=compiler_options())
-    loop = jnp.stack([single(s) for s in sigmas])
-    # Vmapped and single runs sum the IWE in different float orders; the objective (bilinear
-    # votes) has kinks wherever an event crosses a pixel edge, so the two solver paths stop a
-    # few thousandths of a pixel apart (0.1 % of the 4 px displacement).
-    np.testing.assert_allclose(batched, loop, atol=5e-3)
-    # And the answers are right (u = v T px per window).
-    np.testing.assert_allclose(np.median(np.asarray(loop), axis=(0, 1)), [4.0, -2.0], atol=0.1)
 
 
 def test_config_fields():
