@@ -26,6 +26,7 @@ from .io import (
     write_events as write_events,
     write_image as write_image,
 )
+from ._calibration import CameraCalibration as CameraCalibration, read_calibration as read_calibration
 from ._recording import Recording as Recording, RecordingFrame as RecordingFrame, RecordingWriter as RecordingWriter
 from ._recording import Aedat4RecordingWriter as Aedat4RecordingWriter
 from ._recording import open_recording as open_recording, write_recording as write_recording

@@ -13,6 +13,7 @@ import warnings
 
 import numpy as np
 
+from ._calibration import CameraCalibration
 from ._config import KernelConfig
 from ._errors import InputError
 from ._events import Events
@@ -37,7 +38,8 @@ def motion_model(name: str, sensor_size: tuple[int, int], intrinsics=None) -> Ab
     """The motion model `name` (`MOTIONS` less `"auto"`) for a `(width, height)` sensor.
 
     Arguments:
-        intrinsics: `(fx, fy, cx, cy)` px for `"rotation"`; `None` assumes a horizontal field of
+        intrinsics: `(fx, fy, cx, cy)` px for `"rotation"` (or a `CameraCalibration`, whose
+            resolution must be `sensor_size`); `None` assumes a horizontal field of
             view of `DEFAULT_FOV_DEG` degrees with the principal point at the centre (a
             warning says so). `"affine"` centres its field at `(cx, cy)` (the frame centre
             without intrinsics).
@@ -49,15 +51,19 @@ def motion_model(name: str, sensor_size: tuple[int, int], intrinsics=None) -> Ab
     if intrinsics is None:
         if name == "rotation":
             warnings.warn(f"no camera intrinsics given: assuming a {DEFAULT_FOV_DEG:g} degree "
-                          f"horizontal field of view (pass --intrinsics fx fy cx cy)", stacklevel=2)
+                          f"horizontal field of view (pass --intrinsics fx fy cx cy or --calibration FILE)", stacklevel=2)
         intrinsics = default_intrinsics(sensor_size)
+    if isinstance(intrinsics, CameraCalibration):
+        intrinsics.check_sensor(sensor_size)
     fx, fy, cx, cy = check_intrinsics(intrinsics)
     return Rotation(fx, fy, cx, cy) if name == "rotation" else Affine(cx, cy)
 
 
-def check_intrinsics(intrinsics) -> tuple[float, float, float, float]:
-    """`(fx, fy, cx, cy)` as floats; `InputError` unless four finite numbers with positive focal
-    lengths."""
+def check_intrinsics(intrinsics):
+    """`(fx, fy, cx, cy)` as floats (a `CameraCalibration` as it is: it was checked when read);
+    `InputError` unless four finite numbers with positive focal lengths."""
+    if isinstance(intrinsics, CameraCalibration):
+        return intrinsics
     try:
         values = tuple(float(v) for v in intrinsics)
     except (TypeError, ValueError):

@@ -48,6 +48,9 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"),
                    help="event camera intrinsics, px, for --motion rotation/auto (default: a "
                         f"{DEFAULT_FOV_DEG:g} degree horizontal field of view, centred; a warning says so)")
+    p.add_argument("--calibration", metavar="FILE",
+                   help="instead of --intrinsics: a DV calibration file (.json or .xml; its only camera "
+                        "or the rig's master; needs dv-processing), for --motion rotation/auto")
     p.add_argument("--field-out", metavar="F.npz",
                    help="with --motion rotation/affine/auto: write the kernel field (kernels, region "
                         "centres, sensor size; KernelField.load reads it; deconvolve --kernel takes it)")
@@ -252,11 +255,19 @@ def _kernel_config(args: argparse.Namespace):
 
 
 def _motion_options(args: argparse.Namespace) -> dict:
-    """`DeblurConfig`'s `motion` and `intrinsics` from `--motion` and `--intrinsics`."""
-    if args.intrinsics is not None and args.motion not in ("rotation", "auto"):
-        raise InputError("--intrinsics goes with --motion rotation or auto")
+    """`DeblurConfig`'s `motion` and `intrinsics` from `--motion`, `--intrinsics` and
+    `--calibration`."""
+    for flag, value in (("--intrinsics", args.intrinsics), ("--calibration", args.calibration)):
+        if value is not None and args.motion not in ("rotation", "auto"):
+            raise InputError(f"{flag} goes with --motion rotation or auto")
+    if args.intrinsics is not None and args.calibration is not None:
+        raise InputError("give the intrinsics once: --intrinsics or --calibration, not both")
     if args.field_out is not None and args.motion == "translation":
         raise InputError("--field-out needs --motion rotation, affine or auto (translation gives one kernel)")
+    if args.calibration is not None:
+        from ._calibration import read_calibration
+
+        return {"motion": args.motion, "intrinsics": read_calibration(args.calibration)}
     if args.intrinsics is None:
         return {"motion": args.motion, "intrinsics": None}
     from ._select import check_intrinsics

@@ -20,6 +20,7 @@ import numpy as np
 
 from ._status import FrameStatus
 from ._batch import deconvolve_batch, estimate_kernels
+from ._calibration import CameraCalibration
 from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, as_method, deconvolve
 from ._deconv._field import deconvolve_field
 from ._errors import InputError
@@ -51,8 +52,10 @@ class DeblurConfig(eqx.Module):
             deconvolved patch-wise), `"affine"` (a first-order image-plane field), or
             `"auto"` (translation unless a rotation clearly fits better and blurs the frame
             unevenly; docs/algorithms.md#model-selection).
-        intrinsics: `(fx, fy, cx, cy)` px of the event camera for `"rotation"`/`"auto"`; None
-            assumes a `DEFAULT_FOV_DEG` field of view (with a warning).
+        intrinsics: `(fx, fy, cx, cy)` px of the event camera for `"rotation"`/`"auto"`, or a
+            `CameraCalibration` (`read_calibration`: a DV calibration file; the events' sensor
+            must be the one it calibrates); None assumes a `DEFAULT_FOV_DEG` field of view
+            (with a warning).
     """
 
     kernel: KernelConfig
@@ -61,7 +64,7 @@ class DeblurConfig(eqx.Module):
     frame_scale: float = eqx.field(static=True)
     time_offset: float = eqx.field(static=True)
     motion: str = eqx.field(static=True)
-    intrinsics: tuple[float, float, float, float] | None = eqx.field(static=True)
+    intrinsics: tuple[float, float, float, float] | CameraCalibration | None = eqx.field(static=True)
 
     def __init__(
         self,
@@ -331,6 +334,8 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
                              if result.kernel_estimate is not None and result.kernel_estimate.field is not None
                              else "translation"),
             "intrinsics_px": None if config.intrinsics is None else list(config.intrinsics),
+            "calibration": ({"path": config.intrinsics.path, "camera": config.intrinsics.camera}
+                            if isinstance(config.intrinsics, CameraCalibration) else None),
             "frame_scale": config.frame_scale,
             "time_offset_s": config.time_offset,
         },

@@ -6,6 +6,7 @@ import pytest
 from jaxdeblur import Events, InputError, deblur, read_events, stored_sensor_size, write_events, write_image
 from jaxdeblur._files import sensor_for_frame
 from jaxdeblur.cli import main
+from helpers.calibration import write_dv_calibration
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +26,7 @@ def files(tmp_path_factory):
 
     KernelField(np.full((2, 2, 3, 3), 1 / 9, np.float32), region_centres((30, 20), (2, 2)), (30, 20)).save(d / "field.npz")
     write_image(d / "frame.png", np.full((24, 32), 0.5, np.float32))
+    write_dv_calibration(d / "davis346.json", (250.0, 250.0, 172.5, 129.5), (346, 260))
     return d
 
 
@@ -60,6 +62,16 @@ def run(capsys, argv):
           "--motion", "rotation", "--intrinsics", "0", "1", "1", "1"], "intrinsics", "fx, fy > 0"),
         (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
           "--field-out", "{d}/f.npz"], "--field-out", "needs --motion"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
+          "--motion", "rotation", "--calibration", "{d}/missing.json"], "missing.json", "no such calibration file"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
+          "--motion", "rotation", "--calibration", "{d}/bad.txt"], "bad.txt", "not a dv calibration file"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
+          "--calibration", "{d}/davis346.json"], "--calibration", "--motion rotation"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy", "--motion", "auto",
+          "--calibration", "{d}/davis346.json", "--intrinsics", "1", "1", "1", "1"], "--intrinsics", "not both"),
+        (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
+          "--motion", "rotation", "--calibration", "{d}/davis346.json"], "davis346.json", "346x260 sensor"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_naming_the_file(files, capsys, argv, where, message):

@@ -12,6 +12,7 @@ from jaxdeblur._field import KernelField, blur_field, hat_weights, pad_kernels, 
 from jaxdeblur._motion import Affine, Rotation
 from jaxdeblur._select import MOTIONS, check_intrinsics, motion_model
 from jaxdeblur._simulate_rotation import default_intrinsics, rotated_points, simulate_rotation
+from helpers.calibration import write_dv_calibration
 
 SIZE = (96, 72)
 
@@ -199,6 +200,42 @@ def test_command_line_rotation_writes_the_field_that_deconvolve_takes(roll_scene
                      "--out", str(tmp_path / "again.npy")])
     assert code == 0
     np.testing.assert_array_equal(np.load(tmp_path / "again.npy"), api.image)
+    # The same intrinsics from a DV calibration file (dv-processing's JSON, float32 values).
+    write_dv_calibration(tmp_path / "calibration.json", sim.intrinsics, SIZE)
+    code = cli.main(["deblur", "--events", str(tmp_path / "ev.npz"), "--frame", str(tmp_path / "blurred.npy"),
+                     "--exposure", str(sim.t_begin), str(sim.t_end), "--out", str(tmp_path / "cal.npy"),
+                     "--motion", "rotation", "--calibration", str(tmp_path / "calibration.json"),
+                     "--report", str(tmp_path / "cal.json")])
+    assert code == 0
+    report = json.loads((tmp_path / "cal.json").read_text())["parameters"]
+    assert report["calibration"]["camera"] == "DAVIS346_0"
+    np.testing.assert_allclose(report["intrinsics_px"], sim.intrinsics, rtol=1e-6)
+    # float32 rounding of the intrinsics moves the host-side field by ~1e-7 px
+    np.testing.assert_allclose(np.load(tmp_path / "cal.npy"), api.image, atol=1e-4)
+
+
+def test_dv_calibration_file_gives_the_intrinsics_and_rejects_bad_files(tmp_path):
+    one = tmp_path / "one.json"
+    write_dv_calibration(one, (250.5, 251.25, 172.5, 130.0), (346, 260))
+    cal = jd.read_calibration(one)
+    assert tuple(cal) == (250.5, 251.25, 172.5, 130.0)  # all exact in float32
+    assert cal.resolution == (346, 260) and cal.camera == "DAVIS346_0"
+    rig = tmp_path / "rig.json"
+    write_dv_calibration(rig, (250.5, 251.25, 172.5, 130.0), (346, 260), cameras=("left", "right"), master=1)
+    assert jd.read_calibration(rig).camera == "right"  # the master
+    assert tuple(jd.read_calibration(rig, camera="left")) == (250.5, 251.25, 172.5, 130.0)
+    with pytest.raises(InputError, match="no camera named 'middle'"):
+        jd.read_calibration(rig, camera="middle")
+    junk = tmp_path / "junk.xml"
+    junk.write_text("<opencv_storage><x>1</x></opencv_storage>")
+    with pytest.raises(InputError, match="junk.xml: not a DV calibration file"):
+        jd.read_calibration(junk)
+    with pytest.raises(InputError, match="missing.json: no such calibration file"):
+        jd.read_calibration(tmp_path / "missing.json")
+    # The rotation model checks the sensor the calibration was made for.
+    with pytest.raises(InputError, match="one.json: camera 'DAVIS346_0' is calibrated for a 346x260 sensor"):
+        motion_model("rotation", (640, 480), cal)
+    assert motion_model("rotation", (346, 260), cal) == Rotation(250.5, 251.25, 172.5, 130.0)
 
 
 def test_kernel_field_round_trips_and_rejects_bad_files(tmp_path):
