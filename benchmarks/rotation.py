@@ -39,8 +39,10 @@ def true_field(sim, centres: np.ndarray) -> KernelField:
                        tuple(sim.params["sensor_size"]), model="true")
 
 
-def run_rotation(scene: suites.RotationScene, figure=None) -> dict:
-    """One scene's row; with `figure` (a path), also its side-by-side figure."""
+def run_rotation(scene: suites.RotationScene, figure=None, trajectory: str = "paper") -> dict:
+    """One scene's row; with `figure` (a path), also its side-by-side figure. `trajectory`:
+    the field's route (`"joint"`: one spline of the rotation fitted to all the events; `auto`
+    is then not run)."""
     start = time.perf_counter()
     sim = simulate_rotation(heldout.source(scene.image), sensor_size=scene.sensor_size,
                             rotation_deg=scene.rotation_deg, path=scene.path, seed=scene.seed,
@@ -57,8 +59,11 @@ def run_rotation(scene: suites.RotationScene, figure=None) -> dict:
     row["true_centre_psnr"] = jd.psnr(np.asarray(jd.deconvolve(sim.blurred, centre)), sim.sharp)
     truth = None
     images = {}
-    for name, motion in (("field", "rotation"), ("uniform", "translation"), ("auto", "auto")):
-        config = jd.DeblurConfig(motion=motion, intrinsics=intrinsics)
+    routes = (("field", "rotation"), ("uniform", "translation")) + (
+        (("auto", "auto"),) if trajectory == "paper" else ())
+    for name, motion in routes:
+        kernel = jd.KernelConfig(trajectory=trajectory if name == "field" else "paper")
+        config = jd.DeblurConfig(kernel=kernel, motion=motion, intrinsics=intrinsics)
         t0 = time.perf_counter()
         res = jd.deblur(sim.events, sim.blurred, sim.t_begin, sim.t_end, config=config)
         row[f"{name}_s"] = time.perf_counter() - t0
@@ -78,6 +83,10 @@ def run_rotation(scene: suites.RotationScene, figure=None) -> dict:
         if res.selection is not None:
             row["auto_choice"] = res.selection.chosen
             row["auto_contrast_ratio"] = res.selection.contrast_ratio
+        if name == "field" and est.joint is not None:
+            j = est.joint
+            row["joint"] = {"n_control": j.n_control, "limited_by": j.reason["limited_by"], "kept": j.kept,
+                            "contrast_start": j.contrast_start, "contrast_fit": j.contrast_fit, "steps": j.steps}
     if figure is not None:
         from jaxdeblur.figures import field_comparison_figure
 
@@ -108,16 +117,18 @@ def run_uniform(name: str) -> dict:
     return row
 
 
-def markdown(suite: str, rows: list[dict], uniform: list[dict]) -> list[str]:
+def markdown(suite: str, rows: list[dict], uniform: list[dict], trajectory: str = "paper") -> list[str]:
     gap = np.array([r["field_gap_db"] for r in rows])
     over = np.array([r["field_over_uniform_db"] for r in rows])
+    route = "" if trajectory == "paper" else f" --trajectory {trajectory}"
     lines = [
-        f"# Rotational shake ({suite.replace('_', '-')} suite): kernel field against one kernel",
+        f"# Rotational shake ({suite.replace('_', '-')} suite): kernel field against one kernel"
+        + (f" (field on the {trajectory} route)" if route else ""),
         "",
         "Scenes: `benchmarks/suites.py` (`ROTATION_" + suite.upper() + "`), `simulate_rotation`; "
         "Cho throughout; PSNR dB, "
         "full grey frame. uniform = today's default (translation, one kernel); field = "
-        "`--motion rotation` (grid refined from " + "x".join(map(str, jd.KernelConfig().field_grid))
+        f"`--motion rotation{route}` (grid refined from " + "x".join(map(str, jd.KernelConfig().field_grid))
         + " as the field needs: the grid column); auto = `--motion auto`; true field / true centre "
         "= the exact kernels at the field's centres / the exact centre kernel for the whole frame.",
         "",
@@ -132,7 +143,8 @@ def markdown(suite: str, rows: list[dict], uniform: list[dict]) -> list[str]:
             f"| {r['scene']} | {r['sensor_size'][0]}x{r['sensor_size'][1]} | {r['events']:,} | "
             f"{r['input_psnr']:.2f} | {r['uniform_psnr']:.2f} | {r['field_psnr']:.2f} | "
             f"{r['field_grid'][0]}x{r['field_grid'][1]} | "
-            f"{r['auto_psnr']:.2f} ({r['auto_choice']}) | {r['true_field_psnr']:.2f} | "
+            + (f"{r['auto_psnr']:.2f} ({r['auto_choice']}) | " if "auto_psnr" in r else "not run | ")
+            + f"{r['true_field_psnr']:.2f} | "
             f"{r['true_centre_psnr']:.2f} | {r.get('field_ncc', float('nan')):.3f} | {r['field_gap_db']:+.2f} |")
     if uniform:
         lines += ["", "Translating scenes (`benchmarks/heldout.py`): `auto` against the default.", "",
@@ -149,32 +161,38 @@ def main() -> None:
     ap.add_argument("--scene", action="append", default=[], help="only these scenes (by name)")
     ap.add_argument("--figure", metavar="PNG", help="the side-by-side figure of --figure-scene")
     ap.add_argument("--figure-scene", default="astronaut/linear", help="(default astronaut/linear)")
+    ap.add_argument("--trajectory", choices=("paper", "joint"), default="paper",
+                    help="the field's route (joint: auto and the translating scenes are not run)")
     args = ap.parse_args()
     rec = _common.record()
     chosen = suites.ROTATION_SUITES[args.suite]
-    uniform_names = suites.ROTATION_UNIFORM[args.suite]
+    uniform_names = suites.ROTATION_UNIFORM[args.suite] if args.trajectory == "paper" else ()
     if args.scene:
         chosen = tuple(s for s in chosen if s.name in args.scene)
         uniform_names = tuple(n for n in uniform_names if n in args.scene)
     start = time.perf_counter()
     rows, uniform = [], []
     for scene in chosen:
-        row = run_rotation(scene, args.figure if scene.name == args.figure_scene else None)
+        row = run_rotation(scene, args.figure if scene.name == args.figure_scene else None, args.trajectory)
         rows.append(row)
         print(f"{row['scene']:28s} {row['events']:>9,} ev  input {row['input_psnr']:5.2f}  uniform "
-              f"{row['uniform_psnr']:5.2f}  field {row['field_psnr']:5.2f}  auto {row['auto_psnr']:5.2f} "
-              f"({row['auto_choice']})  true field {row['true_field_psnr']:5.2f}  true centre "
-              f"{row['true_centre_psnr']:5.2f}  NCC {row.get('field_ncc', float('nan')):.3f}", flush=True)
+              f"{row['uniform_psnr']:5.2f}  field {row['field_psnr']:5.2f}  "
+              + (f"auto {row['auto_psnr']:5.2f} ({row['auto_choice']})  " if "auto_psnr" in row else "")
+              + f"true field {row['true_field_psnr']:5.2f}  true centre "
+              f"{row['true_centre_psnr']:5.2f}  NCC {row.get('field_ncc', float('nan')):.3f}"
+              + (f"  joint K {row['joint']['n_control']} kept {row['joint']['kept']}" if "joint" in row else ""),
+              flush=True)
     for name in uniform_names:
         row = run_uniform(name)
         uniform.append(row)
         print(f"{name:28s} uniform {row['uniform_psnr']:5.2f}  auto {row['auto_psnr']:5.2f} "
               f"({row['auto_choice']}, ratio {row['auto_contrast_ratio']:.4f}, spread {row['auto_spread_px']:.2f} px)",
               flush=True)
-    stem = f"rotation_{args.suite}" + ("_partial" if args.scene else "")
+    stem = (f"rotation_{args.suite}" + ("" if args.trajectory == "paper" else f"_{args.trajectory}")
+            + ("_partial" if args.scene else ""))
     data = {"suite": args.suite, "scenes": rows, "uniform": uniform,
             "scene_specs": [dataclasses.asdict(s) for s in chosen]}
-    paths = _common.write_results(stem, data, markdown(args.suite, rows, uniform), rec,
+    paths = _common.write_results(stem, data, markdown(args.suite, rows, uniform, args.trajectory), rec,
                                   time.perf_counter() - start)
     print("wrote", *paths)
 

@@ -46,6 +46,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._compile import jit
+from ._config import core_config
 from ._deconv import (
     AbstractDeconvolver,
     DeconvConfig,
@@ -159,7 +160,7 @@ def solve_frames(windows: Windows, config: KernelConfig, *, devices=None) -> Win
     if windows.x.shape[0] % len(devs):
         raise InputError(f"{windows.x.shape[0]} frames do not split over {len(devs)} devices")
     windows = place(windows, devs)
-    config, key = place((config, frame_key(config)), devs, replicated=True)
+    config, key = place((core_config(config), frame_key(config)), devs, replicated=True)
     return _estimator(devs)(windows, config, key)
 
 

@@ -1,5 +1,6 @@
 """Settings of the kernel estimator (`KernelConfig`), shared by every estimation stage."""
 
+import dataclasses
 import typing
 
 import equinox as eqx
@@ -186,3 +187,16 @@ class KernelConfig(eqx.Module):
             raise ValueError(f"field_grid must be (gx, gy) >= 1, got {self.field_grid!r}")
         if self.max_events is not None and self.max_events < 1:
             raise ValueError(f"max_events must be None or at least 1, got {self.max_events}")
+
+
+#: Static fields of `KernelConfig` that only the host-side stages read (window slicing, the
+#: refit, the joint route, the kernel field): the jitted per-window core never sees them.
+HOST_ONLY_FIELDS = ("max_events", "round_down", "midpoint_correction", "trajectory", "field_grid")
+_HOST_DEFAULTS = {name: KernelConfig.__dataclass_fields__[name].default for name in HOST_ONLY_FIELDS}
+
+
+def core_config(config: KernelConfig) -> KernelConfig:
+    """`config` with its `HOST_ONLY_FIELDS` at their defaults: what the jitted per-window core
+    is called with, so that configs differing only on the host side (the joint route against
+    the paper route, another field grid) share one compiled program."""
+    return dataclasses.replace(config, **_HOST_DEFAULTS)

@@ -34,13 +34,14 @@ import numpy as np
 
 from ._config import INITS as INITS, IMAGES as IMAGES, SOLVERS as SOLVERS
 from ._config import KernelConfig as KernelConfig
+from ._config import core_config
 from ._custom_types import Array
 from ._errors import InputError
 from ._events import Events
 from ._field import KernelField, pad_kernels, refine_paths, region_centres
 from ._joint import JointEvents, JointFit, joint_events, joint_refinement
 from ._kernel import rasterise_kernel
-from ._motion import LinearFlow
+from ._motion import LinearFlow, frame_centre
 from ._refit import curvature_weighted_fit as curvature_weighted_fit
 from ._refit import turning_differences as turning_differences
 from ._solve import OWN_RESULTS, RESULT_NAMES
@@ -264,7 +265,7 @@ def padded_window_length(events: Events, t_begin: float, t_end: float, config: K
 def solve_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
     """The compiled per-window core (`estimate_windows_jit`) on one exposure's windows, waited
     for (device arrays)."""
-    return jax.block_until_ready(estimate_windows_jit(windows, config, key))
+    return jax.block_until_ready(estimate_windows_jit(windows, core_config(config), key))
 
 
 class WindowPath(typing.NamedTuple):
@@ -346,16 +347,20 @@ def finish_estimate(
     v, window_velocities, cos_turn = path.velocities, path.window_velocities, path.cos_turn
     times = exposure.t_begin + path.times
     disp = path.displacements
-    joint = None
-    if motion and exposure.joint is not None:
+    joint = field = None
+    if isinstance(config.motion_model, LinearFlow):
+        field, joint, joint_times = kernel_field(solution, own, motion, exposure, config)
+        if joint is not None and joint.kept:
+            # The centre's path is the fitted one too (the report's trajectory and kernel).
+            times = joint_times
+            centre = frame_centre(exposure.windows.sensor_size)
+            disp = joint.positions(times) @ np.asarray(config.motion_model.jacobian(centre), np.float64).T
+    elif motion and exposure.joint is not None:
         joint, times, disp = joint_refinement(
             exposure.joint, times, disp, v, exposure.t_begin, exposure.t_end,
             exposure.windows.sensor_size, fov_taper=config.fov_taper, objective=config.objective,
         )
     kernel = rasterise_kernel(disp)
-    field = None
-    if isinstance(config.motion_model, LinearFlow):
-        field = kernel_field(solution, own, motion, info, exposure.windows.sensor_size, config)
     d = interval_displacements(v, float(info.spacing))
     timings = dict(timings, kernel=time.perf_counter() - t2)
     return KernelEstimate(
@@ -405,14 +410,17 @@ def point_motion(model, params, hessians, points):
 
 
 def kernel_field(
-    solution: WindowSolution, own: np.ndarray, motion: bool, info: WindowInfo,
-    sensor_size: tuple[int, int], config: KernelConfig,
-) -> KernelField:
+    solution: WindowSolution, own: np.ndarray, motion: bool, exposure: Exposure, config: KernelConfig,
+) -> tuple[KernelField, JointFit | None, np.ndarray]:
     """The kernel of every region: at the centres of `config.field_grid`, the windows'
     motion-model parameters turned into that point's displacements and curvatures, then its own
-    refit and path (eq. 5, `window_path`); the grid then refined (`refine_paths`) and each
-    region's kernel rasterised from its path, all padded to one size."""
+    refit and path (eq. 5, `window_path`). On the joint route (`trajectory="joint"`) those
+    paths start one spline of the model's parameters fitted to all the exposure's events
+    (`joint_field_paths`), whose flow then gives every region's path. The grid is then refined
+    (`refine_paths`) and each region's kernel rasterised from its path, all padded to one size.
+    Returns the field, the joint fit (None on the paper route) and the paths' `[M]` times, s."""
     model = config.motion_model
+    info, sensor_size = exposure.info, exposure.windows.sensor_size
     grid = tuple(config.field_grid)
     centres = region_centres(sensor_size, grid)
     points = centres.reshape(-1, 2)
@@ -421,15 +429,62 @@ def kernel_field(
         jnp.asarray(solution.param_curvature, jnp.float32), jnp.asarray(points, jnp.float32)))
     # One time grid for every region, sampled for the fastest one, so the paths stack.
     S = max(samples_for(u[r] / info.length, info.spacing) for r in range(len(u)))
-    paths = np.stack([window_path(u[r], curv[r], own, motion, info, config, S).displacements
-                      for r in range(len(u))]).reshape(grid[1], grid[0], -1, 2)
+    region_paths = [window_path(u[r], curv[r], own, motion, info, config, S) for r in range(len(u))]
+    times = exposure.t_begin + region_paths[0].times
+    paths = np.stack([p.displacements for p in region_paths])  # [R, M, 2]
+    joint = None
+    if motion and exposure.joint is not None:
+        joint, times, paths = joint_field_paths(paths, points, times, solution, exposure, config)
+    paths = paths.reshape(grid[1], grid[0], -1, 2)
     centres, paths = refine_paths(centres, paths, sensor_size, MAX_NEIGHBOUR_SHIFT, MAX_FIELD_REGIONS)
+    if joint is not None and joint.kept:
+        # The refinement interpolates paths between centres; the fitted spline's flow is known
+        # everywhere, so every region gets its own exactly.
+        paths = np.einsum("rip,mp->rmi", flow_jacobians(model, centres.reshape(-1, 2)),
+                          joint.positions(times)).reshape(*centres.shape[:2], -1, 2)
     kernels = [rasterise_kernel(d) for d in paths.reshape(-1, *paths.shape[2:])]
     side = max(k.shape[0] for k in kernels)
     gy, gx = centres.shape[:2]
-    return KernelField(kernels=pad_kernels(kernels, side).reshape(gy, gx, side, side),
-                       centres=centres, sensor_size=tuple(sensor_size), model=model.name,
-                       paths=paths)
+    field = KernelField(kernels=pad_kernels(kernels, side).reshape(gy, gx, side, side),
+                        centres=centres, sensor_size=tuple(sensor_size), model=model.name,
+                        paths=paths)
+    return field, joint, times
+
+
+def flow_jacobians(model: LinearFlow, points: np.ndarray) -> np.ndarray:
+    """`[R, 2, P]` the model's flow Jacobian at each of `points` `[R, 2]` px (float64)."""
+    return np.stack([np.asarray(model.jacobian(jnp.asarray(p, jnp.float32)), np.float64) for p in points])
+
+
+def parameter_trajectory(paths: np.ndarray, jac: np.ndarray) -> np.ndarray:
+    """`[M, P]` the parameters whose flow is closest (least squares over the regions) to the
+    regions' `paths` `[R, M, 2]` px at each of the `M` times; `jac` `[R, 2, P]`."""
+    a = jac.reshape(-1, jac.shape[-1])  # [2R, P]
+    b = paths.transpose(0, 2, 1).reshape(-1, paths.shape[1])  # [2R, M]
+    theta, *_ = np.linalg.lstsq(a, b, rcond=None)
+    return theta.T
+
+
+def joint_field_paths(
+    paths: np.ndarray, points: np.ndarray, times: np.ndarray, solution: WindowSolution,
+    exposure: Exposure, config: KernelConfig,
+) -> tuple[JointFit, np.ndarray, np.ndarray]:
+    """The joint route of a linear-flow model: the regions' paper-route `paths` `[R, M, 2]` px
+    (at `points` `[R, 2]`, `times` `[M]` s) give the parameter trajectory that explains them
+    best (least squares over the regions at each time, `[M, P]`); `joint_refinement` fits one
+    spline of the parameters to all the exposure's events from it; when kept, each region's
+    path is the flow of that spline at its centre. Returns `(fit, times, paths)`."""
+    model = config.motion_model
+    jac = flow_jacobians(model, points)
+    rates = np.asarray(solution.params, np.float64) / exposure.info.length  # [N, P] px/s, for K
+    fit, times, theta = joint_refinement(
+        exposure.joint, times, parameter_trajectory(paths, jac), rates, exposure.t_begin, exposure.t_end,
+        exposure.windows.sensor_size, fov_taper=config.fov_taper, objective=config.objective,
+        model=model, reach=float(np.max(np.abs(paths))) if paths.size else 0.0,
+    )
+    if not fit.kept:
+        return fit, times, paths
+    return fit, times, np.einsum("rip,mp->rmi", jac, theta)
 
 
 def estimate_kernel(

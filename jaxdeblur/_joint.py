@@ -58,6 +58,7 @@ from ._compile import jit
 from ._custom_types import Array, Float
 from ._events import Events
 from ._kernel import rasterise_kernel
+from ._motion import LinearFlow
 from ._windows import bucket_length
 
 #: Most events of the exposure the joint fit uses: a seeded, evenly spread subset (one event
@@ -242,13 +243,20 @@ def choose_control_points(velocities: np.ndarray, n_events: int) -> tuple[int, d
 
 
 def spline_loss(control, ev: JointEvents, sigma, canvas: _contrast.Canvas, *, fov_taper: float,
-                objective: str = "variance"):
+                objective: str = "variance", model: LinearFlow | None = None):
     """Negative contrast (normalised by the event count) of the smoothed count IWE of `ev`
-    moved to mid-exposure along the spline `control` `[K, 2]` px, smoothing `sigma` px."""
+    moved to mid-exposure along the spline `control`, smoothing `sigma` px: `[K, 2]` px of the
+    content's displacement (a translation), or, with a linear-flow `model`, `[K, P]` of its
+    parameters (each event moved by the model's flow at its own position of the parameters'
+    change from mid-exposure to its time)."""
     d = spline_positions(control, ev.s)
+    if model is None:
+        xw, yw = ev.x - d[:, 0], ev.y - d[:, 1]
+    else:
+        dx, dy = model.flow(d.T, ev.x, ev.y)
+        xw, yw = ev.x - dx, ev.y - dy
     return _contrast.warped_loss(
-        ev.x - d[:, 0], ev.y - d[:, 1], ev.w, sigma, canvas, radius=JOINT_RADIUS,
-        objective=objective, fov_taper=fov_taper,
+        xw, yw, ev.w, sigma, canvas, radius=JOINT_RADIUS, objective=objective, fov_taper=fov_taper,
     )
 
 
@@ -269,8 +277,9 @@ def scaled_bfgs(loss, u0, probe, *, max_steps: int, rtol: float, atol: float):
 
 def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_taper: float,
                   objective: str = "variance", sigmas: tuple[float, ...] = JOINT_SIGMAS,
-                  max_steps: int = JOINT_STEPS):
-    """The joint fit from `control0` `[K, 2]` px: one `scaled_bfgs` per smoothing of `sigmas`.
+                  max_steps: int = JOINT_STEPS, model: LinearFlow | None = None):
+    """The joint fit from `control0` `[K, 2]` px (or `[K, P]` of a linear-flow `model`'s
+    parameters, `spline_loss`): one `scaled_bfgs` per smoothing of `sigmas`.
 
     Returns `(control, loss_start, loss_fit, steps)`: the fitted control points (offset to 0 at
     mid-exposure), the loss of the start and of the fit at the finest smoothing, and the
@@ -284,13 +293,13 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
         sg = jnp.float32(sigma)
 
         def loss(v, _, sg=sg):
-            return spline_loss(v, ev, sg, canvas, fov_taper=fov_taper, objective=objective)
+            return spline_loss(v, ev, sg, canvas, fov_taper=fov_taper, objective=objective, model=model)
 
         c, n = scaled_bfgs(loss, c, probe, max_steps=max_steps, rtol=1e-5, atol=1e-3)
         steps = steps + n
     last = jnp.float32(sigmas[-1])
-    f0 = spline_loss(control0, ev, last, canvas, fov_taper=fov_taper, objective=objective)
-    f1 = spline_loss(c, ev, last, canvas, fov_taper=fov_taper, objective=objective)
+    f0 = spline_loss(control0, ev, last, canvas, fov_taper=fov_taper, objective=objective, model=model)
+    f1 = spline_loss(c, ev, last, canvas, fov_taper=fov_taper, objective=objective, model=model)
     c = c - spline_basis(jnp.float32(0.5), k) @ c
     return c, f0, f1, steps
 
@@ -307,7 +316,8 @@ class JointFit:
     """The joint route's spline (host-side numpy).
 
     Attributes:
-        control_points: `[K, 2]` px, the fit's when kept, else the start's.
+        control_points: `[K, 2]` px, the fit's when kept, else the start's (`[K, P]` of a
+            linear-flow model's parameters, px, on a kernel field's joint route).
         knot_times: `[K + 4]` s (`knot_times`).
         start_control_points: `[K, 2]` px, the least-squares fit to the per-window route.
         contrast_start, contrast_fit: normalised contrast (minus the loss, finest smoothing) of
@@ -317,7 +327,7 @@ class JointFit:
         n_control: `K`; `reason`: the rule's inputs (`choose_control_points`).
         events_used: events in the fit (after `JOINT_EVENTS`); `steps`: BFGS steps, all stages.
         start_kernel: `[k, k]` the per-window route's kernel (`rasterise_kernel` of its dense
-            trajectory), for comparison.
+            trajectory), for comparison; None on a kernel field (a kernel per region).
     """
 
     control_points: np.ndarray
@@ -330,7 +340,7 @@ class JointFit:
     reason: dict[str, Any]
     events_used: int
     steps: int
-    start_kernel: np.ndarray
+    start_kernel: np.ndarray | None
 
     def positions(self, times: np.ndarray) -> np.ndarray:
         """`[M, 2]` displacement px at `times` s (0 at mid-exposure)."""
@@ -362,18 +372,22 @@ def joint_canvas(sensor_size: tuple[int, int], reach: float) -> _contrast.Canvas
 
 def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarray,
                      velocities: np.ndarray, t_begin: float, t_end: float,
-                     sensor_size: tuple[int, int], *, fov_taper: float, objective: str
+                     sensor_size: tuple[int, int], *, fov_taper: float, objective: str,
+                     model: LinearFlow | None = None, reach: float | None = None,
                      ) -> tuple[JointFit, np.ndarray, np.ndarray]:
     """The joint route from the per-window route's dense trajectory (`times` `[M]` s absolute,
-    `displacements` `[M, 2]` px) and velocities `[N, 2]` px/s (for `K`). Returns `(fit,
-    times, displacements)`: the fitted spline sampled densely over the exposure when kept,
-    else the per-window route's curve unchanged."""
+    `displacements` `[M, 2]` px; with a linear-flow `model`, `[M, P]` of its parameters) and
+    velocities `[N, 2]` px/s (`[N, P]`; for `K`). `reach`: the largest displacement anywhere
+    in the frame, px (default: the largest of `displacements`). Returns `(fit, times,
+    displacements)`: the fitted spline sampled densely over the exposure when kept, else the
+    per-window route's curve unchanged."""
     k, reason = choose_control_points(velocities, int(ev.available))
     c0 = fit_spline(times, displacements, k, t_begin, t_end)
-    reach = float(np.max(np.abs(displacements))) if len(displacements) else 0.0
+    if reach is None:
+        reach = float(np.max(np.abs(displacements))) if len(displacements) else 0.0
     canvas = joint_canvas(sensor_size, reach)
     c, f0, f1, steps = refine_spline_jit(jnp.asarray(c0, jnp.float32), ev, canvas,
-                                         fov_taper=float(fov_taper), objective=objective)
+                                         fov_taper=float(fov_taper), objective=objective, model=model)
     c = np.asarray(c, np.float64)
     f0, f1 = float(f0), float(f1)
 
@@ -383,7 +397,7 @@ def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarr
         control_points=c if kept else c0, knot_times=knot_times(k, t_begin, t_end),
         start_control_points=c0, contrast_start=-f0, contrast_fit=-f1, kept=kept, n_control=k,
         reason=reason, events_used=ev.used, steps=int(steps),
-        start_kernel=rasterise_kernel(np.asarray(displacements, np.float64)),
+        start_kernel=rasterise_kernel(np.asarray(displacements, np.float64)) if model is None else None,
     )
     if not kept:
         # The per-window route's own curve and kernel.

@@ -13,6 +13,8 @@ from jaxdeblur._motion import Affine, Rotation
 from jaxdeblur._select import MOTIONS, check_intrinsics, motion_model
 from jaxdeblur._simulate_rotation import default_intrinsics, rotated_points, simulate_rotation
 from helpers.calibration import write_dv_calibration
+from jaxdeblur import _joint, _solve
+from jaxdeblur._estimate import flow_jacobians, parameter_trajectory
 
 SIZE = (96, 72)
 
@@ -166,6 +168,45 @@ def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
     assert est.field.spread() > 1.0
     rep = est.to_report()["kernel_field"]
     assert rep["model"] == "rotation" and rep["grid"] == list(est.field.grid)
+
+
+def test_joint_route_fits_one_rotation_spline_and_rasterises_its_flow(roll_scene, monkeypatch):
+    """`trajectory="joint"` with a rotation: one spline of the three parameters fitted to all
+    the events, started from the parameters that best explain the regions' paper-route paths
+    (`parameter_trajectory`, exact on a field that is a rotation's flow). A fit that gains less
+    than `JOINT_MIN_GAIN` is refused and the field is the paper route's; a kept one gives every
+    region the kernel of the spline's own flow at its centre (refined regions included). The
+    per-window solve is one compiled program for both routes (`core_config`)."""
+    sim = roll_scene
+    model = Rotation(*sim.intrinsics)
+    points = region_centres(SIZE, (4, 3)).reshape(-1, 2)
+    jac = flow_jacobians(model, points)
+    theta = np.random.default_rng(0).normal(size=(7, 3))
+    np.testing.assert_allclose(parameter_trajectory(np.einsum("rip,mp->rmi", jac, theta), jac), theta,
+                               atol=1e-9)
+
+    paper = jd.KernelConfig(**ROTATION_CONFIG, motion_model=model)
+    joint = jd.KernelConfig(**ROTATION_CONFIG, trajectory="joint", motion_model=model)
+    before = _solve.num_traces()
+    est_paper = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=paper)
+    est = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=joint)
+    assert _solve.num_traces() - before <= 1
+    fit = est.joint
+    assert fit.control_points.shape == (fit.n_control, 3) and fit.contrast_fit >= fit.contrast_start
+    gain = fit.contrast_fit / fit.contrast_start - 1
+    assert fit.kept == (gain > _joint.JOINT_MIN_GAIN)
+    if not fit.kept:  # (measured on this constant roll: a gain of 0.98 %, refused)
+        np.testing.assert_array_equal(est.field.kernels, est_paper.field.kernels)
+
+    # Every fit kept: the kernels are the fitted spline's.
+    monkeypatch.setattr(_joint, "JOINT_MIN_GAIN", -1.0)
+    est = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=joint)
+    fit, field = est.joint, est.field
+    assert fit.kept
+    paths = np.einsum("rip,mp->rmi", flow_jacobians(model, field.centres.reshape(-1, 2)),
+                      fit.positions(est.trajectory.times))
+    np.testing.assert_allclose(field.paths.reshape(paths.shape), paths, atol=1e-6)
+    assert est.to_report()["joint"]["n_control"] == fit.n_control
 
 
 def test_command_line_rotation_writes_the_field_that_deconvolve_takes(roll_scene, tmp_path, monkeypatch):
