@@ -53,6 +53,15 @@ BENCHMARKS = {
     "rotation": (["benchmarks/rotation.py", "--suite", "held_out"],
                  ["benchmarks/rotation.py", "--suite", "held_out", "--scene", "rocket/shake",
                   "--scene", "coins/linear", "--scene", "rocket/line"], ["rotation_held_out.json"]),
+    "rotation_joint": (["benchmarks/rotation.py", "--suite", "held_out", "--trajectory", "joint"],
+                       ["benchmarks/rotation.py", "--suite", "held_out", "--trajectory", "joint", "--scene",
+                        "rocket/shake"], ["rotation_held_out_joint.json"]),
+    "rotation_tuning_joint": (["benchmarks/rotation.py", "--suite", "tuning", "--trajectory", "joint"],
+                              ["benchmarks/rotation.py", "--suite", "tuning", "--trajectory", "joint", "--scene",
+                               "brick/shake"], ["rotation_tuning_joint.json"]),
+    "heldout_auto": (["benchmarks/heldout.py", "--suite", "held_out", "--motion", "auto"],
+                     ["benchmarks/heldout.py", "--suite", "held_out", "--motion", "auto", "--quick"],
+                     ["heldout_held_out_auto.json"]),
     "rotation_tuning": (["benchmarks/rotation.py", "--suite", "tuning", "--figure", "docs/rotation_field.png"],
                         ["benchmarks/rotation.py", "--suite", "tuning", "--scene", "astronaut/linear"],
                         ["rotation_tuning.json"]),
@@ -391,10 +400,33 @@ def row_rotation(quick):
             f"`auto` chose rotation on {auto} of {len(rows)} and kept translation on {kept} of {len(d['uniform'])} "
             f"translating scenes")
         prov.append(provenance(d))
+    for suite in ("held_out", "tuning"):
+        d = load(f"rotation_{suite}_joint.json")
+        if not d:
+            continue
+        rows = d["scenes"]
+        med = lambda key: statistics.median(r[key] for r in rows)  # noqa: E731
+        kept = sum(r.get("joint", {}).get("kept", False) for r in rows)
+        parts.append(
+            f"{suite.replace('_', '-')} on the joint route (`--trajectory joint`, one spline of the rotation): "
+            f"kernel field minus the true field median {med('field_gap_db'):+.2f} dB (worst "
+            f"{min(r['field_gap_db'] for r in rows):+.2f}), minus one kernel median {med('field_over_uniform_db'):+.2f} dB; "
+            f"fit kept on {kept} of {len(rows)}")
+        prov.append(provenance(d))
+    d = load("heldout_held_out_auto.json")
+    if d:
+        rows = d["scenes"]
+        rot = [r for r in rows if r["motion_selection"]["chosen"] == "rotation"]
+        held = {r["scene"]: r for r in (load("heldout_held_out.json") or {}).get("scenes", [])}
+        cost = ", ".join(f"{r['scene']} {r['ours_psnr'] - held[r['scene']]['ours_psnr']:+.2f} dB"
+                         for r in rot if r["scene"] in held)
+        parts.append(f"`--motion auto` over the {len(rows)} translating held-out scenes: translation kept on "
+                     f"{len(rows) - len(rot)} (unchanged), rotation chosen on {len(rot)}" + (f" ({cost})" if cost else ""))
+        prov.append(provenance(d))
     if not parts:
         return None
-    return ("rotational shake: kernel field against one kernel (`rotation_held_out.md`, `rotation_tuning.md`)",
-            "; ".join(parts), prov)
+    return ("rotational shake: kernel field against one kernel (`rotation_held_out.md`, `rotation_tuning.md`, "
+            "`rotation_*_joint.md`, `heldout_held_out_auto.md`)", "; ".join(parts), prov)
 
 
 ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
