@@ -4,7 +4,7 @@ DV's calibration tools write the camera's pinhole intrinsics (focal lengths, pri
 the resolution they were measured at) and its lens distortion. dv-processing reads them (its
 `CalibrationSet`, both its JSON format and DV's XML); this module picks the camera, checks it
 and hands its intrinsics to the rotation model. The distortion is not used: the rotation model
-is a pinhole (docs/algorithms.md#camera-rotation).
+is a pinhole (docs/algorithms.md#motion-models).
 """
 
 import dataclasses

@@ -343,7 +343,8 @@ class JointFit:
     start_kernel: np.ndarray | None
 
     def positions(self, times: np.ndarray) -> np.ndarray:
-        """`[M, 2]` displacement px at `times` s (0 at mid-exposure)."""
+        """`[M, 2]` displacement px at `times` s (0 at mid-exposure); `[M, P]` parameters on a
+        kernel field's joint route."""
         t0, t1 = self.knot_times[3], self.knot_times[-4]
         return spline_positions(self.control_points, (np.asarray(times, np.float64) - t0) / (t1 - t0))
 
