@@ -509,7 +509,12 @@ def estimate_kernel(
         InputError: `t_end <= t_begin`, an exposure outside the events' time range, or no
             events inside the exposure.
     """
-    exposure = prepare_exposure(events, t_begin, t_end, config)
+    return estimate_exposure(prepare_exposure(events, t_begin, t_end, config), config, min_length)
+
+
+def estimate_exposure(exposure: Exposure, config: KernelConfig, min_length: int | None = None) -> KernelEstimate:
+    """`estimate_kernel` of an exposure already prepared (`prepare_exposure`: its windows do not
+    depend on `config.motion_model`, so models can share them)."""
     windows = exposure.windows
     if min_length:
         windows = pad_windows(windows, bucket_length(max(int(min_length), windows.length)))

@@ -115,15 +115,17 @@ def estimate_with_motion(
     if motion not in MOTIONS:
         raise InputError(f"unknown motion model {motion!r}; choose one of {', '.join(MOTIONS)}")
 
-    def run(name):
-        cfg = config
-        if name != "translation":
-            cfg = dataclasses.replace(config, motion_model=motion_model(name, events.sensor_size, intrinsics))
-        return _estimate.estimate_kernel(events, t_begin, t_end, config=cfg, min_length=min_length)
+    def model_config(name):
+        if name == "translation":
+            return config
+        return dataclasses.replace(config, motion_model=motion_model(name, events.sensor_size, intrinsics))
 
     if motion != "auto":
-        return run(motion), None
-    translation = run("translation")
-    rotation = run("rotation")
+        return _estimate.estimate_kernel(events, t_begin, t_end, config=model_config(motion),
+                                         min_length=min_length), None
+    # Both models solve the same windows.
+    exposure = _estimate.prepare_exposure(events, t_begin, t_end, config)
+    translation = _estimate.estimate_exposure(exposure, config, min_length)
+    rotation = _estimate.estimate_exposure(exposure, model_config("rotation"), min_length)
     selection = select(translation, rotation)
     return (rotation if selection.chosen == "rotation" else translation), selection
