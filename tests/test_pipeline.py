@@ -248,22 +248,24 @@ def test_recording_with_varying_event_counts_compiles_the_estimator_once(moving_
 
 def test_cli_shards_a_recording_over_forced_host_devices(moving_recording, tmp_path):
     """`--devices 2` on a CPU makes two host devices and shards each batch of frames over them:
-    the same outputs as the same batches on one device, to the solver's stopping tolerance (the
+    the same outputs as frame-by-frame on one device (in this process; batched and per-frame
+    runs agree to 1e-3 px/s, tests/test_batch.py), to the solver's stopping tolerance (the
     partitioned program rounds some float32 sums differently, and a solve stops once its step is
-    below `atol` px: see tests/test_batch.py)."""
+    below `atol` px)."""
     from jaxdeblur import KernelConfig
+    from jaxdeblur.pipeline import deblur_recording
 
     import subprocess
     import sys
 
     seq, path = moving_recording
-    runs = {"two": ["--devices", "2"], "one": ["--devices", "1", "--batch", "2"]}
-    code = "import sys; from jaxdeblur.cli import main; " + "; ".join(
-        f"assert main(['deblur', '--recording', {str(path)!r}, '--out-dir', {str(tmp_path / name)!r}, "
-        f"'--deconv', 'wiener', *{flags!r}]) == 0" for name, flags in runs.items())
+    code = ("from jaxdeblur.cli import main; "
+            f"assert main(['deblur', '--recording', {str(path)!r}, '--out-dir', {str(tmp_path / 'two')!r}, "
+            "'--deconv', 'wiener', '--devices', '2']) == 0")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    two, one = (json.loads((tmp_path / name / "report.json").read_text())["frames"] for name in runs)
+    two = json.loads((tmp_path / "two" / "report.json").read_text())["frames"]
+    one = deblur_recording(path, tmp_path / "one", config=DeblurConfig(deconv="wiener"), progress=False)
     assert [e["status"] for e in two] == ["deblurred"] * 3
     for a, b, frame in zip(two, one, seq.frames):
         assert "kernel_solve_batch" in a["timings_s"]  # it went through the batched path

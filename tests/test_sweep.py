@@ -2,8 +2,8 @@
 simulated grid (2 scenes x 2 sigmas, 96x72) on a 2-worker LocalCluster against separate
 `deblur` calls with each config.
 
-The references run on the same workers (`client.submit(deblur, ...)`), so both compiles happen
-in parallel on worker processes that are started once for the module.
+The references run on one of the same workers (`client.submit(deblur, ...)`), which are started
+once for the module.
 """
 
 import json
@@ -53,15 +53,19 @@ def swept(client, tmp_path_factory):
 def references(client):
     """Separate `deblur` calls, one per (scene, sigma), on the cluster's workers."""
     grid = sw.load_grid(GRID)
-    out = {}
+    jobs = []
     for spec in sw.scenes(grid):
         sim = sw.simulate_scene(spec)
-        futures = [client.submit(deblur, sim.events, sim.blurred, sim.t_begin, sim.t_end, pure=False,
-                                 config=DeblurConfig(kernel=KernelConfig(sigma=s, **FIXED), deconv="wiener"))
-                   for s in SIGMAS]
-        for s, f in zip(SIGMAS, futures):
-            out[(spec["pattern"], s)] = (sim, f.result())
-    return out
+        jobs += [(spec["pattern"], s, sim) for s in SIGMAS]
+
+    # All on one worker: it compiles the per-config program once and reuses it (spread over
+    # both, each would compile it, at the same time).
+    worker = sorted(client.scheduler_info()["workers"])[0]
+    futures = [client.submit(deblur, sim.events, sim.blurred, sim.t_begin, sim.t_end, pure=False,
+                             workers=[worker],
+                             config=DeblurConfig(kernel=KernelConfig(sigma=sigma, **FIXED), deconv="wiener"))
+               for _, sigma, sim in jobs]
+    return {(pattern, sigma): (sim, f.result()) for (pattern, sigma, sim), f in zip(jobs, futures)}
 
 
 def test_sweep_matches_separate_deblur_calls(swept, references):
