@@ -8,6 +8,7 @@ is a pinhole (docs/algorithms.md#motion-models).
 """
 
 import dataclasses
+import math
 import pathlib
 
 from ._errors import InputError, NotAvailableError
@@ -95,7 +96,7 @@ def read_calibration(path, camera: str | None = None) -> CameraCalibration:
     cal = cals[0]
     (fx, fy), (cx, cy) = cal.focalLength, cal.principalPoint
     values = tuple(float(v) for v in (fx, fy, cx, cy))
-    if not all(v == v and abs(v) != float("inf") for v in values) or min(values[:2]) <= 0:
+    if not all(math.isfinite(v) for v in values) or min(values[:2]) <= 0:
         raise InputError(f"{path}: camera {cal.name!r} has unusable intrinsics {values}")
     w, h = cal.resolution
     return CameraCalibration(*values, resolution=(int(w), int(h)), camera=str(cal.name), path=str(path))

@@ -385,34 +385,32 @@ def row_edge_agreement(quick):
 
 def row_rotation(quick):
     parts, prov = [], []
-    for suite in ("held_out", "tuning"):
-        d = load(f"rotation_{suite}.json")
-        if not d:
-            continue
-        rows = d["scenes"]
-        med = lambda key: statistics.median(r[key] for r in rows)  # noqa: E731
-        auto = sum(r["auto_choice"] == "rotation" for r in rows)
-        kept = sum(r["auto_choice"] == "translation" for r in d["uniform"])
-        parts.append(
-            f"{suite.replace('_', '-')} ({len(rows)} turning scenes): kernel field minus one kernel median "
-            f"{med('field_over_uniform_db'):+.2f} dB (least {min(r['field_over_uniform_db'] for r in rows):+.2f}), "
-            f"minus the true field median {med('field_gap_db'):+.2f} dB (worst {min(r['field_gap_db'] for r in rows):+.2f}); "
-            f"`auto` chose rotation on {auto} of {len(rows)} and kept translation on {kept} of {len(d['uniform'])} "
-            f"translating scenes")
-        prov.append(provenance(d))
-    for suite in ("held_out", "tuning"):
-        d = load(f"rotation_{suite}_joint.json")
-        if not d:
-            continue
-        rows = d["scenes"]
-        med = lambda key: statistics.median(r[key] for r in rows)  # noqa: E731
-        kept = sum(r.get("joint", {}).get("kept", False) for r in rows)
-        parts.append(
-            f"{suite.replace('_', '-')} on the joint route (`--trajectory joint`, one spline of the rotation): "
-            f"kernel field minus the true field median {med('field_gap_db'):+.2f} dB (worst "
-            f"{min(r['field_gap_db'] for r in rows):+.2f}), minus one kernel median {med('field_over_uniform_db'):+.2f} dB; "
-            f"fit kept on {kept} of {len(rows)}")
-        prov.append(provenance(d))
+    for route in ("", "_joint"):
+        for suite in ("held_out", "tuning"):
+            d = load(f"rotation_{suite}{route}.json")
+            if not d:
+                continue
+            rows = d["scenes"]
+            med = lambda key: statistics.median(r[key] for r in rows)  # noqa: E731
+            least = lambda key: min(r[key] for r in rows)  # noqa: E731
+            name = suite.replace("_", "-")
+            if route:
+                kept = sum(r.get("joint", {}).get("kept", False) for r in rows)
+                parts.append(
+                    f"{name} on the joint route (`--trajectory joint`, one spline of the rotation): "
+                    f"kernel field minus the true field median {med('field_gap_db'):+.2f} dB (worst "
+                    f"{least('field_gap_db'):+.2f}), minus one kernel median {med('field_over_uniform_db'):+.2f} dB; "
+                    f"fit kept on {kept} of {len(rows)}")
+            else:
+                auto = sum(r["auto_choice"] == "rotation" for r in rows)
+                kept = sum(r["auto_choice"] == "translation" for r in d["uniform"])
+                parts.append(
+                    f"{name} ({len(rows)} turning scenes): kernel field minus one kernel median "
+                    f"{med('field_over_uniform_db'):+.2f} dB (least {least('field_over_uniform_db'):+.2f}), "
+                    f"minus the true field median {med('field_gap_db'):+.2f} dB (worst {least('field_gap_db'):+.2f}); "
+                    f"`auto` chose rotation on {auto} of {len(rows)} and kept translation on {kept} of "
+                    f"{len(d['uniform'])} translating scenes")
+            prov.append(provenance(d))
     d = load("heldout_held_out_auto.json")
     if d:
         rows = d["scenes"]

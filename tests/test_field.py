@@ -250,9 +250,9 @@ def test_command_line_rotation_writes_the_field_that_deconvolve_takes(roll_scene
     assert code == 0
     report = json.loads((tmp_path / "cal.json").read_text())["parameters"]
     assert report["calibration"]["camera"] == "DAVIS346_0"
-    np.testing.assert_allclose(report["intrinsics_px"], sim.intrinsics, rtol=1e-6)
-    # float32 rounding of the intrinsics moves the host-side field by ~1e-7 px
-    np.testing.assert_allclose(np.load(tmp_path / "cal.npy"), api.image, atol=1e-4)
+    # This scene's intrinsics (70, 70, 47.5, 35.5) are exact in the file's float32: the same frame.
+    assert report["intrinsics_px"] == list(sim.intrinsics)
+    np.testing.assert_array_equal(np.load(tmp_path / "cal.npy"), api.image)
 
 
 def test_dv_calibration_file_gives_the_intrinsics_and_rejects_bad_files(tmp_path):
