@@ -38,6 +38,7 @@ from ._simulate_rotation import RotationSimulation as RotationSimulation, simula
 from .fusion import FusionConfig as FusionConfig, FusionResult as FusionResult, fuse as fuse
 from .fusion import interframe_shift as interframe_shift
 # --- metrics (_metrics.py) ---
+from ._edges import event_edge_map as event_edge_map
 from ._metrics import edge_agreement as edge_agreement, kernel_ncc as kernel_ncc, psnr as psnr, ssim as ssim
 # --- kernel estimation (_estimate.py, _contrast.py, _trajectory.py, _kernel.py) ---
 from ._estimate import (

@@ -6,6 +6,7 @@ that `--help` is instant.
 """
 
 import argparse
+import math
 import os
 import pathlib
 import sys
@@ -60,16 +61,28 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
                         "event coordinates + 1)")
 
 
-def _deconv_method(name: str):
-    """The deconvolution method object for a `--deconv` name (`Cho()` for "cho", ...)."""
-    from ._deconv import METHODS
+def _deconv_method(args: argparse.Namespace):
+    """The deconvolution method object of `--deconv` (`Cho()` for "cho", ...), with
+    `--edge-prior` where the command has it."""
+    from ._deconv import METHODS, Cho
 
-    return METHODS[name]()
+    beta = getattr(args, "edge_prior", None)
+    if beta is None:
+        return METHODS[args.deconv]()
+    if args.deconv != "cho":
+        raise InputError(f"--edge-prior is Cho's event edge prior; it does not go with --deconv {args.deconv}")
+    if not (math.isfinite(beta) and beta >= 0):
+        raise InputError(f"--edge-prior must be a finite strength >= 0, got {beta}")
+    return Cho(edge_prior=beta)
 
 
-def _add_deconv_option(p: argparse.ArgumentParser) -> None:
+def _add_deconv_option(p: argparse.ArgumentParser, *, edge_prior: bool = False) -> None:
     p.add_argument("--deconv", choices=DECONV_METHODS, default="cho",
                    help="non-blind deconvolution method (default: cho, Cho et al. 2011)")
+    if edge_prior:
+        p.add_argument("--edge-prior", type=float, metavar="BETA",
+                       help="Cho with the event edge prior of strength BETA (prior weights times "
+                            "(1+BETA)^(1-2E), E the events' edge map; one-kernel frames; default off)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -89,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kernel-out", metavar="K.npy", help="also write the estimated kernel")
     p.add_argument("--report", metavar="R.json", help="JSON report: parameters, velocities, result codes, timings")
     p.add_argument("--figure", metavar="F.png", help="a diagnostic figure")
-    _add_deconv_option(p)
+    _add_deconv_option(p, edge_prior=True)
     p.add_argument("--method", choices=("ours", "edi"), default="ours", help="ours (kernel + deconvolution) or EDI")
     p.add_argument("--frame-scale", type=float, default=1.0, metavar="S", help="frame pixels per event pixel")
     p.add_argument("--time-offset", type=float, default=0.0, metavar="DT",
@@ -310,7 +323,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         if args.batch is not None and args.batch < 1:
             raise InputError(f"--batch must be at least 1, got {args.batch}")
         # recordings (AEDAT4, HDF5) store microseconds: --time-offset is in that unit
-        config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
+        config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                               method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
                               **_motion_options(args))
         recording = args.recording
@@ -340,7 +353,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     events, t0, t1, unit = _events_and_exposure(args)
     frame, info = read_image(args.frame)
     offset = args.time_offset * _UNIT_SECONDS[unit]
-    config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
+    config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                           method=args.method, frame_scale=args.frame_scale, time_offset=offset,
                           **_motion_options(args))
     sensor_note = None
@@ -417,7 +430,7 @@ def _deblur_recordings(args: argparse.Namespace) -> int:
     if args.chunk_frames is not None and args.chunk_frames < 1:
         raise InputError(f"--chunk-frames must be at least 1, got {args.chunk_frames}")
     # as for --recording: AEDAT4 stores microseconds, --time-offset is in that unit
-    config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args.deconv),
+    config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                           method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
                           **_motion_options(args))
     path = cluster.deblur_recordings(args.recordings, args.out_dir, config=config, scheduler=args.scheduler,
@@ -476,7 +489,7 @@ def _cmd_deconvolve(args: argparse.Namespace) -> int:
     from .io import read_image, write_image
 
     frame, info = read_image(args.frame)
-    method = _deconv_method(args.deconv)
+    method = _deconv_method(args)
     if args.kernel.endswith(".npz"):  # a kernel field (`--field-out`)
         from ._deconv._field import deconvolve_field
         from ._field import KernelField
@@ -552,7 +565,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     print("simulating the scene and measuring (the first call of each stage includes compilation) ...")
     result = run_bench(event_counts=args.events, image=args.image, pattern=args.pattern,
                        sensor_size=tuple(args.sensor_size), n_windows=args.windows,
-                       deconv=_deconv_method(args.deconv),
+                       deconv=_deconv_method(args),
                        repeats=args.repeats, peers=not args.no_peers)
     print(format_bench(result))
     if args.json is not None:

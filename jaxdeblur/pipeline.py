@@ -21,8 +21,9 @@ import numpy as np
 from ._status import FrameStatus
 from ._batch import deconvolve_batch, estimate_kernels
 from ._calibration import CameraCalibration
-from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, as_method, deconvolve
+from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, Cho, as_method, deconvolve
 from ._deconv._field import deconvolve_field
+from ._edges import event_edge_map
 from ._errors import InputError
 from ._estimate import KernelConfig, KernelEstimate, padded_window_length
 from ._events import Events
@@ -215,11 +216,30 @@ def deblur(
     if estimate.field is not None:
         image = deconvolve_field(frame, estimate.field, method=config.deconv)
     else:
-        image = np.asarray(deconvolve(frame, kernel, method=config.deconv))
+        edges = frame_edge_map(events, estimate, frame.shape[:2], t0, t1) if uses_edge_prior(config) else None
+        image = np.asarray(deconvolve(frame, kernel, method=config.deconv, edges=edges))
     timings["deconvolve"] = time.perf_counter() - start
     return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings,
                         edge_agreement=edge_scores(events, frame, image, t0, t1),
                         selection=selection)
+
+
+def uses_edge_prior(config: DeblurConfig) -> bool:
+    """Whether the deconvolution asks for the events' edge map (`Cho(edge_prior > 0)`)."""
+    return isinstance(config.deconv, Cho) and float(config.deconv.edge_prior) > 0.0
+
+
+def frame_edge_map(events: Events, estimate: KernelEstimate, frame_shape: tuple[int, int],
+                   t_begin: float, t_end: float) -> np.ndarray:
+    """`[h, w]` the events' edge map (`event_edge_map` along the estimated trajectory),
+    resampled to the frame's pixel grid when the frame camera's differs."""
+    edges = event_edge_map(events, estimate.trajectory.times, estimate.trajectory.displacements,
+                           t_begin, t_end)
+    if edges.shape != tuple(frame_shape):
+        import cv2
+
+        edges = np.clip(cv2.resize(edges, frame_shape[::-1], interpolation=cv2.INTER_LINEAR), 0.0, 1.0)
+    return edges
 
 
 def edge_scores(events: Events, frame, image, t_begin: float, t_end: float) -> dict[str, float]:
@@ -244,8 +264,9 @@ def deblur_batch(
 
     Arguments:
         items: `(events, frame, t_begin, t_end)` per frame, as `deblur` (frame clock, s).
-        config: `DeblurConfig` (default: its defaults). `method="edi"`, and a motion other
-            than `"translation"` (a kernel field per frame), run `deblur` per frame.
+        config: `DeblurConfig` (default: its defaults). `method="edi"`, a motion other
+            than `"translation"` (a kernel field per frame), and the event edge prior (an
+            edge map per frame), run `deblur` per frame.
         devices, batch_size, min_length: as `estimate_kernels` (deconvolution batches hold up
             to `batch_size` motion frames of one shape).
 
@@ -256,7 +277,7 @@ def deblur_batch(
     """
     config = DeblurConfig() if config is None else config
     items = list(items)
-    if config.method == "edi" or config.motion != "translation":
+    if config.method == "edi" or config.motion != "translation" or uses_edge_prior(config):
         return [deblur(ev, fr, t0, t1, config=config, min_length=min_length)
                 for ev, fr, t0, t1 in items]
     frames = []
@@ -326,6 +347,10 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
         "parameters": {
             "method": config.method,
             "deconv": config.deconv.name,
+            "edge_prior": float(config.deconv.edge_prior) if isinstance(config.deconv, Cho) else None,
+            "edge_prior_applied": bool(uses_edge_prior(config) and result.kernel_estimate is not None
+                                       and result.kernel_estimate.field is None
+                                       and result.status == FrameStatus.DEBLURRED),
             "n_windows": config.kernel.n_windows,
             "window_length_fraction": float(config.kernel.window_length),
             "trajectory": config.kernel.trajectory,

@@ -20,6 +20,8 @@ them `None`, zero-padding the kernel to the largest size its FFT grid allows) ha
 shape, FFT grid), reused across the frames of a recording.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -164,6 +166,22 @@ def check_kernel(kernel) -> np.ndarray:
     return np.maximum(k, 0.0) / total
 
 
+def with_edges(method: AbstractDeconvolver, edges, frame_shape: tuple[int, int]) -> AbstractDeconvolver:
+    """`method` holding the edge map `edges` (`[h, w]`, the frame's shape) for its edge prior;
+    unchanged when `edges` is `None`. `InputError` for a method without an edge prior, a map of
+    the wrong shape, or values outside `[0, 1]`."""
+    if edges is None:
+        return method
+    if not isinstance(method, Cho):
+        raise InputError(f"edges: only Cho has an event edge prior, not {type(method).__name__}")
+    e = np.asarray(edges, np.float32)
+    if e.shape != tuple(frame_shape):
+        raise InputError(f"edges: the map is {e.shape}, the frame {tuple(frame_shape)}")
+    if not (np.all(np.isfinite(e)) and e.min() >= 0.0 and e.max() <= 1.0):
+        raise InputError("edges: values must lie in [0, 1]")
+    return dataclasses.replace(method, edges=jnp.asarray(e))
+
+
 def pad_kernel(k: np.ndarray, frame_shape) -> np.ndarray:
     """`[s, s]` float32: `k` zero-padded (centred) to the largest odd side `s` its FFT grid for
     a `frame_shape = (h, w)` frame allows, so kernels of nearby sizes share one program."""
@@ -178,6 +196,7 @@ def deconvolve(
     *,
     method: AbstractDeconvolver | str | None = None,
     config: DeconvConfig | None = None,
+    edges: Float[ArrayLike, "h w"] | None = None,
 ) -> Float[Array, "h w *c"]:
     """Non-blind deconvolution of a blurred frame with a known blur kernel.
 
@@ -196,15 +215,17 @@ def deconvolve(
             `config` its settings.
         config: with a method name (or `None`) only: that method's settings (`ChoConfig`,
             ...: the same classes as `Cho`, ...); `None` for the defaults.
+        edges: `[h, w]` edge map in `[0, 1]` for Cho's event edge prior (`Cho(edge_prior=...)`,
+            `event_edge_map`); `None`: the plain prior.
 
     Returns:
         `[h, w]` or `[h, w, c]` float32 in `[0, 1]`: the sharp frame at mid-exposure.
 
     Raises:
-        InputError: a bad image, kernel, method or config.
+        InputError: a bad image, kernel, method, config or edge map.
     """
     method = as_method(method, config)
     img = as_float_image(image, "image")
     k = pad_kernel(check_kernel(kernel), img.shape[:2])
-    method = method.resolve(lambda: estimate_noise(img, k))
+    method = with_edges(method.resolve(lambda: estimate_noise(img, k)), edges, img.shape[:2])
     return solve_frame(jnp.asarray(img), jnp.asarray(k), method)

@@ -16,6 +16,11 @@ Re-implemented from the algorithm as the paper describes it (docs/algorithms.md#
   paper's implementation, the data term carries no `1 / sigma^2`: `lam` sets the balance.
 - Boundary: the latent image is the enlarged grid of `_fft.py`; pixels outside the frame have
   data weight 0.
+- Event edge prior (optional, not in the paper): with an edge map `E` in `[0, 1]` (where the
+  events place the sharp frame's edges, `_edges.event_edge_map`) and strength `edge_prior` =
+  `beta`, every prior weight map is multiplied by `(1 + beta)^(1 - 2 E)`: up to `1 + beta`
+  times weaker where the events mark an edge, as much stronger where none fired
+  (docs/algorithms.md#event-edge-prior).
 """
 
 import dataclasses
@@ -50,6 +55,10 @@ class Cho(AbstractDeconvolver):
         init_cg_iterations: steps of the initial Gaussian-prior solve (static).
         outliers: `False` turns the inlier/outlier model off (every frame pixel weight 1): the
             same solver without outlier handling, for comparison (static).
+        edge_prior: strength `beta >= 0` of the event edge prior (0 = the paper's prior).
+        edges: `[h, w]` float32 edge map in `[0, 1]` of the frame, or `None` (no edge prior);
+            per-frame data, set by `deconvolve(..., edges=...)` (the pipeline computes it
+            from the events when `edge_prior > 0`).
 
     The default iteration counts (10 x 15 + 10 preconditioned CG steps) trade a fraction of a
     dB to under 2 dB for about half the paper's time (docs/calibration.md#cho-iteration-counts).
@@ -71,6 +80,8 @@ class Cho(AbstractDeconvolver):
     cg_iterations: int = eqx.field(default=15, static=True)
     init_cg_iterations: int = eqx.field(default=10, static=True)
     outliers: bool = eqx.field(default=True, static=True)
+    edge_prior: Float[Array, ""] = eqx.field(default=0.0, converter=as_scalar)
+    edges: Float[Array, "h w"] | None = None
 
     @classmethod
     def fast(cls) -> "Cho":
@@ -124,8 +135,9 @@ def inlier_weights(
     return jnp.where(in_range, w, 0.0) * mask
 
 
-def _prior_terms(x, cfg: Cho, gaussian: bool):
-    """(filter, adjoint, weight map) for each derivative filter at the current latent `x`."""
+def _prior_terms(x, cfg: Cho, gaussian: bool, scale=1.0):
+    """(filter, adjoint, weight map) for each derivative filter at the current latent `x`,
+    every map times `scale` (the edge prior's `[H, W]` map, or 1)."""
     terms = []
     for order, filters in ((0, _linalg.FIRST), (1, _linalg.SECOND)):
         rho = 1.0 if order == 0 else cfg.second_order_weight
@@ -137,8 +149,15 @@ def _prior_terms(x, cfg: Cho, gaussian: bool):
                 # (docs/calibration.md#implementation-choices).
                 log_mag = jnp.log(jnp.maximum(jnp.abs(d(x)), cfg.irls_floor))
                 wmap = rho * cfg.w0 * jnp.exp((cfg.alpha - 2.0) * log_mag)
-            terms.append((d, d_t, wmap))
+            terms.append((d, d_t, wmap * scale))
     return terms
+
+
+def edge_scale(edges: Float[Array, "h w"], beta: Float[Array, ""], geom: _fft.Geometry) -> Float[Array, "H W"]:
+    """The edge prior's factor on the prior weights, `(1 + beta)^(1 - 2 E)` on the frame and
+    1 on the latent grid's unknown band."""
+    factor = jnp.exp((1.0 - 2.0 * jnp.clip(edges, 0.0, 1.0)) * jnp.log1p(beta))
+    return 1.0 + _fft.embed(factor - 1.0, geom)
 
 
 class UniformBlur(NamedTuple):
@@ -211,15 +230,16 @@ def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H 
         xf = _m_step(b, data_w, op, jnp.fft.rfft2(x), lam, terms, powers, weights, iterations, shape)
         return jnp.fft.irfft2(xf, s=shape)
 
+    scale = 1.0 if cfg.edges is None else edge_scale(cfg.edges, cfg.edge_prior, geom)
     x = _fft.periodic_fill(y, geom)
-    x = solve(x, mask, _prior_terms(x, cfg, True), cfg.init_cg_iterations)
+    x = solve(x, mask, _prior_terms(x, cfg, True, scale), cfg.init_cg_iterations)
 
     def outer(_, x):
         if cfg.outliers:
             w = inlier_weights(y_lat, op.blur(x), mask, cfg.sigma, cfg.outlier_prob)
         else:
             w = mask
-        return solve(x, w, _prior_terms(x, cfg, False), cfg.cg_iterations)
+        return solve(x, w, _prior_terms(x, cfg, False, scale), cfg.cg_iterations)
 
     return jax.lax.fori_loop(0, cfg.outer_iterations, outer, x)
 

@@ -1,0 +1,131 @@
+"""Cho's event edge prior against the plain prior, with the estimated and the true kernel.
+
+    python benchmarks/edge_prior.py --suite tuning      # choose the strength here
+    python benchmarks/edge_prior.py --suite held_out    # then report it here, once
+    python benchmarks/edge_prior.py --suite tuning --quick
+
+Per scene (`benchmarks/suites.py`): the kernel is estimated (`KernelConfig()`), the edge map is
+built from the events along the estimated trajectory (`jaxdeblur.event_edge_map`, its
+defaults), and the blurred frame is deconvolved (Cho, defaults) clean and with DAVIS-like frame
+noise (Gaussian sigma 0.01, then 8-bit quantisation), with the estimated and with the true
+kernel: the plain prior, `Cho(edge_prior=beta)` for each `beta` of `BETAS`, and, as the control
+that separates the edge map from a plain change of weight, the plain prior with `lam` times
+`1 + beta` (the edge prior's factor where no event fired).
+
+Writes `benchmarks/results/edge_prior_<suite>[_quick].json` and `.md`.
+"""
+
+import argparse
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402
+import heldout  # noqa: E402
+import suites  # noqa: E402
+
+import jaxdeblur as jd  # noqa: E402
+from jaxdeblur._deconv import check_kernel, estimate_noise, pad_kernel  # noqa: E402
+
+BETAS = (0.5, 1.0, 2.0, 4.0)
+NOISE = 0.01
+QUICK = {"tuning": ("camera/circle", "brick/spiral", "coffee/shake"),
+         "held_out": ("coins/line", "grass/shake", "page/wave")}
+
+
+def run_scene(scene: suites.Scene) -> list[dict]:
+    sim, events = heldout.build(scene)
+    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
+    edges = jd.event_edge_map(events, est.trajectory.times, est.trajectory.displacements,
+                              sim.t_begin, sim.t_end)
+    sharp, clean = heldout.grey(sim.sharp), heldout.grey(sim.blurred)
+    rng = np.random.default_rng(scene.seed)
+    noisy = np.round(np.clip(clean + NOISE * rng.standard_normal(clean.shape), 0, 1) * 255) / 255
+    rows = []
+    for frame_name, blurred in (("clean", clean), ("noisy", noisy)):
+        p_in = jd.psnr(sharp, blurred)
+        for kernel_name, k in (("estimated", est.kernel), ("true", sim.kernel)):
+            plain = jd.Cho().resolve(lambda: estimate_noise(blurred, pad_kernel(check_kernel(k), blurred.shape)))
+            row = {"scene": scene.name, "frame": frame_name, "kernel": kernel_name, "input_psnr": p_in,
+                   "edge_mean": float(edges.mean()),
+                   "plain_psnr": jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, k, method=plain)))}
+            for beta in BETAS:
+                edge = jd.Cho(lam=plain.lam, sigma=plain.sigma, edge_prior=beta)
+                row[f"edge_{beta:g}"] = jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, k, method=edge, edges=edges)))
+                more = jd.Cho(lam=plain.lam * (1.0 + beta), sigma=plain.sigma)
+                row[f"lam_x{1 + beta:g}"] = jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, k, method=more)))
+            rows.append(row)
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    """Per condition (frame, kernel): median and worst PSNR change against the plain prior, dB,
+    for each strength and its control, and how many restorations fall below the input."""
+    out = {}
+    for frame in ("clean", "noisy"):
+        for kernel in ("estimated", "true"):
+            sel = [r for r in rows if r["frame"] == frame and r["kernel"] == kernel]
+            if not sel:
+                continue
+            cond = {"scenes": len(sel),
+                    "plain_below_input": sum(r["plain_psnr"] < r["input_psnr"] for r in sel)}
+            for beta in BETAS:
+                for key in (f"edge_{beta:g}", f"lam_x{1 + beta:g}"):
+                    d = np.array([r[key] - r["plain_psnr"] for r in sel])
+                    cond[key] = {"median_db": float(np.median(d)), "mean_db": float(np.mean(d)),
+                                 "worst_db": float(d.min()),
+                                 "below_input": sum(r[key] < r["input_psnr"] for r in sel)}
+            out[f"{frame}/{kernel}"] = cond
+    return out
+
+
+def markdown(suite: str, rows: list[dict], summ: dict) -> list[str]:
+    keys = [k for b in BETAS for k in (f"edge_{b:g}", f"lam_x{1 + b:g}")]
+    lines = [
+        f"# Event edge prior against the plain prior ({suite} suite)",
+        "PSNR change against Cho's plain prior, dB: median / mean / worst over the scenes. "
+        "`edge_b`: `Cho(edge_prior=b)` with the event edge map; `lam_xF`: the plain prior with "
+        "`lam` times F = 1 + b (the control).",
+        "",
+        "| frames / kernel | scenes | " + " | ".join(keys) + " |",
+        "|---|---|" + "---|" * len(keys),
+    ]
+    for name, c in summ.items():
+        cells = [f"{c[k]['median_db']:+.2f} / {c[k]['mean_db']:+.2f} / {c[k]['worst_db']:+.2f}" for k in keys]
+        lines.append(f"| {name} | {c['scenes']} | " + " | ".join(cells) + " |")
+    lines += ["", "| scene | frames | kernel | input dB | plain dB | " + " | ".join(keys) + " |",
+              "|---|---|---|---|---|" + "---|" * len(keys)]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['frame']} | {r['kernel']} | {r['input_psnr']:.2f} | "
+                     f"{r['plain_psnr']:.2f} | " + " | ".join(f"{r[k] - r['plain_psnr']:+.2f}" for k in keys) + " |")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
+    ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
+    args = ap.parse_args()
+    rec = _common.record()
+    chosen = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in QUICK[args.suite]]
+    start = time.perf_counter()
+    rows = []
+    for scene in chosen:
+        rows += run_scene(scene)
+        print(scene.name, " | ".join(
+            f"{r['frame']}/{r['kernel']} plain {r['plain_psnr']:.2f} " + " ".join(
+                f"b{b:g} {r[f'edge_{b:g}'] - r['plain_psnr']:+.2f} ({r[f'lam_x{1 + b:g}'] - r['plain_psnr']:+.2f})"
+                for b in BETAS) for r in rows[-4:]), flush=True)
+    summ = summary(rows)
+    stem = f"edge_prior_{args.suite}" + ("_quick" if args.quick else "")
+    paths = _common.write_results(stem, {"suite": args.suite, "summary": summ, "rows": rows},
+                                  markdown(args.suite, rows, summ), rec, time.perf_counter() - start)
+    print(summ)
+    print("wrote", *paths)
+
+
+if __name__ == "__main__":
+    main()
