@@ -113,3 +113,41 @@ def test_edge_agreement_prefers_the_sharp_frame_and_ignores_brightness():
     assert edge_agreement(up, sim.events, mid, h) == pytest.approx(sharp, abs=0.01)  # measured 0.0044
     with pytest.raises(InputError, match="half_window"):
         edge_agreement(sim.sharp, sim.events, mid, 0.0)
+
+
+def test_event_edge_map_matches_a_numpy_splat_and_lands_on_the_sharp_edges():
+    import scipy.ndimage
+
+    from jaxdeblur import event_edge_map
+
+    sim = jaxdeblur.simulate("camera", "line", sensor_size=(96, 72), blur_length=16.0, seed=0)
+    t0, t1 = sim.t_begin, sim.t_end
+    times = np.linspace(t0, t1, 257)
+    disp = sim.displacement(times) - sim.displacement(np.array([0.5 * (t0 + t1)]))
+    edges = event_edge_map(sim.events, times, disp, t0, t1)
+    assert edges.shape == (72, 96) and edges.dtype == np.float32
+    assert edges.min() >= 0.0 and edges.max() == 1.0
+    # The numpy reference: the middle half's events moved back to mid-exposure, splatted
+    # bilinearly one by one, smoothed, scaled by the 95 % quantile of the positive counts.
+    sl = sim.events.time_slice(t0 + 0.25 * (t1 - t0), t1 - 0.25 * (t1 - t0))
+    x = sl.x - np.interp(sl.t, times, disp[:, 0])
+    y = sl.y - np.interp(sl.t, times, disp[:, 1])
+    counts = np.zeros((72, 96))
+    for xi, yi in zip(x, y):
+        ix, iy = int(np.floor(xi)), int(np.floor(yi))
+        for dy in (0, 1):
+            for dx in (0, 1):
+                if 0 <= ix + dx < 96 and 0 <= iy + dy < 72:
+                    counts[iy + dy, ix + dx] += (1 - abs(xi - ix - dx)) * (1 - abs(yi - iy - dy))
+    c = scipy.ndimage.gaussian_filter(counts, 1.0)
+    ref = np.minimum(c / np.quantile(c[c > 1e-6], 0.95), 1.0)
+    np.testing.assert_allclose(edges, ref, atol=1e-5)
+    # Warped, the events mark the sharp frame's edges better than the blurred frame's.
+    def corr(img):
+        g = scipy.ndimage.gaussian_gradient_magnitude(img.astype(np.float64), 1.0)[4:-4, 4:-4]
+        return np.corrcoef(g.ravel(), edges[4:-4, 4:-4].ravel())[0, 1]
+    assert corr(sim.sharp) > corr(sim.blurred) + 0.1, (corr(sim.sharp), corr(sim.blurred))
+    with pytest.raises(InputError, match="fraction"):
+        event_edge_map(sim.events, times, disp, t0, t1, fraction=0.0)
+    with pytest.raises(InputError, match="displacements"):
+        event_edge_map(sim.events, times, disp[:, :1], t0, t1)

@@ -154,10 +154,11 @@ def _prior_terms(x, cfg: Cho, gaussian: bool, scale=1.0):
 
 
 def edge_scale(edges: Float[Array, "h w"], beta: Float[Array, ""], geom: _fft.Geometry) -> Float[Array, "H W"]:
-    """The edge prior's factor on the prior weights, `(1 + beta)^(1 - 2 E)` on the frame and
-    1 on the latent grid's unknown band."""
+    """The edge prior's factor on the prior weights, `(1 + beta)^(1 - 2 E)`, on the latent grid:
+    the frame's nearest pixel's on the unknown band (so a constant map scales `lam` exactly)."""
     factor = jnp.exp((1.0 - 2.0 * jnp.clip(edges, 0.0, 1.0)) * jnp.log1p(beta))
-    return 1.0 + _fft.embed(factor - 1.0, geom)
+    (big_h, big_w), (h, w), c = geom.latent, geom.frame, geom.offset
+    return jnp.pad(factor, ((c, big_h - h - c), (c, big_w - w - c)), mode="edge")
 
 
 class UniformBlur(NamedTuple):
