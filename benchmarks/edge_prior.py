@@ -10,7 +10,8 @@ defaults), and the blurred frame is deconvolved (Cho, defaults) clean and with D
 noise (Gaussian sigma 0.01, then 8-bit quantisation), with the estimated and with the true
 kernel: the plain prior, `Cho(edge_prior=beta)` for each `beta` of `BETAS`, and, as the control
 that separates the edge map from a plain change of weight, the plain prior with `lam` times
-`1 + beta` (the edge prior's factor where no event fired).
+`1 + beta` (the edge prior's factor where no event fired). On the clean frames with the
+estimated kernel it also times both solves and the edge map (steady state).
 
 Writes `benchmarks/results/edge_prior_<suite>[_quick].json` and `.md`.
 """
@@ -57,8 +58,23 @@ def run_scene(scene: suites.Scene) -> list[dict]:
                 row[f"edge_{beta:g}"] = jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, k, method=edge, edges=edges)))
                 more = jd.Cho(lam=plain.lam * (1.0 + beta), sigma=plain.sigma)
                 row[f"lam_x{1 + beta:g}"] = jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, k, method=more)))
+            if frame_name == "clean" and kernel_name == "estimated":  # steady-state times (compiled above)
+                row["plain_s"] = timed(lambda: jd.deconvolve(blurred, k, method=plain))
+                row["edge_s"] = timed(lambda: jd.deconvolve(blurred, k, method=edge, edges=edges))
+                row["edge_map_s"] = timed(lambda: jd.event_edge_map(
+                    events, est.trajectory.times, est.trajectory.displacements, sim.t_begin, sim.t_end))
             rows.append(row)
     return rows
+
+
+def timed(f, repeats: int = 3) -> float:
+    """The fastest of `repeats` calls, s (results blocked on)."""
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        np.asarray(f())
+        best = min(best, time.perf_counter() - start)
+    return best
 
 
 def summary(rows: list[dict]) -> dict:
@@ -79,6 +95,11 @@ def summary(rows: list[dict]) -> dict:
                                  "worst_db": float(d.min()),
                                  "below_input": sum(r[key] < r["input_psnr"] for r in sel)}
             out[f"{frame}/{kernel}"] = cond
+    timed_rows = [r for r in rows if "edge_s" in r]
+    if timed_rows:
+        out["time"] = {"plain_s_median": float(np.median([r["plain_s"] for r in timed_rows])),
+                       "edge_over_plain_median": float(np.median([r["edge_s"] / r["plain_s"] for r in timed_rows])),
+                       "edge_map_s_median": float(np.median([r["edge_map_s"] for r in timed_rows]))}
     return out
 
 
@@ -94,8 +115,15 @@ def markdown(suite: str, rows: list[dict], summ: dict) -> list[str]:
         "|---|---|" + "---|" * len(keys),
     ]
     for name, c in summ.items():
+        if name == "time":
+            continue
         cells = [f"{c[k]['median_db']:+.2f} / {c[k]['mean_db']:+.2f} / {c[k]['worst_db']:+.2f}" for k in keys]
         lines.append(f"| {name} | {c['scenes']} | " + " | ".join(cells) + " |")
+    if "time" in summ:
+        t = summ["time"]
+        lines += ["", f"Steady-state time (clean frames, estimated kernel, fastest of 3): plain Cho median "
+                  f"{t['plain_s_median']:.3f} s; with the edge prior {t['edge_over_plain_median']:.2f}x that; "
+                  f"the edge map {1e3 * t['edge_map_s_median']:.0f} ms."]
     lines += ["", "| scene | frames | kernel | input dB | plain dB | " + " | ".join(keys) + " |",
               "|---|---|---|---|---|" + "---|" * len(keys)]
     for r in rows:

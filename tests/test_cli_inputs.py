@@ -72,6 +72,10 @@ def run(capsys, argv):
           "--calibration", "{d}/davis346.json", "--intrinsics", "1", "1", "1", "1"], "--intrinsics", "not both"),
         (["kernel", "--events", "{d}/ev.npz", "--exposure", "1", "2", "--out", "{d}/k.npy",
           "--motion", "rotation", "--calibration", "{d}/davis346.json"], "davis346.json", "346x260 sensor"),
+        (["deblur", "--events", "{d}/ev.npz", "--frame", "{d}/frame.png", "--exposure", "1", "2", "--out",
+          "{d}/o.png", "--deconv", "wiener", "--edge-prior", "1"], "--edge-prior", "--deconv wiener"),
+        (["deblur", "--events", "{d}/ev.npz", "--frame", "{d}/frame.png", "--exposure", "1", "2", "--out",
+          "{d}/o.png", "--edge-prior", "-1"], "--edge-prior", "finite strength >= 0"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_naming_the_file(files, capsys, argv, where, message):

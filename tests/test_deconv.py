@@ -523,3 +523,41 @@ def test_weighted_stencil_equals_filters():
     for (d, _), taps in zip(_linalg.FIRST + _linalg.SECOND, _linalg.TAPS):
         direct = sum(c * jnp.roll(p, (-o[0], -o[1]), axis=(0, 1)) for o, c in taps.items())
         np.testing.assert_allclose(np.asarray(d(p)), np.asarray(direct), atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def moving_scene():
+    """A 128x96 simulated frame, its true kernel, and the events' edge map along the true path."""
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=(128, 96), blur_length=16.0, seed=1)
+    times = np.linspace(sim.t_begin, sim.t_end, 257)
+    disp = sim.displacement(times) - sim.displacement(np.array([0.5 * (sim.t_begin + sim.t_end)]))
+    return sim, jaxdeblur.event_edge_map(sim.events, times, disp, sim.t_begin, sim.t_end)
+
+
+def test_edge_prior_scales_the_prior_weights(moving_scene):
+    # The factor is (1 + beta)^(1 - 2E): a map of ones is lam / (1 + beta), of zeros lam (1 + beta),
+    # of halves the plain prior; the same program for every map and strength.
+    sim, _ = moving_scene
+    shape = sim.blurred.shape
+
+    def run(lam, beta=None, e=None):
+        method = Cho(lam=lam, sigma=0.02) if beta is None else Cho(lam=lam, sigma=0.02, edge_prior=beta)
+        edges = None if e is None else np.full(shape, e)
+        return np.asarray(deconvolve(sim.blurred, sim.kernel, method=method, edges=edges))
+
+    for beta in (1.0, 3.0):
+        np.testing.assert_allclose(run(0.004, beta, 1.0), run(0.004 / (1 + beta)), atol=3e-5)  # measured 1.0e-5
+        np.testing.assert_allclose(run(0.004, beta, 0.0), run(0.004 * (1 + beta)), atol=3e-5)  # measured 2.0e-6
+    np.testing.assert_allclose(run(0.004, 2.0, 0.5), run(0.004), atol=3e-5)  # measured 2.6e-6
+
+
+def test_edge_prior_sharpens_a_clean_frame_and_refuses_bad_maps(moving_scene):
+    sim, edges = moving_scene
+    plain = psnr(np.asarray(deconvolve(sim.blurred, sim.kernel, method=Cho(lam=0.004, sigma=0.02))), sim.sharp)
+    edge = psnr(np.asarray(deconvolve(sim.blurred, sim.kernel, method=Cho(lam=0.004, sigma=0.02, edge_prior=1.0),
+                                      edges=edges)), sim.sharp)
+    assert edge > plain + 0.4, (plain, edge)  # measured 33.58 against 34.40 dB
+    for method, bad, message in ((Wiener(), edges, "only Cho"), (Cho(), edges[:-1], "the map is"),
+                                 (Cho(), edges + 1.0, r"\[0, 1\]"), (Cho(), edges * np.nan, r"\[0, 1\]")):
+        with pytest.raises(InputError, match=message):
+            deconvolve(sim.blurred, sim.kernel, method=method, edges=bad)
