@@ -56,6 +56,7 @@ from ._deconv import (
     estimate_noise,
     pad_kernel,
     solve_frame,
+    with_edges,
 )
 from ._image import as_float_image
 from ._custom_types import ArrayLike, Float
@@ -273,10 +274,12 @@ def deconvolver(devices: tuple):
 def prepare_deconvolution(
     images: Sequence[Float[ArrayLike, "h w *c"]], kernels: Sequence[Float[ArrayLike, "k k"]],
     method: AbstractDeconvolver | str | None, config: DeconvConfig | None = None,
+    edges: Sequence[Float[ArrayLike, "h w"]] | None = None,
 ) -> tuple[Float[np.ndarray, "b h w *c"], Float[np.ndarray, "b k k"], list[AbstractDeconvolver]]:
     """Host step of `deconvolve_batch`: checked float32 images `[B, h, w(, c)]`, kernels padded
-    to one size `[B, k, k]`, and each frame's resolved method (noise-adaptive fields set).
-    `method`, `config`: as `deconvolve` (a method object, or a name and its config)."""
+    to one size `[B, k, k]`, and each frame's resolved method (noise-adaptive fields set, and
+    its edge map when `edges` is given). `method`, `config`, `edges`: as `deconvolve` (one edge
+    map per frame)."""
     method = as_method(method, config, where="deconvolve_batch")
     imgs = []
     for i, im in enumerate(images):
@@ -308,6 +311,10 @@ def prepare_deconvolution(
         pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
         padded.append(pad_kernel(np.pad(k, ((pr, pr), (pc, pc))), shape))
     methods = [method.resolve(functools.partial(estimate_noise, im, k)) for im, k in zip(imgs, padded)]
+    if edges is not None:
+        if len(edges) != len(imgs):
+            raise InputError(f"deconvolve_batch: {len(imgs)} images but {len(edges)} edge maps")
+        methods = [with_edges(m, e, shape) for m, e in zip(methods, edges)]
     return np.stack(imgs), np.stack(padded), methods
 
 
@@ -320,6 +327,7 @@ def deconvolve_batch(
     devices=None,
     batch_size: int | None = None,
     vmap: bool | None = None,
+    edges: Sequence[Float[ArrayLike, "h w"]] | None = None,
 ) -> Float[np.ndarray, "b h w *c"]:
     """`deconvolve` for many frames of one shape, each with its own kernel.
 
@@ -337,12 +345,14 @@ def deconvolve_batch(
             with `deconvolve`'s program. `None` (default) loops: faster on CPU
             (docs/calibration.md#one-device-frame-by-frame). With several devices the frames always run as one
             sharded program.
+        edges: one `[h, w]` edge map per frame for Cho's event edge prior (as `deconvolve`).
 
     Returns:
         `[B, h, w(, c)]` float32 numpy array in `[0, 1]`, equal to `deconvolve` of each frame
         with its kernel zero-padded to the batch's largest kernel side.
     """
-    imgs, ks, methods = prepare_deconvolution(list(images), list(kernels), method, config)
+    imgs, ks, methods = prepare_deconvolution(list(images), list(kernels), method, config,
+                                              None if edges is None else list(edges))
     devs = _device_tuple(devices)
     n = imgs.shape[0]
     if len(devs) == 1 and not vmap:

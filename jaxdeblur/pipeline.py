@@ -264,9 +264,8 @@ def deblur_batch(
 
     Arguments:
         items: `(events, frame, t_begin, t_end)` per frame, as `deblur` (frame clock, s).
-        config: `DeblurConfig` (default: its defaults). `method="edi"`, a motion other
-            than `"translation"` (a kernel field per frame), and the event edge prior (an
-            edge map per frame), run `deblur` per frame.
+        config: `DeblurConfig` (default: its defaults). `method="edi"`, and a motion other
+            than `"translation"` (a kernel field per frame), run `deblur` per frame.
         devices, batch_size, min_length: as `estimate_kernels` (deconvolution batches hold up
             to `batch_size` motion frames of one shape).
 
@@ -277,7 +276,7 @@ def deblur_batch(
     """
     config = DeblurConfig() if config is None else config
     items = list(items)
-    if config.method == "edi" or config.motion != "translation" or uses_edge_prior(config):
+    if config.method == "edi" or config.motion != "translation":
         return [deblur(ev, fr, t0, t1, config=config, min_length=min_length)
                 for ev, fr, t0, t1 in items]
     frames = []
@@ -310,10 +309,13 @@ def deblur_batch(
         for start in range(0, len(idx), step):
             part = idx[start : start + step]
             t0 = time.perf_counter()
+            edges = ([frame_edge_map(items[i][0], estimates[i], frames[i].shape[:2], float(items[i][2]) - off,
+                                     float(items[i][3]) - off) for i in part]
+                     if uses_edge_prior(config) else None)
             images = deconvolve_batch(
                 [frames[i] for i in part], [kernels[i][0] for i in part],
                 method=config.deconv, devices=devices,
-                batch_size=batch_size,
+                batch_size=batch_size, edges=edges,
             )
             elapsed = time.perf_counter() - t0
             for j, i in enumerate(part):

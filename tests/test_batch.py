@@ -17,7 +17,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxdeblur import ChoConfig, Events, InputError, deconvolve, kernel_ncc, simulate
+from jaxdeblur import Cho, ChoConfig, Events, InputError, Wiener, deconvolve, event_edge_map, kernel_ncc, simulate
 from jaxdeblur import _batch, pipeline
 from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
 from jaxdeblur._solve import result_names
@@ -233,19 +233,25 @@ def test_deconvolve_batch_vmap_equals_per_frame(blurred):
         np.testing.assert_array_equal(loop[i], ref)  # the loop is `deconvolve`'s program
 
 
-def test_deblur_batch(sims, items):
-    """Motion frames are deconvolved as `deconvolve` does with the estimated kernel; the
-    too-few-events frame passes through unchanged."""
+@pytest.mark.parametrize("method", [Wiener(), Cho(edge_prior=1.0)], ids=["wiener", "cho-edge-prior"])
+def test_deblur_batch(sims, items, method):
+    """Motion frames are deconvolved as `deconvolve` does with the estimated kernel (and, with
+    the edge prior, the events' edge map along the estimated trajectory); the too-few-events
+    frame passes through unchanged."""
     frames = [sims[k].blurred.astype(np.float32) for k in SAME_BUCKET[:2]]
     frames.append(sims[SAME_BUCKET[0]].blurred.astype(np.float32))
     its = [(ev, fr, t0, t1) for (ev, t0, t1), fr in zip(items[:2] + items[3:], frames)]
-    config = DeblurConfig(kernel=CONFIG, deconv="wiener")  # Cho's batch: tested above
+    config = DeblurConfig(kernel=CONFIG, deconv=method)  # plain Cho's batch: tested above
     res = pipeline.deblur_batch(its, config=config, batch_size=B, min_length=L)
     assert [r.status for r in res] == ["deblurred", "deblurred", "no_motion"]
     np.testing.assert_array_equal(res[2].image, frames[2])
-    _, ks, _ = _batch.prepare_deconvolution(frames[:2], [r.kernel for r in res[:2]], "wiener", None)
+    _, ks, _ = _batch.prepare_deconvolution(frames[:2], [r.kernel for r in res[:2]], method, None)
     for i in range(2):
-        ref = np.asarray(deconvolve(frames[i], ks[i], method="wiener"))
+        edges = None
+        if isinstance(method, Cho):
+            traj = res[i].kernel_estimate.trajectory
+            edges = event_edge_map(its[i][0], traj.times, traj.displacements, its[i][2], its[i][3])
+        ref = np.asarray(deconvolve(frames[i], ks[i], method=method, edges=edges))
         np.testing.assert_array_equal(res[i].image, ref)
         assert res[i].timings["deconvolve"] > 0 and res[i].timings["kernel_solve"] > 0
 

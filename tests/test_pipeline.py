@@ -82,20 +82,21 @@ def test_a_user_method_runs_through_deblur(scene, result):
 
 def test_deblur_with_the_edge_prior_deconvolves_with_the_events_edge_map(scene, result):
     """`Cho(edge_prior=b)` in `deblur`: the same estimate, then `deconvolve(..., edges=)` with the
-    events' edge map along the estimated trajectory; `deblur_batch` gives the same frame."""
-    from jaxdeblur import Cho, deblur_batch, deconvolve, event_edge_map
+    events' edge map along the estimated trajectory (`deblur_batch`: tests/test_batch.py)."""
+    from jaxdeblur import Cho, deconvolve, event_edge_map
     from jaxdeblur.pipeline import report
 
     config = DeblurConfig(deconv=Cho(edge_prior=1.0))
     out = deblur(scene.events, scene.blurred, scene.t_begin, scene.t_end, config=config)
     np.testing.assert_array_equal(out.kernel, result.kernel)
-    traj = result.kernel_estimate.trajectory
-    edges = event_edge_map(scene.events, traj.times, traj.displacements, scene.t_begin, scene.t_end)
-    expected = np.asarray(deconvolve(scene.blurred, result.kernel, method=Cho(edge_prior=1.0), edges=edges))
-    np.testing.assert_array_equal(out.image, expected)
+
+    def expected(res):
+        traj = res.kernel_estimate.trajectory
+        edges = event_edge_map(scene.events, traj.times, traj.displacements, scene.t_begin, scene.t_end)
+        return np.asarray(deconvolve(scene.blurred, res.kernel, method=Cho(edge_prior=1.0), edges=edges))
+
+    np.testing.assert_array_equal(out.image, expected(out))
     assert psnr(scene.sharp, out.image) > psnr(scene.sharp, result.image)  # measured 34.74 against 33.93 dB
-    batch = deblur_batch([(scene.events, scene.blurred, scene.t_begin, scene.t_end)], config=config)
-    np.testing.assert_array_equal(batch[0].image, out.image)
     params = report(out, t_begin=scene.t_begin, t_end=scene.t_end, config=config, inputs={})["parameters"]
     assert params["edge_prior"] == 1.0 and params["edge_prior_applied"] is True
     params = report(result, t_begin=scene.t_begin, t_end=scene.t_end, config=DeblurConfig(), inputs={})["parameters"]
