@@ -39,6 +39,8 @@ from .fusion import FusionConfig as FusionConfig, FusionResult as FusionResult, 
 from .fusion import interframe_shift as interframe_shift
 # --- metrics (_metrics.py) ---
 from ._edges import event_edge_map as event_edge_map
+from ._aps import ApsNoise as ApsNoise, estimate_column_offsets as estimate_column_offsets
+from ._aps import remove_column_offsets as remove_column_offsets
 from ._metrics import edge_agreement as edge_agreement, kernel_ncc as kernel_ncc, psnr as psnr, ssim as ssim
 # --- kernel estimation (_estimate.py, _contrast.py, _trajectory.py, _kernel.py) ---
 from ._estimate import (

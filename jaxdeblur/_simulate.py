@@ -42,6 +42,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._aps import ApsNoise, describe_frame_noise, frame_noise_model
 from ._errors import InputError
 from ._events import Events
 
@@ -563,7 +564,7 @@ def _events_and_params(
         "background_rate": float(o["background_rate"]),
         "hot_pixels": hot_pixels,
         "hot_pixel_rate": HOT_PIXEL_RATE,
-        "frame_noise": float(o["frame_noise"]),
+        "frame_noise": describe_frame_noise(o["frame_noise"]),
         "seed": int(o["seed"]),
         "log_eps": LOG_EPS,
         "n_subframes": int(len(times)),
@@ -593,7 +594,7 @@ def simulate(
     refractory: float = 0.0,
     background_rate: float = 0.0,
     hot_pixels: int = 0,
-    frame_noise: float = 0.0,
+    frame_noise: float | ApsNoise = 0.0,
     render: str = RENDER,
     optical_blur: float = OPTICAL_BLUR,
     seed: int = 0,
@@ -628,7 +629,9 @@ def simulate(
             simulated span, random polarity); not subject to the refractory period.
         hot_pixels: number of hot pixels (distinct, random), each firing a Poisson train at
             `HOT_PIXEL_RATE` (1 kHz) with its own fixed random polarity.
-        frame_noise: sigma of Gaussian noise added to the blurred frame (then clipped to [0, 1]).
+        frame_noise: sigma of Gaussian noise added to the blurred frame (then clipped to [0, 1]),
+            or an `ApsNoise` (a DAVIS-like APS: shot, read, fixed-pattern and column noise, then
+            quantisation).
         render: camera model, "bandlimited" (Gaussian optics of `optical_blur` px and pixel
             area integration, sampled exactly at sub-pixel positions) or "bilinear" (bilinear
             interpolation of the source, first smoothed by `optical_blur` px if > 0); see the
@@ -693,9 +696,7 @@ def simulate(
     wts = trapezoid_weights(n_exp)
     sharp = renderer.crop(src, tl_mid, h, w)
     blurred = _integrate(renderer, src, tl_k[exp_idx], wts, h, w)
-    if frame_noise > 0:
-        blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
-    blurred = np.clip(blurred, 0.0, 1.0)
+    blurred = np.clip(frame_noise_model(frame_noise, blurred.shape, rng_frame)(blurred), 0.0, 1.0)
     kernel = rasterise_path_kernel(d_k[exp_idx], wts)
     timings["frames"] = clock() - t0
 
@@ -760,7 +761,7 @@ def _check_options(
         (refractory >= 0, "refractory must be >= 0 s"),
         (background_rate >= 0, "background_rate must be >= 0 Hz"),
         (0 <= int(hot_pixels) <= w * h, "hot_pixels must be in [0, width * height]"),
-        (frame_noise >= 0, "frame_noise must be >= 0"),
+        (isinstance(frame_noise, ApsNoise) or frame_noise >= 0, "frame_noise must be >= 0 or an ApsNoise"),
         (render in RENDERS, f"render must be one of {', '.join(RENDERS)}, got {render!r}"),
         (0 <= optical_blur <= 10 and math.isfinite(optical_blur),
          f"optical_blur must be in [0, 10] px, got {optical_blur!r}"),
@@ -1121,7 +1122,7 @@ def simulate_sequence(
     refractory: float = 0.0,
     background_rate: float = 0.0,
     hot_pixels: int = 0,
-    frame_noise: float = 0.0,
+    frame_noise: float | ApsNoise = 0.0,
     render: str = RENDER,
     optical_blur: float = OPTICAL_BLUR,
     seed: int = 0,
@@ -1212,11 +1213,10 @@ def simulate_sequence(
     grey = luminance(src)
     wts = trapezoid_weights(n_exp)
     frames = []
+    add_noise = frame_noise_model(frame_noise, (h, w), rng_frame)  # one sensor: one fixed pattern
     for i in range(n_frames):
         idx = exp_idx[i]
-        blurred = _integrate(renderer, src, tl_k[idx], wts, h, w)
-        if frame_noise > 0:
-            blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
+        blurred = add_noise(_integrate(renderer, src, tl_k[idx], wts, h, w))
         d_k = -(tl_k[idx] - tl_mid[i])
         frames.append(
             SequenceFrame(

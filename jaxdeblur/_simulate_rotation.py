@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ._aps import ApsNoise, describe_frame_noise, frame_noise_model
 from ._errors import InputError
 from ._events import Events
 from ._simulate import (
@@ -170,7 +171,7 @@ def simulate_rotation(
     contrast_threshold: float = 0.2,
     threshold_sigma: float = 0.0,
     background_rate: float = 0.0,
-    frame_noise: float = 0.0,
+    frame_noise: float | ApsNoise = 0.0,
     seed: int = 0,
 ) -> RotationSimulation:
     """Simulate one exposure of a camera turning about its optical centre.
@@ -188,7 +189,7 @@ def simulate_rotation(
         contrast_threshold: `C`, log-intensity units (both polarities).
         threshold_sigma: per-pixel threshold mismatch (as `simulate`).
         background_rate: background activity, Hz per pixel (as `simulate`).
-        frame_noise: sigma of Gaussian noise added to the blurred frame.
+        frame_noise: sigma of Gaussian noise added to the blurred frame, or an `ApsNoise`.
         seed: seeds the path and every noise source.
 
     Returns:
@@ -198,6 +199,8 @@ def simulate_rotation(
 
     if path not in PATHS:
         raise InputError(f"simulate_rotation: path must be one of {', '.join(PATHS)}, got {path!r}")
+    if not (isinstance(frame_noise, ApsNoise) or frame_noise >= 0):
+        raise InputError(f"simulate_rotation: frame_noise must be >= 0 or an ApsNoise, got {frame_noise!r}")
     w, h = (int(v) for v in sensor_size)
     intr = tuple(float(v) for v in (intrinsics or default_intrinsics((w, h))))
     path_seed, *streams = np.random.SeedSequence(seed).spawn(4)
@@ -273,15 +276,14 @@ def simulate_rotation(
         pix, ev_t, ev_p = pix[order], ev_t[order], ev_p[order]
     events = Events((pix % w).astype(np.int32), (pix // w).astype(np.int32), ev_t, ev_p, (w, h),
                     source="simulate_rotation")
-    if frame_noise > 0:
-        blurred = blurred + rng_frame.normal(0.0, frame_noise, blurred.shape)
+    blurred = frame_noise_model(frame_noise, blurred.shape, rng_frame)(blurred)
     params: dict[str, Any] = {
         "source": desc, "sensor_size": [w, h], "rotation_deg": [float(v) for v in rotation_deg],
         "path": path, "intrinsics": list(intr), "t_begin": float(t_begin),
         "t_end": float(t_begin + exposure), "exposure": float(exposure), "margin": float(margin),
         "subframe_step": float(subframe_step), "contrast_threshold": float(contrast_threshold),
         "threshold_sigma": float(threshold_sigma), "background_rate": float(background_rate),
-        "frame_noise": float(frame_noise), "seed": int(seed), "n_subframes": int(len(times)),
+        "frame_noise": describe_frame_noise(frame_noise), "seed": int(seed), "n_subframes": int(len(times)),
         "n_events": int(len(events)), "n_signal_events": int(n_signal),
     }
     return RotationSimulation(

@@ -65,6 +65,10 @@ BENCHMARKS = {
     "rotation_tuning": (["benchmarks/rotation.py", "--suite", "tuning", "--figure", "docs/rotation_field.png"],
                         ["benchmarks/rotation.py", "--suite", "tuning", "--scene", "astronaut/linear"],
                         ["rotation_tuning.json"]),
+    "edge_prior_tuning": (["benchmarks/edge_prior.py", "--suite", "tuning"],
+                          ["benchmarks/edge_prior.py", "--suite", "tuning", "--quick"], ["edge_prior_tuning.json"]),
+    "edge_prior": (["benchmarks/edge_prior.py", "--suite", "held_out"],
+                   ["benchmarks/edge_prior.py", "--suite", "held_out", "--quick"], ["edge_prior_held_out.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
                       ["deconvolution.json"]),
     "bench": (["benchmarks/bench.py"], ["benchmarks/bench.py", "--quick"], ["bench.json"]),
@@ -383,6 +387,38 @@ def row_edge_agreement(quick):
             "tuning scenes, true, estimated and wrong kernels: " + "; ".join(parts), [provenance(d)])
 
 
+EDGE_CONDITIONS = ("clean/estimated", "clean/true", "noisy/estimated", "noisy/true")
+
+
+def edge_prior_choice(summary: dict) -> str:
+    """The tuning suite's strength by the rule of docs/calibration.md#event-edge-prior: the
+    largest mean change over the four conditions among the strengths whose worst clean frame with
+    the true kernel loses at most 0.1 dB."""
+    betas = [k[len("edge_"):] for k in summary["clean/true"] if k.startswith("edge_")]
+    ok = [b for b in betas if summary["clean/true"][f"edge_{b}"]["worst_db"] >= -0.1]
+    return max(ok, key=lambda b: statistics.mean(summary[c][f"edge_{b}"]["mean_db"] for c in EDGE_CONDITIONS))
+
+
+def row_edge_prior(quick):
+    tuning, held = load("edge_prior_tuning.json", quick), load("edge_prior_held_out.json", quick)
+    if not tuning or not held:
+        return None
+    beta = edge_prior_choice(tuning["summary"])
+    parts = []
+    for name, d in (("held out (never tuned on)", held), ("tuning", tuning)):
+        s = d["summary"]
+        cells = [f"{c} {s[c][f'edge_{beta}']['mean_db']:+.2f} (worst {s[c][f'edge_{beta}']['worst_db']:+.2f}; "
+                 f"control `lam` x {1 + float(beta):g}: {s[c][f'lam_x{1 + float(beta):g}']['mean_db']:+.2f})"
+                 for c in EDGE_CONDITIONS]
+        parts.append(f"{name}, {s['clean/true']['scenes']} scenes: " + ", ".join(cells))
+    t = held["summary"].get("time")
+    timing = (f"; Cho with the edge prior {t['edge_over_plain_median']:.2f}x plain Cho's time, the edge map "
+              f"{1e3 * t['edge_map_s_median']:.0f} ms" if t else "")
+    return ("Cho's event edge prior, `--edge-prior` (`edge_prior_*.md`)",
+            f"strength {beta} (chosen on the tuning suite); mean PSNR change against the plain prior, dB: "
+            + "; ".join(parts) + timing, [provenance(held), provenance(tuning)])
+
+
 def row_rotation(quick):
     parts, prov = [], []
     for route in ("", "_joint"):
@@ -428,7 +464,7 @@ def row_rotation(quick):
 
 
 ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
-        row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_rotation)
+        row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_edge_prior, row_rotation)
 
 
 def table(quick: bool = False) -> str:

@@ -494,6 +494,60 @@ def test_frame_noise(circle):
     np.testing.assert_array_equal(sim.events.t, circle.events.t)
 
 
+def test_aps_frame_noise_matches_its_model(circle):
+    # The APS model on a flat grey frame, against the formulas: per-pixel std
+    # sqrt(I / full_well + read^2 + pixel_offset^2 + (I pixel_gain)^2) over the fixed pattern and
+    # the temporal noise, a column offset of std column_offset shared down each column, 8 bits.
+    model = jaxdeblur.ApsNoise()
+    rng = np.random.default_rng(0)
+    flat = np.full((400, 300), 0.5)
+    pattern = model.fixed_pattern(flat.shape, rng)
+    a, b = model.apply(flat, pattern, rng), model.apply(flat, pattern, rng)
+    levels = np.unique(a)
+    np.testing.assert_allclose(levels * 255, np.round(levels * 255), atol=1e-9)
+    columns = a.mean(axis=0)
+    assert columns.std() == pytest.approx(model.column_offset, rel=0.15)  # measured 0.00499
+    pixels = (a - columns).std()
+    expected = np.sqrt(0.5 / model.full_well + model.read ** 2 + model.pixel_offset ** 2 + (0.5 * model.pixel_gain) ** 2)
+    assert pixels == pytest.approx(expected, rel=0.05)  # measured 0.01005 against 0.01000 (+ quantisation)
+    # Two frames of one sensor share its fixed pattern, not their temporal noise.
+    temporal = (a - b).std() / np.sqrt(2)
+    assert temporal == pytest.approx(np.sqrt(0.5 / model.full_well + model.read ** 2 + 1 / 12 / 255 ** 2), rel=0.05)  # 0.00820
+    # Through the simulator: the sharp frame and the events are untouched, the params say it.
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=20.0, frame_noise=model)
+    assert sim.params["frame_noise"]["column_offset"] == model.column_offset
+    np.testing.assert_array_equal(sim.sharp, circle.sharp)
+    np.testing.assert_array_equal(sim.events.t, circle.events.t)
+    assert 0.005 < (sim.blurred.astype(np.float64) - circle.blurred).std() < 0.02
+    with pytest.raises(InputError, match="ApsNoise"):
+        jaxdeblur.ApsNoise(read=-1.0)
+
+
+def test_column_offsets_are_read_off_a_blurred_frame_and_several():
+    # A DAVIS346-sized frame: the 96x72 test frames are mostly edges, which leak into the estimate.
+    model = jaxdeblur.ApsNoise()
+    rng = np.random.default_rng(1)
+    sims = [jaxdeblur.simulate("camera", pattern, sensor_size=(346, 260), blur_length=20.0, render="bilinear")
+            for pattern in ("circle", "wave", "line")]
+    pattern = model.fixed_pattern(sims[0].blurred.shape, rng)
+    frames = [model.apply(s.blurred.astype(np.float64), pattern, rng) for s in sims]
+    truth = pattern[1].mean(axis=0) - np.median(pattern[1].mean(axis=0))
+    one = jaxdeblur.estimate_column_offsets(frames[0])
+    three = jaxdeblur.estimate_column_offsets(np.stack(frames))
+    err = lambda e: np.sqrt(np.mean((e - truth) ** 2))
+    assert err(one) < 0.75 * truth.std(), (err(one), truth.std())  # measured 0.0033 against 0.0051
+    assert err(three) < err(one)  # measured 0.0027
+    # The correction removes them; a frame without column offsets gets almost none.
+    fixed = jaxdeblur.remove_column_offsets(frames[0], one)
+    assert fixed.dtype == np.float32 and fixed.min() >= 0 and fixed.max() <= 1
+    assert np.std(jaxdeblur.remove_column_offsets(frames[0], truth).mean(axis=0) - fixed.mean(axis=0)) < truth.std()
+    assert np.std(jaxdeblur.estimate_column_offsets(sims[0].blurred)) < 0.05 * truth.std()  # measured 5e-5
+    with pytest.raises(InputError, match="px wide"):
+        jaxdeblur.estimate_column_offsets(np.zeros((4, 2)))
+    with pytest.raises(InputError, match="column offsets"):
+        jaxdeblur.remove_column_offsets(frames[0], one[:-1])
+
+
 def test_deterministic_bitwise():
     kw = dict(
         sensor_size=SENSOR, blur_length=15.0, threshold_sigma=0.1, refractory=1e-4,

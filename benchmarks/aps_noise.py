@@ -1,0 +1,140 @@
+"""Column offsets of APS frames: how much they cost Cho, and how much removing them recovers.
+
+    python benchmarks/aps_noise.py --suite tuning      # decide here
+    python benchmarks/aps_noise.py --suite held_out    # then check here, once
+    python benchmarks/aps_noise.py --suite tuning --quick
+
+Per scene (`benchmarks/suites.py`): the kernel is estimated from the events (`KernelConfig()`);
+the blurred frame is taken clean, with Gaussian noise 0.01 and 8-bit quantisation (no column
+offsets), and through the DAVIS-like APS model `jaxdeblur.ApsNoise()` (shot, read, per-pixel
+and per-column fixed pattern, 8 bits; seeded by the scene). Each frame is deconvolved (Cho,
+defaults) with the estimated and with the true kernel: as it is, after
+`remove_column_offsets(frame, estimate_column_offsets(frame))`, and (APS frames) after removing
+the true column offsets (the oracle).
+
+Writes `benchmarks/results/aps_noise_<suite>[_quick].json` and `.md`.
+"""
+
+import argparse
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import _common  # noqa: E402
+import heldout  # noqa: E402
+import suites  # noqa: E402
+
+import jaxdeblur as jd  # noqa: E402
+
+QUICK = {"tuning": ("camera/circle", "brick/spiral", "coffee/shake"),
+         "held_out": ("coins/line", "grass/shake", "page/wave")}
+GAUSSIAN = 0.01
+FRAMES = ("clean", "gaussian", "aps")
+
+
+def run_scene(scene: suites.Scene) -> list[dict]:
+    sim, events = heldout.build(scene)
+    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
+    sharp, clean = heldout.grey(sim.sharp), heldout.grey(sim.blurred)
+    rng = np.random.default_rng(scene.seed)
+    gaussian = np.round(np.clip(clean + GAUSSIAN * rng.standard_normal(clean.shape), 0, 1) * 255) / 255
+    model = jd.ApsNoise()
+    pattern = model.fixed_pattern(clean.shape, rng)
+    aps = model.apply(clean, pattern, rng)
+    true_columns = pattern[1].mean(axis=0) - np.median(pattern[1].mean(axis=0))
+    rows = []
+    for frame_name, frame in zip(FRAMES, (clean, gaussian, aps)):
+        start = time.perf_counter()
+        offsets = jd.estimate_column_offsets(frame)
+        t_est = time.perf_counter() - start
+        versions = {"as_is": frame, "corrected": jd.remove_column_offsets(frame, offsets)}
+        if frame_name == "aps":
+            versions["oracle"] = jd.remove_column_offsets(frame, true_columns)
+        for kernel_name, k in (("estimated", est.kernel), ("true", sim.kernel)):
+            row = {"scene": scene.name, "frame": frame_name, "kernel": kernel_name,
+                   "input_psnr": jd.psnr(sharp, frame), "offsets_rms": float(np.std(offsets)),
+                   "estimate_s": t_est}
+            if frame_name == "aps":
+                row["offsets_error_rms"] = float(np.sqrt(np.mean((offsets - true_columns) ** 2)))
+                row["true_offsets_rms"] = float(np.std(true_columns))
+            for name, img in versions.items():
+                row[f"{name}_psnr"] = jd.psnr(sharp, np.asarray(jd.deconvolve(img, k)))
+            rows.append(row)
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    """Per condition (frame, kernel): the correction's PSNR change against the frame as it is
+    (median, mean, worst over the scenes, dB), and the oracle's."""
+    out = {}
+    for frame in FRAMES:
+        for kernel in ("estimated", "true"):
+            sel = [r for r in rows if r["frame"] == frame and r["kernel"] == kernel]
+            if not sel:
+                continue
+            d = np.array([r["corrected_psnr"] - r["as_is_psnr"] for r in sel])
+            cond = {"scenes": len(sel), "median_db": float(np.median(d)), "mean_db": float(np.mean(d)),
+                    "worst_db": float(d.min()), "offsets_rms_median": float(np.median([r["offsets_rms"] for r in sel]))}
+            if frame == "aps":
+                o = np.array([r["oracle_psnr"] - r["as_is_psnr"] for r in sel])
+                cond.update(oracle_mean_db=float(np.mean(o)),
+                            offsets_error_rms_median=float(np.median([r["offsets_error_rms"] for r in sel])),
+                            true_offsets_rms_median=float(np.median([r["true_offsets_rms"] for r in sel])))
+            out[f"{frame}/{kernel}"] = cond
+    out["estimate_s_median"] = float(np.median([r["estimate_s"] for r in rows]))
+    return out
+
+
+def markdown(suite: str, rows: list[dict], summ: dict) -> list[str]:
+    lines = [
+        f"# Column offsets of APS frames ({suite} suite)",
+        "Cho after `remove_column_offsets(frame, estimate_column_offsets(frame))` against the frame "
+        "as it is: PSNR change, dB. Oracle: the true column offsets removed.",
+        "",
+        "| frames / kernel | scenes | median | mean | worst | oracle mean | estimated offsets rms | their error rms (true rms) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, c in summ.items():
+        if not isinstance(c, dict):
+            continue
+        oracle = f"{c['oracle_mean_db']:+.2f}" if "oracle_mean_db" in c else ""
+        err = (f"{c['offsets_error_rms_median']:.4f} ({c['true_offsets_rms_median']:.4f})"
+               if "offsets_error_rms_median" in c else "")
+        lines.append(f"| {name} | {c['scenes']} | {c['median_db']:+.2f} | {c['mean_db']:+.2f} | "
+                     f"{c['worst_db']:+.2f} | {oracle} | {c['offsets_rms_median']:.4f} | {err} |")
+    lines += ["", f"Estimating the offsets: median {1e3 * summ['estimate_s_median']:.1f} ms per frame.", "",
+              "| scene | frames | kernel | input dB | as is dB | corrected dB | oracle dB |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        oracle = f"{r['oracle_psnr']:.2f}" if "oracle_psnr" in r else ""
+        lines.append(f"| {r['scene']} | {r['frame']} | {r['kernel']} | {r['input_psnr']:.2f} | "
+                     f"{r['as_is_psnr']:.2f} | {r['corrected_psnr']:.2f} | {oracle} |")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
+    ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
+    args = ap.parse_args()
+    rec = _common.record()
+    chosen = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in QUICK[args.suite]]
+    start = time.perf_counter()
+    rows = []
+    for scene in chosen:
+        rows += run_scene(scene)
+        print(scene.name, " | ".join(
+            f"{r['frame']}/{r['kernel']} {r['as_is_psnr']:.2f} -> {r['corrected_psnr']:.2f}"
+            + (f" (oracle {r['oracle_psnr']:.2f})" if "oracle_psnr" in r else "") for r in rows[-6:]), flush=True)
+    summ = summary(rows)
+    stem = f"aps_noise_{args.suite}" + ("_quick" if args.quick else "")
+    paths = _common.write_results(stem, {"suite": args.suite, "summary": summ, "rows": rows},
+                                  markdown(args.suite, rows, summ), rec, time.perf_counter() - start)
+    print(summ)
+    print("wrote", *paths)
+
+
+if __name__ == "__main__":
+    main()
