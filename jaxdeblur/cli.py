@@ -80,6 +80,9 @@ def _add_deconv_option(p: argparse.ArgumentParser, *, edge_prior: bool = False) 
     p.add_argument("--deconv", choices=DECONV_METHODS, default="cho",
                    help="non-blind deconvolution method (default: cho, Cho et al. 2011)")
     if edge_prior:
+        p.add_argument("--column-noise", choices=("off", "remove"), default="off",
+                       help="remove the frame's column offsets (APS column fixed-pattern noise) before "
+                            "deconvolution (default off)")
         p.add_argument("--edge-prior", type=float, metavar="BETA",
                        help="Cho with the event edge prior of strength BETA (prior weights times "
                             "(1+BETA)^(1-2E), E the events' edge map; one-kernel frames; default off)")
@@ -325,7 +328,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         # recordings (AEDAT4, HDF5) store microseconds: --time-offset is in that unit
         config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                               method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
-                              **_motion_options(args))
+                              column_noise=args.column_noise, **_motion_options(args))
         recording = args.recording
         if args.frames is not None or args.trigger_channel is not None:
             if args.frames is None or args.trigger_channel is None:
@@ -355,7 +358,7 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     offset = args.time_offset * _UNIT_SECONDS[unit]
     config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                           method=args.method, frame_scale=args.frame_scale, time_offset=offset,
-                          **_motion_options(args))
+                          column_noise=args.column_noise, **_motion_options(args))
     sensor_note = None
     stated = args.sensor_size is not None or stored_sensor_size(args.events, format=args.format) is not None
     if not stated:
@@ -432,7 +435,7 @@ def _deblur_recordings(args: argparse.Namespace) -> int:
     # as for --recording: AEDAT4 stores microseconds, --time-offset is in that unit
     config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                           method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
-                          **_motion_options(args))
+                          column_noise=args.column_noise, **_motion_options(args))
     path = cluster.deblur_recordings(args.recordings, args.out_dir, config=config, scheduler=args.scheduler,
                                      n_workers=args.workers, chunk_frames=args.chunk_frames, fuse=args.fuse)
     run = cluster.last_run

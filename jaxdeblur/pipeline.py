@@ -23,6 +23,7 @@ from ._batch import deconvolve_batch, estimate_kernels
 from ._calibration import CameraCalibration
 from ._deconv import METHODS as DECONV_METHODS, AbstractDeconvolver, Cho, as_method, deconvolve
 from ._deconv._field import deconvolve_field
+from ._aps import estimate_column_offsets, remove_column_offsets
 from ._edges import event_edge_map
 from ._errors import InputError
 from ._estimate import KernelConfig, KernelEstimate, padded_window_length
@@ -31,6 +32,10 @@ from ._image import as_float_image
 from ._kernel import rasterise_kernel
 from ._metrics import edge_agreement
 from ._select import MOTIONS, Selection, check_intrinsics, estimate_with_motion
+
+
+#: `DeblurConfig.column_noise` choices.
+COLUMN_NOISE = ("off", "remove")
 
 
 class DeblurConfig(eqx.Module):
@@ -57,6 +62,9 @@ class DeblurConfig(eqx.Module):
             `CameraCalibration` (`read_calibration`: a DV calibration file; the events' sensor
             must be the one it calibrates); None assumes a `DEFAULT_FOV_DEG` field of view
             (with a warning).
+        column_noise: `"off"` (default) or `"remove"`: the frame's column offsets (an APS
+            sensor's column fixed-pattern noise, `estimate_column_offsets` on its luminance)
+            are subtracted before deconvolution (docs/algorithms.md#aps-frame-noise).
     """
 
     kernel: KernelConfig
@@ -66,6 +74,7 @@ class DeblurConfig(eqx.Module):
     time_offset: float = eqx.field(static=True)
     motion: str = eqx.field(static=True)
     intrinsics: tuple[float, float, float, float] | CameraCalibration | None = eqx.field(static=True)
+    column_noise: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -77,6 +86,7 @@ class DeblurConfig(eqx.Module):
         time_offset: float = 0.0,
         motion: str = "translation",
         intrinsics=None,
+        column_noise: str = "off",
     ):
         if isinstance(deconv, str) and deconv not in DECONV_METHODS:
             raise InputError(f"unknown deconvolution method {deconv!r}; choose one of {sorted(DECONV_METHODS)}")
@@ -87,10 +97,13 @@ class DeblurConfig(eqx.Module):
         self.time_offset = time_offset
         self.motion = motion
         self.intrinsics = None if intrinsics is None else check_intrinsics(intrinsics)
+        self.column_noise = column_noise
 
     def __check_init__(self):
         if self.method not in ("ours", "edi"):
             raise InputError(f"unknown method {self.method!r}; choose 'ours' or 'edi'")
+        if self.column_noise not in COLUMN_NOISE:
+            raise InputError(f"unknown column noise handling {self.column_noise!r}; choose one of {', '.join(COLUMN_NOISE)}")
         if self.motion not in MOTIONS:
             raise InputError(f"unknown motion model {self.motion!r}; choose one of {', '.join(MOTIONS)}")
         if not (np.isfinite(self.frame_scale) and self.frame_scale > 0):
@@ -213,15 +226,24 @@ def deblur(
             raise InputError("a kernel field needs the frame on the event sensor's pixel grid (frame scale 1)")
         kernel = rasterise_kernel(estimate.trajectory.displacements * config.frame_scale)
     start = time.perf_counter()
+    observed = without_column_offsets(frame) if config.column_noise == "remove" else frame
     if estimate.field is not None:
-        image = deconvolve_field(frame, estimate.field, method=config.deconv)
+        image = deconvolve_field(observed, estimate.field, method=config.deconv)
     else:
         edges = frame_edge_map(events, estimate, frame.shape[:2], t0, t1) if uses_edge_prior(config) else None
-        image = np.asarray(deconvolve(frame, kernel, method=config.deconv, edges=edges))
+        image = np.asarray(deconvolve(observed, kernel, method=config.deconv, edges=edges))
     timings["deconvolve"] = time.perf_counter() - start
     return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings,
                         edge_agreement=edge_scores(events, frame, image, t0, t1),
                         selection=selection)
+
+
+def without_column_offsets(frame: np.ndarray) -> np.ndarray:
+    """`frame` (`[h, w]` or `[h, w, 3]`) less the column offsets read off its luminance."""
+    import skimage.color
+
+    grey = frame if frame.ndim == 2 else skimage.color.rgb2gray(frame)
+    return remove_column_offsets(frame, estimate_column_offsets(grey))
 
 
 def uses_edge_prior(config: DeblurConfig) -> bool:
@@ -312,8 +334,10 @@ def deblur_batch(
             edges = ([frame_edge_map(items[i][0], estimates[i], frames[i].shape[:2], float(items[i][2]) - off,
                                      float(items[i][3]) - off) for i in part]
                      if uses_edge_prior(config) else None)
+            observed = [without_column_offsets(frames[i]) if config.column_noise == "remove" else frames[i]
+                        for i in part]
             images = deconvolve_batch(
-                [frames[i] for i in part], [kernels[i][0] for i in part],
+                observed, [kernels[i][0] for i in part],
                 method=config.deconv, devices=devices,
                 batch_size=batch_size, edges=edges,
             )
@@ -350,6 +374,7 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
             "method": config.method,
             "deconv": config.deconv.name,
             "edge_prior": float(config.deconv.edge_prior) if isinstance(config.deconv, Cho) else None,
+            "column_noise": config.column_noise,
             "edge_prior_applied": bool(uses_edge_prior(config) and result.kernel_estimate is not None
                                        and result.kernel_estimate.field is None
                                        and result.status == FrameStatus.DEBLURRED),

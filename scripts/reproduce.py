@@ -411,11 +411,16 @@ def row_edge_prior(quick):
                  f"control `lam` x {1 + float(beta):g}: {s[c][f'lam_x{1 + float(beta):g}']['mean_db']:+.2f})"
                  for c in EDGE_CONDITIONS]
         parts.append(f"{name}, {s['clean/true']['scenes']} scenes: " + ", ".join(cells))
-    t = held["summary"].get("time")
+    h = held["summary"]
+    on = (all(h[c][f"edge_{beta}"]["mean_db"] > 0 for c in EDGE_CONDITIONS)
+          and h["clean/true"][f"edge_{beta}"]["worst_db"] >= -0.1)
+    default = ("on by default" if on else f"default off (held out, clean frames with the true kernel lose up to "
+               f"{-h['clean/true'][f'edge_{beta}']['worst_db']:.2f} dB on one scene; the rule allows 0.1)")
+    t = h.get("time")
     timing = (f"; Cho with the edge prior {t['edge_over_plain_median']:.2f}x plain Cho's time, the edge map "
               f"{1e3 * t['edge_map_s_median']:.0f} ms" if t else "")
     return ("Cho's event edge prior, `--edge-prior` (`edge_prior_*.md`)",
-            f"strength {beta} (chosen on the tuning suite); mean PSNR change against the plain prior, dB: "
+            f"strength {beta} (chosen on the tuning suite), {default}; mean PSNR change against the plain prior, dB: "
             + "; ".join(parts) + timing, [provenance(held), provenance(tuning)])
 
 
