@@ -161,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", action="store_true",
                    help="realistic sensor noise: threshold mismatch 0.03, 20 Hz background, 5 hot pixels")
     p.add_argument("--frame-noise", type=float, default=0.0, metavar="SIGMA", help="Gaussian noise on the blurred frame")
+    p.add_argument("--aps-noise", action="store_true",
+                   help="DAVIS-like APS noise on the blurred frame instead (jaxdeblur.ApsNoise(): shot, read, "
+                        "pixel and column fixed pattern, 8 bits)")
     p.add_argument("--events-format", choices=("npz", "txt", "h5"), default="npz")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(handler=_cmd_simulate)
@@ -520,15 +523,18 @@ def _cmd_deconvolve(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from ._aps import ApsNoise
     from ._simulate import simulate, write_simulation
     from .io import read_image
 
+    if args.aps_noise and args.frame_noise:
+        raise InputError("--aps-noise and --frame-noise: choose one")
     # a file if there is one, else a scikit-image sample name (simulate() checks the name)
     source = read_image(args.image)[0] if pathlib.Path(args.image).exists() else args.image
     noise = dict(threshold_sigma=0.03, background_rate=20.0, hot_pixels=5) if args.noise else {}
     sim = simulate(source, args.pattern, sensor_size=tuple(args.sensor_size), exposure=args.exposure,
                    blur_length=args.blur_length, contrast_threshold=args.threshold,
-                   frame_noise=args.frame_noise, seed=args.seed, **noise)
+                   frame_noise=ApsNoise() if args.aps_noise else args.frame_noise, seed=args.seed, **noise)
     files = write_simulation(sim, args.out_dir, events_format=args.events_format)
     print(f"{len(sim.events):,} events, exposure [{sim.t_begin}, {sim.t_end}] s; wrote "
           + ", ".join(files.values()))

@@ -103,6 +103,27 @@ def test_deblur_with_the_edge_prior_deconvolves_with_the_events_edge_map(scene, 
     assert params["edge_prior"] == 0.0 and params["edge_prior_applied"] is False
 
 
+def test_deblur_removes_column_offsets_when_asked(scene):
+    """`DeblurConfig(column_noise="remove")`: the frame's column offsets, read off the frame,
+    are subtracted before deconvolution; on a frame through the APS model that pays."""
+    from jaxdeblur import ApsNoise, InputError, deconvolve, estimate_column_offsets, remove_column_offsets
+    from jaxdeblur.pipeline import report
+
+    model, rng = ApsNoise(), np.random.default_rng(0)
+    frame = model.apply(scene.blurred.astype(np.float64), model.fixed_pattern(scene.blurred.shape, rng), rng)
+    frame = frame.astype(np.float32)
+    config = DeblurConfig(column_noise="remove")
+    plain = deblur(scene.events, frame, scene.t_begin, scene.t_end)
+    removed = deblur(scene.events, frame, scene.t_begin, scene.t_end, config=config)
+    expected = deconvolve(remove_column_offsets(frame, estimate_column_offsets(frame)), removed.kernel)
+    np.testing.assert_array_equal(removed.image, np.asarray(expected))
+    assert psnr(scene.sharp, removed.image) > psnr(scene.sharp, plain.image) + 0.4  # measured 28.60 against 27.90 dB
+    rep = report(removed, t_begin=scene.t_begin, t_end=scene.t_end, config=config, inputs={})
+    assert rep["parameters"]["column_noise"] == "remove"
+    with pytest.raises(InputError, match="column noise"):
+        DeblurConfig(column_noise="yes")
+
+
 @pytest.fixture(scope="module")
 def scene_files(scene, tmp_path_factory):
     d = tmp_path_factory.mktemp("e2e")
