@@ -622,3 +622,21 @@ def test_write_simulation(spiral, tmp_path):
     assert meta["n_events"] == len(spiral.events) and meta["sensor_size"] == list(SENSOR)
     assert meta["units"]["time"] == "s" and meta["params"]["pattern"] == "spiral"
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+
+
+def test_command_line_simulates_aps_frame_noise(tmp_path, capsys):
+    import dataclasses
+
+    from jaxdeblur.cli import main
+
+    argv = ["simulate", "--image", "camera", "--sensor-size", "96", "72", "--blur-length", "10",
+            "--out-dir", str(tmp_path / "aps"), "--aps-noise", "--seed", "3"]
+    assert main(argv) == 0
+    meta = json.loads((tmp_path / "aps" / "meta.json").read_text())
+    assert meta["params"]["frame_noise"] == dataclasses.asdict(jaxdeblur.ApsNoise())
+    same = jaxdeblur.simulate("camera", "circle", sensor_size=SENSOR, blur_length=10.0,
+                              frame_noise=jaxdeblur.ApsNoise(), seed=3)
+    png = cv2.imread(str(tmp_path / "aps" / "blurred.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) / 65535.0
+    assert np.abs(png - same.blurred).max() <= 0.5 / 65535 + 1e-7
+    assert main(argv[:-2] + ["--frame-noise", "0.01"]) == 2
+    assert "choose one" in capsys.readouterr().err
