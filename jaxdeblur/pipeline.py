@@ -181,7 +181,7 @@ def check_frame(
 
 def deblur(
     events: Events, frame, t_begin: float, t_end: float, *, config: DeblurConfig = DeblurConfig(),
-    min_length: int | None = None,
+    min_length: int | None = None, column_offsets: np.ndarray | None = None,
 ) -> DeblurResult:
     """Deblur one frame from the events of its exposure.
 
@@ -193,6 +193,8 @@ def deblur(
         config: `DeblurConfig`.
         min_length: as `estimate_kernel` (one padded window length, one compiled estimator,
             for all the frames of a recording).
+        column_offsets: `[w]` with `config.column_noise="remove"`: the sensor's column offsets
+            (`estimate_column_offsets` of several frames); `None` reads them off this frame.
 
     Returns:
         A `DeblurResult`. With no measurable motion the frame is returned unchanged.
@@ -226,7 +228,7 @@ def deblur(
             raise InputError("a kernel field needs the frame on the event sensor's pixel grid (frame scale 1)")
         kernel = rasterise_kernel(estimate.trajectory.displacements * config.frame_scale)
     start = time.perf_counter()
-    observed = without_column_offsets(frame) if config.column_noise == "remove" else frame
+    observed = without_column_offsets(frame, column_offsets) if config.column_noise == "remove" else frame
     if estimate.field is not None:
         image = deconvolve_field(observed, estimate.field, method=config.deconv)
     else:
@@ -238,12 +240,17 @@ def deblur(
                         selection=selection)
 
 
-def without_column_offsets(frame: np.ndarray) -> np.ndarray:
-    """`frame` (`[h, w]` or `[h, w, 3]`) less the column offsets read off its luminance."""
+def luminance(frame: np.ndarray) -> np.ndarray:
+    """`[h, w]` the frame's luminance (`[h, w]` frames as they are)."""
     import skimage.color
 
-    grey = frame if frame.ndim == 2 else skimage.color.rgb2gray(frame)
-    return remove_column_offsets(frame, estimate_column_offsets(grey))
+    return frame if frame.ndim == 2 else skimage.color.rgb2gray(frame)
+
+
+def without_column_offsets(frame: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:
+    """`frame` (`[h, w]` or `[h, w, 3]`) less the column `offsets` `[w]` (`None`: read off its
+    luminance)."""
+    return remove_column_offsets(frame, estimate_column_offsets(luminance(frame)) if offsets is None else offsets)
 
 
 def uses_edge_prior(config: DeblurConfig) -> bool:
@@ -280,6 +287,7 @@ def deblur_batch(
     devices=None,
     batch_size: int | None = None,
     min_length: int | None = None,
+    column_offsets: np.ndarray | None = None,
 ) -> list[DeblurResult]:
     """`deblur` for many frames: kernels by `estimate_kernels`, then `deconvolve_batch`
     of the frames that show motion (the others pass through unchanged, status "no_motion").
@@ -290,6 +298,7 @@ def deblur_batch(
             than `"translation"` (a kernel field per frame), run `deblur` per frame.
         devices, batch_size, min_length: as `estimate_kernels` (deconvolution batches hold up
             to `batch_size` motion frames of one shape).
+        column_offsets: as `deblur` (one sensor's, for every frame).
 
     Returns:
         One `DeblurResult` per item, in order; `timings` hold the frame's share of its batches
@@ -299,7 +308,7 @@ def deblur_batch(
     config = DeblurConfig() if config is None else config
     items = list(items)
     if config.method == "edi" or config.motion != "translation":
-        return [deblur(ev, fr, t0, t1, config=config, min_length=min_length)
+        return [deblur(ev, fr, t0, t1, config=config, min_length=min_length, column_offsets=column_offsets)
                 for ev, fr, t0, t1 in items]
     frames = []
     for i, (events, frame, _, _) in enumerate(items):
@@ -334,8 +343,8 @@ def deblur_batch(
             edges = ([frame_edge_map(items[i][0], estimates[i], frames[i].shape[:2], float(items[i][2]) - off,
                                      float(items[i][3]) - off) for i in part]
                      if uses_edge_prior(config) else None)
-            observed = [without_column_offsets(frames[i]) if config.column_noise == "remove" else frames[i]
-                        for i in part]
+            observed = [without_column_offsets(frames[i], column_offsets) if config.column_noise == "remove"
+                        else frames[i] for i in part]
             images = deconvolve_batch(
                 observed, [kernels[i][0] for i in part],
                 method=config.deconv, devices=devices,
@@ -501,9 +510,9 @@ def deblur_recording(
         out.mkdir(parents=True, exist_ok=True)
         like = ImageInfo(8, rec.channels)
         # One padded window length for every frame of the recording: one compiled estimator.
-        min_length = _recording_min_length(rec, start, stop, config, margin)
+        min_length, offsets = _prescan(rec, start, stop, config, margin)
         items = _restore(rec.iter_frames(start, stop, margin=margin), config, batch_size, devices,
-                         batched, min_length)
+                         batched, min_length, offsets)
         items = _fuse_stream(items, fuse, config, window) if fuse > 0 else ((r.entry, r.image) for r in items)
         entries = []
         for entry, image in tqdm(items, total=stop - start, desc=f"deblurring {path.name}", unit="frame",
@@ -517,35 +526,45 @@ def deblur_recording(
     return entries
 
 
-def _recording_min_length(rec, start: int, stop: int, config: DeblurConfig, margin: float) -> int:
-    """The longest padded window length among frames `start..stop-1` that hold events in their
-    exposure (the others are never estimated): one pass over the frames (`iter_frames` without
-    keeping anything), counting each frame's window events (`padded_window_length`). Every
-    frame padded to it, the recording compiles the estimator once."""
+#: With `column_noise="remove"`, a recording's column offsets are read off this many of its
+#: frames, evenly spaced (a moving camera's scene averages out; the offsets are the sensor's).
+RECORDING_COLUMN_FRAMES = 32
+
+
+def _prescan(rec, start: int, stop: int, config: DeblurConfig, margin: float) -> tuple[int, np.ndarray | None]:
+    """One pass over frames `start..stop-1` (`iter_frames`, keeping at most
+    `RECORDING_COLUMN_FRAMES` luminance images): the longest padded window length among the
+    frames that hold events in their exposure (the others are never estimated; every frame
+    padded to it, the recording compiles the estimator once), and with
+    `config.column_noise="remove"` the sensor's column offsets read off the kept frames."""
     most = 1
+    keep = set(np.linspace(start, stop - 1, min(RECORDING_COLUMN_FRAMES, stop - start)).round().astype(int).tolist())
+    greys = []
     for fr in rec.iter_frames(start, stop, margin=margin):
+        if config.column_noise == "remove" and fr.index in keep:
+            greys.append(luminance(as_float_image(fr.image, "frame")))
         t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
         if not np.diff(np.searchsorted(fr.events.t, [t0, t1]))[0]:
             continue
         most = max(most, padded_window_length(fr.events, t0, t1, config.kernel))
-    return most
+    return most, (estimate_column_offsets(np.stack(greys)) if greys else None)
 
 
 def _restore(stream, config: DeblurConfig, batch_size: int, devices: tuple, batched: bool,
-             min_length: int | None):
+             min_length: int | None, column_offsets: np.ndarray | None = None):
     """Deblur a stream of `RecordingFrame`s, `batch_size` at a time; yields `_Restored` in order."""
     batch = []
     for fr in stream:
         batch.append(fr)
         if len(batch) == batch_size:
-            yield from _restore_batch(batch, config, devices, batched, batch_size, min_length)
+            yield from _restore_batch(batch, config, devices, batched, batch_size, min_length, column_offsets)
             batch = []
     if batch:
-        yield from _restore_batch(batch, config, devices, batched, batch_size, min_length)
+        yield from _restore_batch(batch, config, devices, batched, batch_size, min_length, column_offsets)
 
 
 def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: bool, batch_size: int,
-                   min_length):
+                   min_length, column_offsets=None):
     entries, todo = [], []
     for fr in frames:
         t0, t1 = fr.t_begin - config.time_offset, fr.t_end - config.time_offset
@@ -560,9 +579,10 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
     items = [(frames[i].events, frames[i].image, frames[i].t_begin, frames[i].t_end) for i in todo]
     if batched:
         results = deblur_batch(items, config=config, devices=devices, batch_size=batch_size,
-                               min_length=min_length)
+                               min_length=min_length, column_offsets=column_offsets)
     else:
-        results = [deblur(*item, config=config, min_length=min_length) for item in items]
+        results = [deblur(*item, config=config, min_length=min_length, column_offsets=column_offsets)
+                   for item in items]
     images = [fr.image for fr in frames]
     for i, result in zip(todo, results):
         entry = entries[i]

@@ -251,6 +251,27 @@ def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_p
         assert psnr(frame.sharp, out) > psnr(frame.sharp, frame.blurred) + 3.0
 
 
+def test_recording_reads_the_column_offsets_off_its_frames(moving_recording, tmp_path):
+    """`column_noise="remove"` on a recording: one estimate of the sensor's column offsets from
+    its frames (all three here), subtracted from every frame before deconvolution."""
+    from jaxdeblur import estimate_column_offsets, open_recording, read_events
+    from jaxdeblur._image import as_float_image
+    from jaxdeblur.pipeline import deblur_recording, luminance
+
+    _, path = moving_recording
+    config = DeblurConfig(column_noise="remove")
+    entries = deblur_recording(path, tmp_path, config=config, progress=False)
+    rec = open_recording(path)
+    frames = [fr.image for fr in rec.iter_frames(0, len(rec))]
+    offsets = estimate_column_offsets(np.stack([luminance(as_float_image(f, "frame")) for f in frames]))
+    events = read_events(path)
+    for entry, frame in zip(entries, frames):
+        t0, t1 = entry["exposure_s"]
+        ref = deblur(events, frame, t0, t1, config=config, column_offsets=offsets)
+        out, _ = read_image(tmp_path / entry["output"])
+        np.testing.assert_allclose(out, ref.image, atol=0.5 / 255 + 1e-6)
+
+
 def test_recording_with_varying_event_counts_compiles_the_estimator_once(moving_recording, tmp_path,
                                                                          monkeypatch):
     """Frames whose windows fall in different buckets on their own (the middle frame thinned
