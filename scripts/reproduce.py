@@ -69,6 +69,10 @@ BENCHMARKS = {
                           ["benchmarks/edge_prior.py", "--suite", "tuning", "--quick"], ["edge_prior_tuning.json"]),
     "edge_prior": (["benchmarks/edge_prior.py", "--suite", "held_out"],
                    ["benchmarks/edge_prior.py", "--suite", "held_out", "--quick"], ["edge_prior_held_out.json"]),
+    "aps_noise_tuning": (["benchmarks/aps_noise.py", "--suite", "tuning"],
+                         ["benchmarks/aps_noise.py", "--suite", "tuning", "--quick"], ["aps_noise_tuning.json"]),
+    "aps_noise": (["benchmarks/aps_noise.py", "--suite", "held_out"],
+                  ["benchmarks/aps_noise.py", "--suite", "held_out", "--quick"], ["aps_noise_held_out.json"]),
     "deconvolution": (["benchmarks/deconvolution.py"], ["benchmarks/deconvolution.py", "--quick"],
                       ["deconvolution.json"]),
     "bench": (["benchmarks/bench.py"], ["benchmarks/bench.py", "--quick"], ["bench.json"]),
@@ -424,6 +428,24 @@ def row_edge_prior(quick):
             + "; ".join(parts) + timing, [provenance(held), provenance(tuning)])
 
 
+def row_aps_noise(quick):
+    tuning, held = load("aps_noise_tuning.json", quick), load("aps_noise_held_out.json", quick)
+    if not tuning or not held:
+        return None
+    parts = []
+    for name, d in (("held out", held), ("tuning", tuning)):
+        s = d["summary"]
+        parts.append(
+            f"{name}, {s['aps/estimated']['scenes']} scenes: APS frames {s['aps/estimated']['mean_db']:+.2f} dB "
+            f"mean with the estimated kernel (worst {s['aps/estimated']['worst_db']:+.2f}; removing the true "
+            f"offsets {s['aps/estimated']['oracle_mean_db']:+.2f}), clean frames {s['clean/estimated']['mean_db']:+.2f} "
+            f"(worst {min(s['clean/estimated']['worst_db'], s['clean/true']['worst_db']):+.2f} with either kernel), "
+            f"Gaussian-noise frames {s['gaussian/estimated']['mean_db']:+.2f}")
+    return ("column offsets of APS frames, `--column-noise remove` (`aps_noise_*.md`)",
+            "Cho after removing the column offsets read off the frame, against the frame as it is (default off): "
+            + "; ".join(parts), [provenance(held), provenance(tuning)])
+
+
 def row_rotation(quick):
     parts, prov = [], []
     for route in ("", "_joint"):
@@ -469,7 +491,8 @@ def row_rotation(quick):
 
 
 ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
-        row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_edge_prior, row_rotation)
+        row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_edge_prior, row_aps_noise,
+        row_rotation)
 
 
 def table(quick: bool = False) -> str:
