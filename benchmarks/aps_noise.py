@@ -40,7 +40,7 @@ def run_scene(scene: suites.Scene) -> list[dict]:
     est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
     sharp, clean = heldout.grey(sim.sharp), heldout.grey(sim.blurred)
     rng = np.random.default_rng(scene.seed)
-    gaussian = np.round(np.clip(clean + GAUSSIAN * rng.standard_normal(clean.shape), 0, 1) * 255) / 255
+    gaussian = heldout.noisy_8bit(clean, GAUSSIAN, rng)
     model = jd.ApsNoise()
     pattern = model.fixed_pattern(clean.shape, rng)
     aps = model.apply(clean, pattern, rng)

@@ -44,7 +44,7 @@ def run_scene(scene: suites.Scene) -> list[dict]:
                               sim.t_begin, sim.t_end)
     sharp, clean = heldout.grey(sim.sharp), heldout.grey(sim.blurred)
     rng = np.random.default_rng(scene.seed)
-    noisy = np.round(np.clip(clean + NOISE * rng.standard_normal(clean.shape), 0, 1) * 255) / 255
+    noisy = heldout.noisy_8bit(clean, NOISE, rng)
     rows = []
     for frame_name, blurred in (("clean", clean), ("noisy", noisy)):
         p_in = jd.psnr(sharp, blurred)

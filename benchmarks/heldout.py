@@ -75,6 +75,11 @@ def shake_path(shake: suites.Shake, blur_length: float, src_shape: tuple[int, in
     return path
 
 
+def noisy_8bit(clean: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """`clean` with Gaussian noise of std `sigma`, clipped to `[0, 1]` and quantised to 8 bits."""
+    return np.round(np.clip(clean + sigma * rng.standard_normal(clean.shape), 0, 1) * 255) / 255
+
+
 def fit_source(img: np.ndarray, scene: suites.Scene) -> np.ndarray:
     """Upscale a source too small for the sensor and its path (a callable path is used as given)."""
     import cv2
