@@ -438,7 +438,11 @@ def row_aps_noise(quick):
         parts.append(
             f"{name}, {s['aps/estimated']['scenes']} scenes: APS frames {s['aps/estimated']['mean_db']:+.2f} dB "
             f"mean with the estimated kernel (worst {s['aps/estimated']['worst_db']:+.2f}; removing the true "
-            f"offsets {s['aps/estimated']['oracle_mean_db']:+.2f}), clean frames {s['clean/estimated']['mean_db']:+.2f} "
+            f"offsets {s['aps/estimated']['oracle_mean_db']:+.2f}; with the edge prior too "
+            f"{s['aps/estimated']['with_edge_prior_mean_db']:+.2f}, worst {s['aps/estimated']['with_edge_prior_worst_db']:+.2f}; "
+            f"below the input {s['aps/estimated']['below_input']['as_is']} / {s['aps/estimated']['below_input']['corrected']} / "
+            f"{s['aps/estimated']['below_input']['corrected_edge']} of {s['aps/estimated']['scenes']} as is / corrected / both), "
+            f"clean frames {s['clean/estimated']['mean_db']:+.2f} "
             f"(worst {min(s['clean/estimated']['worst_db'], s['clean/true']['worst_db']):+.2f} with either kernel), "
             f"Gaussian-noise frames {s['gaussian/estimated']['mean_db']:+.2f}")
     return ("column offsets of APS frames, `--column-noise remove` (`aps_noise_*.md`)",
