@@ -167,12 +167,6 @@ def _dots(n=20000, u=(4.0, -2.0), size=(80, 60), t0=0.0, t1=0.04, n_windows=4, s
 
 
 SMALL = KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none")
-# Tight tolerances: runs that differ only by float summation order (vmapped or not) then
-# converge to the same optimum, to well below the comparison tolerance.
-SMALL_NO_CONSISTENCY = KernelConfig(
-    n_windows=4, max_displacement=12.0, window_length=1.0, taper="none", consistency=False,
-    atol=1e-5, rtol=1e-6, max_steps=48, refine_steps=16,
-)
 
 
 def test_too_few_events_is_flagged_and_filled():
