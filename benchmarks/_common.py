@@ -4,6 +4,9 @@ import os
 import pathlib
 import platform
 import subprocess
+import time
+
+import numpy as np
 
 
 def commit() -> str:
@@ -170,3 +173,15 @@ def record_on_exit() -> dict:
 
     atexit.register(_stamp)
     return rec
+
+
+
+def fastest(f, repeats: int) -> tuple[np.ndarray, float]:
+    """`(result, s)`: `f()`'s array result (blocked on) and the fastest of `repeats` calls' wall
+    time. Warm up (compile) before calling it."""
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = np.asarray(f())
+        best = min(best, time.perf_counter() - start)
+    return out, best

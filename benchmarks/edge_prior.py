@@ -59,22 +59,12 @@ def run_scene(scene: suites.Scene) -> list[dict]:
                 more = jd.Cho(lam=plain.lam * (1.0 + beta), sigma=plain.sigma)
                 row[f"lam_x{1 + beta:g}"] = jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, k, method=more)))
             if frame_name == "clean" and kernel_name == "estimated":  # steady-state times (compiled above)
-                row["plain_s"] = timed(lambda: jd.deconvolve(blurred, k, method=plain))
-                row["edge_s"] = timed(lambda: jd.deconvolve(blurred, k, method=edge, edges=edges))
-                row["edge_map_s"] = timed(lambda: jd.event_edge_map(
-                    events, est.trajectory.times, est.trajectory.displacements, sim.t_begin, sim.t_end))
+                row["plain_s"] = _common.fastest(lambda: jd.deconvolve(blurred, k, method=plain), 3)[1]
+                row["edge_s"] = _common.fastest(lambda: jd.deconvolve(blurred, k, method=edge, edges=edges), 3)[1]
+                row["edge_map_s"] = _common.fastest(lambda: jd.event_edge_map(
+                    events, est.trajectory.times, est.trajectory.displacements, sim.t_begin, sim.t_end), 3)[1]
             rows.append(row)
     return rows
-
-
-def timed(f, repeats: int = 3) -> float:
-    """The fastest of `repeats` calls, s (results blocked on)."""
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        np.asarray(f())
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def summary(rows: list[dict]) -> dict:

@@ -35,17 +35,6 @@ REPEATS = 2
 METHODS = {"default": jd.Cho(), "fast": jd.Cho.fast()}
 
 
-def timed(f) -> tuple[np.ndarray, float]:
-    """`f()` once to compile, then the fastest of `REPEATS` calls: (its result, s)."""
-    out = f()
-    best = np.inf
-    for _ in range(REPEATS):
-        start = time.perf_counter()
-        out = f()
-        best = min(best, time.perf_counter() - start)
-    return out, best
-
-
 def run_scene(scene: suites.RotationScene) -> dict:
     sim = simulate_rotation(heldout.source(scene.image), sensor_size=scene.sensor_size,
                             rotation_deg=scene.rotation_deg, path=scene.path, seed=scene.seed,
@@ -63,7 +52,8 @@ def run_scene(scene: suites.RotationScene) -> dict:
            "kernel_field_s": sum(v for k, v in res.timings.items() if k.startswith("kernel_"))}
     for fname, f in (("estimated", field), ("true", truth)):
         for mname, method in METHODS.items():
-            img, seconds = timed(lambda: deconvolve_field(sim.blurred, f, method=method))
+            deconvolve_field(sim.blurred, f, method=method)  # compiles
+            img, seconds = _common.fastest(lambda: deconvolve_field(sim.blurred, f, method=method), REPEATS)
             row[f"{fname}_{mname}_psnr"] = jd.psnr(img, sim.sharp)
             row[f"{fname}_{mname}_s"] = seconds
     return row

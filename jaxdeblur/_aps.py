@@ -86,6 +86,7 @@ def estimate_column_offsets(frames) -> np.ndarray:
     average it out. No column offsets measurable: zeros.
     """
     import scipy.linalg
+    import scipy.sparse
 
     f = np.asarray(frames, np.float64)
     if f.ndim == 2:
@@ -111,17 +112,14 @@ def estimate_column_offsets(frames) -> np.ndarray:
     # c_0 - c_1 and c_{w-1} - c_{w-2}. The Wiener estimate minimises
     # sum_j (L c - m)_j^2 / noise_j + |c|^2 / var_c: (L^T N^-1 L + I / var_c) c = L^T N^-1 m,
     # a banded system.
-    lap = np.zeros((w, w))
-    idx = np.arange(w)
-    lap[idx, idx] = 1.0
-    lap[idx[1:], idx[:-1]] = -0.5
-    lap[idx[:-1], idx[1:]] = -0.5
-    lap[0, 1] = lap[-1, -2] = -1.0
-    weighted = lap.T / noise
-    normal = weighted @ lap + np.eye(w) / var_c
-    band = np.stack([np.concatenate([np.zeros(2 - k), np.diagonal(normal, 2 - k)]) for k in range(3)])
-    rhs = weighted @ m
-    offsets = scipy.linalg.solveh_banded(band, rhs)
+    off = np.full(w - 1, -0.5)
+    lower, upper = off.copy(), off.copy()
+    lower[-1] = upper[0] = -1.0  # lap[w-1, w-2] and lap[0, 1]
+    lap = scipy.sparse.diags([lower, np.ones(w), upper], [-1, 0, 1], format="csr")
+    weighted = lap.T @ scipy.sparse.diags(1.0 / noise)
+    normal = (weighted @ lap + scipy.sparse.identity(w) / var_c).todia()
+    band = np.stack([np.concatenate([np.zeros(2 - k), normal.diagonal(2 - k)]) for k in range(3)])
+    offsets = scipy.linalg.solveh_banded(band, weighted @ m)
     return offsets - np.median(offsets)
 
 

@@ -65,3 +65,11 @@ def as_float_image(
         if lo < -0.5 or hi > 1.5:
             raise InputError(f"{what}: float values must be in [0, 1], found [{lo:.3g}, {hi:.3g}]")
     return a.astype(np.float32)
+
+
+def luminance(img: np.ndarray) -> np.ndarray:
+    """`[h, w]` luminance (scikit-image's rgb2gray weights, Rec. 709) of a `[h, w, 3]` image;
+    `[h, w]` images as they are."""
+    if img.ndim == 2:
+        return img
+    return img @ np.array([0.2125, 0.7154, 0.0721])

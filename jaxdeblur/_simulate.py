@@ -44,6 +44,7 @@ import numpy as np
 
 from ._aps import ApsNoise, describe_frame_noise, frame_noise_model
 from ._errors import InputError
+from ._image import luminance
 from ._events import Events
 
 #: Offset inside the log, on `[0, 1]` intensities (ESIM's default `log_eps`).
@@ -207,13 +208,6 @@ def load_source(image) -> tuple[np.ndarray, str]:
     else:
         raise InputError(f"simulate: source image dtype {arr.dtype} is not supported")
     return np.ascontiguousarray(out), desc
-
-
-def luminance(src: np.ndarray) -> np.ndarray:
-    """Luminance (scikit-image's rgb2gray weights, Rec. 709) of a `[H, W, 3]` image."""
-    if src.ndim == 2:
-        return src
-    return src @ np.array([0.2125, 0.7154, 0.0721])
 
 
 def _render(src: np.ndarray, tl: np.ndarray, h: int, w: int) -> np.ndarray:

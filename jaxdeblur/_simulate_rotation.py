@@ -26,9 +26,10 @@ import numpy as np
 
 from ._aps import ApsNoise, describe_frame_noise, frame_noise_model
 from ._errors import InputError
+from ._image import luminance
 from ._events import Events
 from ._simulate import (
-    LOG_EPS, Esim, luminance, load_source, mismatched_thresholds, trapezoid_weights,
+    LOG_EPS, Esim, load_source, mismatched_thresholds, trapezoid_weights,
     rasterise_path_kernel,
 )
 

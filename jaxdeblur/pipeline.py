@@ -28,7 +28,7 @@ from ._edges import event_edge_map
 from ._errors import InputError
 from ._estimate import KernelConfig, KernelEstimate, padded_window_length
 from ._events import Events
-from ._image import as_float_image
+from ._image import as_float_image, luminance
 from ._kernel import rasterise_kernel
 from ._metrics import edge_agreement
 from ._select import MOTIONS, Selection, check_intrinsics, estimate_with_motion
@@ -238,13 +238,6 @@ def deblur(
     return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings,
                         edge_agreement=edge_scores(events, frame, image, t0, t1),
                         selection=selection)
-
-
-def luminance(frame: np.ndarray) -> np.ndarray:
-    """`[h, w]` the frame's luminance (`[h, w]` frames as they are)."""
-    import skimage.color
-
-    return frame if frame.ndim == 2 else skimage.color.rgb2gray(frame)
 
 
 def without_column_offsets(frame: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:

@@ -255,8 +255,8 @@ def test_recording_reads_the_column_offsets_off_its_frames(moving_recording, tmp
     """`column_noise="remove"` on a recording: one estimate of the sensor's column offsets from
     its frames (all three here), subtracted from every frame before deconvolution."""
     from jaxdeblur import estimate_column_offsets, open_recording, read_events
-    from jaxdeblur._image import as_float_image
-    from jaxdeblur.pipeline import deblur_recording, luminance
+    from jaxdeblur._image import as_float_image, luminance
+    from jaxdeblur.pipeline import deblur_recording
 
     _, path = moving_recording
     config = DeblurConfig(column_noise="remove")

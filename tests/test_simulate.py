@@ -506,6 +506,7 @@ def test_aps_frame_noise_matches_its_model(circle):
     levels = np.unique(a)
     np.testing.assert_allclose(levels * 255, np.round(levels * 255), atol=1e-9)
     columns = a.mean(axis=0)
+    # 300 columns: the sample std alone varies by about 4 % (1 / sqrt(2 n)); rel 0.15 is 3.5 of that.
     assert columns.std() == pytest.approx(model.column_offset, rel=0.15)  # measured 0.00499
     pixels = (a - columns).std()
     expected = np.sqrt(0.5 / model.full_well + model.read ** 2 + model.pixel_offset ** 2 + (0.5 * model.pixel_gain) ** 2)
@@ -535,12 +536,12 @@ def test_column_offsets_are_read_off_a_blurred_frame_and_several():
     one = jaxdeblur.estimate_column_offsets(frames[0])
     three = jaxdeblur.estimate_column_offsets(np.stack(frames))
     err = lambda e: np.sqrt(np.mean((e - truth) ** 2))
-    assert err(one) < 0.75 * truth.std(), (err(one), truth.std())  # measured 0.0033 against 0.0051
+    assert err(one) < 0.7 * truth.std(), (err(one), truth.std())  # measured 0.0033 against 0.0051
     assert err(three) < err(one)  # measured 0.0027
     # The correction removes them; a frame without column offsets gets almost none.
     fixed = jaxdeblur.remove_column_offsets(frames[0], one)
     assert fixed.dtype == np.float32 and fixed.min() >= 0 and fixed.max() <= 1
-    assert np.std(jaxdeblur.remove_column_offsets(frames[0], truth).mean(axis=0) - fixed.mean(axis=0)) < truth.std()
+    assert np.std(jaxdeblur.remove_column_offsets(frames[0], truth).mean(axis=0) - fixed.mean(axis=0)) < truth.std()  # 0.0033
     assert np.std(jaxdeblur.estimate_column_offsets(sims[0].blurred)) < 0.05 * truth.std()  # measured 5e-5
     with pytest.raises(InputError, match="px wide"):
         jaxdeblur.estimate_column_offsets(np.zeros((4, 2)))
