@@ -39,16 +39,27 @@ BENDS = (1.0, 2.0)  # px
 NOISE = 0.01
 
 
-def kernels(sim, estimated: np.ndarray) -> dict[str, np.ndarray]:
-    t = np.linspace(sim.t_begin, sim.t_end, 2049)
-    d = sim.displacement(t) - sim.displacement(np.array([0.5 * (sim.t_begin + sim.t_end)]))
-    out = {"true": sim.kernel, "estimated": estimated}
-    for s in SCALES:
-        out[f"length x{s:g}"] = rasterise_kernel(d * s)
-    phase = np.linspace(0.0, 2.0 * np.pi, len(t))
+def true_trajectory(sim, n: int = 2049) -> np.ndarray:
+    """`[n, 2]` px: the simulated content's displacement relative to mid-exposure, uniform in time."""
+    t = np.linspace(sim.t_begin, sim.t_end, n)
+    return sim.displacement(t) - sim.displacement(np.array([0.5 * (sim.t_begin + sim.t_end)]))
+
+
+def wrong_trajectories(sim) -> dict[str, np.ndarray]:
+    """The true trajectory scaled in length by each of `SCALES` and bent by each of `BENDS`
+    (a sinusoidal deviation): `[2049, 2]` px relative to mid-exposure, by name."""
+    d = true_trajectory(sim)
+    out = {f"length x{s:g}": d * s for s in SCALES}
+    phase = np.linspace(0.0, 2.0 * np.pi, len(d))
     for a in BENDS:
         bent = d + a * np.stack([np.sin(phase), np.cos(2.0 * phase)], axis=1)
-        out[f"bent {a:g} px"] = rasterise_kernel(bent - bent[len(t) // 2])
+        out[f"bent {a:g} px"] = bent - bent[len(d) // 2]
+    return out
+
+
+def kernels(sim, estimated: np.ndarray) -> dict[str, np.ndarray]:
+    out = {"true": sim.kernel, "estimated": estimated}
+    out.update({name: rasterise_kernel(d) for name, d in wrong_trajectories(sim).items()})
     return out
 
 

@@ -131,6 +131,11 @@ class Events(eqx.Module):
         i0, i1 = np.searchsorted(self.t, [t_begin, t_end], side="left")
         return _unchecked(self.x[i0:i1], self.y[i0:i1], self.t[i0:i1], self.p[i0:i1], self.sensor_size)
 
+    def subset(self, mask: np.ndarray) -> "Events":
+        """The events where the boolean `mask` `[n]` is True, in their order, on the same sensor."""
+        mask = np.asarray(mask, bool)
+        return _unchecked(self.x[mask], self.y[mask], self.t[mask], self.p[mask], self.sensor_size)
+
 
 def _unchecked(x, y, t, p, sensor_size) -> Events:
     """Build an `Events` from arrays already known to be valid (slices of a valid packet)."""

@@ -76,6 +76,14 @@ def _deconv_method(args: argparse.Namespace):
     return Cho(edge_prior=beta)
 
 
+def _uncertainty_options(args: argparse.Namespace) -> dict:
+    """`DeblurConfig`'s `kernel_uncertainty` and `length_uncertainty` from the flags."""
+    f = args.length_uncertainty
+    if not (math.isfinite(f) and f >= 0):
+        raise InputError(f"--length-uncertainty must be a finite fraction >= 0, got {f}")
+    return {"kernel_uncertainty": args.kernel_uncertainty, "length_uncertainty": f}
+
+
 def _add_deconv_option(p: argparse.ArgumentParser, *, edge_prior: bool = False) -> None:
     p.add_argument("--deconv", choices=DECONV_METHODS, default="cho",
                    help="non-blind deconvolution method (default: cho, Cho et al. 2011)")
@@ -86,6 +94,13 @@ def _add_deconv_option(p: argparse.ArgumentParser, *, edge_prior: bool = False) 
         p.add_argument("--edge-prior", type=float, metavar="BETA",
                        help="Cho with the event edge prior of strength BETA (prior weights times "
                             "(1+BETA)^(1-2E), E the events' edge map; one-kernel frames; default off)")
+        p.add_argument("--kernel-uncertainty", choices=("off", "events"), default="off",
+                       help="events: estimate the kernel's displacement error from two halves of the "
+                            "sensor and keep the restoration only at the spatial frequencies it leaves "
+                            "in phase (four more kernel solves; one-kernel frames; default off)")
+        p.add_argument("--length-uncertainty", type=float, default=0.0, metavar="FRAC",
+                       help="a prior relative error of the kernel trajectory's length, added to that "
+                            "uncertainty (e.g. 0.1; default 0 = none)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -331,7 +346,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
         # recordings (AEDAT4, HDF5) store microseconds: --time-offset is in that unit
         config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                               method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
-                              column_noise=args.column_noise, **_motion_options(args))
+                              column_noise=args.column_noise, **_uncertainty_options(args),
+                              **_motion_options(args))
         recording = args.recording
         if args.frames is not None or args.trigger_channel is not None:
             if args.frames is None or args.trigger_channel is None:
@@ -361,7 +377,8 @@ def _cmd_deblur(args: argparse.Namespace) -> int:
     offset = args.time_offset * _UNIT_SECONDS[unit]
     config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                           method=args.method, frame_scale=args.frame_scale, time_offset=offset,
-                          column_noise=args.column_noise, **_motion_options(args))
+                          column_noise=args.column_noise, **_uncertainty_options(args),
+                          **_motion_options(args))
     sensor_note = None
     stated = args.sensor_size is not None or stored_sensor_size(args.events, format=args.format) is not None
     if not stated:
@@ -438,7 +455,8 @@ def _deblur_recordings(args: argparse.Namespace) -> int:
     # as for --recording: AEDAT4 stores microseconds, --time-offset is in that unit
     config = DeblurConfig(kernel=_kernel_config(args), deconv=_deconv_method(args),
                           method=args.method, frame_scale=args.frame_scale, time_offset=args.time_offset * 1e-6,
-                          column_noise=args.column_noise, **_motion_options(args))
+                          column_noise=args.column_noise, **_uncertainty_options(args),
+                          **_motion_options(args))
     path = cluster.deblur_recordings(args.recordings, args.out_dir, config=config, scheduler=args.scheduler,
                                      n_workers=args.workers, chunk_frames=args.chunk_frames, fuse=args.fuse)
     run = cluster.last_run

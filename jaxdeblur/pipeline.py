@@ -32,10 +32,13 @@ from ._image import as_float_image, luminance
 from ._kernel import rasterise_kernel
 from ._metrics import edge_agreement
 from ._select import MOTIONS, Selection, check_intrinsics, estimate_with_motion
+from ._trust import KernelUncertainty, estimate_uncertainty, trust_blend
 
 
 #: `DeblurConfig.column_noise` choices.
 COLUMN_NOISE = ("off", "remove")
+#: `DeblurConfig.kernel_uncertainty` choices.
+KERNEL_UNCERTAINTY = ("off", "events")
 
 
 class DeblurConfig(eqx.Module):
@@ -65,6 +68,13 @@ class DeblurConfig(eqx.Module):
         column_noise: `"off"` (default) or `"remove"`: the frame's column offsets (an APS
             sensor's column fixed-pattern noise, `estimate_column_offsets` on its luminance)
             are subtracted before deconvolution (docs/algorithms.md#aps-frame-noise).
+        kernel_uncertainty: `"off"` (default) or `"events"`: the kernel's displacement error
+            is estimated from two halves of the sensor (`_trust.split_half_covariance`; four
+            more kernel solves) and the restoration kept only at the spatial frequencies the
+            error leaves in phase (`trust_blend`; docs/algorithms.md#do-no-harm).
+        length_uncertainty: `f >= 0`, a prior relative error of the trajectory's length added
+            to that covariance (`_trust.length_covariance`; 0 = none).
+        Neither applies to a kernel field (`motion` other than translation).
     """
 
     kernel: KernelConfig
@@ -75,6 +85,8 @@ class DeblurConfig(eqx.Module):
     motion: str = eqx.field(static=True)
     intrinsics: tuple[float, float, float, float] | CameraCalibration | None = eqx.field(static=True)
     column_noise: str = eqx.field(static=True)
+    kernel_uncertainty: str = eqx.field(static=True)
+    length_uncertainty: float = eqx.field(static=True)
 
     def __init__(
         self,
@@ -87,6 +99,8 @@ class DeblurConfig(eqx.Module):
         motion: str = "translation",
         intrinsics=None,
         column_noise: str = "off",
+        kernel_uncertainty: str = "off",
+        length_uncertainty: float = 0.0,
     ):
         if isinstance(deconv, str) and deconv not in DECONV_METHODS:
             raise InputError(f"unknown deconvolution method {deconv!r}; choose one of {sorted(DECONV_METHODS)}")
@@ -98,12 +112,18 @@ class DeblurConfig(eqx.Module):
         self.motion = motion
         self.intrinsics = None if intrinsics is None else check_intrinsics(intrinsics)
         self.column_noise = column_noise
+        self.kernel_uncertainty = kernel_uncertainty
+        self.length_uncertainty = float(length_uncertainty)
 
     def __check_init__(self):
         if self.method not in ("ours", "edi"):
             raise InputError(f"unknown method {self.method!r}; choose 'ours' or 'edi'")
         if self.column_noise not in COLUMN_NOISE:
             raise InputError(f"unknown column noise handling {self.column_noise!r}; choose one of {', '.join(COLUMN_NOISE)}")
+        if self.kernel_uncertainty not in KERNEL_UNCERTAINTY:
+            raise InputError(f"unknown kernel uncertainty {self.kernel_uncertainty!r}; choose one of {', '.join(KERNEL_UNCERTAINTY)}")
+        if not (np.isfinite(self.length_uncertainty) and self.length_uncertainty >= 0.0):
+            raise InputError(f"length uncertainty must be a finite fraction >= 0, got {self.length_uncertainty}")
         if self.motion not in MOTIONS:
             raise InputError(f"unknown motion model {self.motion!r}; choose one of {', '.join(MOTIONS)}")
         if not (np.isfinite(self.frame_scale) and self.frame_scale > 0):
@@ -129,6 +149,8 @@ class DeblurResult:
             frame against the events of mid-exposure +- h (`EDGE_HALF_WINDOW` of the
             exposure); a restoration scoring below its input is suspect (ringing, ghost edges,
             a wrong kernel), though the score also rewards smoothness (docs/algorithms.md).
+        uncertainty: the kernel's displacement error that `trust_blend` applied (frame px),
+            with `kernel_uncertainty="events"` or `length_uncertainty > 0`; None otherwise.
     """
 
     image: np.ndarray
@@ -139,6 +161,7 @@ class DeblurResult:
     edi_threshold: float | None = None
     edge_agreement: dict[str, float] | None = None
     selection: Selection | None = None
+    uncertainty: KernelUncertainty | None = None
 
 
 #: Half the slice of events `deblur` scores its input and output against, as a share of the
@@ -235,15 +258,36 @@ def deblur(
         edges = frame_edge_map(events, estimate, frame.shape[:2], t0, t1) if uses_edge_prior(config) else None
         image = np.asarray(deconvolve(observed, kernel, method=config.deconv, edges=edges))
     timings["deconvolve"] = time.perf_counter() - start
+    uncertainty = None
+    if uses_trust(config) and estimate.field is None:
+        start = time.perf_counter()
+        uncertainty = frame_uncertainty(events, t0, t1, estimate, config, min_length)
+        image = np.clip(trust_blend(observed, image, uncertainty.covariance), 0.0, 1.0)
+        timings["uncertainty"] = time.perf_counter() - start
     return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings,
                         edge_agreement=edge_scores(events, frame, image, t0, t1),
-                        selection=selection)
+                        selection=selection, uncertainty=uncertainty)
 
 
 def without_column_offsets(frame: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:
     """`frame` (`[h, w]` or `[h, w, 3]`) less the column `offsets` `[w]` (`None`: read off its
     luminance)."""
     return remove_column_offsets(frame, estimate_column_offsets(luminance(frame)) if offsets is None else offsets)
+
+
+def uses_trust(config: DeblurConfig) -> bool:
+    """Whether `deblur` weighs the restoration by the kernel's uncertainty (`trust_blend`)."""
+    return config.kernel_uncertainty != "off" or config.length_uncertainty > 0.0
+
+
+def frame_uncertainty(events: Events, t_begin: float, t_end: float, estimate: KernelEstimate,
+                      config: DeblurConfig, min_length: int | None = None) -> KernelUncertainty:
+    """`estimate_uncertainty` of a translation estimate with `config`'s settings, on the
+    frame's pixel grid (exposure on the event clock, s)."""
+    unc = estimate_uncertainty(events, t_begin, t_end, estimate, config=config.kernel,
+                               split_half=config.kernel_uncertainty == "events",
+                               length_fraction=config.length_uncertainty, min_length=min_length)
+    return unc if config.frame_scale == 1.0 else unc.scaled(config.frame_scale)
 
 
 def uses_edge_prior(config: DeblurConfig) -> bool:
@@ -348,9 +392,16 @@ def deblur_batch(
                 kernel, timings = kernels[i]
                 timings.update(deconvolve=elapsed / len(part), deconvolve_batch=elapsed)
                 events, _, t_begin, t_end = items[i]
-                score = edge_scores(events, frames[i], images[j], float(t_begin) - off, float(t_end) - off)
-                results[i] = DeblurResult(images[j], estimates[i], kernel, FrameStatus.DEBLURRED, timings,
-                                          edge_agreement=score)
+                t0, t1 = float(t_begin) - off, float(t_end) - off
+                image, uncertainty = images[j], None
+                if uses_trust(config):
+                    start = time.perf_counter()
+                    uncertainty = frame_uncertainty(events, t0, t1, estimates[i], config, min_length)
+                    image = np.clip(trust_blend(observed[j], image, uncertainty.covariance), 0.0, 1.0)
+                    timings["uncertainty"] = time.perf_counter() - start
+                results[i] = DeblurResult(image, estimates[i], kernel, FrameStatus.DEBLURRED, timings,
+                                          edge_agreement=edge_scores(events, frames[i], image, t0, t1),
+                                          uncertainty=uncertainty)
     return results
 
 
@@ -377,6 +428,8 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
             "deconv": config.deconv.name,
             "edge_prior": float(config.deconv.edge_prior) if isinstance(config.deconv, Cho) else None,
             "column_noise": config.column_noise,
+            "kernel_uncertainty": config.kernel_uncertainty,
+            "length_uncertainty": config.length_uncertainty,
             "edge_prior_applied": bool(uses_edge_prior(config) and result.kernel_estimate is not None
                                        and result.kernel_estimate.field is None
                                        and result.status == FrameStatus.DEBLURRED),
@@ -410,6 +463,8 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
         out["edi_threshold"] = result.edi_threshold
     if result.edge_agreement is not None:
         out["edge_agreement"] = dict(result.edge_agreement)
+    if result.uncertainty is not None:
+        out["kernel_uncertainty"] = result.uncertainty.to_report()
     if result.status == FrameStatus.NO_MOTION:
         out["message"] = "no measurable motion in the exposure: the frame is passed through unchanged"
     return out
@@ -585,6 +640,8 @@ def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: 
             entry["kernel_size"] = int(result.kernel.shape[0])
         if result.edge_agreement is not None:
             entry["edge_agreement"] = dict(result.edge_agreement)
+        if result.uncertainty is not None:
+            entry["kernel_uncertainty"] = result.uncertainty.to_report()
         if result.kernel_estimate is not None:
             est = result.kernel_estimate
             entry["velocities_px_per_s"] = est.velocities.tolist()
