@@ -57,6 +57,7 @@ from ._deconv import (
     pad_kernel,
     solve_frame,
     with_edges,
+    with_kernel_samples,
 )
 from ._image import as_float_image
 from ._custom_types import ArrayLike, Float
@@ -275,11 +276,12 @@ def prepare_deconvolution(
     images: Sequence[Float[ArrayLike, "h w *c"]], kernels: Sequence[Float[ArrayLike, "k k"]],
     method: AbstractDeconvolver | str | None, config: DeconvConfig | None = None,
     edges: Sequence[Float[ArrayLike, "h w"]] | None = None,
+    kernel_samples: Sequence[Float[ArrayLike, "s k k"]] | None = None,
 ) -> tuple[Float[np.ndarray, "b h w *c"], Float[np.ndarray, "b k k"], list[AbstractDeconvolver]]:
     """Host step of `deconvolve_batch`: checked float32 images `[B, h, w(, c)]`, kernels padded
     to one size `[B, k, k]`, and each frame's resolved method (noise-adaptive fields set, and
-    its edge map when `edges` is given). `method`, `config`, `edges`: as `deconvolve` (one edge
-    map per frame)."""
+    its edge map and kernel draws when `edges`, `kernel_samples` are given). `method`, `config`,
+    `edges`, `kernel_samples`: as `deconvolve` (one edge map, one set of draws per frame)."""
     method = as_method(method, config, where="deconvolve_batch")
     imgs = []
     for i, im in enumerate(images):
@@ -315,6 +317,10 @@ def prepare_deconvolution(
         if len(edges) != len(imgs):
             raise InputError(f"deconvolve_batch: {len(imgs)} images but {len(edges)} edge maps")
         methods = [with_edges(m, e, shape) for m, e in zip(methods, edges)]
+    if kernel_samples is not None:
+        if len(kernel_samples) != len(imgs):
+            raise InputError(f"deconvolve_batch: {len(imgs)} images but {len(kernel_samples)} sets of kernel draws")
+        methods = [with_kernel_samples(m, d, padded[0].shape[0]) for m, d in zip(methods, kernel_samples)]
     return np.stack(imgs), np.stack(padded), methods
 
 
@@ -328,6 +334,7 @@ def deconvolve_batch(
     batch_size: int | None = None,
     vmap: bool | None = None,
     edges: Sequence[Float[ArrayLike, "h w"]] | None = None,
+    kernel_samples: Sequence[Float[ArrayLike, "s k k"]] | None = None,
 ) -> Float[np.ndarray, "b h w *c"]:
     """`deconvolve` for many frames of one shape, each with its own kernel.
 
@@ -346,13 +353,16 @@ def deconvolve_batch(
             (docs/calibration.md#one-device-frame-by-frame). With several devices the frames always run as one
             sharded program.
         edges: one `[h, w]` edge map per frame for Cho's event edge prior (as `deconvolve`).
+        kernel_samples: one `[s, k', k']` set of draws per frame of its uncertain kernel (as
+            `deconvolve`; one `s` for the batch).
 
     Returns:
         `[B, h, w(, c)]` float32 numpy array in `[0, 1]`, equal to `deconvolve` of each frame
         with its kernel zero-padded to the batch's largest kernel side.
     """
     imgs, ks, methods = prepare_deconvolution(list(images), list(kernels), method, config,
-                                              None if edges is None else list(edges))
+                                              None if edges is None else list(edges),
+                                              None if kernel_samples is None else list(kernel_samples))
     devs = _device_tuple(devices)
     n = imgs.shape[0]
     if len(devs) == 1 and not vmap:

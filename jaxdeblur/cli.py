@@ -95,12 +95,12 @@ def _add_deconv_option(p: argparse.ArgumentParser, *, edge_prior: bool = False) 
                        help="Cho with the event edge prior of strength BETA (prior weights times "
                             "(1+BETA)^(1-2E), E the events' edge map; one-kernel frames; default off)")
         p.add_argument("--kernel-uncertainty", choices=("off", "events"), default="off",
-                       help="events: estimate the kernel's displacement error from two halves of the "
-                            "sensor and keep the restoration only at the spatial frequencies it leaves "
-                            "in phase (four more kernel solves; one-kernel frames; default off)")
+                       help="events: read the kernel's error off two halves of the sensor (four more "
+                            "kernel solves) and deconvolve with the resulting draws of the kernel, "
+                            "their expected misfit (Cho; one-kernel frames; default off)")
         p.add_argument("--length-uncertainty", type=float, default=0.0, metavar="FRAC",
-                       help="a prior relative error of the kernel trajectory's length, added to that "
-                            "uncertainty (e.g. 0.1; default 0 = none)")
+                       help="a prior relative error FRAC of the kernel trajectory's length, added to "
+                            "those draws (Cho; e.g. 0.1 against ghost edges; default 0 = none)")
 
 
 def build_parser() -> argparse.ArgumentParser:

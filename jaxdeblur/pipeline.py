@@ -32,7 +32,7 @@ from ._image import as_float_image, luminance
 from ._kernel import rasterise_kernel
 from ._metrics import edge_agreement
 from ._select import MOTIONS, Selection, check_intrinsics, estimate_with_motion
-from ._trust import KernelUncertainty, estimate_uncertainty, trust_blend
+from ._uncertainty import KernelUncertainty, estimate_uncertainty
 
 
 #: `DeblurConfig.column_noise` choices.
@@ -68,13 +68,14 @@ class DeblurConfig(eqx.Module):
         column_noise: `"off"` (default) or `"remove"`: the frame's column offsets (an APS
             sensor's column fixed-pattern noise, `estimate_column_offsets` on its luminance)
             are subtracted before deconvolution (docs/algorithms.md#aps-frame-noise).
-        kernel_uncertainty: `"off"` (default) or `"events"`: the kernel's displacement error
-            is estimated from two halves of the sensor (`_trust.split_half_covariance`; four
-            more kernel solves) and the restoration kept only at the spatial frequencies the
-            error leaves in phase (`trust_blend`; docs/algorithms.md#do-no-harm).
-        length_uncertainty: `f >= 0`, a prior relative error of the trajectory's length added
-            to that covariance (`_trust.length_covariance`; 0 = none).
-        Neither applies to a kernel field (`motion` other than translation).
+        kernel_uncertainty: `"off"` (default) or `"events"`: the kernel's error is read off
+            two splits of the sensor into halves, each half estimating it alone
+            (`_uncertainty.split_half_errors`; four more kernel solves), and Cho deconvolves
+            with the resulting draws of the kernel (their expected misfit:
+            docs/algorithms.md#do-no-harm).
+        length_uncertainty: `f >= 0`, a prior relative error of the trajectory's length: the
+            draws also scale it by `1 + f z` (`_uncertainty.LENGTH_NODES`; 0 = none).
+        Both need Cho; neither applies to a kernel field (`motion` other than translation).
     """
 
     kernel: KernelConfig
@@ -124,6 +125,8 @@ class DeblurConfig(eqx.Module):
             raise InputError(f"unknown kernel uncertainty {self.kernel_uncertainty!r}; choose one of {', '.join(KERNEL_UNCERTAINTY)}")
         if not (np.isfinite(self.length_uncertainty) and self.length_uncertainty >= 0.0):
             raise InputError(f"length uncertainty must be a finite fraction >= 0, got {self.length_uncertainty}")
+        if (self.kernel_uncertainty != "off" or self.length_uncertainty > 0.0) and not isinstance(self.deconv, Cho):
+            raise InputError(f"a kernel's uncertainty enters Cho's data term; it does not go with {self.deconv.name}")
         if self.motion not in MOTIONS:
             raise InputError(f"unknown motion model {self.motion!r}; choose one of {', '.join(MOTIONS)}")
         if not (np.isfinite(self.frame_scale) and self.frame_scale > 0):
@@ -149,8 +152,9 @@ class DeblurResult:
             frame against the events of mid-exposure +- h (`EDGE_HALF_WINDOW` of the
             exposure); a restoration scoring below its input is suspect (ringing, ghost edges,
             a wrong kernel), though the score also rewards smoothness (docs/algorithms.md).
-        uncertainty: the kernel's displacement error that `trust_blend` applied (frame px),
-            with `kernel_uncertainty="events"` or `length_uncertainty > 0`; None otherwise.
+        uncertainty: the draws of the kernel that Cho averaged over (event px; `kernel` is
+            their mean), with `kernel_uncertainty="events"` or `length_uncertainty > 0`; None
+            otherwise.
     """
 
     image: np.ndarray
@@ -250,20 +254,22 @@ def deblur(
         if estimate.field is not None:
             raise InputError("a kernel field needs the frame on the event sensor's pixel grid (frame scale 1)")
         kernel = rasterise_kernel(estimate.trajectory.displacements * config.frame_scale)
+    uncertainty, samples = None, None
+    if uses_uncertainty(config) and estimate.field is None:
+        start = time.perf_counter()
+        uncertainty = estimate_uncertainty(events, t0, t1, estimate, config=config.kernel,
+                                           split_half=config.kernel_uncertainty == "events",
+                                           length_fraction=config.length_uncertainty, min_length=min_length)
+        kernel, samples = uncertainty.kernels(config.frame_scale)
+        timings["uncertainty"] = time.perf_counter() - start
     start = time.perf_counter()
     observed = without_column_offsets(frame, column_offsets) if config.column_noise == "remove" else frame
     if estimate.field is not None:
         image = deconvolve_field(observed, estimate.field, method=config.deconv)
     else:
         edges = frame_edge_map(events, estimate, frame.shape[:2], t0, t1) if uses_edge_prior(config) else None
-        image = np.asarray(deconvolve(observed, kernel, method=config.deconv, edges=edges))
+        image = np.asarray(deconvolve(observed, kernel, method=config.deconv, edges=edges, kernel_samples=samples))
     timings["deconvolve"] = time.perf_counter() - start
-    uncertainty = None
-    if uses_trust(config) and estimate.field is None:
-        start = time.perf_counter()
-        uncertainty = frame_uncertainty(events, t0, t1, estimate, config, min_length)
-        image = np.clip(trust_blend(observed, image, uncertainty.covariance), 0.0, 1.0)
-        timings["uncertainty"] = time.perf_counter() - start
     return DeblurResult(image, estimate, kernel, FrameStatus.DEBLURRED, timings,
                         edge_agreement=edge_scores(events, frame, image, t0, t1),
                         selection=selection, uncertainty=uncertainty)
@@ -275,19 +281,9 @@ def without_column_offsets(frame: np.ndarray, offsets: np.ndarray | None = None)
     return remove_column_offsets(frame, estimate_column_offsets(luminance(frame)) if offsets is None else offsets)
 
 
-def uses_trust(config: DeblurConfig) -> bool:
-    """Whether `deblur` weighs the restoration by the kernel's uncertainty (`trust_blend`)."""
+def uses_uncertainty(config: DeblurConfig) -> bool:
+    """Whether `deblur` deconvolves with draws of the kernel (`_uncertainty.py`)."""
     return config.kernel_uncertainty != "off" or config.length_uncertainty > 0.0
-
-
-def frame_uncertainty(events: Events, t_begin: float, t_end: float, estimate: KernelEstimate,
-                      config: DeblurConfig, min_length: int | None = None) -> KernelUncertainty:
-    """`estimate_uncertainty` of a translation estimate with `config`'s settings, on the
-    frame's pixel grid (exposure on the event clock, s)."""
-    unc = estimate_uncertainty(events, t_begin, t_end, estimate, config=config.kernel,
-                               split_half=config.kernel_uncertainty == "events",
-                               length_fraction=config.length_uncertainty, min_length=min_length)
-    return unc if config.frame_scale == 1.0 else unc.scaled(config.frame_scale)
 
 
 def uses_edge_prior(config: DeblurConfig) -> bool:
@@ -359,7 +355,7 @@ def deblur_batch(
         config=config.kernel, devices=devices, batch_size=batch_size, min_length=min_length,
     )
     results: list[DeblurResult | None] = [None] * len(items)
-    kernels = {}
+    kernels, uncertainties, samples = {}, {}, {}
     for i, est in enumerate(estimates):
         timings = {f"kernel_{k}": v for k, v in est.timings.items()}
         if not est.motion:
@@ -368,6 +364,15 @@ def deblur_batch(
         kernel = est.kernel
         if config.frame_scale != 1.0:
             kernel = rasterise_kernel(est.trajectory.displacements * config.frame_scale)
+        if uses_uncertainty(config):
+            start = time.perf_counter()
+            ev, _, t_begin, t_end = items[i]
+            uncertainties[i] = estimate_uncertainty(
+                ev, float(t_begin) - off, float(t_end) - off, est, config=config.kernel,
+                split_half=config.kernel_uncertainty == "events", length_fraction=config.length_uncertainty,
+                min_length=min_length)
+            kernel, samples[i] = uncertainties[i].kernels(config.frame_scale)
+            timings["uncertainty"] = time.perf_counter() - start
         kernels[i] = (kernel, timings)
     by_shape: dict[tuple, list[int]] = {}
     for i in kernels:
@@ -386,6 +391,7 @@ def deblur_batch(
                 observed, [kernels[i][0] for i in part],
                 method=config.deconv, devices=devices,
                 batch_size=batch_size, edges=edges,
+                kernel_samples=[samples[i] for i in part] if samples else None,
             )
             elapsed = time.perf_counter() - t0
             for j, i in enumerate(part):
@@ -393,15 +399,9 @@ def deblur_batch(
                 timings.update(deconvolve=elapsed / len(part), deconvolve_batch=elapsed)
                 events, _, t_begin, t_end = items[i]
                 t0, t1 = float(t_begin) - off, float(t_end) - off
-                image, uncertainty = images[j], None
-                if uses_trust(config):
-                    start = time.perf_counter()
-                    uncertainty = frame_uncertainty(events, t0, t1, estimates[i], config, min_length)
-                    image = np.clip(trust_blend(observed[j], image, uncertainty.covariance), 0.0, 1.0)
-                    timings["uncertainty"] = time.perf_counter() - start
-                results[i] = DeblurResult(image, estimates[i], kernel, FrameStatus.DEBLURRED, timings,
-                                          edge_agreement=edge_scores(events, frames[i], image, t0, t1),
-                                          uncertainty=uncertainty)
+                results[i] = DeblurResult(images[j], estimates[i], kernel, FrameStatus.DEBLURRED, timings,
+                                          edge_agreement=edge_scores(events, frames[i], images[j], t0, t1),
+                                          uncertainty=uncertainties.get(i))
     return results
 
 

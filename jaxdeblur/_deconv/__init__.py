@@ -182,6 +182,30 @@ def with_edges(method: AbstractDeconvolver, edges, frame_shape: tuple[int, int])
     return dataclasses.replace(method, edges=jnp.asarray(e))
 
 
+def with_kernel_samples(method: AbstractDeconvolver, samples, side: int) -> AbstractDeconvolver:
+    """`method` holding the draws `samples` (`[s, k, k]`, odd sides up to `side`) of an
+    uncertain kernel, each normalised and zero-padded (centred) to `side`; unchanged when
+    `samples` is `None`. `InputError` for a method other than Cho or a bad draw."""
+    if samples is None:
+        return method
+    if not isinstance(method, Cho):
+        raise InputError(f"kernel_samples: only Cho takes an uncertain kernel, not {type(method).__name__}")
+    draws = list(samples)
+    if not draws:
+        raise InputError("kernel_samples: no draws")
+    out = []
+    for i, k in enumerate(draws):
+        try:
+            k = check_kernel(k)
+        except InputError as e:
+            raise InputError(f"kernel_samples[{i}]: {str(e).removeprefix('kernel: ')}") from None
+        if max(k.shape) > side:
+            raise InputError(f"kernel_samples[{i}]: {k.shape} is larger than the kernel's padded {side}x{side}")
+        pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
+        out.append(np.pad(k, ((pr, pr), (pc, pc))))
+    return dataclasses.replace(method, kernel_samples=jnp.asarray(np.stack(out).astype(np.float32)))
+
+
 def pad_kernel(k: np.ndarray, frame_shape) -> np.ndarray:
     """`[s, s]` float32: `k` zero-padded (centred) to the largest odd side `s` its FFT grid for
     a `frame_shape = (h, w)` frame allows, so kernels of nearby sizes share one program."""
@@ -197,6 +221,7 @@ def deconvolve(
     method: AbstractDeconvolver | str | None = None,
     config: DeconvConfig | None = None,
     edges: Float[ArrayLike, "h w"] | None = None,
+    kernel_samples: Float[ArrayLike, "s k k"] | None = None,
 ) -> Float[Array, "h w *c"]:
     """Non-blind deconvolution of a blurred frame with a known blur kernel.
 
@@ -217,6 +242,11 @@ def deconvolve(
             ...: the same classes as `Cho`, ...); `None` for the defaults.
         edges: `[h, w]` edge map in `[0, 1]` for Cho's event edge prior (`Cho(edge_prior=...)`,
             `event_edge_map`); `None`: the plain prior.
+        kernel_samples: `[s, k', k']` equally likely draws of an uncertain kernel (Cho only;
+            odd sides no larger than `kernel`'s, which then sets the grid and the noise
+            estimate): the data term becomes the expected misfit over the draws, the blur
+            their mean plus their spectral variance (`_deconv/_cho.py`;
+            docs/algorithms.md#do-no-harm). `None`: `kernel` is exact.
 
     Returns:
         `[h, w]` or `[h, w, c]` float32 in `[0, 1]`: the sharp frame at mid-exposure.
@@ -228,4 +258,5 @@ def deconvolve(
     img = as_float_image(image, "image")
     k = pad_kernel(check_kernel(kernel), img.shape[:2])
     method = with_edges(method.resolve(lambda: estimate_noise(img, k)), edges, img.shape[:2])
+    method = with_kernel_samples(method, kernel_samples, k.shape[0])
     return solve_frame(jnp.asarray(img), jnp.asarray(k), method)

@@ -82,6 +82,7 @@ class Cho(AbstractDeconvolver):
     outliers: bool = eqx.field(default=True, static=True)
     edge_prior: Float[Array, ""] = eqx.field(default=0.0, converter=as_scalar)
     edges: Float[Array, "h w"] | None = None
+    kernel_samples: Float[Array, "s k k"] | None = None
 
     @classmethod
     def fast(cls) -> "Cho":
@@ -162,9 +163,14 @@ def edge_scale(edges: Float[Array, "h w"], beta: Float[Array, ""], geom: _fft.Ge
 
 
 class UniformBlur(NamedTuple):
-    """One kernel for the whole latent grid (its OTF): the blur operator of `em_solve`."""
+    """One kernel for the whole latent grid (its OTF): the blur operator of `em_solve`.
+
+    With `variance` (`E|K|^2 - |E K|^2` over draws of an uncertain kernel, `otf` their mean
+    `E K`), the M-step's data term is the expected misfit `E sum (K x - b)^2`: the mean kernel's
+    misfit plus `variance |X|^2`, a Tikhonov term exactly where the draws disagree."""
 
     otf: Complex[Array, "H W//2+1"]
+    variance: Float[Array, "H W//2+1"] | None = None
 
     def forward(self, p: Float[Array, "H W"], pf: Complex[Array, "H W//2+1"]) -> Float[Array, "H W"]:
         """The blurred latent `k * p` (given `p` and its spectrum `pf`)."""
@@ -195,6 +201,10 @@ def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
     approx = jnp.mean(data_w) * op.power()
     for (_, _, wmap), power in zip(terms, powers):
         approx = approx + lam * jnp.mean(wmap) * power
+    # the kernel's variance weighs the misfit of the frame's pixels: their share of the grid
+    spread = None if getattr(op, "variance", None) is None else jnp.mean(data_w) * op.variance
+    if spread is not None:
+        approx = approx + spread
     inv_precond = 1.0 / jnp.maximum(approx, 1e-12)
     stencil = _linalg.weighted_stencil([lam * wmap for _, _, wmap in terms])
 
@@ -202,7 +212,8 @@ def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
         p = jnp.fft.irfft2(pf, s=shape)
         blurred = op.forward(p, pf)
         prior = _linalg.apply_stencil(p, stencil)
-        return op.adjoint_spectrum(data_w * blurred) + jnp.fft.rfft2(prior)
+        out = op.adjoint_spectrum(data_w * blurred) + jnp.fft.rfft2(prior)
+        return out if spread is None else out + spread * pf
 
     return _linalg.pcg_fourier(apply_a, b, xf0, inv_precond, weights, iterations)
 
@@ -210,9 +221,16 @@ def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
 def cho_latent(
     y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: Cho
 ) -> Float[Array, "H W"]:
-    """The enlarged latent grid (unclipped) for one channel; `cfg.lam`, `cfg.sigma` resolved."""
-    geom, otf, mask = _fft.problem(y, kernel)
-    return em_solve(y, geom, mask, UniformBlur(otf), cfg)
+    """The enlarged latent grid (unclipped) for one channel; `cfg.lam`, `cfg.sigma` resolved.
+    With `cfg.kernel_samples` the blur is their mean and their OTF variance joins the data term."""
+    if cfg.kernel_samples is None:
+        geom, otf, mask = _fft.problem(y, kernel)
+        return em_solve(y, geom, mask, UniformBlur(otf), cfg)
+    geom, _, mask = _fft.problem(y, kernel)
+    otfs = jax.vmap(lambda k: _fft.psf_to_otf(k, geom.latent))(cfg.kernel_samples)
+    mean = jnp.mean(otfs, axis=0)
+    variance = jnp.maximum(jnp.mean(jnp.abs(otfs) ** 2, axis=0) - jnp.abs(mean) ** 2, 0.0)
+    return em_solve(y, geom, mask, UniformBlur(mean, variance), cfg)
 
 
 def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H W"], op,
