@@ -171,10 +171,10 @@ def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
 
 
 def test_halves_of_a_turning_camera_disagree_on_the_kernel(roll_scene):
-    """The split-half uncertainty of the one-kernel estimate (`_trust.estimate_uncertainty`): the
+    """The split-half uncertainty of the one-kernel estimate (`_uncertainty.estimate_uncertainty`): the
     halves of a rolling camera's sensor see different blur (a uniform blur's agree to 0.08 px:
-    tests/test_trust.py)."""
-    from jaxdeblur._trust import estimate_uncertainty
+    tests/test_uncertainty.py)."""
+    from jaxdeblur._uncertainty import estimate_uncertainty
 
     sim = roll_scene
     est = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end)

@@ -124,36 +124,37 @@ def test_deblur_removes_column_offsets_when_asked(scene):
         DeblurConfig(column_noise="yes")
 
 
-def test_deblur_with_kernel_uncertainty_blends_the_restoration_by_it(scene, result):
-    """`DeblurConfig(kernel_uncertainty="events", length_uncertainty=f)`: the same estimate and
-    deconvolution, then `trust_blend` by the split-half plus length covariance; `deblur_batch`
-    gives the same frame; the report carries the covariance."""
-    from jaxdeblur import InputError, deblur_batch
-    from jaxdeblur._trust import estimate_uncertainty, trust_blend
+def test_deblur_with_kernel_uncertainty_deconvolves_with_the_kernels_draws(scene, result):
+    """`DeblurConfig(kernel_uncertainty="events", length_uncertainty=f)`: the same estimate, its
+    split-half and length-prior draws, and Cho with them (`deconvolve(..., kernel_samples=)`);
+    `deblur_batch` gives the same frame; the report carries the uncertainty."""
+    from jaxdeblur import InputError, deblur_batch, deconvolve
+    from jaxdeblur._uncertainty import estimate_uncertainty
     from jaxdeblur.pipeline import report
 
     config = DeblurConfig(kernel_uncertainty="events", length_uncertainty=0.05)
     out = deblur(scene.events, scene.blurred, scene.t_begin, scene.t_end, config=config)
-    np.testing.assert_array_equal(out.kernel, result.kernel)
     unc = estimate_uncertainty(scene.events, scene.t_begin, scene.t_end, result.kernel_estimate,
                                config=config.kernel, split_half=True, length_fraction=0.05)
-    np.testing.assert_allclose(out.uncertainty.covariance, unc.covariance, rtol=1e-6)
-    np.testing.assert_allclose(out.image, np.clip(trust_blend(scene.blurred, result.image, unc.covariance), 0, 1),
-                               atol=1e-6)
-    assert out.uncertainty.splits == ("left/right", "top/bottom") and "uncertainty" in out.timings
-    # the length prior dominates here: about 0.05 of the trajectory's rms, against 0.1 px split-half
-    assert 0.3 < out.uncertainty.rms_px < 1.0  # measured 0.46 px
+    mean, draws = unc.kernels()
+    np.testing.assert_allclose(out.kernel, mean, atol=1e-7)
+    np.testing.assert_array_equal(out.image, np.asarray(deconvolve(scene.blurred, mean, kernel_samples=draws)))
+    assert out.uncertainty.splits == ("left/right", "top/bottom") and out.uncertainty.n_draws == 20
+    assert "uncertainty" in out.timings
     batch = deblur_batch([(scene.events, scene.blurred, scene.t_begin, scene.t_end)], config=config)[0]
     np.testing.assert_allclose(batch.image, out.image, atol=2e-4)  # batched Cho against one frame, as tests/test_batch.py
     rep = report(out, t_begin=scene.t_begin, t_end=scene.t_end, config=config, inputs={})
     assert rep["parameters"]["kernel_uncertainty"] == "events" and rep["parameters"]["length_uncertainty"] == 0.05
     assert rep["kernel_uncertainty"]["rms_px"] == pytest.approx(out.uncertainty.rms_px)
+    assert rep["kernel_uncertainty"]["draws"] == 20
     assert "kernel_uncertainty" not in report(result, t_begin=scene.t_begin, t_end=scene.t_end,
                                               config=DeblurConfig(), inputs={})
     with pytest.raises(InputError, match="kernel uncertainty"):
         DeblurConfig(kernel_uncertainty="yes")
     with pytest.raises(InputError, match="length uncertainty"):
         DeblurConfig(length_uncertainty=float("nan"))
+    with pytest.raises(InputError, match="Cho's data term"):
+        DeblurConfig(length_uncertainty=0.1, deconv="wiener")
 
 
 @pytest.fixture(scope="module")

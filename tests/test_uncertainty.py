@@ -1,96 +1,34 @@
-"""The trust blend (`_trust.py`): the Gaussian low-pass of the restoration's change against
-explicit references, the covariances it is fed, and that it keeps a wrong kernel's restoration
-above its input where plain Cho falls below."""
+"""A kernel known only as draws (`_uncertainty.py`, `deconvolve(..., kernel_samples=)`): Cho's
+expected misfit against numpy, the draws against the covariances they stand for, and that they
+keep a wrong kernel's restoration above its input where plain Cho falls below."""
 
 import types
 
 import numpy as np
 import pytest
-import scipy.ndimage
 
 import jaxdeblur as jd
+from jaxdeblur._deconv._cho import uncertain_blur
 from jaxdeblur._errors import InputError
 from jaxdeblur._estimate import Trajectory
 from jaxdeblur._kernel import rasterise_kernel
-from jaxdeblur._trust import (estimate_uncertainty, length_covariance, sensor_halves,
-                              split_half_covariance, trust_blend)
+from jaxdeblur._uncertainty import (LENGTH_NODES, KernelUncertainty, estimate_uncertainty, length_covariance,
+                                    sensor_halves, split_half_errors)
 
 
-def test_trust_blend_is_the_identity_without_uncertainty_and_a_gaussian_of_the_change_with_it():
+def test_uncertain_blur_is_the_draws_mean_otf_and_its_variance():
     rng = np.random.default_rng(0)
-    frame = rng.random((40, 56)).astype(np.float32)
-    # a smooth change: the sampled Gaussian (scipy's) and the FFT's sampled transfer function
-    # then agree; on white noise they differ at the highest frequencies
-    restored = (frame + scipy.ndimage.gaussian_filter(rng.normal(0.0, 1.0, frame.shape), 1.5)).astype(np.float32)
-    np.testing.assert_array_equal(trust_blend(frame, restored, np.zeros((2, 2))), restored)
-    # isotropic and axis-aligned: scipy's Gaussian filter of the change, mirrored at the border
-    # (its "reflect" is np.pad's "symmetric")
-    for sx, sy in ((1.5, 1.5), (2.0, 0.7)):
-        ref = frame + scipy.ndimage.gaussian_filter(restored - frame, (sy, sx), mode="reflect", truncate=6.0)
-        out = trust_blend(frame, restored, np.diag([sx**2, sy**2]))
-        np.testing.assert_allclose(out, ref, atol=2e-3 * np.abs(restored - frame).max())
-    # colour frames blend each channel alike
-    rgb = np.stack([frame, frame * 0.5, frame * 0.25], -1)
-    rgb_restored = np.stack([restored, restored * 0.5, restored * 0.25], -1)
-    out = trust_blend(rgb, rgb_restored, np.diag([1.0, 1.0]))
-    np.testing.assert_allclose(out[..., 1], trust_blend(frame * 0.5, restored * 0.5, np.diag([1.0, 1.0])), atol=1e-6)
-
-
-def test_trust_blend_of_a_correlated_covariance_is_the_rotated_gaussian():
-    """A covariance along the diagonal: a Gaussian blob (covariance B) comes out as the Gaussian
-    of covariance `cov + B` (Gaussians convolve by adding covariances), spread along x = y."""
-    yy, xx = np.mgrid[-30:31, -30:31]
-
-    def gaussian(c):
-        inv = np.linalg.inv(c)
-        g = np.exp(-0.5 * (inv[0, 0] * xx**2 + 2 * inv[0, 1] * xx * yy + inv[1, 1] * yy**2))
-        return g / g.sum()
-
-    blob = 2.25 * np.eye(2)
-    cov = np.array([[4.0, 3.6], [3.6, 4.0]])
-    change = gaussian(blob).astype(np.float32)
-    out = trust_blend(np.zeros_like(change), change, cov)
-    ref = gaussian(cov + blob)
-    np.testing.assert_allclose(out, ref, atol=1e-3 * ref.max())
-    assert out[35, 35] > 20 * out[35, 25]  # spread along x = y, not across it
-
-
-def test_trust_blend_refuses_bad_covariances():
-    f = np.zeros((8, 8), np.float32)
-    with pytest.raises(InputError, match="positive semi-definite"):
-        trust_blend(f, f, np.array([[1.0, 0.0], [0.0, -1.0]]))
-    with pytest.raises(InputError, match="covariance"):
-        trust_blend(f, f, np.eye(3))
-    with pytest.raises(InputError, match="frame"):
-        trust_blend(f, np.zeros((8, 9), np.float32), np.eye(2))
-
-
-def fake_estimate(d, times, motion=True):
-    return types.SimpleNamespace(motion=motion, trajectory=Trajectory(times, d))
-
-
-def test_split_half_covariance_is_a_quarter_of_the_halves_disagreement():
-    t = np.linspace(0.0, 0.04, 101)
-    a = np.stack([100 * (t - 0.02), np.zeros_like(t)], 1)
-    b = np.stack([120 * (t - 0.02), 40 * (t - 0.02)], 1)
-    diff = a - b
-    expected = diff.T @ diff / len(t) / 4.0
-    cov, used = split_half_covariance([("left/right", fake_estimate(a, t), fake_estimate(b, t))], t)
-    np.testing.assert_allclose(cov, expected, rtol=1e-12)
-    assert used == ("left/right",)
-    # a split whose half shows no motion counts for nothing; averaged over the splits that count
-    cov, used = split_half_covariance([("left/right", fake_estimate(a, t), fake_estimate(b, t)),
-                                       ("top/bottom", fake_estimate(a, t), fake_estimate(a * 0, t, motion=False))], t)
-    np.testing.assert_allclose(cov, expected, rtol=1e-12)
-    assert used == ("left/right",)
-    cov, used = split_half_covariance([("top/bottom", fake_estimate(a, t), fake_estimate(a, t, motion=False))], t)
-    assert used == () and not cov.any()
-
-
-def test_length_covariance_is_the_scaled_trajectorys_error():
-    d = np.random.default_rng(1).normal(size=(50, 2))
-    err = 0.1 * d  # the trajectory 10 % too long
-    np.testing.assert_allclose(length_covariance(d, 0.1), err.T @ err / len(d), rtol=1e-12)
+    draws = rng.random((6, 5, 5)).astype(np.float32)
+    draws /= draws.sum(axis=(1, 2), keepdims=True)
+    op = uncertain_blur(draws, (16, 20))
+    ref = []
+    for k in draws:
+        padded = np.zeros((16, 20))
+        padded[:5, :5] = k
+        ref.append(np.fft.rfft2(np.roll(padded, (-2, -2), axis=(0, 1))))
+    ref = np.stack(ref)
+    np.testing.assert_allclose(np.asarray(op.otf), ref.mean(0), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(op.variance), np.var(ref, axis=0), atol=1e-6)  # E|K - E K|^2
 
 
 @pytest.fixture(scope="module")
@@ -98,23 +36,70 @@ def scene():
     return jd.simulate("camera", "circle", blur_length=30.0, seed=5)
 
 
-def test_the_blend_lifts_a_too_long_kernels_restoration_to_the_input(scene):
-    """Cho with the true trajectory 25 % too long falls 2.3 dB below the input. Blended with the
-    covariance of that error it comes back to about the input; the Gaussian phase model
-    underrates ringing, and 2.25 times that covariance keeps it above the input. A tiny
-    uncertainty leaves the true kernel's restoration within 0.1 dB."""
+def test_identical_draws_are_plain_cho(scene):
+    k = scene.kernel
+    plain = np.asarray(jd.deconvolve(scene.blurred, k))
+    same = np.asarray(jd.deconvolve(scene.blurred, k, kernel_samples=np.stack([k, k, k])))
+    np.testing.assert_allclose(same, plain, atol=1e-4)  # measured 6.6e-5: another program's float32 rounding
+
+
+def test_draws_keep_a_too_long_kernels_restoration_above_the_input(scene):
+    """Cho with the true trajectory 25 % too long falls below the input; with draws of that
+    trajectory's length uncertain by 25 % it restores above the input."""
     t = np.linspace(scene.t_begin, scene.t_end, 2049)
     d = scene.displacement(t) - scene.displacement(np.array([0.5 * (scene.t_begin + scene.t_end)]))
     frame = scene.blurred
     p_in = jd.psnr(scene.sharp, frame)
-    wrong = np.clip(np.asarray(jd.deconvolve(frame, rasterise_kernel(1.25 * d))), 0, 1)
-    p_wrong = jd.psnr(scene.sharp, wrong)
-    assert p_wrong < p_in - 1.5  # measured -2.32 dB
-    assert jd.psnr(scene.sharp, trust_blend(frame, wrong, length_covariance(d, 0.25))) > p_wrong + 2.0  # measured -0.06
-    assert jd.psnr(scene.sharp, trust_blend(frame, wrong, 2.25 * length_covariance(d, 0.25))) > p_in + 0.5  # measured +0.92
-    right = np.clip(np.asarray(jd.deconvolve(frame, scene.kernel)), 0, 1)
-    tiny = trust_blend(frame, right, length_covariance(d, 0.005))
-    assert jd.psnr(scene.sharp, tiny) > jd.psnr(scene.sharp, right) - 0.1  # measured -0.01
+    wrong = np.asarray(jd.deconvolve(frame, rasterise_kernel(1.25 * d)))
+    assert jd.psnr(scene.sharp, wrong) < p_in - 1.5  # measured -2.32 dB
+    unc = KernelUncertainty(1.25 * d, np.zeros((1, len(d), 2)), 0.25)
+    mean, draws = unc.kernels()
+    safe = np.asarray(jd.deconvolve(frame, mean, kernel_samples=draws))
+    assert jd.psnr(scene.sharp, safe) > p_in + 1.0  # measured +2.10 dB
+
+
+def test_draws_stand_for_the_split_half_and_length_covariances():
+    rng = np.random.default_rng(2)
+    d = np.cumsum(rng.normal(size=(64, 2)), axis=0)
+    d -= d[32]
+    half = rng.normal(scale=0.3, size=(2, 64, 2))
+    e = np.stack([half[0], -half[0], half[1], -half[1]])
+    unc = KernelUncertainty(d, e, 0.1, ("left/right", "top/bottom"))
+    draws = unc.draws()
+    assert draws.shape == (len(LENGTH_NODES) * 4, 64, 2) and unc.n_draws == 20
+    err = (draws - d[None]).reshape(-1, 2)
+    np.testing.assert_allclose(err.T @ err / len(err), unc.split_half + unc.length, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(unc.length, length_covariance(d, 0.1))
+    np.testing.assert_allclose(LENGTH_NODES.mean(), 0.0, atol=1e-15)
+    np.testing.assert_allclose(np.mean(LENGTH_NODES**2), 1.0)
+    mean, kernels = unc.kernels()
+    assert kernels.shape[0] == 20 and mean.shape == kernels.shape[1:] and mean.shape[0] % 2 == 1
+    np.testing.assert_allclose(kernels.sum(axis=(1, 2)), 1.0, atol=1e-5)
+    report = unc.to_report()
+    assert report["draws"] == 20 and report["rms_px"] == pytest.approx(np.sqrt(np.trace(err.T @ err / len(err))))
+
+
+def fake_estimate(d, times, motion=True):
+    return types.SimpleNamespace(motion=motion, trajectory=Trajectory(times, d))
+
+
+def test_split_half_errors_are_half_the_halves_difference_either_way():
+    t = np.linspace(0.0, 0.04, 101)
+    a = np.stack([100 * (t - 0.02), np.zeros_like(t)], 1)
+    b = np.stack([120 * (t - 0.02), 40 * (t - 0.02)], 1)
+    e, used = split_half_errors([("left/right", fake_estimate(a, t), fake_estimate(b, t)),
+                                 ("top/bottom", fake_estimate(b, t), fake_estimate(a, t))], t)
+    assert used == ("left/right", "top/bottom") and e.shape == (4, 101, 2)
+    np.testing.assert_allclose(e[0], 0.5 * (a - b))
+    np.testing.assert_allclose(e[1], -0.5 * (a - b))
+    np.testing.assert_allclose(e[2], 0.5 * (b - a))
+    # a split whose half shows no motion is replaced by the one that counts; none: zeros
+    e, used = split_half_errors([("left/right", fake_estimate(a, t), fake_estimate(b, t)),
+                                 ("top/bottom", fake_estimate(a, t), fake_estimate(a, t, motion=False))], t)
+    assert used == ("left/right",)
+    np.testing.assert_allclose(e[2:], e[:2])
+    e, used = split_half_errors([("left/right", fake_estimate(a, t), fake_estimate(a, t, motion=False))], t)
+    assert used == () and e.shape == (4, 101, 2) and not e.any()
 
 
 def test_sensor_halves_split_the_events_by_position(scene):
@@ -126,15 +111,26 @@ def test_sensor_halves_split_the_events_by_position(scene):
     assert left.sensor_size == ev.sensor_size and np.all(np.diff(left.t) >= 0)
 
 
-def test_split_half_uncertainty_of_a_uniform_blur_is_a_fraction_of_a_pixel(scene):
+def test_split_half_errors_of_a_uniform_blur_are_a_fraction_of_a_pixel(scene):
     """Halves of a translating frame agree (a turning camera's do not: tests/test_field.py)."""
     est = jd.estimate_kernel(scene.events, scene.t_begin, scene.t_end)
     unc = estimate_uncertainty(scene.events, scene.t_begin, scene.t_end, est, config=jd.KernelConfig(),
                                split_half=True, length_fraction=0.1)
-    assert unc.splits == ("left/right", "top/bottom")
+    assert unc.splits == ("left/right", "top/bottom") and unc.n_draws == 20
     assert np.sqrt(np.trace(unc.split_half)) < 0.3  # measured 0.08 px
-    np.testing.assert_allclose(unc.length, length_covariance(est.trajectory.displacements, 0.1))
-    np.testing.assert_allclose(unc.covariance, unc.split_half + unc.length)
+    np.testing.assert_allclose(unc.trajectory, est.trajectory.displacements)
     with pytest.raises(InputError, match="length uncertainty"):
         estimate_uncertainty(scene.events, scene.t_begin, scene.t_end, est, config=jd.KernelConfig(),
                              split_half=False, length_fraction=-0.1)
+
+
+def test_bad_kernel_draws_are_refused(scene):
+    k = scene.kernel
+    with pytest.raises(InputError, match="only Cho"):
+        jd.deconvolve(scene.blurred, k, method="wiener", kernel_samples=[k])
+    with pytest.raises(InputError, match=r"kernel_samples\[1\]"):
+        jd.deconvolve(scene.blurred, k, kernel_samples=[k, -k])
+    with pytest.raises(InputError, match="larger"):
+        jd.deconvolve(scene.blurred, np.ones((3, 3)), kernel_samples=[np.pad(k, 40)])
+    with pytest.raises(InputError, match="no draws"):
+        jd.deconvolve(scene.blurred, k, kernel_samples=[])

@@ -165,7 +165,7 @@ def edge_scale(edges: Float[Array, "h w"], beta: Float[Array, ""], geom: _fft.Ge
 class UniformBlur(NamedTuple):
     """One kernel for the whole latent grid (its OTF): the blur operator of `em_solve`.
 
-    With `variance` (`E|K|^2 - |E K|^2` over draws of an uncertain kernel, `otf` their mean
+    With `variance` (`E|K - E K|^2` over draws of an uncertain kernel, `otf` their mean
     `E K`), the M-step's data term is the expected misfit `E sum (K x - b)^2`: the mean kernel's
     misfit plus `variance |X|^2`, a Tikhonov term exactly where the draws disagree."""
 
@@ -213,7 +213,7 @@ def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
         blurred = op.forward(p, pf)
         prior = _linalg.apply_stencil(p, stencil)
         out = op.adjoint_spectrum(data_w * blurred) + jnp.fft.rfft2(prior)
-        return out if spread is None else out + spread * pf
+        return out if spread is None else out + spread.astype(pf.dtype) * pf
 
     return _linalg.pcg_fourier(apply_a, b, xf0, inv_precond, weights, iterations)
 
@@ -227,10 +227,15 @@ def cho_latent(
         geom, otf, mask = _fft.problem(y, kernel)
         return em_solve(y, geom, mask, UniformBlur(otf), cfg)
     geom, _, mask = _fft.problem(y, kernel)
-    otfs = jax.vmap(lambda k: _fft.psf_to_otf(k, geom.latent))(cfg.kernel_samples)
+    return em_solve(y, geom, mask, uncertain_blur(cfg.kernel_samples, geom.latent), cfg)
+
+
+def uncertain_blur(samples: Float[Array, "s k k"], latent: tuple[int, int]) -> UniformBlur:
+    """The blur of equally likely kernel draws on the `latent` grid: their mean OTF `E K` and
+    its variance `E|K - E K|^2` (so identical draws give exactly plain Cho's problem)."""
+    otfs = jax.vmap(lambda k: _fft.psf_to_otf(k, latent))(samples)
     mean = jnp.mean(otfs, axis=0)
-    variance = jnp.maximum(jnp.mean(jnp.abs(otfs) ** 2, axis=0) - jnp.abs(mean) ** 2, 0.0)
-    return em_solve(y, geom, mask, UniformBlur(mean, variance), cfg)
+    return UniformBlur(mean, jnp.mean(jnp.abs(otfs - mean) ** 2, axis=0))
 
 
 def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H W"], op,
