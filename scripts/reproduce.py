@@ -73,6 +73,10 @@ BENCHMARKS = {
                          ["benchmarks/aps_noise.py", "--suite", "tuning", "--quick"], ["aps_noise_tuning.json"]),
     "aps_noise": (["benchmarks/aps_noise.py", "--suite", "held_out"],
                   ["benchmarks/aps_noise.py", "--suite", "held_out", "--quick"], ["aps_noise_held_out.json"]),
+    "do_no_harm_tuning": (["benchmarks/do_no_harm.py", "--suite", "tuning"],
+                          ["benchmarks/do_no_harm.py", "--suite", "tuning", "--quick"], ["do_no_harm_tuning.json"]),
+    "do_no_harm": (["benchmarks/do_no_harm.py", "--suite", "held_out"],
+                   ["benchmarks/do_no_harm.py", "--suite", "held_out", "--quick"], ["do_no_harm_held_out.json"]),
     "field_deconv_tuning": (["benchmarks/field_deconv.py", "--suite", "tuning"],
                             ["benchmarks/field_deconv.py", "--suite", "tuning", "--scene", "camera/shake"],
                             ["field_deconv_tuning.json"]),
@@ -456,6 +460,62 @@ def row_aps_noise(quick):
             + "; ".join(parts), [provenance(held), provenance(tuning)])
 
 
+def do_no_harm_choice(summary: dict) -> tuple[str | None, str | None]:
+    """The tuning suite's choices by the rules of
+    docs/calibration.md#do-no-harm-cho-with-draws-of-an-uncertain-kernel: the default candidate
+    (at most 0.1 dB mean and 0.3 dB worst lost with the true kernel on clean frames, fewer
+    restorations below the input than plain Cho; the fewest wins) or None, and the recommended
+    length prior (the smallest `f` alone leaving no wrong kernel below the input) or None."""
+    plain = summary["plain"]["below_input"]
+    ok = [n for n, e in summary.items() if n not in ("plain", "oracle") and e["clean/true"]["mean_change"] >= -0.1
+          and e["clean/true"]["worst_change"] >= -0.3 and e["below_input"] < plain]
+    default = min(ok, key=lambda n: summary[n]["below_input"]) if ok else None
+    alone = sorted((n for n in summary if n.startswith("no split")), key=lambda n: float(n.split("f=")[1]))
+    recommended = next((n for n in alone if summary[n]["clean/wrong"]["below_input"] == 0), None)
+    return default, recommended
+
+
+def row_do_no_harm(quick):
+    tuning, held = load("do_no_harm_tuning.json", quick), load("do_no_harm_held_out.json", quick)
+    if not tuning or not held:
+        return None
+    default, rec = do_no_harm_choice(tuning["summary"])
+
+    def cells(s, name):
+        e, p = s[name], s["plain"]
+        w = e["clean/wrong"]
+        return (f"wrong kernels {w['below_input']} of {w['n']} below the input (plain Cho {p['clean/wrong']['below_input']}; "
+                f"worst {w['worst_gain']:+.2f} dB, plain {p['clean/wrong']['worst_gain']:+.2f}), true kernel clean "
+                f"{e['clean/true']['mean_change']:+.2f} (worst {e['clean/true']['worst_change']:+.2f}) and noisy "
+                f"{e['noisy/true']['mean_change']:+.2f}, estimated kernel clean {e['clean/estimated']['mean_change']:+.2f} "
+                f"and noisy {e['noisy/estimated']['mean_change']:+.2f}")
+
+    parts = []
+    for suite, d in (("held out (never tuned on)", held), ("tuning", tuning)):
+        s = d["summary"]
+        n = len({r["scene"] for r in d["rows"]})
+        line = f"{suite}, {n} scenes: " + (f"`{rec}`: " + cells(s, rec) + "; " if rec else "")
+        line += "split-half alone: " + cells(s, "split-half, f=0") + "; oracle (the true error as draws): " + cells(s, "oracle")
+        parts.append(line)
+    if default is None:
+        verdict = "default off (no setting keeps the true kernel within 0.1 dB on tuning's clean frames)"
+    else:
+        h = held["summary"][default]
+        on = (h["clean/true"]["mean_change"] >= -0.1 and h["clean/true"]["worst_change"] >= -0.3
+              and h["below_input"] < held["summary"]["plain"]["below_input"]
+              and h["clean/estimated"]["mean_change"] >= 0 and h["noisy/estimated"]["mean_change"] >= 0)
+        verdict = f"`{default}` {'on by default' if on else 'default off (held out fails the rule)'}"
+    rows = held["rows"]
+    split_x = statistics.median(r["split_s"] for r in rows) / statistics.median(r["kernel_s"] for r in rows)
+    cho_x = statistics.median(r["cho_draws_s"] for r in rows) / statistics.median(r["cho_s"] for r in rows)
+    return ("do no harm: Cho with draws of an uncertain kernel, `--kernel-uncertainty`, `--length-uncertainty` "
+            "(`do_no_harm_*.md`)",
+            f"{verdict}; recommended for kernels in doubt: {rec or 'none'} (chosen on tuning); PSNR change against "
+            "plain Cho, dB: " + "; ".join(parts)
+            + f"; time: split-half solves {split_x:.1f}x the kernel solve, Cho with draws {cho_x:.2f}x plain",
+            [provenance(held), provenance(tuning)])
+
+
 def row_rotation(quick):
     parts, prov = [], []
     for route in ("", "_joint"):
@@ -502,6 +562,7 @@ def row_rotation(quick):
 
 ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
         row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_edge_prior, row_aps_noise,
+        row_do_no_harm,
         row_rotation)
 
 
