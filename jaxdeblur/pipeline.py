@@ -41,6 +41,11 @@ COLUMN_NOISE = ("off", "remove")
 KERNEL_UNCERTAINTY = ("off", "events")
 
 
+def uses_uncertainty(config: "DeblurConfig") -> bool:
+    """Whether `deblur` deconvolves with draws of the kernel (`_uncertainty.py`)."""
+    return config.kernel_uncertainty != "off" or config.length_uncertainty > 0.0
+
+
 class DeblurConfig(eqx.Module):
     """Settings of `deblur`.
 
@@ -125,7 +130,7 @@ class DeblurConfig(eqx.Module):
             raise InputError(f"unknown kernel uncertainty {self.kernel_uncertainty!r}; choose one of {', '.join(KERNEL_UNCERTAINTY)}")
         if not (np.isfinite(self.length_uncertainty) and self.length_uncertainty >= 0.0):
             raise InputError(f"length uncertainty must be a finite fraction >= 0, got {self.length_uncertainty}")
-        if (self.kernel_uncertainty != "off" or self.length_uncertainty > 0.0) and not isinstance(self.deconv, Cho):
+        if uses_uncertainty(self) and not isinstance(self.deconv, Cho):
             raise InputError(f"a kernel's uncertainty enters Cho's data term; it does not go with {self.deconv.name}")
         if self.motion not in MOTIONS:
             raise InputError(f"unknown motion model {self.motion!r}; choose one of {', '.join(MOTIONS)}")
@@ -257,10 +262,7 @@ def deblur(
     uncertainty, samples = None, None
     if uses_uncertainty(config) and estimate.field is None:
         start = time.perf_counter()
-        uncertainty = estimate_uncertainty(events, t0, t1, estimate, config=config.kernel,
-                                           split_half=config.kernel_uncertainty == "events",
-                                           length_fraction=config.length_uncertainty, min_length=min_length)
-        kernel, samples = uncertainty.kernels(config.frame_scale)
+        uncertainty, kernel, samples = uncertain_kernel(events, t0, t1, estimate, config, min_length)
         timings["uncertainty"] = time.perf_counter() - start
     start = time.perf_counter()
     observed = without_column_offsets(frame, column_offsets) if config.column_noise == "remove" else frame
@@ -281,9 +283,14 @@ def without_column_offsets(frame: np.ndarray, offsets: np.ndarray | None = None)
     return remove_column_offsets(frame, estimate_column_offsets(luminance(frame)) if offsets is None else offsets)
 
 
-def uses_uncertainty(config: DeblurConfig) -> bool:
-    """Whether `deblur` deconvolves with draws of the kernel (`_uncertainty.py`)."""
-    return config.kernel_uncertainty != "off" or config.length_uncertainty > 0.0
+def uncertain_kernel(events: Events, t_begin: float, t_end: float, estimate: KernelEstimate,
+                     config: DeblurConfig, min_length: int | None) -> tuple[KernelUncertainty, np.ndarray, np.ndarray]:
+    """`estimate_uncertainty` of a translation estimate with `config`'s settings (exposure on the
+    event clock, s), with its mean kernel `[k, k]` and draws `[S, k, k]` on the frame's grid."""
+    unc = estimate_uncertainty(events, t_begin, t_end, estimate, config=config.kernel,
+                               split_half=config.kernel_uncertainty == "events",
+                               length_fraction=config.length_uncertainty, min_length=min_length)
+    return (unc, *unc.kernels(config.frame_scale))
 
 
 def uses_edge_prior(config: DeblurConfig) -> bool:
@@ -367,11 +374,8 @@ def deblur_batch(
         if uses_uncertainty(config):
             start = time.perf_counter()
             ev, _, t_begin, t_end = items[i]
-            uncertainties[i] = estimate_uncertainty(
-                ev, float(t_begin) - off, float(t_end) - off, est, config=config.kernel,
-                split_half=config.kernel_uncertainty == "events", length_fraction=config.length_uncertainty,
-                min_length=min_length)
-            kernel, samples[i] = uncertainties[i].kernels(config.frame_scale)
+            uncertainties[i], kernel, samples[i] = uncertain_kernel(ev, float(t_begin) - off, float(t_end) - off,
+                                                                    est, config, min_length)
             timings["uncertainty"] = time.perf_counter() - start
         kernels[i] = (kernel, timings)
     by_shape: dict[tuple, list[int]] = {}

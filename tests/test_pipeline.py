@@ -129,26 +129,30 @@ def test_deblur_with_kernel_uncertainty_deconvolves_with_the_kernels_draws(scene
     split-half and length-prior draws, and Cho with them (`deconvolve(..., kernel_samples=)`);
     `deblur_batch` gives the same frame; the report carries the uncertainty."""
     from jaxdeblur import InputError, deblur_batch, deconvolve
-    from jaxdeblur._uncertainty import estimate_uncertainty
     from jaxdeblur.pipeline import report
 
     config = DeblurConfig(kernel_uncertainty="events", length_uncertainty=0.05)
     out = deblur(scene.events, scene.blurred, scene.t_begin, scene.t_end, config=config)
-    unc = estimate_uncertainty(scene.events, scene.t_begin, scene.t_end, result.kernel_estimate,
-                               config=config.kernel, split_half=True, length_fraction=0.05)
+    unc = out.uncertainty
+    np.testing.assert_array_equal(unc.trajectory, result.kernel_estimate.trajectory.displacements)
+    assert unc.splits == ("left/right", "top/bottom") and unc.n_draws == 20 and unc.length_fraction == 0.05
+    # the halves of a uniform blur agree (a turning camera's do not: tests/test_field.py)
+    assert np.sqrt(np.trace(unc.split_half)) < 0.3  # measured 0.08 px
     mean, draws = unc.kernels()
-    np.testing.assert_allclose(out.kernel, mean, atol=1e-7)
+    np.testing.assert_array_equal(out.kernel, mean)
     np.testing.assert_array_equal(out.image, np.asarray(deconvolve(scene.blurred, mean, kernel_samples=draws)))
-    assert out.uncertainty.splits == ("left/right", "top/bottom") and out.uncertainty.n_draws == 20
     assert "uncertainty" in out.timings
-    batch = deblur_batch([(scene.events, scene.blurred, scene.t_begin, scene.t_end)], config=config)[0]
-    np.testing.assert_allclose(batch.image, out.image, atol=2e-4)  # batched Cho against one frame, as tests/test_batch.py
     rep = report(out, t_begin=scene.t_begin, t_end=scene.t_end, config=config, inputs={})
     assert rep["parameters"]["kernel_uncertainty"] == "events" and rep["parameters"]["length_uncertainty"] == 0.05
-    assert rep["kernel_uncertainty"]["rms_px"] == pytest.approx(out.uncertainty.rms_px)
-    assert rep["kernel_uncertainty"]["draws"] == 20
+    assert rep["kernel_uncertainty"]["rms_px"] == pytest.approx(unc.rms_px) and rep["kernel_uncertainty"]["draws"] == 20
     assert "kernel_uncertainty" not in report(result, t_begin=scene.t_begin, t_end=scene.t_end,
                                               config=DeblurConfig(), inputs={})
+    # the batched path builds the same draws (the length prior alone: no more half solves)
+    config = DeblurConfig(length_uncertainty=0.05)
+    one = deblur(scene.events, scene.blurred, scene.t_begin, scene.t_end, config=config)
+    batch = deblur_batch([(scene.events, scene.blurred, scene.t_begin, scene.t_end)], config=config)[0]
+    assert batch.uncertainty.n_draws == one.uncertainty.n_draws == 5
+    np.testing.assert_allclose(batch.image, one.image, atol=2e-4)  # batched Cho against one frame, as tests/test_batch.py
     with pytest.raises(InputError, match="kernel uncertainty"):
         DeblurConfig(kernel_uncertainty="yes")
     with pytest.raises(InputError, match="length uncertainty"):

@@ -111,17 +111,16 @@ def test_sensor_halves_split_the_events_by_position(scene):
     assert left.sensor_size == ev.sensor_size and np.all(np.diff(left.t) >= 0)
 
 
-def test_split_half_errors_of_a_uniform_blur_are_a_fraction_of_a_pixel(scene):
-    """Halves of a translating frame agree (a turning camera's do not: tests/test_field.py)."""
-    est = jd.estimate_kernel(scene.events, scene.t_begin, scene.t_end)
-    unc = estimate_uncertainty(scene.events, scene.t_begin, scene.t_end, est, config=jd.KernelConfig(),
-                               split_half=True, length_fraction=0.1)
-    assert unc.splits == ("left/right", "top/bottom") and unc.n_draws == 20
-    assert np.sqrt(np.trace(unc.split_half)) < 0.3  # measured 0.08 px
-    np.testing.assert_allclose(unc.trajectory, est.trajectory.displacements)
+def test_estimate_uncertainty_without_the_split_half_is_the_length_prior_alone():
+    """(The split-half errors of a real estimate: tests/test_pipeline.py, tests/test_field.py.)"""
+    t = np.linspace(0.0, 0.04, 33)
+    d = np.stack([200 * (t - 0.02), 50 * (t - 0.02)], 1)
+    est = fake_estimate(d, t)
+    unc = estimate_uncertainty(None, 0.0, 0.04, est, config=jd.KernelConfig(), split_half=False, length_fraction=0.1)
+    assert unc.n_draws == 5 and unc.splits == () and not unc.perturbations.any()
+    np.testing.assert_allclose(unc.draws()[:, -1], d[-1] * (1 + 0.1 * LENGTH_NODES)[:, None])
     with pytest.raises(InputError, match="length uncertainty"):
-        estimate_uncertainty(scene.events, scene.t_begin, scene.t_end, est, config=jd.KernelConfig(),
-                             split_half=False, length_fraction=-0.1)
+        estimate_uncertainty(None, 0.0, 0.04, est, config=jd.KernelConfig(), split_half=False, length_fraction=-0.1)
 
 
 def test_bad_kernel_draws_are_refused(scene):
