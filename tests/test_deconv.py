@@ -217,7 +217,7 @@ def test_public_names_and_signature():
                  "HyperLaplacian", "Wiener", "RichardsonLucy"):
         assert hasattr(jaxdeblur, name)
     params = inspect.signature(deconvolve).parameters
-    assert [p for p in params if params[p].kind is inspect.Parameter.KEYWORD_ONLY] == ["method", "config", "edges"]
+    assert [p for p in params if params[p].kind is inspect.Parameter.KEYWORD_ONLY] == ["method", "config", "edges", "kernel_samples"]
 
 
 def test_bad_inputs():

@@ -147,12 +147,9 @@ def test_deblur_with_kernel_uncertainty_deconvolves_with_the_kernels_draws(scene
     assert rep["kernel_uncertainty"]["rms_px"] == pytest.approx(unc.rms_px) and rep["kernel_uncertainty"]["draws"] == 20
     assert "kernel_uncertainty" not in report(result, t_begin=scene.t_begin, t_end=scene.t_end,
                                               config=DeblurConfig(), inputs={})
-    # the batched path builds the same draws (the length prior alone: no more half solves)
-    config = DeblurConfig(length_uncertainty=0.05)
-    one = deblur(scene.events, scene.blurred, scene.t_begin, scene.t_end, config=config)
     batch = deblur_batch([(scene.events, scene.blurred, scene.t_begin, scene.t_end)], config=config)[0]
-    assert batch.uncertainty.n_draws == one.uncertainty.n_draws == 5
-    np.testing.assert_allclose(batch.image, one.image, atol=2e-4)  # batched Cho against one frame, as tests/test_batch.py
+    np.testing.assert_allclose(batch.uncertainty.perturbations, unc.perturbations, atol=1e-9)
+    np.testing.assert_allclose(batch.image, out.image, atol=2e-4)  # batched Cho against one frame, as tests/test_batch.py
     with pytest.raises(InputError, match="kernel uncertainty"):
         DeblurConfig(kernel_uncertainty="yes")
     with pytest.raises(InputError, match="length uncertainty"):
