@@ -487,8 +487,10 @@ def row_do_no_harm(quick):
         return (f"wrong kernels {w['below_input']} of {w['n']} below the input (plain Cho {p['clean/wrong']['below_input']}; "
                 f"worst {w['worst_gain']:+.2f} dB, plain {p['clean/wrong']['worst_gain']:+.2f}), true kernel clean "
                 f"{e['clean/true']['mean_change']:+.2f} (worst {e['clean/true']['worst_change']:+.2f}) and noisy "
-                f"{e['noisy/true']['mean_change']:+.2f}, estimated kernel clean {e['clean/estimated']['mean_change']:+.2f} "
-                f"and noisy {e['noisy/estimated']['mean_change']:+.2f}")
+                f"{e['noisy/true']['mean_change']:+.2f}, estimated kernel " + ", ".join(
+                    f"{f} {e[f + '/estimated']['mean_change']:+.2f} (worst gain over the input "
+                    f"{e[f + '/estimated']['worst_gain']:+.2f}, plain {p[f + '/estimated']['worst_gain']:+.2f})"
+                    for f in ("clean", "noisy")))
 
     parts = []
     for suite, d in (("held out (never tuned on)", held), ("tuning", tuning)):
