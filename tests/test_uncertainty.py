@@ -36,26 +36,23 @@ def scene():
     return jd.simulate("camera", "circle", blur_length=30.0, seed=5)
 
 
-def test_identical_draws_are_plain_cho(scene):
-    k = scene.kernel
-    plain = np.asarray(jd.deconvolve(scene.blurred, k))
-    same = np.asarray(jd.deconvolve(scene.blurred, k, kernel_samples=np.stack([k, k, k])))
-    np.testing.assert_allclose(same, plain, atol=1e-4)  # measured 6.6e-5: another program's float32 rounding
-
-
-def test_draws_keep_a_too_long_kernels_restoration_above_the_input(scene):
+def test_draws_keep_a_too_long_kernels_restoration_above_the_input_and_identical_draws_are_plain_cho(scene):
     """Cho with the true trajectory 25 % too long falls below the input; with draws of that
-    trajectory's length uncertain by 25 % it restores above the input."""
+    trajectory's length uncertain by 25 % it restores above the input. Draws that are all one
+    kernel give plain Cho. (Every solve here on one grid, two compiled programs.)"""
     t = np.linspace(scene.t_begin, scene.t_end, 2049)
     d = scene.displacement(t) - scene.displacement(np.array([0.5 * (scene.t_begin + scene.t_end)]))
     frame = scene.blurred
     p_in = jd.psnr(scene.sharp, frame)
-    wrong = np.asarray(jd.deconvolve(frame, rasterise_kernel(1.25 * d)))
-    assert jd.psnr(scene.sharp, wrong) < p_in - 1.5  # measured -2.32 dB
-    unc = KernelUncertainty(1.25 * d, np.zeros((1, len(d), 2)), 0.25)
-    mean, draws = unc.kernels()
+    mean, draws = KernelUncertainty(1.25 * d, np.zeros((1, len(d), 2)), 0.25).kernels()
+    wrong = rasterise_kernel(1.25 * d)
+    wrong = np.pad(wrong, (mean.shape[0] - wrong.shape[0]) // 2)  # the same PSF on the draws' grid
+    plain = np.asarray(jd.deconvolve(frame, wrong))
+    assert jd.psnr(scene.sharp, plain) < p_in - 1.5  # measured -2.32 dB
     safe = np.asarray(jd.deconvolve(frame, mean, kernel_samples=draws))
     assert jd.psnr(scene.sharp, safe) > p_in + 1.0  # measured +2.10 dB
+    same = np.asarray(jd.deconvolve(frame, wrong, kernel_samples=np.stack([wrong] * len(draws))))
+    np.testing.assert_allclose(same, plain, atol=2e-4)  # measured 1.1e-4: another program's float32 rounding, as batched Cho
 
 
 def test_draws_stand_for_the_split_half_and_length_covariances():
