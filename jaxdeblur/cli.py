@@ -81,6 +81,9 @@ def _uncertainty_options(args: argparse.Namespace) -> dict:
     f = args.length_uncertainty
     if not (math.isfinite(f) and f >= 0):
         raise InputError(f"--length-uncertainty must be a finite fraction >= 0, got {f}")
+    if (args.kernel_uncertainty != "off" or f > 0) and args.deconv != "cho":
+        raise InputError(f"--kernel-uncertainty and --length-uncertainty enter Cho's data term; "
+                         f"they do not go with --deconv {args.deconv}")
     return {"kernel_uncertainty": args.kernel_uncertainty, "length_uncertainty": f}
 
 

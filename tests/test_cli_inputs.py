@@ -78,6 +78,8 @@ def run(capsys, argv):
           "{d}/o.png", "--edge-prior", "-1"], "--edge-prior", "finite strength >= 0"),
         (["deblur", "--events", "{d}/ev.npz", "--frame", "{d}/frame.png", "--exposure", "1", "2", "--out",
           "{d}/o.png", "--length-uncertainty", "-0.1"], "--length-uncertainty", "finite fraction >= 0"),
+        (["deblur", "--events", "{d}/ev.npz", "--frame", "{d}/frame.png", "--exposure", "1", "2", "--out",
+          "{d}/o.png", "--deconv", "wiener", "--kernel-uncertainty", "events"], "--kernel-uncertainty", "--deconv wiener"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_naming_the_file(files, capsys, argv, where, message):
