@@ -21,6 +21,10 @@ Re-implemented from the algorithm as the paper describes it (docs/algorithms.md#
   `beta`, every prior weight map is multiplied by `(1 + beta)^(1 - 2 E)`: up to `1 + beta`
   times weaker where the events mark an edge, as much stronger where none fired
   (docs/algorithms.md#event-edge-prior).
+- Uncertain kernel (optional, not in the paper): with equally likely draws `K_s` of the kernel,
+  the M-step's data term is the expected misfit `E_s sum (K_s l - b)^2`: the mean kernel blurs,
+  and the draws' spectral variance `E|K - E K|^2` times `|L|^2` is added
+  (docs/algorithms.md#do-no-harm).
 """
 
 import dataclasses
@@ -59,6 +63,9 @@ class Cho(AbstractDeconvolver):
         edges: `[h, w]` float32 edge map in `[0, 1]` of the frame, or `None` (no edge prior);
             per-frame data, set by `deconvolve(..., edges=...)` (the pipeline computes it
             from the events when `edge_prior > 0`).
+        kernel_samples: `[s, k, k]` float32 equally likely draws of an uncertain kernel, or
+            `None` (the kernel is exact); per-frame data, set by `deconvolve(...,
+            kernel_samples=...)`: the data term is then their expected misfit.
 
     The default iteration counts (10 x 15 + 10 preconditioned CG steps) trade a fraction of a
     dB to under 2 dB for about half the paper's time (docs/calibration.md#cho-iteration-counts).
@@ -201,8 +208,10 @@ def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
     approx = jnp.mean(data_w) * op.power()
     for (_, _, wmap), power in zip(terms, powers):
         approx = approx + lam * jnp.mean(wmap) * power
-    # the kernel's variance weighs the misfit of the frame's pixels: their share of the grid
-    spread = None if getattr(op, "variance", None) is None else jnp.mean(data_w) * op.variance
+    # An uncertain kernel's expected misfit: `variance |X|^2` over the frame's pixels, the
+    # data weights replaced by their mean as in the preconditioner.
+    variance = getattr(op, "variance", None)
+    spread = None if variance is None else jnp.mean(data_w) * variance
     if spread is not None:
         approx = approx + spread
     inv_precond = 1.0 / jnp.maximum(approx, 1e-12)
@@ -223,16 +232,14 @@ def cho_latent(
 ) -> Float[Array, "H W"]:
     """The enlarged latent grid (unclipped) for one channel; `cfg.lam`, `cfg.sigma` resolved.
     With `cfg.kernel_samples` the blur is their mean and their OTF variance joins the data term."""
-    if cfg.kernel_samples is None:
-        geom, otf, mask = _fft.problem(y, kernel)
-        return em_solve(y, geom, mask, UniformBlur(otf), cfg)
-    geom, _, mask = _fft.problem(y, kernel)
-    return em_solve(y, geom, mask, uncertain_blur(cfg.kernel_samples, geom.latent), cfg)
+    geom, otf, mask = _fft.problem(y, kernel)
+    op = UniformBlur(otf) if cfg.kernel_samples is None else uncertain_blur(cfg.kernel_samples, geom.latent)
+    return em_solve(y, geom, mask, op, cfg)
 
 
 def uncertain_blur(samples: Float[Array, "s k k"], latent: tuple[int, int]) -> UniformBlur:
     """The blur of equally likely kernel draws on the `latent` grid: their mean OTF `E K` and
-    its variance `E|K - E K|^2` (so identical draws give exactly plain Cho's problem)."""
+    its variance `E|K - E K|^2` (zero for identical draws: plain Cho's problem)."""
     otfs = jax.vmap(lambda k: _fft.psf_to_otf(k, latent))(samples)
     mean = jnp.mean(otfs, axis=0)
     return UniformBlur(mean, jnp.mean(jnp.abs(otfs - mean) ** 2, axis=0))
