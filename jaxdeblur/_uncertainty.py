@@ -51,6 +51,7 @@ class KernelUncertainty:
 
     @property
     def n_draws(self) -> int:
+        """`S`, the number of draws."""
         return (len(LENGTH_NODES) if self.length_fraction > 0 else 1) * len(self.perturbations)
 
     def draws(self) -> np.ndarray:
