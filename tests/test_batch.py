@@ -256,6 +256,22 @@ def test_deblur_batch(sims, items, method):
         assert res[i].timings["deconvolve"] > 0 and res[i].timings["kernel_solve"] > 0
 
 
+def test_deblur_batch_with_a_length_uncertainty_deconvolves_each_frame_with_its_draws(sims, items):
+    """`DeblurConfig(length_uncertainty=f)` in the batched path: each motion frame is
+    deconvolved as `deconvolve` does with its own estimate's draws (`_uncertainty.py`)."""
+    frames = [sims[k].blurred.astype(np.float32) for k in SAME_BUCKET[:2]]
+    its = [(ev, fr, t0, t1) for (ev, t0, t1), fr in zip(items[:2], frames)]
+    config = DeblurConfig(kernel=CONFIG, length_uncertainty=0.05)
+    res = pipeline.deblur_batch(its, config=config, batch_size=B, min_length=L)
+    _, ks, _ = _batch.prepare_deconvolution(frames, [r.kernel for r in res], Cho(), None)
+    for i in range(2):
+        mean, draws = res[i].uncertainty.kernels()
+        np.testing.assert_allclose(res[i].kernel, mean)
+        np.testing.assert_array_equal(res[i].uncertainty.trajectory, res[i].kernel_estimate.trajectory.displacements)
+        ref = np.asarray(deconvolve(frames[i], ks[i], kernel_samples=draws))
+        np.testing.assert_array_equal(res[i].image, ref)
+
+
 def test_sharded_over_four_devices(sharded_run, blurred):
     proc, d, windows = sharded_run
     out, err = proc.communicate(timeout=300)

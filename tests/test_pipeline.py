@@ -127,8 +127,8 @@ def test_deblur_removes_column_offsets_when_asked(scene):
 def test_deblur_with_kernel_uncertainty_deconvolves_with_the_kernels_draws(scene, result):
     """`DeblurConfig(kernel_uncertainty="events", length_uncertainty=f)`: the same estimate, its
     split-half and length-prior draws, and Cho with them (`deconvolve(..., kernel_samples=)`);
-    `deblur_batch` gives the same frame; the report carries the uncertainty."""
-    from jaxdeblur import InputError, deblur_batch, deconvolve
+    the report carries the uncertainty (`deblur_batch`: tests/test_batch.py)."""
+    from jaxdeblur import InputError, deconvolve
     from jaxdeblur.pipeline import report
 
     config = DeblurConfig(kernel_uncertainty="events", length_uncertainty=0.05)
@@ -147,9 +147,6 @@ def test_deblur_with_kernel_uncertainty_deconvolves_with_the_kernels_draws(scene
     assert rep["kernel_uncertainty"]["rms_px"] == pytest.approx(unc.rms_px) and rep["kernel_uncertainty"]["draws"] == 20
     assert "kernel_uncertainty" not in report(result, t_begin=scene.t_begin, t_end=scene.t_end,
                                               config=DeblurConfig(), inputs={})
-    batch = deblur_batch([(scene.events, scene.blurred, scene.t_begin, scene.t_end)], config=config)[0]
-    np.testing.assert_allclose(batch.uncertainty.perturbations, unc.perturbations, atol=1e-9)
-    np.testing.assert_allclose(batch.image, out.image, atol=2e-4)  # batched Cho against one frame, as tests/test_batch.py
     with pytest.raises(InputError, match="kernel uncertainty"):
         DeblurConfig(kernel_uncertainty="yes")
     with pytest.raises(InputError, match="length uncertainty"):
