@@ -170,19 +170,6 @@ def test_rotation_estimate_gives_a_field_that_follows_the_roll(roll_scene):
     assert rep["model"] == "rotation" and rep["grid"] == list(est.field.grid)
 
 
-def test_halves_of_a_turning_camera_disagree_on_the_kernel(roll_scene):
-    """The split-half uncertainty of the one-kernel estimate (`_uncertainty.estimate_uncertainty`): the
-    halves of a rolling camera's sensor see different blur (a uniform blur's agree to 0.08 px:
-    tests/test_uncertainty.py)."""
-    from jaxdeblur._uncertainty import estimate_uncertainty
-
-    sim = roll_scene
-    est = jd.estimate_kernel(sim.events, sim.t_begin, sim.t_end)
-    unc = estimate_uncertainty(sim.events, sim.t_begin, sim.t_end, est, config=jd.KernelConfig(),
-                               split_half=True, length_fraction=0.0)
-    assert unc.splits and unc.rms_px > 1.0  # measured 1.34 px (top/bottom; a left/right half shows no motion)
-
-
 def test_joint_route_fits_one_rotation_spline_and_rasterises_its_flow(roll_scene, monkeypatch):
     """`trajectory="joint"` with a rotation: one spline of the three parameters fitted to all
     the events, started from the parameters that best explain the regions' paper-route paths

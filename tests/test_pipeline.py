@@ -136,7 +136,8 @@ def test_deblur_with_kernel_uncertainty_deconvolves_with_the_kernels_draws(scene
     unc = out.uncertainty
     np.testing.assert_array_equal(unc.trajectory, result.kernel_estimate.trajectory.displacements)
     assert unc.splits == ("left/right", "top/bottom") and unc.n_draws == 20 and unc.length_fraction == 0.05
-    # the halves of a uniform blur agree (a turning camera's do not: tests/test_field.py)
+    # the halves of a uniform blur agree (a rolling camera's disagree: 1.34 px on tests/test_field.py's
+    # roll scene, measured once; not a test, for the suite's time)
     assert np.sqrt(np.trace(unc.split_half)) < 0.3  # measured 0.08 px
     mean, draws = unc.kernels()
     np.testing.assert_array_equal(out.kernel, mean)

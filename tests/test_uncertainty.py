@@ -109,7 +109,7 @@ def test_sensor_halves_split_the_events_by_position(scene):
 
 
 def test_estimate_uncertainty_without_the_split_half_is_the_length_prior_alone():
-    """(The split-half errors of a real estimate: tests/test_pipeline.py, tests/test_field.py.)"""
+    """(The split-half errors of a real estimate: tests/test_pipeline.py.)"""
     t = np.linspace(0.0, 0.04, 33)
     d = np.stack([200 * (t - 0.02), 50 * (t - 0.02)], 1)
     est = fake_estimate(d, t)
