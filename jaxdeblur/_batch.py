@@ -52,6 +52,7 @@ from ._deconv import (
     DeconvConfig,
     apply_method,
     as_method,
+    centre_pad,
     check_kernel,
     estimate_noise,
     pad_kernel,
@@ -310,8 +311,7 @@ def prepare_deconvolution(
     shape = imgs[0].shape[:2]
     padded = []
     for k in ks:
-        pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
-        padded.append(pad_kernel(np.pad(k, ((pr, pr), (pc, pc))), shape))
+        padded.append(pad_kernel(centre_pad(k, side), shape))
     methods = [method.resolve(functools.partial(estimate_noise, im, k)) for im, k in zip(imgs, padded)]
     if edges is not None:
         if len(edges) != len(imgs):

@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 
+from ._deconv import centre_pad
 from ._errors import InputError
 from ._estimate import KernelConfig, KernelEstimate, estimate_kernel, padded_window_length
 from ._events import Events
@@ -66,7 +67,7 @@ class KernelUncertainty:
         pixel grid `scale` times finer, zero-padded (centred) to one odd side."""
         ks = [rasterise_kernel(d * scale) for d in self.draws()]
         side = max(k.shape[0] for k in ks)
-        ks = np.stack([np.pad(k, [((side - k.shape[0]) // 2,) * 2] * 2) for k in ks])
+        ks = np.stack([centre_pad(k, side) for k in ks])
         return ks.mean(axis=0), ks
 
     @property

@@ -201,17 +201,22 @@ def with_kernel_samples(method: AbstractDeconvolver, samples, side: int) -> Abst
             raise InputError(f"kernel_samples[{i}]: {str(e).removeprefix('kernel: ')}") from None
         if max(k.shape) > side:
             raise InputError(f"kernel_samples[{i}]: {k.shape} is larger than the kernel's padded {side}x{side}")
-        pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
-        out.append(np.pad(k, ((pr, pr), (pc, pc))))
+        out.append(centre_pad(k, side))
     return dataclasses.replace(method, kernel_samples=jnp.asarray(np.stack(out).astype(np.float32)))
+
+
+def centre_pad(k: np.ndarray, side: int) -> np.ndarray:
+    """`k` (odd sides up to `side`) zero-padded, centred, to `[side, side]`: the same PSF
+    (`K[k//2, k//2]` stays zero displacement)."""
+    pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
+    return np.pad(k, ((pr, pr), (pc, pc)))
 
 
 def pad_kernel(k: np.ndarray, frame_shape) -> np.ndarray:
     """`[s, s]` float32: `k` zero-padded (centred) to the largest odd side `s` its FFT grid for
     a `frame_shape = (h, w)` frame allows, so kernels of nearby sizes share one program."""
     side = _fft.padded_kernel_size(frame_shape, max(k.shape))
-    pr, pc = (side - k.shape[0]) // 2, (side - k.shape[1]) // 2
-    return np.pad(k, ((pr, pr), (pc, pc))).astype(np.float32)
+    return centre_pad(k, side).astype(np.float32)
 
 
 def deconvolve(
