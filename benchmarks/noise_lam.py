@@ -40,7 +40,7 @@ QUICK = {"tuning": ("camera/circle", "brick/spiral", "coffee/shake"),
 # The package's CHO_LAM before the recalibration (commit d71b6f9).
 REFERENCE = ((0.0003, 5e-5), (0.0012, 1e-4), (0.0028, 5e-4), (0.0052, 1e-3), (0.0101, 2e-3),
              (0.0199, 5e-3))
-MULTIPLIERS = (0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0)
+MULTIPLIERS = (0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
 GAUSSIAN = {"8bit": 0.0, "g0.0025": 0.0025, "g0.005": 0.005, "g0.01": 0.01, "g0.02": 0.02}
 LEVELS = ("clean", *GAUSSIAN, "aps")
 # The rule's tolerances (docs/calibration.md#noise-adaptive-regularisation).
