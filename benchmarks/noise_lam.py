@@ -2,7 +2,7 @@
 noise level's `lam` is from the best one, with estimated and true kernels.
 
     python benchmarks/noise_lam.py --suite tuning      # choose the table here
-    python benchmarks/noise_lam.py --suite held_out    # then check it here, once
+    python benchmarks/noise_lam.py --suite held_out --reference-only  # then check it here, once
     python benchmarks/noise_lam.py --suite tuning --quick
 
 Per scene (`benchmarks/suites.py`): the kernel is estimated from the events (`KernelConfig()`);
@@ -60,7 +60,7 @@ def frames(scene: suites.Scene, clean: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def run_scene(scene: suites.Scene) -> list[dict]:
+def run_scene(scene: suites.Scene, multipliers: tuple[float, ...]) -> list[dict]:
     sim, events = heldout.build(scene)
     est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
     sharp = heldout.grey(sim.sharp)
@@ -73,23 +73,23 @@ def run_scene(scene: suites.Scene) -> list[dict]:
                    "reference_lam": lam, "input_psnr": jd.psnr(sharp, frame),
                    "default_psnr": jd.psnr(sharp, np.asarray(jd.deconvolve(frame, k)))}
             row["psnr"] = [jd.psnr(sharp, np.asarray(jd.deconvolve(frame, k, method=jd.Cho(lam=m * lam))))
-                           for m in MULTIPLIERS]
+                           for m in multipliers]
             rows.append(row)
     return rows
 
 
-def level_summary(rows: list[dict], level: str) -> dict:
+def level_summary(rows: list[dict], level: str, multipliers: tuple[float, ...]) -> dict:
     """Per multiplier, the PSNR change against m = 1 over the level's rows (both kernels):
     mean, worst with either kernel, worst with the true kernel; and the default's change."""
     sel = [r for r in rows if r["level"] == level]
-    ref = MULTIPLIERS.index(1.0)
+    ref = multipliers.index(1.0)
     d = np.array([[p - r["psnr"][ref] for p in r["psnr"]] for r in sel])
     true = np.array([r["kernel"] == "true" for r in sel])
     default = np.array([r["default_psnr"] - r["psnr"][ref] for r in sel])
     out = {"rows": len(sel), "noise_median": float(np.median([r["noise"] for r in sel])),
            "mean_db": d.mean(0).tolist(), "worst_db": d.min(0).tolist(),
            "worst_true_db": d[true].min(0).tolist(),
-           "best_multiplier_median": float(np.median(np.array(MULTIPLIERS)[d.argmax(1)])),
+           "best_multiplier_median": float(np.median(np.array(multipliers)[d.argmax(1)])),
            "default_mean_db": float(default.mean()), "default_worst_db": float(default.min()),
            "below_input": {"reference": sum(r["psnr"][ref] < r["input_psnr"] for r in sel),
                            "default": sum(r["default_psnr"] < r["input_psnr"] for r in sel)}}
@@ -115,8 +115,8 @@ def choose(summ: dict) -> dict:
     return out
 
 
-def markdown(suite: str, rows: list[dict], summ: dict, chosen: dict) -> list[str]:
-    ms = " | ".join(f"x{m:g}" for m in MULTIPLIERS)
+def markdown(suite: str, rows: list[dict], summ: dict, chosen: dict, multipliers: tuple[float, ...]) -> list[str]:
+    ms = " | ".join(f"x{m:g}" for m in multipliers)
     lines = [
         f"# Cho's noise rule ({suite} suite)",
         "`lam = m * reference rule(estimated noise)`; PSNR change against m = 1, dB, mean over the "
@@ -125,7 +125,7 @@ def markdown(suite: str, rows: list[dict], summ: dict, chosen: dict) -> list[str
         "input: restorations below the frame's own PSNR (m = 1 / default).",
         "",
         f"| level | rows | median noise | {ms} | worst (either) | worst (true) | median best m | default: mean est / true, worst | below input |",
-        "|---|---|---|" + "---|" * len(MULTIPLIERS) + "---|---|---|---|---|",
+        "|---|---|---|" + "---|" * len(multipliers) + "---|---|---|---|---|",
     ]
     for level in LEVELS:
         s = summ[level]
@@ -141,7 +141,7 @@ def markdown(suite: str, rows: list[dict], summ: dict, chosen: dict) -> list[str
               "| level | median noise | m | lam |", "|---|---|---|---|"]
     lines += [f"| {lv} | {c['noise']:.4f} | {c['multiplier']:g} | {c['lam']:.3g} |" for lv, c in chosen.items()]
     lines += ["", f"| scene | level | kernel | noise | input dB | default dB | {ms} |",
-              "|---|---|---|---|---|---|" + "---|" * len(MULTIPLIERS)]
+              "|---|---|---|---|---|---|" + "---|" * len(multipliers)]
     for r in rows:
         lines.append(f"| {r['scene']} | {r['level']} | {r['kernel']} | {r['noise']:.4f} | {r['input_psnr']:.2f} | "
                      f"{r['default_psnr']:.2f} | " + " | ".join(f"{p:.2f}" for p in r["psnr"]) + " |")
@@ -152,23 +152,26 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
     ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
+    ap.add_argument("--reference-only", action="store_true",
+                    help="only m = 1 and the default (the held-out check of a chosen table)")
     args = ap.parse_args()
+    multipliers = (1.0,) if args.reference_only else MULTIPLIERS
     rec = _common.record()
     chosen_scenes = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in QUICK[args.suite]]
     start = time.perf_counter()
     rows = []
     for scene in chosen_scenes:
-        rows += run_scene(scene)
-        ref = MULTIPLIERS.index(1.0)
+        rows += run_scene(scene, multipliers)
+        ref = multipliers.index(1.0)
         print(scene.name, " | ".join(f"{r['level']}/{r['kernel'][0]} {r['psnr'][ref]:.2f} best x"
-                                     f"{MULTIPLIERS[int(np.argmax(r['psnr']))]:g}" for r in rows[-2 * len(LEVELS):]),
+                                     f"{multipliers[int(np.argmax(r['psnr']))]:g}" for r in rows[-2 * len(LEVELS):]),
               flush=True)
-    summ = {level: level_summary(rows, level) for level in LEVELS}
-    chosen = choose(summ)
-    stem = f"noise_lam_{args.suite}" + ("_quick" if args.quick else "")
-    paths = _common.write_results(stem, {"suite": args.suite, "multipliers": MULTIPLIERS, "reference": REFERENCE,
+    summ = {level: level_summary(rows, level, multipliers) for level in LEVELS}
+    chosen = {} if args.reference_only else choose(summ)
+    stem = f"noise_lam_{args.suite}" + ("_quick" if args.quick else "") + ("_reference" if args.reference_only else "")
+    paths = _common.write_results(stem, {"suite": args.suite, "multipliers": multipliers, "reference": REFERENCE,
                                          "summary": summ, "chosen": chosen, "rows": rows},
-                                  markdown(args.suite, rows, summ, chosen), rec, time.perf_counter() - start)
+                                  markdown(args.suite, rows, summ, chosen, multipliers), rec, time.perf_counter() - start)
     print(chosen)
     print("wrote", *paths)
 
