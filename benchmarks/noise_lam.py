@@ -47,6 +47,20 @@ LEVELS = ("clean", *GAUSSIAN, "aps")
 CLEAN_LEVELS = ("clean", "8bit")  # no loss beyond CLEAN_TOLERANCE with the true kernel
 CLEAN_TOLERANCE = 0.1
 NOISY_TOLERANCE = 0.3  # noisy levels: the worst restoration, either kernel, against m = 1
+# A lead, not the package's rule: log2 m = a + b * attenuated(kernel), fitted per level by least
+# squares to the tuning run's best m per restoration (888ab7a; R^2 0.55 to 0.67) and frozen
+# here before any held-out run. `lead` evaluates it by interpolating each restoration's PSNR
+# in log2 m between the grid points (docs/calibration.md#noise-adaptive-regularisation).
+LEAD = {"clean": (3.65, -5.68), "8bit": (3.24, -4.41), "g0.0025": (2.03, -3.98), "g0.005": (1.71, -3.28),
+        "g0.01": (1.68, -2.53), "g0.02": (1.49, -2.12), "aps": (2.04, -2.22)}
+ATTENUATION = 0.05
+
+
+def attenuated(kernel: np.ndarray, shape: tuple[int, int]) -> float:
+    """Fraction of the frame's DFT grid (`rfft2` half-plane) where the kernel's `|K| < 0.05`."""
+    padded = np.zeros(shape)
+    padded[: kernel.shape[0], : kernel.shape[1]] = kernel / kernel.sum()
+    return float(np.mean(np.abs(np.fft.rfft2(padded)) < ATTENUATION))
 
 
 def frames(scene: suites.Scene, clean: np.ndarray) -> dict[str, np.ndarray]:
@@ -70,6 +84,7 @@ def run_scene(scene: suites.Scene, multipliers: tuple[float, ...]) -> list[dict]
             noise = jd.estimate_noise(frame, k)
             lam = _noise.loglinear(noise, REFERENCE)
             row = {"scene": scene.name, "level": level, "kernel": kernel_name, "noise": noise,
+                   "attenuated": attenuated(np.asarray(k, np.float64), frame.shape),
                    "reference_lam": lam, "input_psnr": jd.psnr(sharp, frame),
                    "default_psnr": jd.psnr(sharp, np.asarray(jd.deconvolve(frame, k)))}
             row["psnr"] = [jd.psnr(sharp, np.asarray(jd.deconvolve(frame, k, method=jd.Cho(lam=m * lam))))
@@ -100,6 +115,21 @@ def level_summary(rows: list[dict], level: str, multipliers: tuple[float, ...]) 
     return out
 
 
+def lead(rows: list[dict], multipliers: tuple[float, ...]) -> dict:
+    """Per level, the frozen `LEAD` rule's PSNR change against m = 1 (interpolated): mean with
+    each kernel, worst with either and with the true one."""
+    out = {}
+    grid, ref = np.log2(multipliers), multipliers.index(1.0)
+    for level, (a, b) in LEAD.items():
+        sel = [r for r in rows if r["level"] == level]
+        q = [np.clip(a + b * r["attenuated"], grid[0], grid[-1]) for r in sel]
+        d = np.array([np.interp(qi, grid, r["psnr"]) - r["psnr"][ref] for qi, r in zip(q, sel)])
+        true = np.array([r["kernel"] == "true" for r in sel])
+        out[level] = {"mean_estimated_db": float(d[~true].mean()), "mean_true_db": float(d[true].mean()),
+                      "worst_db": float(d.min()), "worst_true_db": float(d[true].min())}
+    return out
+
+
 def choose(summ: dict) -> dict:
     """The rule: per level, the multiplier with the largest mean change among those within the
     level's tolerance (clean levels: worst true-kernel loss; noisy: worst loss, either kernel)."""
@@ -115,7 +145,8 @@ def choose(summ: dict) -> dict:
     return out
 
 
-def markdown(suite: str, rows: list[dict], summ: dict, chosen: dict, multipliers: tuple[float, ...]) -> list[str]:
+def markdown(suite: str, rows: list[dict], summ: dict, chosen: dict, leads: dict,
+             multipliers: tuple[float, ...]) -> list[str]:
     ms = " | ".join(f"x{m:g}" for m in multipliers)
     lines = [
         f"# Cho's noise rule ({suite} suite)",
@@ -140,10 +171,17 @@ def markdown(suite: str, rows: list[dict], summ: dict, chosen: dict, multipliers
     lines += ["", "The rule's choice per level (docs/calibration.md#noise-adaptive-regularisation):", "",
               "| level | median noise | m | lam |", "|---|---|---|---|"]
     lines += [f"| {lv} | {c['noise']:.4f} | {c['multiplier']:g} | {c['lam']:.3g} |" for lv, c in chosen.items()]
-    lines += ["", f"| scene | level | kernel | noise | input dB | default dB | {ms} |",
-              "|---|---|---|---|---|---|" + "---|" * len(multipliers)]
+    if leads:
+        lines += ["", "The kernel-shape lead (`LEAD`, fitted on the tuning run; interpolated PSNR change "
+                  "against m = 1, dB):", "", "| level | mean, estimated | mean, true | worst | worst, true |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| {lv} | {c['mean_estimated_db']:+.2f} | {c['mean_true_db']:+.2f} | {c['worst_db']:+.2f} | "
+                  f"{c['worst_true_db']:+.2f} |" for lv, c in leads.items()]
+    lines += ["", f"| scene | level | kernel | noise | attenuated | input dB | default dB | {ms} |",
+              "|---|---|---|---|---|---|---|" + "---|" * len(multipliers)]
     for r in rows:
-        lines.append(f"| {r['scene']} | {r['level']} | {r['kernel']} | {r['noise']:.4f} | {r['input_psnr']:.2f} | "
+        lines.append(f"| {r['scene']} | {r['level']} | {r['kernel']} | {r['noise']:.4f} | {r['attenuated']:.3f} | "
+                     f"{r['input_psnr']:.2f} | "
                      f"{r['default_psnr']:.2f} | " + " | ".join(f"{p:.2f}" for p in r["psnr"]) + " |")
     return lines
 
@@ -168,10 +206,11 @@ def main() -> None:
               flush=True)
     summ = {level: level_summary(rows, level, multipliers) for level in LEVELS}
     chosen = {} if args.reference_only else choose(summ)
+    leads = {} if args.reference_only else lead(rows, multipliers)
     stem = f"noise_lam_{args.suite}" + ("_quick" if args.quick else "") + ("_reference" if args.reference_only else "")
     paths = _common.write_results(stem, {"suite": args.suite, "multipliers": multipliers, "reference": REFERENCE,
-                                         "summary": summ, "chosen": chosen, "rows": rows},
-                                  markdown(args.suite, rows, summ, chosen, multipliers), rec, time.perf_counter() - start)
+                                         "summary": summ, "chosen": chosen, "lead": leads, "rows": rows},
+                                  markdown(args.suite, rows, summ, chosen, leads, multipliers), rec, time.perf_counter() - start)
     print(chosen)
     print("wrote", *paths)
 
