@@ -9,9 +9,17 @@ same code runs unchanged on a GPU.
 `enable_compilation_cache()` points JAX's persistent compilation cache at a directory in the
 user's cache folder, so a second process reuses the compiled programs of the first instead of
 compiling them again (20 to 60 s per program on a CPU).
+
+`program_cache(path)` also keeps the traced programs of the functions jitted with
+`jit(..., out_structure=...)` (the estimator's core) as `jax.export` artifacts in `path`, so a
+later process skips tracing them too (seconds of Python per program, which the compilation
+cache does not save). The command line uses both; the key of an artifact includes the package's
+source, so a changed package never runs an old program.
 """
 
+import contextlib
 import functools
+import hashlib
 import os
 import pathlib
 from collections.abc import Callable
@@ -29,6 +37,7 @@ import jax
 CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 CACHE_ENV = "JAXDEBLUR_CACHE_DIR"
+PROGRAM_CACHE_ENV = "JAXDEBLUR_PROGRAM_CACHE"  # "off": the command line keeps no traced programs
 
 
 def compiler_options() -> dict[str, Any]:
@@ -42,12 +51,15 @@ def compiler_options() -> dict[str, Any]:
 
 
 class _LazyJit:
-    """`eqx.filter_jit(fn, compiler_options=compiler_options(), **kwargs)`, built at first call."""
+    """`eqx.filter_jit(fn, compiler_options=compiler_options(), **kwargs)`, built at first call;
+    inside `program_cache`, functions given an `out_structure` run their exported program."""
 
-    def __init__(self, fn: Callable, kwargs: dict[str, Any]):
+    def __init__(self, fn: Callable, kwargs: dict[str, Any], out_structure: Callable[[], Any] | None = None):
         self._fn = fn
         self._kwargs = kwargs
+        self._out_structure = out_structure
         self._jitted = None
+        self._exported: dict[str, Callable] = {}  # artifact key -> jitted call of the program
         functools.update_wrapper(self, fn)
 
     def _compiled(self):
@@ -64,25 +76,96 @@ class _LazyJit:
         return self._jitted is not None
 
     def __call__(self, *args, **kwargs):
+        if _PROGRAM_DIR is not None and self._out_structure is not None and not kwargs:
+            return self._call_exported(args)
         return self._compiled()(*args, **kwargs)
 
     def lower(self, *args, **kwargs):
         """`equinox.filter_jit(...).lower` of the wrapped function."""
         return self._compiled().lower(*args, **kwargs)
 
+    def _call_exported(self, args: tuple):
+        """`fn(*args)` through its `jax.export` artifact in `_PROGRAM_DIR` (made on a miss): the
+        arrays of `args` are the program's inputs, everything else is part of its key."""
+        dynamic, static = eqx.partition(args, eqx.is_array)
+        leaves, in_tree = jax.tree.flatten(dynamic)
+        avals = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
+        key = hashlib.sha256(repr((self._fn.__module__, self._fn.__qualname__, str(in_tree), repr(static),
+                                   [(a.shape, str(a.dtype)) for a in avals], jax.__version__,
+                                   jax.default_backend(), _source_digest())).encode()).hexdigest()[:40]
+        call = self._exported.get(key)
+        if call is None:
+            path = _PROGRAM_DIR / f"{self._fn.__name__}-{key}.jaxexport"
+            try:
+                exported = jax.export.deserialize(bytearray(path.read_bytes()))
+            except Exception:  # missing, or unreadable (a cache is best effort): trace it again
+                def flat(*xs):
+                    out = self._fn(*eqx.combine(jax.tree.unflatten(in_tree, xs), static))
+                    return tuple(jax.tree.leaves(out))
 
-def jit(fn: Callable | None = None, **kwargs) -> Callable:
+                exported = jax.export.export(jax.jit(flat))(*avals)
+                tmp = path.with_suffix(f".tmp{os.getpid()}")
+                try:
+                    tmp.write_bytes(exported.serialize())
+                    os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
+                except OSError:  # a read-only or full cache: run it without keeping it
+                    tmp.unlink(missing_ok=True)
+            call = jax.jit(exported.call, compiler_options=compiler_options() or None)
+            self._exported[key] = call
+        return jax.tree.unflatten(jax.tree.structure(self._out_structure()), call(*leaves))
+
+
+def jit(fn: Callable | None = None, *, out_structure: Callable[[], Any] | None = None, **kwargs) -> Callable:
     """`equinox.filter_jit` with the project's compiler options for the backend in use.
 
     Use as `jit(fn, **kw)` or as a decorator (`@jit` or `@jit(donate="all")`); `kw` goes to
     `equinox.filter_jit`. The options (`compiler_options()`) are decided at the first call, so
-    wrapping a function at import starts no JAX backend.
+    wrapping a function at import starts no JAX backend. `out_structure`: a function returning
+    any value with the pytree structure of `fn`'s output (no tracing needed); with it, calls
+    inside `program_cache` run `fn`'s exported program.
     """
     if "compiler_options" in kwargs:
         raise TypeError("jit chooses compiler_options itself; use equinox.filter_jit directly")
     if fn is None:
-        return functools.partial(jit, **kwargs)
-    return _LazyJit(fn, kwargs)
+        return functools.partial(jit, out_structure=out_structure, **kwargs)
+    return _LazyJit(fn, kwargs, out_structure)
+
+
+_PROGRAM_DIR: pathlib.Path | None = None
+
+
+@functools.cache
+def _source_digest() -> str:
+    """SHA-256 of the package's Python sources (part of every exported program's key)."""
+    digest = hashlib.sha256()
+    for f in sorted(pathlib.Path(__file__).parent.rglob("*.py")):
+        digest.update(f.read_bytes())
+    return digest.hexdigest()
+
+
+def program_cache_dir(compilation_cache: pathlib.Path | None) -> pathlib.Path | None:
+    """Where the command line keeps traced programs: `programs/` in the compilation cache, or
+    `None` when that is off or `JAXDEBLUR_PROGRAM_CACHE` is `off`."""
+    if compilation_cache is None or os.environ.get(PROGRAM_CACHE_ENV, "").strip().lower() == "off":
+        return None
+    return compilation_cache / "programs"
+
+
+@contextlib.contextmanager
+def program_cache(path: str | os.PathLike | None):
+    """Within the block, functions jitted with an `out_structure` run their `jax.export`ed
+    programs, kept in `path` (created if missing; `None`: no change). Their results equal the
+    direct calls' (the same program); a process that calls them again skips their tracing."""
+    global _PROGRAM_DIR
+    if path is None:
+        yield None
+        return
+    previous, _PROGRAM_DIR = _PROGRAM_DIR, pathlib.Path(path)
+    _PROGRAM_DIR.mkdir(parents=True, exist_ok=True)
+    try:
+        yield _PROGRAM_DIR
+    finally:
+        _PROGRAM_DIR = previous
 
 
 def default_cache_dir() -> pathlib.Path:

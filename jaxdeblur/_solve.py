@@ -538,7 +538,15 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
 
 # Counted (`num_traces`), so that tests can guard retracing across the frames of a recording.
 _estimate_windows_counted = eqx.debug.assert_max_traces(estimate_windows, max_traces=None)
-estimate_windows_jit = jit(_estimate_windows_counted)
+
+
+def _solution_structure() -> WindowSolution:
+    """A `WindowSolution` of placeholders: the core's output structure, without tracing it."""
+    return WindowSolution(params=0, displacement=0, loss=0, improvement=0, result=WindowResult.successful,
+                          steps=0, curvature=0, param_curvature=0)
+
+
+estimate_windows_jit = jit(_estimate_windows_counted, out_structure=_solution_structure)
 
 
 def num_traces() -> int:

@@ -617,12 +617,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     # Compiled programs persist between runs (JAXDEBLUR_CACHE_DIR moves the cache, "off"
-    # disables it): a second run skips the 20 to 60 s compiles of the first.
-    from ._compile import enable_compilation_cache
+    # disables it): a second run skips the 20 to 60 s compiles of the first, and, with the
+    # estimator's traced program kept beside them (`programs/`), its seconds of tracing too.
+    from ._compile import enable_compilation_cache, program_cache, program_cache_dir
 
-    enable_compilation_cache()
+    cache = enable_compilation_cache()
     try:
-        return handler(args)
+        with program_cache(program_cache_dir(cache)):
+            return handler(args)
     except (InputError, NotAvailableError) as err:
         print(f"jaxdeblur {args.command}: {_one_line(err)}", file=sys.stderr)
         return 2

@@ -44,6 +44,9 @@ def pytest_configure(config):
     if not hasattr(config, "workerinput"):
         os.environ[_RUN_ID] = uuid.uuid4().hex
     os.environ["JAXDEBLUR_CACHE_DIR"] = str(_run_cache_dir())
+    # The command line's exported programs are a second HLO of the estimator beside the one the
+    # in-process tests compile: off for the run, on in the test that checks them.
+    os.environ["JAXDEBLUR_PROGRAM_CACHE"] = "off"
     enable_compilation_cache(_run_cache_dir())
 
 

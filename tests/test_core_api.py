@@ -231,3 +231,65 @@ def _tiny_exposure():
                           t=np.array([0.0, 0.01, 0.02]), p=np.array([1, -1, 1]),
                           sensor_size=(8, 8))
     return ev, 0.0, 0.02
+
+
+class _Scaled(eqx.Module):
+    """A small argument like the estimator's: an array field and a static one."""
+
+    gain: jax.Array
+    power: int = eqx.field(static=True)
+
+
+def test_program_cache_runs_the_exported_program_and_a_new_process_skips_the_trace(tmp_path):
+    """Inside `program_cache`, a function jitted with an `out_structure` runs its `jax.export`ed
+    program: the same values as the direct call, kept in the folder, and read back (no new
+    trace) by a fresh function object, as by a later process."""
+    from jaxdeblur._compile import program_cache
+
+    traces = []
+
+    def fn(a, x, key):
+        traces.append(1)
+        return {"y": a.gain * x ** a.power + jax.random.uniform(key, x.shape), "n": jnp.sum(x > 0.5)}
+
+    def structure():
+        return {"y": 0, "n": 0}
+
+    args = (_Scaled(jnp.float32(1.5), 3), np.linspace(0, 1, 12, dtype=np.float32).reshape(3, 4),
+            jax.random.PRNGKey(3))
+    direct = jit(fn)(*args)
+    with program_cache(tmp_path):
+        first = jit(fn, out_structure=structure)(*args)
+        n_traced = len(traces)
+        again = jit(fn, out_structure=structure)(*args)  # a fresh object: reads the artifact
+    assert len(traces) == n_traced == 2  # the direct call and the export; none for `again`
+    (artifact,) = tmp_path.glob("fn-*.jaxexport")
+    for out in (first, again):
+        np.testing.assert_array_equal(np.asarray(out["y"]), np.asarray(direct["y"]))
+        assert int(out["n"]) == int(direct["n"])
+    with program_cache(tmp_path):  # another static value is another program
+        jit(fn, out_structure=structure)(_Scaled(jnp.float32(1.5), 2), *args[1:])
+    assert len(list(tmp_path.glob("fn-*.jaxexport"))) == 2 and artifact.exists()
+
+
+def test_cli_keeps_the_estimators_traced_program(tmp_path):
+    """A second `jaxdeblur kernel` process runs the estimator's exported program from the cache:
+    no trace of the core, and the same kernel as the first."""
+    sim = jaxdeblur.simulate("camera", "circle", sensor_size=(64, 48), blur_length=10.0, seed=0)
+    jaxdeblur.write_events(tmp_path / "ev.npz", sim.events)
+    env = dict(os.environ, JAXDEBLUR_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("JAXDEBLUR_PROGRAM_CACHE", None)
+    env["PYTHONPATH"] = os.pathsep.join([os.getcwd(), env.get("PYTHONPATH", "")])
+    code = ("import sys, jaxdeblur.cli as c, jaxdeblur._solve as s; r = c.main(sys.argv[1:]); "
+            "print('TRACES', s.num_traces()); sys.exit(r)")
+    kernels = []
+    for run in ("first", "second"):
+        out = tmp_path / f"{run}.npy"
+        proc = subprocess.run([sys.executable, "-c", code, "kernel", "--events", str(tmp_path / "ev.npz"),
+                               "--exposure", str(sim.t_begin), str(sim.t_end), "--out", str(out)],
+                              capture_output=True, text=True, env=env)
+        assert proc.returncode == 0, proc.stderr
+        assert f"TRACES {1 if run == 'first' else 0}" in proc.stdout, proc.stdout
+        kernels.append(np.load(out))
+    assert len(list((tmp_path / "cache" / "programs").glob("*.jaxexport"))) == 1
+    np.testing.assert_array_equal(kernels[0], kernels[1])
