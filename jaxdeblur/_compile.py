@@ -122,7 +122,7 @@ def jit(fn: Callable | None = None, *, out_structure: Callable[[], Any] | None =
     `equinox.filter_jit`. The options (`compiler_options()`) are decided at the first call, so
     wrapping a function at import starts no JAX backend. `out_structure`: a function returning
     any value with the pytree structure of `fn`'s output (no tracing needed); with it, calls
-    inside `program_cache` run `fn`'s exported program.
+    inside `program_cache` run `fn`'s exported program (`kw` does not apply to that program).
     """
     if "compiler_options" in kwargs:
         raise TypeError("jit chooses compiler_options itself; use equinox.filter_jit directly")
