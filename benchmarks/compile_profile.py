@@ -27,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import _common  # noqa: E402
+import heldout  # noqa: E402
 
 import jaxdeblur as jd  # noqa: E402
 
@@ -65,11 +66,10 @@ print(json.dumps({"first_call_s": first, **{k: totals[v] for k, v in phase.items
 
 def scene(path: pathlib.Path) -> dict:
     sim = jd.simulate("camera", "circle", sensor_size=(346, 260), blur_length=40.0, seed=0)
-    ev = sim.events
-    keep = np.sort(np.random.default_rng(0).choice(len(ev), size=min(EVENTS, len(ev)), replace=False))
-    np.savez(path, x=ev.x[keep], y=ev.y[keep], t=ev.t[keep], p=ev.p[keep], sensor=np.array(ev.sensor_size),
+    ev = heldout.thin(sim.events, EVENTS, seed=0)
+    np.savez(path, x=ev.x, y=ev.y, t=ev.t, p=ev.p, sensor=np.array(ev.sensor_size),
              t0=sim.t_begin, t1=sim.t_end, blurred=sim.blurred.astype(np.float32), kernel=sim.kernel)
-    return {"events": int(len(keep)), "kernel_size": int(sim.kernel.shape[0])}
+    return {"events": len(ev), "kernel_size": int(sim.kernel.shape[0])}
 
 
 def run(path: pathlib.Path, kind: str, setting: str) -> dict:
