@@ -20,6 +20,10 @@ caller's `jit`, `vmap` and `grad`). For the `N` padded windows of an exposure:
    `WindowResult` per window; windows without a usable solve of their own are filled by
    `interpolate` from the good ones.
 
+`estimate_windows` runs these as three stages in one program: `window_starts` (the start of
+step 2), `first_solves` (the rest of step 2) and `finish_solves` (steps 3 and 4); a sweep runs
+them apart, each once per distinct input (`STAGE_FIELDS`, `jaxdeblur.sweep`).
+
 Every loss weights the warped events down near the sensor border (`KernelConfig.fov_taper`):
 the field of view's edge does not move with the content. The warp is `config.motion_model`'s
 (`_motion.AbstractMotionModel`, parameters `[N, P]`); the kernel stage gets its displacement at
@@ -318,12 +322,11 @@ def solve_and_rank(p0, events: WindowEvents, g_idx, c_idx, scale, canvases: Canv
                                           config)
 
 
-def solve_window(x, y, s, w, g_idx, c_idx, *, canvases: Canvases, config: KernelConfig):
-    """One window, from its start to its solution: `(params, ok, out_of_steps, steps,
-    improvement, scale, loss)`; `improvement` is the relative contrast gain of the solution
-    over zero motion (the motion evidence), `scale` the loss's divisor."""
+def solve_window(p0, x, y, s, w, g_idx, c_idx, *, canvases: Canvases, config: KernelConfig):
+    """One window, from its start `p0` `[P]` to its solution: `(params, ok, out_of_steps,
+    steps, improvement, scale, loss)`; `improvement` is the relative contrast gain of the
+    solution over zero motion (the motion evidence), `scale` the loss's divisor."""
     events = (x, y, s, w)
-    p0 = jax.lax.stop_gradient(initial_params(events, g_idx, canvases, config))
     scale = jax.lax.stop_gradient(curvature_scale(p0, events, g_idx, canvases, config))
     u, ok, out_of_steps, steps = local_solve(p0, events, c_idx, scale, canvases, config)
     zero = jnp.zeros(config.motion_model.n_params, jnp.float32)
@@ -472,57 +475,98 @@ def result_code(out_of_steps, re_solved, converged, finite, enough) -> WindowRes
     return R.where(enough, result, R.too_few_events)
 
 
-def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
-    """Per-window motion by contrast maximisation, all windows in one `vmap`.
+class Prepared(typing.NamedTuple):
+    """What every stage derives from the windows first: the jittered, weighted events
+    (`[N, L]` each), the counts `[N]`, the canvases and the start's and the coarse solve's
+    evenly spread subsets (`[N, grid_events]`, `[N, coarse_events]` indices)."""
 
-    Pure function of arrays: works under the caller's `jax.jit` and `jax.vmap` (e.g. over a
-    config whose `sigma` is batched; tested). The objective itself (`_contrast.loss`) is
-    differentiable in the displacement and in `sigma` (tested against finite differences); the
-    returned `loss` and `improvement` are differentiable in the continuous config fields with
-    the solution held fixed. Derivatives of the solved displacements themselves are not
-    provided (the implicit-function adjoint would need forward mode through the hand-written
-    reverse-mode adjoint). Use `estimate_windows_jit` for the compiled entry point (it passes
-    the project's compiler options, `jaxdeblur.compiler_options()`; pass them to your own `jax.jit` too).
+    events: WindowEvents
+    count: Int[Array, " n"]
+    canvases: Canvases
+    g_idx: Int[Array, "n g"]
+    c_idx: Int[Array, "n c"]
 
-    Arguments:
-        windows: padded windows (`make_windows`): `[N, L]` positions px, normalised times,
-            polarities (0 = padding), `[N]` counts.
-        config: estimator settings (`config.motion_model` sets the warp).
-        key: PRNG key of the sub-pixel jitter.
 
-    Returns:
-        A `WindowSolution` (displacement per window in px; divide by `T` for px/s).
-    """
-    model = config.motion_model
+def prepare(windows: Windows, config: KernelConfig, key: Array) -> Prepared:
+    """The windows' arrays as the solve uses them (step 1 of the module docstring)."""
     x = jnp.asarray(windows.x, jnp.float32)
     y = jnp.asarray(windows.y, jnp.float32)
     s = jnp.asarray(windows.s, jnp.float32)
     p = jnp.asarray(windows.p, jnp.float32)
     count = jnp.asarray(windows.count)
-    n, length = x.shape
+    length = x.shape[1]
     if config.jitter:
         x, y = jitter_coordinates(x, y, key)
     w = event_weights(p, s, config)
-    canvases = make_canvases(windows.sensor_size, config)
-    g_idx = spread_indices(count, config.grid_events, length)
-    c_idx = spread_indices(count, config.coarse_events, length)
+    return Prepared(
+        events=(x, y, s, w), count=count, canvases=make_canvases(windows.sensor_size, config),
+        g_idx=spread_indices(count, config.grid_events, length),
+        c_idx=spread_indices(count, config.coarse_events, length),
+    )
 
-    solve = functools.partial(solve_window, canvases=canvases, config=config)
-    u, ok, out_of_steps, steps, improvement, scale, f = jax.vmap(solve)(x, y, s, w, g_idx, c_idx)
+
+class FirstSolve(typing.NamedTuple):
+    """Each window's solve from its start, before the consistency pass (`[N, P]` params,
+    `[N]` the rest; `scale` is the loss's divisor, `loss` the ranking loss)."""
+
+    params: Array
+    ok: Array
+    out_of_steps: Array
+    steps: Array
+    improvement: Array
+    scale: Array
+    loss: Array
+
+
+# The core in three stages, so that a sweep computes each once per distinct input
+# (`jaxdeblur.sweep`: a swept field a stage does not read leaves its output unchanged).
+# `STAGE_FIELDS` names the continuous config fields each stage reads (a test checks it
+# against the traced program).
+STAGE_FIELDS = {
+    "window_starts": ("grid_sigma",),
+    "first_solves": ("sigma",),
+    "finish_solves": ("sigma", "consistency_tolerance", "consistency_relative", "min_events"),
+}
+
+
+def window_starts(windows: Windows, config: KernelConfig, key: Array) -> Float[Array, "n p"]:
+    """Stage 1: the `[N, P]` robust start of every window (`initial_params`)."""
+    pre = prepare(windows, config, key)
+    start = functools.partial(initial_params, canvases=pre.canvases, config=config)
+    return jax.lax.stop_gradient(
+        jax.vmap(lambda x, y, s, w, g: start((x, y, s, w), g))(*pre.events, pre.g_idx))
+
+
+def first_solves(windows: Windows, config: KernelConfig, key: Array,
+                 starts: Float[Array, "n p"]) -> FirstSolve:
+    """Stage 2: every window's solve from `starts` (`solve_window`, one `vmap`)."""
+    pre = prepare(windows, config, key)
+    solve = functools.partial(solve_window, canvases=pre.canvases, config=config)
+    return FirstSolve(*jax.vmap(solve)(starts, *pre.events, pre.g_idx, pre.c_idx))
+
+
+def finish_solves(windows: Windows, config: KernelConfig, key: Array,
+                  first: FirstSolve) -> WindowSolution:
+    """Stage 3: the consistency pass, the curvatures, the result codes and the fill of the
+    windows without a usable solve of their own."""
+    model = config.motion_model
+    pre = prepare(windows, config, key)
+    x, y, s, w = pre.events
+    n = x.shape[0]
+    u, ok, out_of_steps, steps, improvement, scale, f = first
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(u), axis=-1)
-    enough = count.astype(jnp.float32) >= config.min_events
+    enough = pre.count.astype(jnp.float32) >= config.min_events
     own = enough & finite & (ok | out_of_steps)
     state = SolveState(u, ok, out_of_steps, steps, f, finite, own)
     re_solved = jnp.zeros(n, bool)
     if config.consistency and n >= 3:
-        state, re_solved = consistency_pass(state, (x, y, s, w), g_idx, c_idx, scale, enough,
-                                            canvases, config)
+        state, re_solved = consistency_pass(state, pre.events, pre.g_idx, pre.c_idx, scale, enough,
+                                            pre.canvases, config)
     u, ok, out_of_steps, steps, f, finite, own = state
 
-    curv = functools.partial(window_curvature, canvases=canvases, config=config)
-    curvature = jax.vmap(curv)(jax.lax.stop_gradient(u), x, y, s, w, c_idx)
+    curv = functools.partial(window_curvature, canvases=pre.canvases, config=config)
+    curvature = jax.vmap(curv)(jax.lax.stop_gradient(u), x, y, s, w, pre.c_idx)
 
-    # Result codes; fill the windows without a usable solve of their own.
     result = jax.vmap(result_code)(out_of_steps, re_solved, ok | out_of_steps, finite, enough)
     u = interpolate(jnp.where(own[:, None], u, 0.0), own)
     f = jnp.where(own, f, jnp.nan)
@@ -534,6 +578,32 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         params=u, displacement=displacement, loss=f, improvement=improvement, result=result,
         steps=steps, curvature=centre_curvature, param_curvature=curvature,
     )
+
+
+def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
+    """Per-window motion by contrast maximisation, all windows in one `vmap`.
+
+    Pure function of arrays: works under the caller's `jax.jit` and `jax.vmap` (e.g. over a
+    config whose `sigma` is batched; tested). The objective itself (`_contrast.loss`) is
+    differentiable in the displacement and in `sigma` (tested against finite differences); the
+    returned `loss` and `improvement` are differentiable in the continuous config fields with
+    the solution held fixed. Derivatives of the solved displacements themselves are not
+    provided (the implicit-function adjoint would need forward mode through the hand-written
+    reverse-mode adjoint). Use `estimate_windows_jit` for the compiled entry point (it passes
+    the project's compiler options, `jaxdeblur.compiler_options()`; pass them to your own `jax.jit` too).
+    It is `finish_solves(first_solves(window_starts(...)))`, the three stages in one program.
+
+    Arguments:
+        windows: padded windows (`make_windows`): `[N, L]` positions px, normalised times,
+            polarities (0 = padding), `[N]` counts.
+        config: estimator settings (`config.motion_model` sets the warp).
+        key: PRNG key of the sub-pixel jitter.
+
+    Returns:
+        A `WindowSolution` (displacement per window in px; divide by `T` for px/s).
+    """
+    starts = window_starts(windows, config, key)
+    return finish_solves(windows, config, key, first_solves(windows, config, key, starts))
 
 
 # Counted (`num_traces`), so that tests can guard retracing across the frames of a recording.

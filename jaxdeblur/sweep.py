@@ -14,7 +14,7 @@ GRID.json::
         "deconv": ["cho", "wiener"]  # ... or "deconv" (cho, wiener, hyperlaplacian, rl)
       },
       "fixed": {"max_events": 4096}, # optional: KernelConfig fields set in every config
-      "batch": "vmap",               # optional: "vmap" (default) or "map" (see estimate_sweep)
+      "batch": "staged",             # optional: "staged" (default), "vmap" or "map" (see estimate_sweep)
       "dataset": {                   # required unless --recordings is given; one of:
         "simulated": {
           "images": ["camera", "astronaut"],  # scikit-image sample names or image files
@@ -33,18 +33,25 @@ GRID.json::
 
 Scenes are images x patterns x blur lengths. How the grid runs: the continuous parameters of
 `KernelConfig` (`CONTINUOUS`: sigma, grid_sigma, min_improvement, ...; array fields, so a new
-value does not recompile) are swept inside one task with ONE `jax.vmap` of
-`_solve.estimate_windows` over their Cartesian product; the static ones (n_windows,
+value does not recompile) are swept inside one task; the static ones (n_windows,
 window_length -- it sets the host-side slicing --, max_events, solver, ...) are looped, one Dask
 task per (scene or recording chunk, static combination); `deconv` is looped inside the task,
 after the estimate it does not change (so the kernels are not estimated once per method).
-Each vmapped lane agrees with a separate `deblur` call with that config, but not bit for bit:
-the batched program sums the IWEs in another float order, and the solver carries that to about
-0.01 px per window (docs/calibration.md#sweeps-vmap-against-laxmap).
-On a CPU the vmapped solve is not faster than separate calls (every lane's
-while loop runs until the slowest lane stops, and the consistency pass's `lax.cond` becomes a
-select that runs the re-solve for every lane); `"batch": "map"` runs the combos one after
-another in one program (`jax.lax.map`), as fast as separate calls.
+Inside a task the windows are sliced once, and by default (`"batch": "staged"`) each of the
+compiled core's three stages (the starts, the solves from them, the consistency pass and
+curvatures: `_solve.STAGE_FIELDS` names the swept fields each reads) runs once per distinct
+input, so a field no stage reads (the motion decision's, the refit's: `min_improvement`,
+`max_inconsistency`, `trajectory_stiffness`) costs one solve for all its values, and a field
+only the last stage reads (`consistency_tolerance`, `min_events`) one first solve. Its results
+are those of separate `deblur` calls with each config (the same stages, compiled apart: equal
+to the last bit on this project's CPU, docs/results_notes.md#sweepmd).
+`"batch": "vmap"` runs every combo in ONE `jax.vmap` of `_solve.estimate_windows`; each lane
+agrees with a separate call but not bit for bit (the batched program sums the IWEs in another
+float order, and the solver carries that to about 0.01 px per window:
+docs/calibration.md#sweeps-vmap-against-laxmap), and on a CPU it is slower than separate calls
+(every lane's while loop runs until the slowest lane stops, and the consistency pass's
+`lax.cond` becomes a select that runs the re-solve for every lane); `"batch": "map"` runs the
+combos one after another in one program (`jax.lax.map`).
 
 Outputs (written atomically): `out_dir/sweep.csv`, one row per config x scene (simulated: PSNR
 and SSIM of the result and of the blurred input against `sim.sharp`, median relative velocity
@@ -73,6 +80,8 @@ from ._errors import InputError
 #: is one too, but it sets the host-side window slicing, so it is treated as static).
 CONTINUOUS = ("sigma", "grid_sigma", "consistency_tolerance", "consistency_relative",
               "min_events", "min_improvement", "max_inconsistency", "trajectory_stiffness")
+#: How a task runs its combos (`estimate_sweep`'s `batch`); the first is the default.
+BATCHES = ("staged", "vmap", "map")
 _SIMULATED_KEYS = {"images", "patterns", "blur_length", "sensor_size", "exposure", "threshold",
                    "noise", "frame_noise", "seed"}
 _RECORDINGS_KEYS = {"pattern", "chunk_frames"}
@@ -98,7 +107,7 @@ class Grid:
     fixed: dict[str, Any]
     dataset: tuple[str, dict]
     source: str
-    batch: str = "vmap"
+    batch: str = "staged"
 
     @property
     def continuous(self) -> tuple[str, ...]:
@@ -165,9 +174,9 @@ def load_grid(grid, *, recordings: str | None = None) -> Grid:
     unknown = set(data) - {"grid", "fixed", "dataset", "batch"}
     if unknown:
         raise bad(f"unknown top-level key(s) {sorted(unknown)}; expected grid, fixed, dataset, batch")
-    batch = data.get("batch", "vmap")
-    if batch not in ("vmap", "map"):
-        raise bad(f"\"batch\" must be \"vmap\" or \"map\", got {batch!r}")
+    batch = data.get("batch", "staged")
+    if batch not in BATCHES:
+        raise bad(f"\"batch\" must be one of {', '.join(BATCHES)}, got {batch!r}")
     fields = _kernel_fields()
     grid_values = data.get("grid")
     if not isinstance(grid_values, dict) or not grid_values:
@@ -328,6 +337,62 @@ def _batched_jit():
     return jit(_batched)
 
 
+@functools.cache
+def _stage_jit(name: str):
+    """The compiled stage `name` of `_solve.STAGE_FIELDS` (one program per stage)."""
+    from . import _solve
+    from ._compile import jit
+
+    return jit(getattr(_solve, name))
+
+
+def _distinct(keys: Sequence[Any]) -> tuple[list[int], list[int]]:
+    """`(firsts, index)`: the position of each distinct key's first occurrence, and for every key
+    the position in `firsts` of its own."""
+    seen: dict[Any, int] = {}
+    firsts, index = [], []
+    for i, k in enumerate(keys):
+        if k not in seen:
+            seen[k] = len(firsts)
+            firsts.append(i)
+        index.append(seen[k])
+    return firsts, index
+
+
+def _fingerprint(tree) -> bytes:
+    """The bytes of a pytree of arrays: equal outputs of a stage give equal fingerprints."""
+    import jax
+
+    return b"".join(np.asarray(a).tobytes() for a in jax.tree_util.tree_leaves(tree))
+
+
+def _staged(windows, config, key, names: Sequence[str], combos: Sequence[Sequence[float]]) -> tuple[list, dict]:
+    """`estimate_windows(windows, with_values(config, names, c), key)` for every combo `c`, each
+    of the core's three stages (`_solve.STAGE_FIELDS`) run once per distinct input: the values
+    of the swept fields it reads and the output of the stage before. Returns the solution per
+    combo and the number of each stage's runs."""
+    import jax
+
+    from ._solve import STAGE_FIELDS
+
+    outputs: list[Any] = [None] * len(combos)  # the previous stage's output, per combo
+    runs = {}
+    for stage, fields in STAGE_FIELDS.items():
+        read = [i for i, n in enumerate(names) if n in fields]
+        keys = [(_fingerprint(o) if o is not None else b"", tuple(float(c[i]) for i in read))
+                for o, c in zip(outputs, combos)]
+        firsts, index = _distinct(keys)
+        fn = _stage_jit(stage)
+        results = []
+        for i in firsts:
+            cfg = with_values(config, [names[j] for j in read], [combos[i][j] for j in read])
+            args = () if outputs[i] is None else (outputs[i],)
+            results.append(jax.block_until_ready(fn(windows, cfg, key, *args)))
+        outputs = [results[j] for j in index]
+        runs[stage] = len(firsts)
+    return outputs, runs
+
+
 def with_values(config, names: Sequence[str], row: Sequence[float]):
     """`config` with the continuous fields `names` set to `row` (float32 arrays)."""
     import equinox as eqx
@@ -340,9 +405,9 @@ def with_values(config, names: Sequence[str], row: Sequence[float]):
 
 
 def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence[str],
-                   combos: Sequence[Sequence[float]], *, batch: str = "vmap") -> tuple[list, float]:
+                   combos: Sequence[Sequence[float]], *, batch: str = "staged") -> tuple[list, float]:
     """`estimate_kernel(events, t_begin, t_end, config=with_values(config, names, c))` for
-    every `c` in `combos`, with one vmapped solve.
+    every `c` in `combos`, from one slicing of the exposure.
 
     Arguments:
         events: event packet (t in s).
@@ -350,14 +415,16 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
         config: `KernelConfig` (its static fields hold for every combo).
         names: continuous fields swept (members of `CONTINUOUS`).
         combos: `[M]` tuples of their values.
-        batch: `"vmap"` (one batched solve) or `"map"` (`jax.lax.map`: the combos one after
-            another in one compiled program). On a CPU, vmap is the slower of the two
-            (docs/calibration.md#sweeps-vmap-against-laxmap): under `vmap` every lane's while loop runs until the
-            slowest lane stops, and the batched `lax.cond` of the consistency pass runs its
-            re-solve branch for every lane.
+        batch: `"staged"`: each stage of the core (`_solve.STAGE_FIELDS`) once per distinct
+            input (the values of the swept fields it reads, the previous stage's output), the
+            results those of separate calls; `"vmap"`: one batched solve of all combos;
+            `"map"`: `jax.lax.map`, the combos one after another in one compiled program. On a
+            CPU, vmap is the slowest (docs/calibration.md#sweeps-vmap-against-laxmap): under
+            `vmap` every lane's while loop runs until the slowest lane stops, and the batched
+            `lax.cond` of the consistency pass runs its re-solve branch for every lane.
 
     Returns:
-        `(estimates, seconds)`: a `KernelEstimate` per combo, and the batched solve's time
+        `(estimates, seconds)`: a `KernelEstimate` per combo, and the device-side solves' time
         (compilation included on the first call per shape).
 
     Raises:
@@ -367,17 +434,22 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
     import jax.numpy as jnp
     import jax.tree_util as jtu
 
+    from ._config import core_config
     from ._estimate import finish_estimate, frame_key, prepare_exposure
 
     exposure = prepare_exposure(events, t_begin, t_end, config)
-    values = jnp.asarray(np.asarray(combos, np.float32).reshape(len(combos), len(names)))
+    core = core_config(config)
     start = time.perf_counter()
-    sol = _batched_jit()(exposure.windows, config, frame_key(config), values, tuple(names), batch)
-    sol = jax.block_until_ready(sol)
+    if batch == "staged":
+        solutions, _ = _staged(exposure.windows, core, frame_key(config), names, combos)
+    else:
+        values = jnp.asarray(np.asarray(combos, np.float32).reshape(len(combos), len(names)))
+        sol = _batched_jit()(exposure.windows, core, frame_key(config), values, tuple(names), batch)
+        sol = jax.block_until_ready(sol)
+        solutions = [jtu.tree_map(lambda a: a[m], sol) for m in range(len(combos))]
     seconds = time.perf_counter() - start
     out = []
-    for m, row in enumerate(combos):
-        sol_m = jtu.tree_map(lambda a: a[m], sol)
+    for sol_m, row in zip(solutions, combos):
         cfg = with_values(config, names, row)
         timings = dict(exposure.timings, solve=seconds / len(combos))
         out.append(finish_estimate(sol_m, exposure, cfg, timings))
@@ -406,7 +478,7 @@ class Task:
     names: tuple[str, ...]
     combos: tuple[tuple[float, ...], ...]
     deconvs: tuple[str, ...]
-    batch: str = "vmap"
+    batch: str = "staged"
 
 
 def _params(task: Task, row: Sequence[float], deconv: str | None) -> dict:

@@ -315,15 +315,19 @@ def row_scale(quick):
                          f"{run['estimate']['frames_per_s']:.2f} frames/s against "
                          f"{run['estimate_loop']['frames_per_s']:.2f} for a per-frame loop; deconvolution vmapped "
                          f"{run['deconvolve_vmap']['frames_per_s']:.2f} against "
-                         f"{run['deconvolve_loop']['frames_per_s']:.2f} frames/s")
+                         f"{run['deconvolve_loop']['frames_per_s']:.2f} frames/s (so batches are used only to "
+                         "shard over devices)")
         prov.append(provenance(dv))
-    if sw:
-        parts.append(f"a {sw['points']}-point settings sweep vmapped runs at {sw['speedup']:.2f}x the speed of "
-                     f"separate calls (`lax.map` {sw['speedup_map']:.2f}x)")
+    if sw and "grids" in sw:
+        solve, host = sw["grids"][0], sw["grids"][1]
+        parts.append(f"a {solve['points']}-point sweep of two solver settings runs at {solve['speedup']['staged']:.2f}x "
+                     f"the speed of separate calls staged (vmapped {solve['speedup']['vmap']:.2f}x, `lax.map` "
+                     f"{solve['speedup']['map']:.2f}x), one of a solver and a motion-decision setting at "
+                     f"{host['speedup']['staged']:.2f}x")
         prov.append(provenance(sw))
     if not parts:
         return None
-    return ("scale (`scale.md`)", "; ".join(parts) + " (so batches are used only to shard over devices)", prov)
+    return ("scale (`scale.md`)", "; ".join(parts), prov)
 
 
 def row_sensitivity(quick):

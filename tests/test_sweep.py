@@ -20,8 +20,8 @@ from jaxdeblur.pipeline import DeblurConfig, deblur
 from helpers.checks import read_rows
 
 SIGMAS = [1.0, 1.5]
-# Without the consistency pass the estimator's program compiles in about 3/4 of the time; the
-# pass under vmap is tested by the batched estimator (tests/test_batch.py).
+# Without the consistency pass the estimator's programs compile in about 3/4 of the time; the
+# staged sweep with it is tested in-process below.
 FIXED = {"consistency": False}
 GRID = {
     "grid": {"sigma": SIGMAS, "deconv": ["wiener"]},
@@ -78,17 +78,15 @@ def test_sweep_matches_separate_deblur_calls(swept, references):
         assert r["status"] == ref.status == "deblurred"
         assert int(r["kernel_size"]) == ref.kernel.shape[0]
         assert float(r["psnr_blurred"]) == pytest.approx(psnr(sim.blurred, sim.sharp), abs=1e-9)
-        # Not bit-identical: the vmapped program sums the IWEs in another float order, and BFGS
-        # carries that to a few hundredths of a px per window (measured on these scenes: PSNR
-        # within 0.041 dB, SSIM within 0.0053, kernel NCC within 0.0031: Wiener on a 16 px blur
-        # at 96x72 is that sensitive). With a 2048-event cap per window the objective is noisier
-        # and the gap grew to 0.16 px and 0.5 dB: keep the full event set here.
-        assert float(r["psnr"]) == pytest.approx(psnr(ref.image, sim.sharp), abs=0.12)
-        assert float(r["ssim"]) == pytest.approx(ssim(ref.image, sim.sharp), abs=0.01)
-        assert float(r["kernel_ncc"]) == pytest.approx(kernel_ncc(ref.kernel, sim.kernel), abs=0.01)
+        # The staged sweep runs the stages of the core as one call does (compiled apart: equal
+        # to float32 rounding; `"batch": "vmap"` differs by a few hundredths of a px per window,
+        # docs/calibration.md#sweeps-vmap-against-laxmap).
+        assert float(r["psnr"]) == pytest.approx(psnr(ref.image, sim.sharp), abs=1e-4)
+        assert float(r["ssim"]) == pytest.approx(ssim(ref.image, sim.sharp), abs=1e-5)
+        assert float(r["kernel_ncc"]) == pytest.approx(kernel_ncc(ref.kernel, sim.kernel), abs=1e-5)
         truth = sim.velocity(ref.kernel_estimate.window_times)
         err = np.median(np.linalg.norm(ref.kernel_estimate.velocities - truth, axis=1) / np.linalg.norm(truth, axis=1))
-        assert float(r["velocity_error"]) == pytest.approx(err, abs=0.01)
+        assert float(r["velocity_error"]) == pytest.approx(err, abs=1e-5)
         assert float(r["velocity_error"]) < 0.15
         # and deblurring helped against the truth
         assert float(r["psnr"]) > float(r["psnr_blurred"]) + 2.0  # measured +3.6 to +4.9 dB
@@ -201,3 +199,88 @@ def test_estimate_sweep_validates_the_exposure():
         sw.estimate_sweep(ev, 1.0, 1.04, KernelConfig(), ("sigma",), [(1.0,)])
     with pytest.raises(InputError, match="Events packet"):
         sw.estimate_sweep(np.zeros((3, 4)), 0.0, 0.04, KernelConfig(), ("sigma",), [(1.0,)])
+
+
+def fields_read(stage, windows, config, key, inputs, names) -> set[str]:
+    """The fields of `names` that the traced `stage` can reach its outputs from: a forward pass
+    over its jaxpr, where every equation's outputs depend on all its inputs (conservative)."""
+    import jax
+    import jax.numpy as jnp
+    from jax.extend.core import Literal
+
+    def f(*values):
+        return stage(windows, sw.with_values(config, names, values), key, *inputs)
+
+    jaxpr = jax.make_jaxpr(f)(*(jnp.float32(getattr(config, n)) for n in names)).jaxpr
+    deps = {v: {i} for i, v in enumerate(jaxpr.invars)}
+    for eqn in jaxpr.eqns:
+        d = set().union(*(deps.get(v, set()) for v in eqn.invars if not isinstance(v, Literal)))
+        for v in eqn.outvars:
+            deps[v] = d
+    return {names[i] for v in jaxpr.outvars if not isinstance(v, Literal) for i in deps.get(v, ())}
+
+
+@pytest.fixture(scope="module")
+def tiny_exposure():
+    from jaxdeblur import simulate
+    from jaxdeblur._estimate import frame_key, prepare_exposure
+
+    sim = simulate("camera", "circle", sensor_size=(96, 72), blur_length=16.0, seed=0)
+    return sim, prepare_exposure(sim.events, sim.t_begin, sim.t_end, KernelConfig()).windows, frame_key(KernelConfig())
+
+
+def test_stage_fields_are_the_fields_each_stage_reads(tiny_exposure):
+    """`STAGE_FIELDS` against the traced stages (default config: consistency pass on)."""
+    from jaxdeblur import _solve
+
+    _, windows, key = tiny_exposure
+    config = KernelConfig()
+    starts = _solve.window_starts(windows, config, key)
+    first = _solve.first_solves(windows, config, key, starts)
+    inputs = {"window_starts": (), "first_solves": (starts,), "finish_solves": (first,)}
+    for stage, declared in _solve.STAGE_FIELDS.items():
+        got = fields_read(getattr(_solve, stage), windows, config, key, inputs[stage], sw.CONTINUOUS)
+        assert got == set(declared), stage
+    # the three stages are the core
+    whole = _solve.estimate_windows(windows, config, key)
+    staged = _solve.finish_solves(windows, config, key, first)
+    assert np.array_equal(whole.params, staged.params)
+    assert _solve.result_names(whole.result) == _solve.result_names(staged.result)
+
+
+def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
+    """A sigma x min_improvement x consistency_tolerance grid: the start once, a first solve per
+    sigma, a finish per (sigma, tolerance); every estimate that of its own `estimate_kernel`."""
+    from jaxdeblur import estimate_kernel
+
+    sim, windows, key = tiny_exposure
+    # max_inconsistency 0: the motion decision is the contrast gain (0.037 here) > min_improvement
+    config = KernelConfig(max_inconsistency=0.0)
+    names = ("sigma", "min_improvement", "consistency_tolerance")
+    combos = [(s, m, c) for s in (1.0, 1.5) for m in (0.02, 0.3) for c in (0.5, 2.0)]
+    _, runs = sw._staged(windows, config, key, names, combos)
+    assert runs == {"window_starts": 1, "first_solves": 2, "finish_solves": 4}
+    ests, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, names, combos)
+    for c, est in zip(combos, ests):
+        ref = estimate_kernel(sim.events, sim.t_begin, sim.t_end, config=sw.with_values(config, names, c))
+        # the same programs' arithmetic: equal to float32 rounding (equal bits on this CPU)
+        np.testing.assert_allclose(est.window_velocities * est.window_length,
+                                   ref.window_velocities * ref.window_length, rtol=0, atol=1e-4)
+        assert est.motion == ref.motion and est.result_names == ref.result_names
+        np.testing.assert_allclose(est.kernel, ref.kernel, rtol=0, atol=1e-6)
+    assert [e.motion for e in ests] == [m == 0.02 for _, m, _ in combos]
+
+
+@pytest.mark.parametrize("batch", ["vmap", "map"])
+def test_batched_sweeps_agree_with_the_staged_one(tiny_exposure, batch):
+    """`"vmap"` and `"map"` solve every combo in one program: the same estimates up to the float
+    order of the batched sums (a few hundredths of a px per window)."""
+    sim, _, _ = tiny_exposure
+    config = KernelConfig(consistency=False)
+    combos = [(1.0,), (1.5,)]
+    staged, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, ("sigma",), combos)
+    ests, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, ("sigma",), combos, batch=batch)
+    for a, b in zip(ests, staged):
+        np.testing.assert_allclose(a.window_velocities * a.window_length,
+                                   b.window_velocities * b.window_length, rtol=0, atol=0.05)
+        assert a.motion == b.motion and a.kernel.shape == b.kernel.shape
