@@ -6,8 +6,11 @@ events thinned uniformly and seeded to that count) is deblurred stage by stage:
 1. accuracy: the median per-window velocity error against the simulator's truth, and the
    PSNR of the input and of the result against the sharp frame (a speed figure is only worth
    reporting when these are right);
-2. kernel estimation: the first call (compilation included) apart from the steady state
-   (median of `repeats` after a warm-up);
+2. kernel estimation: the first call (compilation included, unless the persistent cache already
+   holds the program), the warm-cache start (the same call after `forget_programs`: what a new
+   process pays with the cache filled: tracing, and loading the compiled program; when the
+   persistent cache is on, as it is for the command line) and the steady state (median of
+   `repeats` after a warm-up);
 3. deconvolution with the estimated kernel, the same way;
 4. if `eventcv` (a Rust contrast-maximisation tool, `pip install eventcv`) is installed, its
    translation model on the same events and the same windows (our window centres and length)
@@ -43,10 +46,23 @@ def _thin(events: Events, n: int, seed: int) -> Events:
                   source="thinned")
 
 
-def _timed(fn, repeats: int) -> tuple[Any, dict[str, float]]:
+def _timed(fn, repeats: int, *, warm_start: bool = False) -> tuple[Any, dict[str, float | None]]:
+    """`fn`'s first call, its warm-cache start (with `warm_start` and the persistent compilation
+    cache on: the call after `forget_programs`, as a new process would run it, and how many
+    programs the cache served and compiled in it; else None) and its steady state (median of
+    `repeats` after a warm-up), s."""
+    from ._compile import forget_programs, persistent_cache_events, persistent_cache_on
+
     start = time.perf_counter()
     out = fn()
     first = time.perf_counter() - start
+    warm, served = None, None
+    if warm_start and persistent_cache_on():
+        forget_programs()
+        with persistent_cache_events() as served:
+            start = time.perf_counter()
+            fn()
+            warm = time.perf_counter() - start
     fn()  # warm-up: caches and allocator settle
     times = []
     for _ in range(repeats):
@@ -54,7 +70,8 @@ def _timed(fn, repeats: int) -> tuple[Any, dict[str, float]]:
         out = fn()
         times.append(time.perf_counter() - start)
     steady = float(np.median(times))
-    return out, {"first_call_s": first, "compile_s": max(first - steady, 0.0), "steady_s": steady}
+    return out, {"first_call_s": first, "compile_s": max(first - steady, 0.0), "warm_start_s": warm,
+                 "warm_start_cache": served, "steady_s": steady}
 
 
 def eventcv_windows(events: Events, window_times: np.ndarray,
@@ -124,11 +141,12 @@ def run_bench(
     rows = []
     for n in event_counts:
         events = _thin(sim.events, int(n), seed)
-        est, t_est = _timed(lambda: estimate_kernel(events, sim.t_begin, sim.t_end, config=config), repeats)
+        est, t_est = _timed(lambda: estimate_kernel(events, sim.t_begin, sim.t_end, config=config), repeats,
+                            warm_start=True)
         truth = sim.velocity(est.window_times)
         error = np.linalg.norm(est.velocities - truth, axis=1) / np.linalg.norm(truth, axis=1)
         image_out, t_dec = _timed(
-            lambda: np.asarray(deconvolve(sim.blurred, est.kernel, method=method)), repeats)
+            lambda: np.asarray(deconvolve(sim.blurred, est.kernel, method=method)), repeats, warm_start=True)
         row = {
             "events": len(events),
             "velocity_error_median": float(np.median(error)),
@@ -163,6 +181,7 @@ def run_bench(
         "n_windows": n_windows,
         "deconv": method.name,
         "repeats": repeats,
+        "peers": peers,
         "machine": {"cpus": os.cpu_count(), "jax_backend": jax.default_backend(),
                     "devices": len(jax.devices())},
         "rows": rows,
@@ -177,10 +196,13 @@ def format_bench(result: dict) -> str:
         f"scene: {s['image']}, {s['pattern']} path, {s['sensor_size'][0]}x{s['sensor_size'][1]}, "
         f"{s['blur_length_px']:g} px blur; N = {result['n_windows']} windows, {result['deconv']} "
         f"deconvolution; steady state = median of {result['repeats']}",
-        f"{'events':>9} {'vel. err':>8} {'PSNR in/out dB':>15} {'kernel ms':>10} {'compile s':>9} "
-        f"{'deconv ms':>10} {'compile s':>9} {'frames/s':>8} {'eventcv ms':>10} {'its err':>8} "
+        f"{'events':>9} {'vel. err':>8} {'PSNR in/out dB':>15} {'kernel ms':>10} {'compile s':>9} {'warm s':>6} "
+        f"{'deconv ms':>10} {'compile s':>9} {'warm s':>6} {'frames/s':>8} {'eventcv ms':>10} {'its err':>8} "
         f"{'eventcv/ours':>12}",
     ]
+    def warm(t):
+        return f"{t['warm_start_s']:>6.2f}" if t.get("warm_start_s") is not None else f"{'n/a':>6}"
+
     for r in result["rows"]:
         ke, dc = r["kernel_estimation"], r["deconvolution"]
         ratio = f"{r['eventcv_over_ours']:.1f}x" if "eventcv_over_ours" in r else "n/a"
@@ -190,7 +212,7 @@ def format_bench(result: dict) -> str:
         lines.append(
             f"{r['events']:>9,} {100 * r['velocity_error_median']:>7.2f}% "
             f"{r['psnr_input_db']:>7.2f}/{r['psnr_output_db']:<7.2f} {1e3 * ke['steady_s']:>10.0f} "
-            f"{ke['compile_s']:>9.1f} {1e3 * dc['steady_s']:>10.0f} {dc['compile_s']:>9.1f} "
+            f"{ke['compile_s']:>9.1f} {warm(ke)} {1e3 * dc['steady_s']:>10.0f} {dc['compile_s']:>9.1f} {warm(dc)} "
             f"{r['frames_per_s']:>8.2f} {peer_ms} {peer_err} {ratio:>12}"
         )
     if any("eventcv" in r for r in result["rows"]):
@@ -198,6 +220,10 @@ def format_bench(result: dict) -> str:
                      "slicing and conversion inside both timers; windows where it found no motion: "
                      + ", ".join(f"{r['eventcv']['windows_without_motion']} of {r['eventcv']['windows']}"
                                  for r in result["rows"] if "eventcv" in r))
-    else:
+    elif result.get("peers", True):
         lines.append("eventcv is not installed (pip install eventcv) : no peer ratio")
+    else:
+        lines.append("eventcv not run (--no-peers)")
+    lines.append("compile s: the first call over the steady state; warm s: the first call of a new process "
+                 "whose persistent cache holds the programs (n/a: the cache is off)")
     return "\n".join(lines)

@@ -22,6 +22,7 @@ import functools
 import hashlib
 import os
 import pathlib
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -61,6 +62,7 @@ class _LazyJit:
         self._jitted = None
         self._exported: dict[str, Callable] = {}  # artifact key -> jitted call of the program
         functools.update_wrapper(self, fn)
+        _INSTANCES.add(self)
 
     def _compiled(self):
         if self._jitted is None:
@@ -113,6 +115,43 @@ class _LazyJit:
             call = jax.jit(exported.call, compiler_options=compiler_options() or None)
             self._exported[key] = call
         return jax.tree.unflatten(jax.tree.structure(self._out_structure()), call(*leaves))
+
+
+_INSTANCES: "weakref.WeakSet[_LazyJit]" = weakref.WeakSet()
+
+
+def forget_programs() -> None:
+    """Drop every traced and compiled program this process holds in memory (`jax.clear_caches`
+    and the loaded exported programs): the next call of each jitted function starts as a new
+    process would, from the persistent caches when they are on (`jaxdeblur bench`'s warm-cache
+    start)."""
+    jax.clear_caches()
+    for instance in list(_INSTANCES):
+        instance._jitted = None
+        instance._exported.clear()
+
+
+@contextlib.contextmanager
+def persistent_cache_events():
+    """Count, within the block, the programs the persistent compilation cache served (`"hits"`)
+    and those it did not hold and were compiled (`"misses"`): yields the dict of both."""
+    counts = {"hits": 0, "misses": 0}
+    names = {"/jax/compilation_cache/cache_hits": "hits", "/jax/compilation_cache/cache_misses": "misses"}
+
+    def listener(event: str, **_):
+        if event in names:
+            counts[names[event]] += 1
+
+    jax.monitoring.register_event_listener(listener)
+    try:
+        yield counts
+    finally:
+        jax.monitoring.unregister_event_listener(listener)
+
+
+def persistent_cache_on() -> bool:
+    """Whether JAX's persistent compilation cache is on in this process."""
+    return bool(jax.config.jax_compilation_cache_dir)
 
 
 def jit(fn: Callable | None = None, *, out_structure: Callable[[], Any] | None = None, **kwargs) -> Callable:

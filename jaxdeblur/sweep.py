@@ -1,4 +1,4 @@
-"""Parameter sweeps over a dataset, on a Dask cluster, with the continuous parameters vmapped.
+"""Parameter sweeps over a dataset, on a Dask cluster; the continuous parameters inside one task.
 
 `jaxdeblur sweep --config-grid GRID.json --out-dir DIR` (or `sweep(grid, out_dir)`) evaluates
 every combination of the parameter lists in GRID.json on a dataset of simulated scenes (with

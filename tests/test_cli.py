@@ -44,17 +44,19 @@ def test_console_script_entry_point_runs():
 
 
 def test_bench_checks_accuracy_and_times_each_stage(tmp_path):
-    """In its own process: the bench's first call must compile, whatever this process compiled
-    (clearing this process's caches instead would make every later test compile again)."""
+    """In its own process, with an empty persistent cache: the bench's first call must compile,
+    whatever this process compiled (clearing this process's caches instead would make every
+    later test compile again), and its warm-cache start must load every program from the cache."""
     import json
 
     out = tmp_path / "bench.json"
     run = subprocess.run(
         [sys.executable, "-m", "jaxdeblur.cli", "bench", "--events", "100000", "--sensor-size", "320", "240",
          "--pattern", "circle", "--repeats", "1", "--deconv", "wiener", "--no-peers", "--json", str(out)],
-        capture_output=True, text=True, env=dict(os.environ, JAXDEBLUR_CACHE_DIR="off"), timeout=600)
+        capture_output=True, text=True, env=dict(os.environ, JAXDEBLUR_CACHE_DIR=str(tmp_path / "cache")),
+        timeout=600)
     assert run.returncode == 0, run.stderr
-    assert "frames/s" in run.stdout
+    assert "frames/s" in run.stdout and "warm s" in run.stdout
     (row,) = json.loads(out.read_text())["rows"]
     assert row["events"] == 100_000
     # the simulated truth, not a timing, is what can be asserted
@@ -68,6 +70,9 @@ def test_bench_checks_accuracy_and_times_each_stage(tmp_path):
         # for the deconvolution, on a loaded machine: about 100x).
         assert t["compile_s"] == pytest.approx(t["first_call_s"] - t["steady_s"])
         assert t["compile_s"] > 20 * t["steady_s"], t
+        # the warm-cache start compiled nothing: the cache served its programs
+        assert t["warm_start_s"] > 0 and t["warm_start_cache"]["misses"] == 0, t
+        assert t["warm_start_cache"]["hits"] >= 1, t
 
 
 def test_bench_refuses_too_few_events(capsys):
