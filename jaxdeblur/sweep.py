@@ -375,6 +375,7 @@ def _staged(windows, config, key, names: Sequence[str], combos: Sequence[Sequenc
 
     from ._solve import STAGE_FIELDS
 
+    windows = jax.device_put(windows)  # once, not once per stage and combo
     outputs: list[Any] = [None] * len(combos)  # the previous stage's output, per combo
     runs = {}
     for stage, fields in STAGE_FIELDS.items():
