@@ -44,7 +44,7 @@ input, so a field no stage reads (the motion decision's, the refit's: `min_impro
 `max_inconsistency`, `trajectory_stiffness`) costs one solve for all its values, and a field
 only the last stage reads (`consistency_tolerance`, `min_events`) one first solve. Its results
 are those of separate `deblur` calls with each config (the same stages, compiled apart: equal
-to the last bit on this project's CPU, docs/results_notes.md#sweepmd).
+to the last bit on this project's CPU, docs/results_notes.md#sweeps-python-benchmarkssweeppy-sweepmd).
 `"batch": "vmap"` runs every combo in ONE `jax.vmap` of `_solve.estimate_windows`; each lane
 agrees with a separate call but not bit for bit (the batched program sums the IWEs in another
 float order, and the solver carries that to about 0.01 px per window:
