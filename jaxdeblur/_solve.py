@@ -617,6 +617,8 @@ def _solution_structure() -> WindowSolution:
 
 
 estimate_windows_jit = jit(_estimate_windows_counted, out_structure=_solution_structure)
+#: The three stages compiled apart (`STAGE_FIELDS`: what a sweep runs once per distinct input).
+STAGES_JIT = {name: jit(globals()[name]) for name in STAGE_FIELDS}
 
 
 def num_traces() -> int:

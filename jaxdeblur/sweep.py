@@ -337,15 +337,6 @@ def _batched_jit():
     return jit(_batched)
 
 
-@functools.cache
-def _stage_jit(name: str):
-    """The compiled stage `name` of `_solve.STAGE_FIELDS` (one program per stage)."""
-    from . import _solve
-    from ._compile import jit
-
-    return jit(getattr(_solve, name))
-
-
 def _distinct(keys: Sequence[Any]) -> tuple[list[int], list[int]]:
     """`(firsts, index)`: the position of each distinct key's first occurrence, and for every key
     the position in `firsts` of its own."""
@@ -366,14 +357,19 @@ def _fingerprint(tree) -> bytes:
     return b"".join(np.asarray(a).tobytes() for a in jax.tree_util.tree_leaves(tree))
 
 
-def _staged(windows, config, key, names: Sequence[str], combos: Sequence[Sequence[float]]) -> tuple[list, dict]:
+def solve_staged(windows, config, key, names: Sequence[str],
+                 combos: Sequence[Sequence[float]]) -> tuple[list, dict[str, int]]:
     """`estimate_windows(windows, with_values(config, names, c), key)` for every combo `c`, each
     of the core's three stages (`_solve.STAGE_FIELDS`) run once per distinct input: the values
-    of the swept fields it reads and the output of the stage before. Returns the solution per
-    combo and the number of each stage's runs."""
+    of the swept fields it reads and the output of the stage before.
+
+    Returns:
+        `(solutions, runs)`: the `WindowSolution` of each combo (combos with the same input to
+        a stage share its output), and how many times each stage ran.
+    """
     import jax
 
-    from ._solve import STAGE_FIELDS
+    from ._solve import STAGE_FIELDS, STAGES_JIT
 
     windows = jax.device_put(windows)  # once, not once per stage and combo
     outputs: list[Any] = [None] * len(combos)  # the previous stage's output, per combo
@@ -383,7 +379,7 @@ def _staged(windows, config, key, names: Sequence[str], combos: Sequence[Sequenc
         keys = [(_fingerprint(o) if o is not None else b"", tuple(float(c[i]) for i in read))
                 for o, c in zip(outputs, combos)]
         firsts, index = _distinct(keys)
-        fn = _stage_jit(stage)
+        fn = STAGES_JIT[stage]
         results = []
         for i in firsts:
             cfg = with_values(config, [names[j] for j in read], [combos[i][j] for j in read])
@@ -442,7 +438,7 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
     core = core_config(config)
     start = time.perf_counter()
     if batch == "staged":
-        solutions, _ = _staged(exposure.windows, core, frame_key(config), names, combos)
+        solutions, _ = solve_staged(exposure.windows, core, frame_key(config), names, combos)
     else:
         values = jnp.asarray(np.asarray(combos, np.float32).reshape(len(combos), len(names)))
         sol = _batched_jit()(exposure.windows, core, frame_key(config), values, tuple(names), batch)

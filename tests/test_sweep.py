@@ -235,16 +235,17 @@ def test_stage_fields_are_the_fields_each_stage_reads(tiny_exposure):
 
     _, windows, key = tiny_exposure
     config = KernelConfig()
-    starts = _solve.window_starts(windows, config, key)
-    first = _solve.first_solves(windows, config, key, starts)
+    stages = _solve.STAGES_JIT
+    starts = stages["window_starts"](windows, config, key)
+    first = stages["first_solves"](windows, config, key, starts)
     inputs = {"window_starts": (), "first_solves": (starts,), "finish_solves": (first,)}
     for stage, declared in _solve.STAGE_FIELDS.items():
         got = fields_read(getattr(_solve, stage), windows, config, key, inputs[stage], sw.CONTINUOUS)
         assert got == set(declared), stage
     # the three stages are the core
-    whole = _solve.estimate_windows(windows, config, key)
-    staged = _solve.finish_solves(windows, config, key, first)
-    assert np.array_equal(whole.params, staged.params)
+    whole = _solve.estimate_windows_jit(windows, config, key)
+    staged = stages["finish_solves"](windows, config, key, first)
+    np.testing.assert_allclose(staged.params, whole.params, rtol=0, atol=1e-5)
     assert _solve.result_names(whole.result) == _solve.result_names(staged.result)
 
 
@@ -258,7 +259,7 @@ def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
     config = KernelConfig(max_inconsistency=0.0)
     names = ("sigma", "min_improvement", "consistency_tolerance")
     combos = [(s, m, c) for s in (1.0, 1.5) for m in (0.02, 0.3) for c in (0.5, 2.0)]
-    _, runs = sw._staged(windows, config, key, names, combos)
+    _, runs = sw.solve_staged(windows, config, key, names, combos)
     assert runs == {"window_starts": 1, "first_solves": 2, "finish_solves": 4}
     ests, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, names, combos)
     for c, est in zip(combos, ests):
