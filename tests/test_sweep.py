@@ -272,15 +272,15 @@ def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
     assert [e.motion for e in ests] == [m == 0.02 for _, m, _ in combos]
 
 
-@pytest.mark.parametrize("batch", ["vmap", "map"])
-def test_batched_sweeps_agree_with_the_staged_one(tiny_exposure, batch):
-    """`"vmap"` and `"map"` solve every combo in one program: the same estimates up to the float
-    order of the batched sums (a few hundredths of a px per window)."""
+def test_vmapped_sweep_agrees_with_the_staged_one(tiny_exposure):
+    """`"vmap"` solves every combo in one batched program: the same estimates up to the float
+    order of the batched sums (a few hundredths of a px per window). (`"map"`, the same combos
+    one after another in one program, is checked against separate calls in benchmarks/sweep.py.)"""
     sim, _, _ = tiny_exposure
     config = KernelConfig(consistency=False)
     combos = [(1.0,), (1.5,)]
     staged, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, ("sigma",), combos)
-    ests, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, ("sigma",), combos, batch=batch)
+    ests, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, ("sigma",), combos, batch="vmap")
     for a, b in zip(ests, staged):
         np.testing.assert_allclose(a.window_velocities * a.window_length,
                                    b.window_velocities * b.window_length, rtol=0, atol=0.05)
