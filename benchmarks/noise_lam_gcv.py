@@ -45,8 +45,9 @@ import jaxdeblur as jd  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 WEIGHTS = np.logspace(-7, 0, 141)  # Tikhonov weights searched, 0.05 decades apart
-# `log2 lam = a + b log2 t`, fitted by `--fit tuning` and frozen here before any other suite.
-FIT: tuple[float, float] | None = None
+# `log2 lam = a + b log2 t`, fitted by `--fit tuning` (d6985aa, R^2 0.71) and frozen here
+# before any other suite.
+FIT: tuple[float, float] | None = (-4.282, 0.575)
 
 
 def gcv_weight(frame: np.ndarray, kernel: np.ndarray) -> float:
