@@ -108,17 +108,19 @@ def sweep(lines):
     name, d = load("sweep.json")
     if not d:
         return
-    st, cp, acc = d["steady_s"], d["compile_s"], d["accuracy"]
-    lines += [f"## Sweeps: vmapped against separate calls ({source(name, d)})", "",
-              f"{d['points']} points, {d['scene']['image']}/{d['scene']['pattern']} "
-              f"{d['scene']['sensor_size'][0]}x{d['scene']['sensor_size'][1]}, {d['scene']['events']:,} events:", "",
-              "| | steady, s | compile, s | speed against separate calls |", "|---|---|---|---|",
-              f"| vmapped | {st['vmapped_all']:.2f} | {cp['vmapped']:.1f} | {d['speedup']:.2f}x |",
-              f"| `lax.map` | {st['map_all']:.2f} | {cp['map']:.1f} | {d['speedup_map']:.2f}x |",
-              f"| separate calls | {st['separate_all']:.2f} | {cp['single']:.1f} (one) | 1x |", "",
-              f"Largest per-window displacement difference: vmapped {acc['max_window_displacement_difference_px']:.3f} px, "
-              f"`lax.map` {acc['map_max_window_displacement_difference_px']:.3f} px; same kernel size on "
-              f"{acc['same_kernel_size']}.", ""]
+    lines += [f"## Sweeps: each way of `estimate_sweep` against separate calls ({source(name, d)})", "",
+              f"{d['scene']['image']}/{d['scene']['pattern']} {d['scene']['sensor_size'][0]}x"
+              f"{d['scene']['sensor_size'][1]}, {d['scene']['events']:,} events.", "",
+              "| grid | way | steady, s | compile, s | speed against separate calls | largest window difference, px |",
+              "|---|---|---|---|---|---|"]
+    for g in d["grids"]:
+        grid = f"{' x '.join(g['names'])} ({g['points']} points)"
+        for way, speed in g["speedup"].items():
+            lines.append(f"| {grid} | {way} | {g['steady_s'][way]:.2f} | {g['compile_s'][way]:.1f} | {speed:.2f}x | "
+                         f"{g['accuracy'][way]['max_px']:.3g} |")
+        lines.append(f"| {grid} | separate calls | {g['steady_s']['separate']:.2f} | {g['compile_s']['single']:.1f} (one) "
+                     "| 1x | |")
+    lines.append("")
 
 
 def main() -> None:
