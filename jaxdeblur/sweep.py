@@ -425,7 +425,8 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
         (compilation included on the first call per shape).
 
     Raises:
-        InputError: as `estimate_kernel` (`prepare_exposure` validates the exposure).
+        InputError: as `estimate_kernel` (`prepare_exposure` validates the exposure), or a
+            `batch` not in `BATCHES`.
     """
     import jax
     import jax.numpy as jnp
@@ -434,6 +435,8 @@ def estimate_sweep(events, t_begin: float, t_end: float, config, names: Sequence
     from ._config import core_config
     from ._estimate import finish_estimate, frame_key, prepare_exposure
 
+    if batch not in BATCHES:
+        raise InputError(f"batch must be one of {', '.join(BATCHES)}, got {batch!r}")
     exposure = prepare_exposure(events, t_begin, t_end, config)
     core = core_config(config)
     start = time.perf_counter()

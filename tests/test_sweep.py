@@ -199,6 +199,8 @@ def test_estimate_sweep_validates_the_exposure():
         sw.estimate_sweep(ev, 1.0, 1.04, KernelConfig(), ("sigma",), [(1.0,)])
     with pytest.raises(InputError, match="Events packet"):
         sw.estimate_sweep(np.zeros((3, 4)), 0.0, 0.04, KernelConfig(), ("sigma",), [(1.0,)])
+    with pytest.raises(InputError, match="batch must be one of staged, vmap, map"):
+        sw.estimate_sweep(ev, 0.0, 0.01, KernelConfig(), ("sigma",), [(1.0,)], batch="pmap")
 
 
 def fields_read(stage, windows, config, key, inputs, names) -> set[str]:
