@@ -258,8 +258,10 @@ def row_kernel(quick):
         for r in b["rows"]:
             ke = r["kernel_estimation"]
             text = (f"{sc['sensor_size'][0]}x{sc['sensor_size'][1]} {sc['pattern']}, {r['events']:,} events: "
-                    f"{1e3 * ke['steady_s']:.0f} ms steady, {100 * r['velocity_error_median']:.1f} % median "
-                    f"velocity error")
+                    f"{1e3 * ke['steady_s']:.0f} ms steady"
+                    + (f" (first call {ke['first_call_s']:.1f} s, warm-cache start {ke['warm_start_s']:.2f} s)"
+                       if ke.get("warm_start_s") is not None else "")
+                    + f", {100 * r['velocity_error_median']:.1f} % median velocity error")
             peer = r.get("eventcv") or {}
             if "steady_s" in peer:
                 text += (f"; eventcv on the same windows {1e3 * peer['steady_s']:.0f} ms, "
