@@ -279,7 +279,7 @@ def test_vmapped_sweep_agrees_with_the_staged_one(tiny_exposure):
     order of the batched sums (a few hundredths of a px per window). (`"map"`, the same combos
     one after another in one program, is checked against separate calls in benchmarks/sweep.py.)"""
     sim, _, _ = tiny_exposure
-    config = KernelConfig(consistency=False)
+    config = KernelConfig()  # the staged sweep's programs are the stage-fields test's
     combos = [(1.0,), (1.5,)]
     staged, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, ("sigma",), combos)
     ests, _ = sw.estimate_sweep(sim.events, sim.t_begin, sim.t_end, config, ("sigma",), combos, batch="vmap")
