@@ -15,6 +15,10 @@ compiling them again (20 to 60 s per program on a CPU).
 later process skips tracing them too (seconds of Python per program, which the compilation
 cache does not save). The command line uses both; the key of an artifact includes the package's
 source, so a changed package never runs an old program.
+
+`forget_programs()` drops what this process holds in memory, so that the next call starts as a
+new process would (`jaxdeblur bench`'s warm-cache start); `persistent_cache_events()` counts
+what the persistent cache served and what it did not hold.
 """
 
 import contextlib
