@@ -42,6 +42,7 @@ import noise_lam  # noqa: E402
 import suites  # noqa: E402
 
 import jaxdeblur as jd  # noqa: E402
+from jaxdeblur._deconv import _fft, _linalg  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 WEIGHTS = np.logspace(-7, 0, 141)  # Tikhonov weights searched, 0.05 decades apart
@@ -55,20 +56,13 @@ def gcv_weight(frame: np.ndarray, kernel: np.ndarray) -> float:
     y = np.concatenate([frame, frame[::-1]], 0)
     y = np.concatenate([y, y[:, ::-1]], 1)  # even extension: no jump at the wrap
     shape = y.shape
-    padded = np.zeros(shape)
-    c = kernel.shape[0] // 2
-    padded[: kernel.shape[0], : kernel.shape[1]] = kernel / kernel.sum()
-    otf = np.fft.rfft2(np.roll(padded, (-c, -c), axis=(0, 1)))
+    otf = np.asarray(_fft.psf_to_otf(kernel / kernel.sum(), shape), np.complex128)
     wy = 2 * np.pi * np.fft.fftfreq(shape[0])[:, None]
     wx = 2 * np.pi * np.fft.rfftfreq(shape[1])[None, :]
     d2 = (2 - 2 * np.cos(wy)) + (2 - 2 * np.cos(wx))
     power = np.abs(np.fft.rfft2(y)) ** 2
     k2 = np.abs(otf) ** 2
-    # rfft half plane: columns other than 0 (and the Nyquist one, for even widths) count twice
-    count = np.full(k2.shape, 2.0)
-    count[:, 0] = 1.0
-    if shape[1] % 2 == 0:
-        count[:, -1] = 1.0
+    count = np.asarray(_linalg.rfft_weights(shape), np.float64)  # the half plane's mirrored columns twice
     scores = []
     for t in WEIGHTS:
         keep = t * d2 / (k2 + t * d2 + 1e-30)  # 1 - A

@@ -372,22 +372,25 @@ def solve_staged(windows, config, key, names: Sequence[str],
     from ._solve import STAGE_FIELDS, STAGES_JIT
 
     windows = jax.device_put(windows)  # once, not once per stage and combo
-    outputs: list[Any] = [None] * len(combos)  # the previous stage's output, per combo
+    # The previous stage's distinct outputs, and which one each combo got (none before stage 1).
+    results: list[Any] = [None]
+    index = [0] * len(combos)
     runs = {}
     for stage, fields in STAGE_FIELDS.items():
         read = [i for i, n in enumerate(names) if n in fields]
-        keys = [(_fingerprint(o) if o is not None else b"", tuple(float(c[i]) for i in read))
-                for o, c in zip(outputs, combos)]
-        firsts, index = _distinct(keys)
+        prints = [_fingerprint(r) for r in results]  # once per distinct output, not per combo
+        keys = [(prints[index[m]], tuple(float(c[i]) for i in read)) for m, c in enumerate(combos)]
+        firsts, next_index = _distinct(keys)
         fn = STAGES_JIT[stage]
-        results = []
-        for i in firsts:
-            cfg = with_values(config, [names[j] for j in read], [combos[i][j] for j in read])
-            args = () if outputs[i] is None else (outputs[i],)
-            results.append(jax.block_until_ready(fn(windows, cfg, key, *args)))
-        outputs = [results[j] for j in index]
+        outputs = []
+        for m in firsts:
+            cfg = with_values(config, [names[i] for i in read], [combos[m][i] for i in read])
+            previous = results[index[m]]
+            args = () if previous is None else (previous,)
+            outputs.append(jax.block_until_ready(fn(windows, cfg, key, *args)))
+        results, index = outputs, next_index
         runs[stage] = len(firsts)
-    return outputs, runs
+    return [results[i] for i in index], runs
 
 
 def with_values(config, names: Sequence[str], row: Sequence[float]):
