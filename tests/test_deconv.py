@@ -39,7 +39,7 @@ from jaxdeblur import (
     psnr,
 )
 from jaxdeblur import _deconv
-from jaxdeblur._deconv import _fft, _hyperlaplacian, _linalg, _noise, _wiener
+from jaxdeblur._deconv import _cho, _fft, _hyperlaplacian, _linalg, _noise, _wiener
 
 # (scene, path, path length px): the three path shapes of `jaxdeblur.simulate`, 45-60 px long.
 SCENES = (("astronaut", "circle", 60.0), ("camera", "wave", 45.0), ("brick", "spiral", 60.0))
@@ -561,3 +561,96 @@ def test_edge_prior_sharpens_a_clean_frame_and_refuses_bad_maps(moving_scene):
                                  (Cho(), edges + 1.0, r"\[0, 1\]"), (Cho(), edges * np.nan, r"\[0, 1\]")):
         with pytest.raises(InputError, match=message):
             deconvolve(sim.blurred, sim.kernel, method=method, edges=bad)
+
+
+# --------------------------------------------------------------------------- flat-region prior
+def _numpy_local_std(y, r):
+    h, w = y.shape
+    return np.array([[y[max(0, i - r):i + r + 1, max(0, j - r):j + r + 1].std() for j in range(w)] for i in range(h)])
+
+
+def test_local_std_and_support_radius_match_numpy():
+    y = np.random.default_rng(3).random((17, 23)).astype(np.float32) * 0.2 + 0.4
+    for r in (1, 2, 5):
+        got = np.asarray(_cho.local_std(jnp.asarray(y), jnp.int32(r), 6))
+        np.testing.assert_allclose(got, _numpy_local_std(y, r), atol=2e-6)  # measured 4.2e-7
+    # One pixel: a zero variance, read as the square root of float32 round-off.
+    np.testing.assert_allclose(np.asarray(_cho.local_std(jnp.asarray(y), jnp.int32(0), 6)), 0.0, atol=5e-4)  # measured 3.0e-4
+    k = np.zeros((15, 15), np.float32)
+    k[7, 7:12] = 1.0  # reaches 4 px right of the centre
+    k[5, 7] = 0.005  # under 1 % of the peak: not support
+    assert int(_cho.support_radius(jnp.asarray(k))) == 4
+    assert int(_cho.support_radius(jnp.stack([jnp.asarray(k), jnp.asarray(k.T[::-1])]))) == 4
+
+
+def test_flat_prior_solve_is_the_dense_least_squares_solution():
+    """Cho's Gaussian-prior solve with the flat-region term, on a tiny grid, against the dense
+    normal equations of `|y - K l|^2_mask + lam w0 sum_d rho_d |D_d l|^2 + F sum_d |D_d l - D_d y|^2_Omega_d`."""
+    k = syn.path_kernel("circle", 4)
+    rng = np.random.default_rng(6)
+    y = np.full((8, 10), 0.5, np.float32)
+    y[:, 6:] = 0.5 + 0.3 * rng.random((8, 4))  # a flat left part, a textured right one
+    cfg = Cho(lam=0.01, sigma=0.02, flat_prior=0.2, flat_threshold=0.02, outer_iterations=0, init_cg_iterations=400)
+    geom = _fft.geometry(y.shape, k.shape[0])
+    otf = _fft.psf_to_otf(k, geom.latent)
+    mask = np.asarray(_fft.frame_mask(geom)).ravel()
+    n = geom.latent[0] * geom.latent[1]
+    basis = jnp.asarray(np.eye(n, dtype=np.float32).reshape(n, *geom.latent))
+    kmat = np.asarray(jax.vmap(lambda e: _fft.blur(e, otf))(basis)).reshape(n, n).T.astype(np.float64)
+    dmat = [np.asarray(jax.vmap(d)(basis)).reshape(n, n).T.astype(np.float64) for d, _ in _linalg.FIRST + _linalg.SECOND]
+    rho = [1.0, 1.0] + [float(cfg.second_order_weight)] * 3
+    radius = int(_cho.support_radius(jnp.asarray(k)))
+    omega = np.clip(2.0 - _numpy_local_std(y, radius) / 0.02, 0, 1)
+    inside = np.zeros(geom.latent)
+    c = geom.offset
+    inside[c:c + 8, c:c + 10] = 1.0
+    om = np.zeros(geom.latent)
+    om[c:c + 8, c:c + 10] = omega
+    flat = [om * np.roll(inside, -1, axis=1), om * np.roll(inside, -1, axis=0)]  # dx, dy: both pixels on the frame
+    y_lat = np.asarray(_fft.embed(jnp.asarray(y), geom), np.float64).ravel()
+    a = kmat.T @ (mask[:, None] * kmat) + sum(0.01 * 0.1 * r * dm.T @ dm for r, dm in zip(rho, dmat))
+    rhs = kmat.T @ (mask * y_lat)
+    for dm, f in zip(dmat[:2], flat):
+        a += 0.2 * dm.T @ (f.ravel()[:, None] * dm)
+        rhs += 0.2 * dm.T @ (f.ravel() * (dm @ y_lat))
+    dense = np.linalg.solve(a, rhs).reshape(geom.latent)
+    got = np.asarray(eqx.filter_jit(_cho.cho)(jnp.asarray(y), jnp.asarray(k), cfg))
+    np.testing.assert_allclose(got, np.clip(_fft.crop(dense, geom), 0, 1), atol=2e-4)
+
+
+def test_flat_prior_suppresses_ringing_where_the_frame_is_flat(moving_scene):
+    """A kernel 30 % too long rings; the flat-region prior lowers the error on the truth's flat
+    pixels, and costs little with the true kernel. An edge map of ones (events everywhere)
+    leaves no pixel flat: the plain prior."""
+    sim, _ = moving_scene
+    times = np.linspace(sim.t_begin, sim.t_end, 257)
+    disp = sim.displacement(times) - sim.displacement(np.array([0.5 * (sim.t_begin + sim.t_end)]))
+    sharp = sim.sharp if sim.sharp.ndim == 2 else sim.sharp.mean(axis=-1)
+    flat = _numpy_local_std(sharp, 3) < 0.01
+    assert flat.mean() > 0.1
+
+    def run(kernel, flat_prior=None, edges=None):
+        out = np.asarray(deconvolve(sim.blurred, kernel, method=Cho(lam=0.004, sigma=0.02, flat_prior=flat_prior),
+                                    edges=edges))
+        return out, -10.0 * np.log10(np.mean((out[flat] - sharp[flat]) ** 2)), psnr(out, sharp)
+
+    long_kernel = jaxdeblur.rasterise_kernel(1.3 * disp)
+    plain, plain_flat, _ = run(long_kernel)
+    _, with_prior_flat, _ = run(long_kernel, 0.1)
+    assert with_prior_flat > plain_flat + 0.3, (plain_flat, with_prior_flat)  # measured 29.20 -> 29.83 dB
+    _, _, true_plain = run(sim.kernel)
+    _, _, true_prior = run(sim.kernel, 0.1)
+    assert true_prior > true_plain - 0.2, (true_plain, true_prior)  # measured 33.58 -> 33.47 dB
+    gated, _, _ = run(long_kernel, 0.1, np.ones(sim.blurred.shape[:2], np.float32))
+    np.testing.assert_allclose(gated, plain, atol=1e-4)
+
+
+def test_flat_threshold_resolves_from_the_noise_only_when_the_prior_is_on():
+    def must_not_run():
+        raise AssertionError("noise estimated although the config sets every value it uses")
+
+    assert Cho(lam=0.01, sigma=0.02).resolve(must_not_run).flat_threshold is None
+    assert float(Cho(lam=0.01, sigma=0.02, flat_prior=0.1).resolve(lambda: 0.01).flat_threshold) == pytest.approx(0.03)
+    assert float(Cho(flat_prior=0.1).resolve(lambda: 0.0).flat_threshold) == pytest.approx(5 / 255)
+    set_all = Cho(lam=0.01, sigma=0.02, flat_prior=0.1, flat_threshold=0.05).resolve(must_not_run)
+    assert float(set_all.flat_threshold) == pytest.approx(0.05)

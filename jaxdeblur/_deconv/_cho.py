@@ -25,6 +25,12 @@ Re-implemented from the algorithm as the paper describes it (docs/algorithms.md#
   the M-step's data term is the expected misfit `E_s sum (K_s l - b)^2`: the mean kernel blurs,
   and the draws' spectral variance `E|K - E K|^2` times `|L|^2` is added
   (docs/algorithms.md#do-no-harm).
+- Flat-region prior (optional, not in Cho's paper; Shan, Jia and Agarwala, SIGGRAPH 2008): where
+  the blurred frame is flat over a kernel-sized window (local standard deviation below
+  `flat_threshold`), the latent's first derivatives are pulled towards the blurred frame's with
+  weight `flat_prior`: a smooth region of the blur is smooth in the sharp frame too, so the
+  ripples a kernel error or a strong edge leaves there are suppressed, and textured regions,
+  where the blur is not flat, are left to the plain prior (docs/algorithms.md#flat-region-prior).
 """
 
 import dataclasses
@@ -34,6 +40,7 @@ from typing import ClassVar, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Complex, Float
 
 from . import _fft, _linalg, _noise
@@ -66,6 +73,12 @@ class Cho(AbstractDeconvolver):
         kernel_samples: `[s, k, k]` float32 equally likely draws of an uncertain kernel, or
             `None` (the kernel is exact); per-frame data, set by `deconvolve(...,
             kernel_samples=...)`: the data term is then their expected misfit.
+        flat_prior: weight `>= 0` of the flat-region prior, per unit of the data term's pixel
+            weight, or `None` (off: the paper's prior alone, and the program without the term).
+            With `edges` set, pixels where events fired are not flat (weight times `1 - E`).
+        flat_threshold: local standard deviation of the blurred frame, intensity units, below
+            which a pixel counts as flat (the prior's weight ramps from full at the threshold
+            to none at twice it); `None` sets it from the noise level (`_noise.flat_threshold`).
 
     The default iteration counts (10 x 15 + 10 preconditioned CG steps) trade a fraction of a
     dB to under 2 dB for about half the paper's time (docs/calibration.md#cho-iteration-counts).
@@ -90,6 +103,8 @@ class Cho(AbstractDeconvolver):
     edge_prior: Float[Array, ""] = eqx.field(default=0.0, converter=as_scalar)
     edges: Float[Array, "h w"] | None = None
     kernel_samples: Float[Array, "s k k"] | None = None
+    flat_prior: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
+    flat_threshold: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
 
     @classmethod
     def fast(cls) -> "Cho":
@@ -104,9 +119,10 @@ class Cho(AbstractDeconvolver):
                    init_cg_iterations=25)
 
     def resolve(self, noise: Callable[[], float]) -> "Cho":
-        """`lam` and `sigma` left `None` set from the frame's noise (`_noise.CHO_LAM`,
-        `_noise.cho_sigma`)."""
-        if self.lam is not None and self.sigma is not None:
+        """`lam`, `sigma` and `flat_threshold` left `None` set from the frame's noise
+        (`_noise.CHO_LAM`, `_noise.cho_sigma`, `_noise.flat_threshold`)."""
+        needs_threshold = self.flat_prior is not None and self.flat_threshold is None
+        if self.lam is not None and self.sigma is not None and not needs_threshold:
             return self
         n = noise()
         values = {}
@@ -114,6 +130,8 @@ class Cho(AbstractDeconvolver):
             values["lam"] = _noise.loglinear(n, _noise.CHO_LAM)
         if self.sigma is None:
             values["sigma"] = _noise.cho_sigma(n)
+        if needs_threshold:
+            values["flat_threshold"] = _noise.flat_threshold(n)
         return dataclasses.replace(self, **values)
 
     def solve(self, image: Float[Array, "h w"], kernel: Float[Array, "k k"]) -> Float[Array, "h w"]:
@@ -196,18 +214,20 @@ class UniformBlur(NamedTuple):
         return jnp.abs(self.otf) ** 2
 
 
-def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
+def _m_step(b, data_w, op, xf0, prior, powers, weights, iterations, shape):
     """Weighted least squares for the latent grid: warm-started preconditioned CG.
 
-    `b`: spectrum of `k^T (data_w * y)`; `xf0`: spectrum of the previous latent; `op` the blur
-    (`UniformBlur`, or a kernel field's). The preconditioner is the circulant approximation
-    with every weight map replaced by its mean, `1 / (mean(W) |H|^2 + lam sum_d mean(W_d)
-    |D_d|^2)`; exact for the Gaussian-prior solve of one kernel up to the frame mask, and held
-    in the Fourier domain it costs no FFT.
+    `b`: spectrum of the right-hand side (`k^T (data_w * y)`, plus the flat-region prior's
+    part); `xf0`: spectrum of the previous latent; `op` the blur (`UniformBlur`, or a kernel
+    field's); `prior`: per derivative filter, the weight map `W_d` of its squared response
+    (`lam` included) and its mean. The preconditioner is the circulant approximation with every
+    weight map replaced by its mean, `1 / (mean(W) |H|^2 + sum_d mean(W_d) |D_d|^2)`; exact for the
+    Gaussian-prior solve of one kernel up to the frame mask, and held in the Fourier domain it
+    costs no FFT.
     """
     approx = jnp.mean(data_w) * op.power()
-    for (_, _, wmap), power in zip(terms, powers):
-        approx = approx + lam * jnp.mean(wmap) * power
+    for (_, mean), power in zip(prior, powers):
+        approx = approx + mean * power
     # An uncertain kernel's expected misfit: `variance |X|^2` over the frame's pixels, the
     # data weights replaced by their mean as in the preconditioner.
     variance = getattr(op, "variance", None)
@@ -215,7 +235,7 @@ def _m_step(b, data_w, op, xf0, lam, terms, powers, weights, iterations, shape):
     if spread is not None:
         approx = approx + spread
     inv_precond = 1.0 / jnp.maximum(approx, 1e-12)
-    stencil = _linalg.weighted_stencil([lam * wmap for _, _, wmap in terms])
+    stencil = _linalg.weighted_stencil([wmap for wmap, _ in prior])
 
     def apply_a(pf):
         p = jnp.fft.irfft2(pf, s=shape)
@@ -234,7 +254,7 @@ def cho_latent(
     With `cfg.kernel_samples` the blur is their mean and their OTF variance joins the data term."""
     geom, otf, mask = _fft.problem(y, kernel)
     op = UniformBlur(otf) if cfg.kernel_samples is None else uncertain_blur(cfg.kernel_samples, geom.latent)
-    return em_solve(y, geom, mask, op, cfg)
+    return em_solve(y, geom, mask, op, cfg, support_radius(kernel))
 
 
 def uncertain_blur(samples: Float[Array, "s k k"], latent: tuple[int, int]) -> UniformBlur:
@@ -245,20 +265,86 @@ def uncertain_blur(samples: Float[Array, "s k k"], latent: tuple[int, int]) -> U
     return UniformBlur(mean, jnp.mean(jnp.abs(otfs - mean) ** 2, axis=0))
 
 
+def support_radius(kernels: Float[Array, "*r k k"]) -> Array:
+    """Half-width (px, int32 scalar) of the square about the centre that holds every tap of
+    `kernels` above 1 % of its kernel's peak (the largest over a stack of kernels)."""
+    k = kernels.reshape(-1, *kernels.shape[-2:])
+    c = k.shape[-1] // 2
+    dist = np.maximum(*np.abs(np.indices(k.shape[-2:]) - c))  # Chebyshev distance to the centre
+    on = k > 0.01 * jnp.max(k, axis=(1, 2), keepdims=True)
+    return jnp.max(jnp.where(on, jnp.asarray(dist, jnp.int32), 0))
+
+
+def local_std(y: Float[Array, "h w"], radius: Array, max_radius: int) -> Float[Array, "h w"]:
+    """Standard deviation of `y` over the `(2 radius + 1)`-square window around each pixel
+    (`radius <= max_radius`, traced), the window cut to the frame at its border: box sums read
+    from a summed-area table at offsets `+-radius`."""
+    h, w = y.shape
+    radius = jnp.clip(radius, 0, max_radius)
+    hi_r, lo_r = jnp.arange(h) + max_radius + radius + 1, jnp.arange(h) + max_radius - radius
+    hi_c, lo_c = jnp.arange(w) + max_radius + radius + 1, jnp.arange(w) + max_radius - radius
+
+    def box_sum(a):
+        table = jnp.cumsum(jnp.cumsum(jnp.pad(a, max_radius), axis=0), axis=1)
+        table = jnp.pad(table, ((1, 0), (1, 0)))  # table[i, j] = sum of the padded a[:i, :j]
+        rows_hi, rows_lo = table[hi_r], table[lo_r]
+        return rows_hi[:, hi_c] - rows_lo[:, hi_c] - rows_hi[:, lo_c] + rows_lo[:, lo_c]
+
+    count = box_sum(jnp.ones_like(y))
+    # Deviations from the frame mean keep the float32 table's sums small (less cancellation).
+    d = y - jnp.mean(y)
+    mean = box_sum(d) / count
+    return jnp.sqrt(jnp.maximum(box_sum(d * d) / count - mean * mean, 0.0))
+
+
+def flat_region_term(y: Float[Array, "h w"], geom: _fft.Geometry, radius: Array,
+                     weight: Float[Array, ""], threshold: Float[Array, ""] | None,
+                     edges: Float[Array, "h w"] | None = None):
+    """The flat-region prior `weight sum_d Omega_d (D_d l - D_d y)^2` over the first
+    derivatives `d = x, y`, as `(maps, rhs)`: the five filters' extra weight maps on the latent
+    grid (`weight Omega_d` for `dx`, `dy`; 0 for the second derivatives) and the spectrum of
+    its right-hand side `sum_d D_d^T (weight Omega_d D_d y)`. `Omega` is 1 where the frame's
+    local standard deviation over the `(2 radius + 1)`-square window (the kernel's support) is
+    at most `threshold`, falling to 0 at twice it (`None`: the threshold of a noiseless frame),
+    times `1 - E` with an event edge map `edges` (where events fired the frame is not flat);
+    `Omega_d` also needs both pixels of the difference on the frame."""
+    if threshold is None:
+        threshold = _noise.flat_threshold(0.0)
+    std = local_std(y, radius, geom.ksize // 2)
+    omega = jnp.clip(2.0 - std / jnp.maximum(threshold, 1e-6), 0.0, 1.0)
+    if edges is not None:
+        omega = omega * (1.0 - jnp.clip(edges, 0.0, 1.0))
+    omega = _fft.embed(omega, geom)
+    inside = _fft.embed(jnp.ones_like(y), geom)
+    y_lat = _fft.embed(y, geom)
+    maps, rhs = [], jnp.zeros_like(y_lat)
+    for (d, d_t), axis in zip(_linalg.FIRST, (1, 0)):  # dx differences along columns, dy rows
+        m = weight * omega * jnp.roll(inside, -1, axis=axis)
+        maps.append(m)
+        rhs = rhs + d_t(m * d(y_lat))
+    return (*maps, *(0.0,) * len(_linalg.SECOND)), jnp.fft.rfft2(rhs)
+
+
 def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H W"], op,
-             cfg: Cho) -> Float[Array, "H W"]:
+             cfg: Cho, kernel_radius: Array) -> Float[Array, "H W"]:
     """Cho's EM on the latent grid of `geom` for the blur operator `op` (`forward(p, pf)`,
     `blur(x)`, `adjoint_spectrum(r)`, `power()`): the Gaussian-prior start, then
-    `outer_iterations` rounds of E-step, IRLS weights and M-step."""
+    `outer_iterations` rounds of E-step, IRLS weights and M-step. `kernel_radius`
+    (`support_radius`) sizes the flat-region prior's window."""
     shape = geom.latent
     y_lat = _fft.embed(y, geom)
     powers = _fft.filter_power(shape)
     weights = _linalg.rfft_weights(shape)
     lam = cfg.lam
+    flat_maps, flat_rhs = (0.0,) * len(powers), 0.0
+    if cfg.flat_prior is not None:
+        flat_maps, flat_rhs = flat_region_term(y, geom, kernel_radius, cfg.flat_prior,
+                                               cfg.flat_threshold, cfg.edges)
 
     def solve(x, data_w, terms, iterations):
-        b = op.adjoint_spectrum(data_w * y_lat)
-        xf = _m_step(b, data_w, op, jnp.fft.rfft2(x), lam, terms, powers, weights, iterations, shape)
+        b = op.adjoint_spectrum(data_w * y_lat) + flat_rhs
+        prior = [(lam * wmap + f, lam * jnp.mean(wmap) + jnp.mean(f)) for (_, _, wmap), f in zip(terms, flat_maps)]
+        xf = _m_step(b, data_w, op, jnp.fft.rfft2(x), prior, powers, weights, iterations, shape)
         return jnp.fft.irfft2(xf, s=shape)
 
     scale = 1.0 if cfg.edges is None else edge_scale(cfg.edges, cfg.edge_prior, geom)

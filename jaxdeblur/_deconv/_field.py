@@ -25,7 +25,7 @@ from .._errors import InputError
 from .._field import KernelField, hat_weights, pad_kernels
 from .._image import as_float_image
 from . import _fft, apply_method, as_method, check_kernel, estimate_noise, pad_kernel
-from ._cho import Cho, em_solve
+from ._cho import Cho, em_solve, support_radius
 from ._method import AbstractDeconvolver
 
 
@@ -113,7 +113,7 @@ def cho_field(y: Float[Array, "h w"], kernels: Float[Array, "r k k"], weights, r
     otfs = jax.vmap(lambda k: _fft.psf_to_otf(k, patch))(kernels)
     h2 = jnp.mean(jax.vmap(lambda k: jnp.abs(_fft.psf_to_otf(k, latent)) ** 2)(kernels), axis=0)
     op = FieldBlur(otfs, weights, rows, cols, pad, h2)
-    x = em_solve(y, geom, _fft.frame_mask(geom), op, cfg)
+    x = em_solve(y, geom, _fft.frame_mask(geom), op, cfg, support_radius(kernels))
     return jnp.clip(_fft.crop(x, geom), 0.0, 1.0)
 
 

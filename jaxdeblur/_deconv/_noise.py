@@ -109,6 +109,14 @@ def cho_sigma(noise: float) -> float:
     return max(_PAPER_SIGMA, 2.0 * noise)
 
 
+def flat_threshold(noise: float) -> float:
+    """Cho's flat-region threshold: the local standard deviation below which the blurred frame
+    counts as flat. Shan et al.'s 5/255 for a clean frame; three times the noise once that is
+    higher, so that a flat region's own noise (local standard deviation about `noise`) stays
+    flat."""
+    return max(_PAPER_SIGMA, 3.0 * noise)
+
+
 def with_lam(method, noise, rule):
     """`method` with its `lam` set to `loglinear(noise(), rule)` when left `None` (the
     `resolve` of the methods with one noise-adaptive weight)."""
