@@ -7,6 +7,7 @@ the jitted core.
 """
 
 import dataclasses
+import functools
 import json
 import pathlib
 import platform
@@ -492,6 +493,7 @@ class _Restored(typing.NamedTuple):
 def deblur_recording(
     path, out_dir, *, config: DeblurConfig = DeblurConfig(), fuse: int = 0, progress: bool = True,
     frames: tuple[int, int] | None = None, devices=None, batch_size: int | None = None,
+    overlap: bool = True,
 ) -> list[dict]:
     """Deblur every APS frame of a recording (AEDAT4, or the HDF5 recording layout of
     `jaxdeblur.io.write_recording`; or an open `Recording`, such as
@@ -516,6 +518,11 @@ def deblur_recording(
     one per device) at a time go through `deblur_batch`, sharded over the devices. Either way
     every frame's windows are padded to the recording's longest window length (a first pass
     over the frames finds it), so the recording compiles the estimator once.
+
+    With `overlap` (default), frames deblurred one at a time are deblurred two at once on two
+    threads from the first deblurred frame on (it alone compiles the programs): one frame's
+    host-side work (windows, refit, kernel, noise level) and the writing of the last run beside
+    the other's compiled solves. The results are those of `overlap=False`, frame by frame.
 
     With `frames = (start, stop)` only that chunk of the recording is deblurred (frame indices
     as in the whole recording, `stop` exclusive and clipped to the frame count; a chunk of a
@@ -564,7 +571,7 @@ def deblur_recording(
         # One padded window length for every frame of the recording: one compiled estimator.
         min_length, offsets = _prescan(rec, start, stop, config, margin)
         items = _restore(rec.iter_frames(start, stop, margin=margin), config, batch_size, devices,
-                         batched, min_length, offsets)
+                         batched, min_length, offsets, overlap=overlap)
         items = _fuse_stream(items, fuse, config, window) if fuse > 0 else ((r.entry, r.image) for r in items)
         entries = []
         for entry, image in tqdm(items, total=stop - start, desc=f"deblurring {path.name}", unit="frame",
@@ -603,19 +610,45 @@ def _prescan(rec, start: int, stop: int, config: DeblurConfig, margin: float) ->
 
 
 def _restore(stream, config: DeblurConfig, batch_size: int, devices: tuple, batched: bool,
-             min_length: int | None, column_offsets: np.ndarray | None = None):
-    """Deblur a stream of `RecordingFrame`s, `batch_size` at a time; yields `_Restored` in order."""
+             min_length: int | None, column_offsets: np.ndarray | None = None, *, overlap: bool = False):
+    """Deblur a stream of `RecordingFrame`s, `batch_size` at a time (`overlap`: one at a time,
+    two in flight, `_overlapped`); yields `_Restored` in order."""
+    restore = functools.partial(_restore_batch, config=config, devices=devices, batched=batched,
+                                batch_size=batch_size, min_length=min_length, column_offsets=column_offsets)
+    if overlap and not batched:
+        yield from _overlapped(stream, lambda fr: restore([fr]))
+        return
     batch = []
     for fr in stream:
         batch.append(fr)
         if len(batch) == batch_size:
-            yield from _restore_batch(batch, config, devices, batched, batch_size, min_length, column_offsets)
+            yield from restore(batch)
             batch = []
     if batch:
-        yield from _restore_batch(batch, config, devices, batched, batch_size, min_length, column_offsets)
+        yield from restore(batch)
 
 
-def _restore_batch(frames: list, config: DeblurConfig, devices: tuple, batched: bool, batch_size: int,
+def _overlapped(stream, restore, depth: int = 2):
+    """`restore(frame)` (a list of `_Restored`) for each frame of `stream`, yielded in order,
+    with up to `depth` frames in flight on threads (JAX releases the GIL while a compiled
+    program runs). Frames go one at a time until one is deblurred, so that its programs are
+    compiled once, not by several threads at the same time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pending: list = []
+    warm = False
+    with ThreadPoolExecutor(max_workers=depth) as pool:
+        for fr in stream:
+            pending.append(pool.submit(restore, fr))
+            while pending and (len(pending) >= depth or not warm):
+                done = pending.pop(0).result()
+                warm = warm or any(r.entry["status"] == FrameStatus.DEBLURRED for r in done)
+                yield from done
+        for job in pending:
+            yield from job.result()
+
+
+def _restore_batch(frames: list, *, config: DeblurConfig, devices: tuple, batched: bool, batch_size: int,
                    min_length, column_offsets=None):
     entries, todo = [], []
     for fr in frames:

@@ -281,6 +281,12 @@ def test_streamed_recording_equals_frame_by_frame_deblur(moving_recording, tmp_p
         out, _ = read_image(tmp_path / entry["output"])
         np.testing.assert_allclose(out, ref.image, atol=0.5 / 255 + 1e-6)
         assert psnr(frame.sharp, out) > psnr(frame.sharp, frame.blurred) + 3.0
+    # Two frames in flight (the default) give the frames and the report of one at a time.
+    alone = deblur_recording(path, tmp_path / "alone", progress=False, overlap=False)
+    assert [{k: v for k, v in e.items() if k != "timings_s"} for e in alone] == \
+        [{k: v for k, v in e.items() if k != "timings_s"} for e in entries]
+    for entry in entries:
+        assert (tmp_path / "alone" / entry["output"]).read_bytes() == (tmp_path / entry["output"]).read_bytes()
 
 
 def test_recording_reads_the_column_offsets_off_its_frames(moving_recording, tmp_path):
