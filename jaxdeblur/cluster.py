@@ -32,6 +32,7 @@ import contextlib
 import csv
 import dataclasses
 import glob as _glob
+import functools
 import json
 import logging
 import os
@@ -278,6 +279,8 @@ def _deblur_unit_rows(unit: Unit, out_dir: str, config: DeblurConfig, fuse: int)
     root = pathlib.Path(out_dir)
     final = root / unit.name
     final.mkdir(parents=True, exist_ok=True)
+    # Workers run units side by side, each on its share of the cores: a unit's frames go one at a time.
+    deblur_recording = functools.partial(deblur_recording, overlap=False)
     if unit.frames is None:
         entries = deblur_recording(unit.recording, final, config=config, fuse=fuse, progress=False)
     elif fuse == 0 or unit.overlap == 0:
