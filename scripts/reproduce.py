@@ -69,6 +69,11 @@ BENCHMARKS = {
                           ["benchmarks/edge_prior.py", "--suite", "tuning", "--quick"], ["edge_prior_tuning.json"]),
     "edge_prior": (["benchmarks/edge_prior.py", "--suite", "held_out"],
                    ["benchmarks/edge_prior.py", "--suite", "held_out", "--quick"], ["edge_prior_held_out.json"]),
+    "flat_prior_tuning": (["benchmarks/flat_prior.py", "--suite", "tuning"],
+                          ["benchmarks/flat_prior.py", "--suite", "tuning", "--quick"], ["flat_prior_tuning.json"]),
+    "flat_prior": (["benchmarks/flat_prior.py", "--suite", "held_out"],
+                   ["benchmarks/flat_prior.py", "--suite", "held_out", "--quick"], ["flat_prior_held_out.json"]),
+    "recording": (["benchmarks/recording.py"], ["benchmarks/recording.py", "--quick"], ["recording.json"]),
     "aps_noise_tuning": (["benchmarks/aps_noise.py", "--suite", "tuning"],
                          ["benchmarks/aps_noise.py", "--suite", "tuning", "--quick"], ["aps_noise_tuning.json"]),
     "aps_noise": (["benchmarks/aps_noise.py", "--suite", "held_out"],
@@ -466,6 +471,48 @@ def row_aps_noise(quick):
             + "; ".join(parts), [provenance(held), provenance(tuning)])
 
 
+FLAT_CONDITIONS = ("clean/estimated", "clean/true", "noisy/estimated", "saturated/estimated")
+
+
+def row_flat_prior(quick):
+    tuning, held = load("flat_prior_tuning.json", quick), load("flat_prior_held_out.json", quick)
+    if not tuning:
+        return None
+    choice = tuning["summary"]["choice"]
+    # The variant the tuning rule picked, or (none qualifying) the one with the largest
+    # estimated-kernel gain there: reported on both suites.
+    shown = choice["chosen"] or max(choice["verdicts"], key=lambda n: choice["verdicts"][n]["estimated_mean_db"])
+    parts, prov = [], []
+    for name, d in (("held out (never tuned on)", held), ("tuning", tuning)):
+        if not d:
+            continue
+        s = d["summary"]
+        cells = [f"{c} {s[c][shown]['mean_db']:+.2f} (worst {s[c][shown]['worst_db']:+.2f}; flat regions "
+                 f"{s[c][shown]['flat_mean_db']:+.2f}, textured {s[c][shown]['textured_mean_db']:+.2f}; control `lam` x 2: "
+                 f"{s[c]['lam_x2']['mean_db']:+.2f})" for c in FLAT_CONDITIONS]
+        parts.append(f"{name}, {s['clean/true']['scenes']} scenes: " + ", ".join(cells))
+        prov.append(provenance(d))
+    default = (f"`{shown}` on by default" if choice["chosen"] else
+               f"default off (no variant met the tuning rule); the best on tuning, `{shown}`")
+    t = tuning["summary"].get("time")
+    timing = f"; {t['flat_over_plain_median']:.2f}x plain Cho's time" if t else ""
+    return ("Cho's flat-region prior, ringing suppression (`flat_prior_*.md`)",
+            f"{default}; mean PSNR change against the plain prior, dB: " + "; ".join(parts) + timing, prov)
+
+
+def row_recording(quick):
+    d = load("recording.json", quick)
+    if not d:
+        return None
+    one, two = d["modes"]["one at a time"], d["modes"]["two in flight"]
+    same = "identical frames and reports" if d["identical_frames"] and d["identical_reports"] else "OUTPUTS DIFFER"
+    return ("recording throughput on one CPU device (`recording.md`)",
+            f"{d['frames']} simulated 346x260 frames, {d['events_per_exposure_mean'] / 1e3:.0f} k events per exposure, "
+            f"Cho: {one['frames_per_s']:.2f} frames/s one at a time, {two['frames_per_s']:.2f} with two in flight "
+            f"(`overlap`, the default; {d['speedup']:.2f}x), {same}; {d['psnr_in_mean']:.2f} -> "
+            f"{d['psnr_out_mean']:.2f} dB mean", [provenance(d)])
+
+
 def do_no_harm_choice(summary: dict) -> tuple[str | None, str | None]:
     """The tuning suite's choices by the rules of
     docs/calibration.md#do-no-harm-cho-with-draws-of-an-uncertain-kernel: the default candidate
@@ -570,7 +617,7 @@ def row_rotation(quick):
 
 ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
         row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_edge_prior, row_aps_noise,
-        row_do_no_harm,
+        row_do_no_harm, row_flat_prior, row_recording,
         row_rotation)
 
 
