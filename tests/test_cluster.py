@@ -105,8 +105,8 @@ def test_fused_chunks_keep_only_their_frames(tmp_path, monkeypatch):
 
     calls = []
 
-    def fake(path, out_dir, *, config, fuse, progress, frames):
-        calls.append((fuse, frames))
+    def fake(path, out_dir, *, config, fuse, progress, frames, overlap):
+        calls.append((fuse, frames, overlap))
         out = pathlib.Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         lo, hi = frames[0], min(frames[1], 5)  # a 5-frame recording: the engine clips stop
@@ -124,7 +124,7 @@ def test_fused_chunks_keep_only_their_frames(tmp_path, monkeypatch):
     assert units == [cluster.Unit("r.aedat4", "r")]  # not chunked: fused as a whole
     unit = cluster.Unit("r.aedat4", "r", (3, 5), overlap=2)
     result = cluster.deblur_unit(unit, str(tmp_path), CONFIG, 2)
-    assert calls == [(2, (1, 7))]
+    assert calls == [(2, (1, 7), False)]  # a worker's frames one at a time
     assert [r["frame"] for r in result["rows"]] == [3, 4] and result["error"] is None
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == [
         "frame_00003.png", "frame_00004.png", "report_frames_00003_00005.json"]
