@@ -29,7 +29,9 @@ from jaxdeblur._solve import result_names
 from jaxdeblur._trajectory import dense_trajectory, point_velocities, samples_for
 
 SIZE = 21  # kernel size of the tests (12 px of blur)
-CONFIG = KernelConfig(n_windows=6)
+# The consistency pass off: the transformations compose with the core alike without it (the
+# sweep tests vmap the default core), and each program compiles in two thirds of the time.
+CONFIG = KernelConfig(n_windows=6, consistency=False)
 LENGTH = 16384  # one padded window length for both frames (make_windows's min_length)
 
 
@@ -138,8 +140,8 @@ def test_grad_of_the_kernel_wrt_the_displacements(solved):
             e = jnp.zeros_like(u).at[i, k].set(h)
             fd[i, k] = (float(f(u + e)) - float(f(u - e))) / (2 * h)
     # Bilinear splatting is piecewise linear in position: a central difference across a pixel
-    # edge averages two slopes. Measured on a 6-window circle: largest difference 8e-4 to
-    # 1.4e-3 for h = 0.005 to 0.05 px, against gradients up to 0.12.
+    # edge averages two slopes. Measured on the 6-window circle (h = 0.02 px): largest
+    # difference 1.5e-3, against gradients up to 0.052.
     np.testing.assert_allclose(grad, fd, atol=1e-3, rtol=0.05)
     assert np.abs(grad).max() > 5e-3
 
