@@ -654,3 +654,8 @@ def test_flat_threshold_resolves_from_the_noise_only_when_the_prior_is_on():
     assert float(Cho(flat_prior=0.1).resolve(lambda: 0.0).flat_threshold) == pytest.approx(5 / 255)
     set_all = Cho(lam=0.01, sigma=0.02, flat_prior=0.1, flat_threshold=0.05).resolve(must_not_run)
     assert float(set_all.flat_threshold) == pytest.approx(0.05)
+    for bad, message in ((dict(flat_prior=-0.1), "flat_prior must be finite and >= 0"),
+                         (dict(flat_prior=float("nan")), "flat_prior must be"),
+                         (dict(flat_prior=0.1, flat_threshold=0.0), "flat_threshold must be finite and > 0")):
+        with pytest.raises(InputError, match=message):
+            Cho(**bad)

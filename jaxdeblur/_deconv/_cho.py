@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
+from .._errors import InputError
 from . import _fft, _linalg, _noise
 from ._config import as_optional_scalar, as_scalar
 from ._method import AbstractDeconvolver
@@ -105,6 +106,15 @@ class Cho(AbstractDeconvolver):
     kernel_samples: Float[Array, "s k k"] | None = None
     flat_prior: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
     flat_threshold: Float[Array, ""] | None = eqx.field(default=None, converter=as_optional_scalar)
+
+    def __check_init__(self):
+        # Host values only (a traced field, e.g. under the caller's vmap, is not checked).
+        for name, value, bound in (("flat_prior", self.flat_prior, 0.0), ("flat_threshold", self.flat_threshold, None)):
+            if isinstance(value, np.ndarray):
+                v = float(value)
+                if not np.isfinite(v) or v < 0.0 or (bound is None and v == 0.0):
+                    need = "finite and >= 0" if bound is not None else "finite and > 0"
+                    raise InputError(f"Cho: {name} must be {need}, got {v}")
 
     @classmethod
     def fast(cls) -> "Cho":
