@@ -109,12 +109,12 @@ class Cho(AbstractDeconvolver):
 
     def __check_init__(self):
         # Host values only (a traced field, e.g. under the caller's vmap, is not checked).
-        for name, value, bound in (("flat_prior", self.flat_prior, 0.0), ("flat_threshold", self.flat_threshold, None)):
+        for name, value, strict in (("flat_prior", self.flat_prior, False), ("flat_threshold", self.flat_threshold, True)):
             if isinstance(value, np.ndarray):
-                v = float(value)
-                if not np.isfinite(v) or v < 0.0 or (bound is None and v == 0.0):
-                    need = "finite and >= 0" if bound is not None else "finite and > 0"
-                    raise InputError(f"Cho: {name} must be {need}, got {v}")
+                bad = ~np.isfinite(value) | (value <= 0.0 if strict else value < 0.0)
+                if np.any(bad):
+                    need = "finite and > 0" if strict else "finite and >= 0"
+                    raise InputError(f"Cho: {name} must be {need}, got {value}")
 
     @classmethod
     def fast(cls) -> "Cho":
