@@ -34,7 +34,7 @@ SENSOR = (346, 260)
 EVENTS_PER_EXPOSURE = 100_000
 
 
-def make_recording(path: pathlib.Path, n_frames: int) -> jd.SimulatedSequence:
+def make_recording(path: pathlib.Path, n_frames: int) -> tuple[jd.SimulatedSequence, jd.Events]:
     seq = jd.simulate_sequence("camera", "circle", n_frames=n_frames, sensor_size=SENSOR, blur_length=30.0,
                                t_begin=0.1, seed=0)
     ev = seq.events
@@ -44,7 +44,7 @@ def make_recording(path: pathlib.Path, n_frames: int) -> jd.SimulatedSequence:
     events = jd.Events(ev.x[keep], ev.y[keep], ev.t[keep], ev.p[keep], ev.sensor_size)
     jd.write_recording(path, events, np.stack([f.blurred for f in seq.frames]),
                        [f.t_begin for f in seq.frames], [f.t_end for f in seq.frames])
-    return seq
+    return seq, events
 
 
 def run(path, out, overlap: bool) -> tuple[float, list[dict]]:
@@ -63,8 +63,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
         path = tmp / "recording.h5"
-        seq = make_recording(path, n_frames)
-        events = [int(np.count_nonzero((seq.events.t >= f.t_begin) & (seq.events.t < f.t_end))) for f in seq.frames]
+        seq, written = make_recording(path, n_frames)
+        events = [int(np.count_nonzero((written.t >= f.t_begin) & (written.t < f.t_end))) for f in seq.frames]
         compile_s, _ = run(path, tmp / "warm", False)
         walls = {False: [], True: []}
         entries = {}
