@@ -185,3 +185,33 @@ def fastest(f, repeats: int) -> tuple[np.ndarray, float]:
         out = np.asarray(f())
         best = min(best, time.perf_counter() - start)
     return out, best
+
+
+def run_suite_benchmark(name: str, doc: str, quick: dict, run_scene, summary, markdown, progress) -> dict:
+    """The command line of a benchmark over a scene suite (`benchmarks/suites.py`): `--suite`
+    (tuning or held_out) and `--quick` (only the scenes named in `quick[suite]`). Runs
+    `run_scene(scene) -> rows` on each scene (printing the scene name and `progress(rows)`), then writes
+    `benchmarks/results/<name>_<suite>[_quick].json` (`suite`, `summary(rows)`, `rows`) and
+    `.md` (`markdown(suite, rows, summary)`); returns the summary."""
+    import argparse
+
+    import suites
+
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
+    ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
+    args = ap.parse_args()
+    rec = record()
+    chosen = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in quick[args.suite]]
+    start = time.perf_counter()
+    rows = []
+    for scene in chosen:
+        part = run_scene(scene)
+        rows += part
+        print(scene.name, progress(part), flush=True)
+    summ = summary(rows)
+    stem = f"{name}_{args.suite}" + ("_quick" if args.quick else "")
+    paths = write_results(stem, {"suite": args.suite, "summary": summ, "rows": rows},
+                          markdown(args.suite, rows, summ), rec, time.perf_counter() - start)
+    print("wrote", *paths)
+    return summ

@@ -17,7 +17,6 @@ trajectory: both options together), and (APS frames) after removing the true col
 Writes `benchmarks/results/aps_noise_<suite>[_quick].json` and `.md`.
 """
 
-import argparse
 import pathlib
 import sys
 import time
@@ -129,26 +128,16 @@ def markdown(suite: str, rows: list[dict], summ: dict) -> list[str]:
     return lines
 
 
+def progress(rows: list[dict]) -> str:
+    """One scene's line: per condition, the PSNR as is and corrected (and with the true offsets)."""
+    return " | ".join(
+        f"{r['frame']}/{r['kernel']} {r['as_is_psnr']:.2f} -> {r['corrected_psnr']:.2f}"
+        + (f" (oracle {r['oracle_psnr']:.2f})" if "oracle_psnr" in r else "") for r in rows)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
-    ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
-    args = ap.parse_args()
-    rec = _common.record()
-    chosen = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in QUICK[args.suite]]
-    start = time.perf_counter()
-    rows = []
-    for scene in chosen:
-        rows += run_scene(scene)
-        print(scene.name, " | ".join(
-            f"{r['frame']}/{r['kernel']} {r['as_is_psnr']:.2f} -> {r['corrected_psnr']:.2f}"
-            + (f" (oracle {r['oracle_psnr']:.2f})" if "oracle_psnr" in r else "") for r in rows[-6:]), flush=True)
-    summ = summary(rows)
-    stem = f"aps_noise_{args.suite}" + ("_quick" if args.quick else "")
-    paths = _common.write_results(stem, {"suite": args.suite, "summary": summ, "rows": rows},
-                                  markdown(args.suite, rows, summ), rec, time.perf_counter() - start)
+    summ = _common.run_suite_benchmark("aps_noise", __doc__, QUICK, run_scene, summary, markdown, progress)
     print(summ)
-    print("wrote", *paths)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ dB. Times (steady state): the kernel solve, the split-half solves, Cho plain and
 Writes `benchmarks/results/do_no_harm_<suite>[_quick].json` and `.md`.
 """
 
-import argparse
 import pathlib
 import sys
 import time
@@ -164,26 +163,14 @@ def markdown(suite: str, rows: list[dict], summ: dict) -> list[str]:
     return lines
 
 
+def progress(rows: list[dict]) -> str:
+    """One scene's line: per frame and kernel, plain Cho's gain over the input, then with the split-half draws."""
+    return " ".join(f"{r['frame'][0]}/{r['kernel']}:{r['gains_db']['plain']:+.1f}>{r['gains_db'][setting(True, 0.0)]:+.1f}"
+                    for r in rows)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
-    ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
-    args = ap.parse_args()
-    rec = _common.record()
-    chosen = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in QUICK[args.suite]]
-    start = time.perf_counter()
-    rows = []
-    for scene in chosen:
-        part = run_scene(scene)
-        rows += part
-        print(scene.name, " ".join(f"{r['frame'][0]}/{r['kernel']}:{r['gains_db']['plain']:+.1f}>{r['gains_db'][setting(True, 0.0)]:+.1f}"
-                                   for r in part), flush=True)
-    summ = summary(rows)
-    stem = f"do_no_harm_{args.suite}" + ("_quick" if args.quick else "")
-    paths = _common.write_results(stem, {"summary": summ, "rows": rows}, markdown(args.suite, rows, summ), rec,
-                                  time.perf_counter() - start)
-    print("\n".join(markdown(args.suite, rows, summ)[:len(summ) + 8]))
-    print("wrote", *paths)
+    _common.run_suite_benchmark("do_no_harm", __doc__, QUICK, run_scene, summary, markdown, progress)
 
 
 if __name__ == "__main__":

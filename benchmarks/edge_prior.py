@@ -16,10 +16,8 @@ estimated kernel it also times both solves and the edge map (steady state).
 Writes `benchmarks/results/edge_prior_<suite>[_quick].json` and `.md`.
 """
 
-import argparse
 import pathlib
 import sys
-import time
 
 import numpy as np
 
@@ -122,27 +120,17 @@ def markdown(suite: str, rows: list[dict], summ: dict) -> list[str]:
     return lines
 
 
+def progress(rows: list[dict]) -> str:
+    """One scene's line: per condition, plain Cho's PSNR, then each strength's change (its control's)."""
+    return " | ".join(
+        f"{r['frame']}/{r['kernel']} plain {r['plain_psnr']:.2f} " + " ".join(
+            f"b{b:g} {r[f'edge_{b:g}'] - r['plain_psnr']:+.2f} ({r[f'lam_x{1 + b:g}'] - r['plain_psnr']:+.2f})"
+            for b in BETAS) for r in rows)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
-    ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
-    args = ap.parse_args()
-    rec = _common.record()
-    chosen = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in QUICK[args.suite]]
-    start = time.perf_counter()
-    rows = []
-    for scene in chosen:
-        rows += run_scene(scene)
-        print(scene.name, " | ".join(
-            f"{r['frame']}/{r['kernel']} plain {r['plain_psnr']:.2f} " + " ".join(
-                f"b{b:g} {r[f'edge_{b:g}'] - r['plain_psnr']:+.2f} ({r[f'lam_x{1 + b:g}'] - r['plain_psnr']:+.2f})"
-                for b in BETAS) for r in rows[-4:]), flush=True)
-    summ = summary(rows)
-    stem = f"edge_prior_{args.suite}" + ("_quick" if args.quick else "")
-    paths = _common.write_results(stem, {"suite": args.suite, "summary": summ, "rows": rows},
-                                  markdown(args.suite, rows, summ), rec, time.perf_counter() - start)
+    summ = _common.run_suite_benchmark("edge_prior", __doc__, QUICK, run_scene, summary, markdown, progress)
     print(summ)
-    print("wrote", *paths)
 
 
 if __name__ == "__main__":

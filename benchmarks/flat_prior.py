@@ -29,10 +29,8 @@ default; if none qualifies the default stays off (`flat_prior=0`).
 Writes `benchmarks/results/flat_prior_<suite>[_quick].json` and `.md`.
 """
 
-import argparse
 import pathlib
 import sys
-import time
 
 import numpy as np
 
@@ -209,27 +207,16 @@ def markdown(suite: str, rows: list[dict], summ: dict) -> list[str]:
     return lines
 
 
+def progress(rows: list[dict]) -> str:
+    """One scene's line: per condition, plain Cho's PSNR, then each variant's change."""
+    return " | ".join(
+        f"{r['frame']}/{r['kernel']} plain {r['plain']['psnr']:.2f} x2 {r['lam_x2']['psnr'] - r['plain']['psnr']:+.2f} "
+        + " ".join(f"{r[variant(*v)]['psnr'] - r['plain']['psnr']:+.2f}" for v in VARIANTS) for r in rows)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--suite", choices=sorted(suites.SUITES), default="tuning")
-    ap.add_argument("--quick", action="store_true", help="three scenes of the suite")
-    args = ap.parse_args()
-    rec = _common.record()
-    chosen = [s for s in suites.SUITES[args.suite] if not args.quick or s.name in QUICK[args.suite]]
-    start = time.perf_counter()
-    rows = []
-    for scene in chosen:
-        rows += run_scene(scene)
-        print(scene.name, " | ".join(
-            f"{r['frame']}/{r['kernel']} plain {r['plain']['psnr']:.2f} x2 {r['lam_x2']['psnr'] - r['plain']['psnr']:+.2f} "
-            + " ".join(f"{r[variant(*v)]['psnr'] - r['plain']['psnr']:+.2f}" for v in VARIANTS) for r in rows[-6:]),
-            flush=True)
-    summ = summary(rows)
-    stem = f"flat_prior_{args.suite}" + ("_quick" if args.quick else "")
-    paths = _common.write_results(stem, {"suite": args.suite, "summary": summ, "rows": rows},
-                                  markdown(args.suite, rows, summ), rec, time.perf_counter() - start)
+    summ = _common.run_suite_benchmark("flat_prior", __doc__, QUICK, run_scene, summary, markdown, progress)
     print(summ["choice"])
-    print("wrote", *paths)
 
 
 if __name__ == "__main__":
