@@ -7,7 +7,7 @@ Paper sections 3.1.1 to 3.1.3. The seam every caller goes through (`estimate_ker
    and slices it into `N` windows of length `T = window_length * D` (overlapping when above 1),
    padded to a bucket length (`_windows.make_windows`);
 2. `solve_windows(windows, config, key) -> WindowSolution`: the compiled per-window core
-   (`_solve.estimate_windows`: contrast maximisation of every window, one `vmap`);
+   (`_solve.estimate_windows`: contrast maximisation of every window, vmapped passes);
 3. `finish_estimate(solution, exposure, config, timings) -> KernelEstimate`: host; the motion
    decision (is there measurable motion?), the curvature-weighted refit of the displacements
    (`_refit.curvature_weighted_fit`), velocities `u / T` corrected to the window centres

@@ -1,4 +1,4 @@
-"""The jitted per-window core: contrast maximisation of every window of one exposure, vmapped.
+"""The jitted per-window core: contrast maximisation of every window of one exposure.
 
 `estimate_windows(windows, config, key)` is a pure function of arrays (it composes with the
 caller's `jit`, `vmap` and `grad`). For the `N` padded windows of an exposure:
@@ -6,23 +6,24 @@ caller's `jit`, `vmap` and `grad`). For the `N` padded windows of an exposure:
 1. `jitter_coordinates`: seeded sub-pixel jitter of the integer event coordinates (without it
    the variance has a cusp at zero motion along either axis; docs/algorithms.md), and
    `event_weights`: the votes, tapered in time (Hann by default: long windows, centre-weighted);
-2. `solve_window` per window (one `vmap`): a robust start (`initial_params`: the FFT
-   cross-correlation of the window's two halves scores every displacement on a coarse canvas at
-   once, or `init="grid"`: the contrast on a grid; from zero a local solver lands in the wrong
-   basin), the loss divided by its curvature at the start (`curvature_scale`: the solver's unit
-   initial Hessian is then about right, steps and tolerances in px), then `local_solve`: a solve
-   on a 1/2 resolution canvas with an evenly spread subset of the events and a short refinement
-   at full resolution with all of them;
-3. `consistency_pass`: the windows furthest from what their neighbours predict
+2. `solve_window` per window, vmapped over passes of `max_resolve` windows: a robust start
+   (`initial_params`: the FFT cross-correlation of the window's two halves scores every
+   displacement on a coarse canvas at once, or `init="grid"`: the contrast on a grid; from zero
+   a local solver lands in the wrong basin), the loss divided by its curvature at the start
+   (`curvature_scale`: the solver's unit initial Hessian is then about right, steps and
+   tolerances in px), then `local_solve`: a solve on a 1/2 resolution canvas with an evenly
+   spread subset of the events and a short refinement at full resolution with all of them;
+3. the consistency pass: the windows furthest from what their neighbours predict
    (`neighbour_prediction`) are re-solved from that prediction; a re-solve is kept only where
-   it reaches a better contrast;
+   it reaches a better contrast. Steps 2 and 3 are the passes of one loop (`solve_passes`), so
+   that the program holds one instance of the solve;
 4. `window_curvature`: each window's curvature at its solution; `result_code`: one
    `WindowResult` per window; windows without a usable solve of their own are filled by
    `interpolate` from the good ones.
 
-`estimate_windows` runs these as three stages in one program: `window_starts` (the start of
-step 2), `first_solves` (the rest of step 2) and `finish_solves` (steps 3 and 4); a sweep runs
-them apart, each once per distinct input (`STAGE_FIELDS`, `jaxdeblur.sweep`).
+The core has three stages: `window_starts` (the start of step 2), `first_solves` (the rest of
+step 2) and `finish_solves` (steps 3 and 4); a sweep runs them apart, each once per distinct
+input (`STAGE_FIELDS`, `jaxdeblur.sweep`), and `estimate_windows` runs them in one program.
 
 Every loss weights the warped events down near the sensor border (`KernelConfig.fov_taper`):
 the field of view's edge does not move with the content. The warp is `config.motion_model`'s
@@ -314,94 +315,128 @@ def local_solve(p0, events: WindowEvents, c_idx, scale, canvases: Canvases, conf
     return u, ok, oos, steps
 
 
-def solve_and_rank(p0, events: WindowEvents, g_idx, c_idx, scale, canvases: Canvases,
-                   config: KernelConfig):
-    """A re-solve from `p0` and its `quick_loss` (to rank it against the first solve)."""
-    u2, ok2, oos2, st2 = local_solve(p0, events, c_idx, scale, canvases, config)
-    return u2, ok2, oos2, st2, quick_loss(jax.lax.stop_gradient(u2), events, g_idx, canvases,
-                                          config)
-
-
-def solve_window(p0, x, y, s, w, g_idx, c_idx, *, canvases: Canvases, config: KernelConfig):
-    """One window, from its start `p0` `[P]` to its solution: `(params, ok, out_of_steps,
-    steps, improvement, scale, loss)`; `improvement` is the relative contrast gain of the
-    solution over zero motion (the motion evidence), `scale` the loss's divisor."""
+def solve_window(p0, scale, x, y, s, w, g_idx, c_idx, *, canvases: Canvases,
+                 config: KernelConfig):
+    """One window, from its start `p0` `[P]` with the loss divided by `scale`, to its solution:
+    `(params, ok, out_of_steps, steps, improvement, loss)`; `improvement` is the relative
+    contrast gain of the solution over zero motion (the motion evidence), `loss` the solution's
+    `quick_loss` (it ranks solutions)."""
     events = (x, y, s, w)
-    scale = jax.lax.stop_gradient(curvature_scale(p0, events, g_idx, canvases, config))
     u, ok, out_of_steps, steps = local_solve(p0, events, c_idx, scale, canvases, config)
     zero = jnp.zeros(config.motion_model.n_params, jnp.float32)
     at_zero = quick_loss(zero, events, g_idx, canvases, config)
     f = quick_loss(jax.lax.stop_gradient(u), events, g_idx, canvases, config)
     improvement = f / jnp.minimum(at_zero, -1e-12) - 1.0
-    return u, ok, out_of_steps, steps, improvement, scale, f
+    return u, ok, out_of_steps, steps, improvement, f
 
 
 class SolveState(typing.NamedTuple):
-    """Per-window state between the stages: `[N, P]` parameters, `[N]` flags, steps, loss."""
+    """Each window's solve so far (`[N, P]` params, `[N]` the rest; `scale` is the loss's
+    divisor, `loss` the ranking loss, `re_solved` whether the consistency pass replaced the
+    first solve)."""
 
     params: Array
     ok: Array
     out_of_steps: Array
     steps: Array
+    improvement: Array
+    scale: Array
     loss: Array
-    finite: Array
-    own: Array
+    re_solved: Array
 
 
-def consistency_pass(
-    state: SolveState, events: WindowEvents, g_idx, c_idx, scale, enough, canvases: Canvases,
-    config: KernelConfig,
-) -> tuple[SolveState, Array]:
-    """Re-solve the windows (`[N, L]` events) far from what their good neighbours predict,
-    from that prediction (at most `max_resolve`, the furthest first); keep a re-solve where it
-    reaches a better contrast (or the window had no solve of its own). Returns the new state
-    and the `[N]` re-solved flags."""
-    u, ok, out_of_steps, steps, f, finite, own = state
-    n = u.shape[0]
-    x, y, s, w = events
-    filled = interpolate(u, own)
-    pred = neighbour_prediction(filled)
-    dist = jnp.linalg.norm(u - pred, axis=-1)
-    tol = config.consistency_tolerance + config.consistency_relative * jnp.linalg.norm(
-        pred, axis=-1
-    )
-    flag = enough & ((dist > tol) | ~own)
+class ConsistencyRule(typing.NamedTuple):
+    """Which windows the consistency pass may re-solve: `enough` `[N]` (windows with enough
+    events), and the distance from the neighbours' prediction beyond which a window is
+    re-solved, `tolerance + relative * |prediction|` (px)."""
 
-    # A vmapped solve costs the same for every window in the batch, so only the picked ones
-    # are gathered.
-    k = min(config.max_resolve, n)
-    score = jnp.where(flag, dist / tol, -1.0)
-    _, pick = jax.lax.top_k(score, k)
-    picked = flag[pick]
-    rank = functools.partial(solve_and_rank, canvases=canvases, config=config)
+    enough: Array
+    tolerance: Array
+    relative: Array
 
-    def resolve(_):
-        out = jax.vmap(rank)(
-            jax.lax.stop_gradient(pred[pick]), (x[pick], y[pick], s[pick], w[pick]),
-            g_idx[pick], c_idx[pick], scale[pick],
-        )
-        u2, ok2, oos2, st2, f2 = out
-        # Back to all windows; windows not picked keep their first solve.
-        return (u.at[pick].set(u2), ok.at[pick].set(ok2), out_of_steps.at[pick].set(oos2),
-                jnp.zeros_like(steps).at[pick].set(st2), f.at[pick].set(f2))
 
-    def keep(_):
-        return u, ok, out_of_steps, jnp.zeros_like(steps), f
+def own_solves(state: SolveState, enough: Array) -> tuple[Array, Array]:
+    """`[N]` flags: the solve is finite, and the window has a usable solve of its own."""
+    finite = jnp.isfinite(state.loss) & jnp.all(jnp.isfinite(state.params), axis=-1)
+    return finite, enough & finite & (state.ok | state.out_of_steps)
 
-    u2, ok2, oos2, steps2, f2 = jax.lax.cond(jnp.any(flag), resolve, keep, None)
-    flag = jnp.zeros(n, bool).at[pick].set(picked)
-    finite2 = jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1)
-    better = flag & finite2 & (ok2 | oos2) & ((f2 < f) | ~own)
-    new = SolveState(
-        params=jnp.where(better[:, None], u2, u),
-        ok=jnp.where(better, ok2, ok),
-        out_of_steps=jnp.where(better, oos2, out_of_steps),
-        steps=steps + jnp.where(flag, steps2, 0),
-        loss=jnp.where(better, f2, f),
-        finite=jnp.where(better, finite2, finite),
-        own=own | better,
-    )
-    return new, better
+
+def pass_size(n: int, config: KernelConfig) -> int:
+    """Windows solved together in one pass of `solve_passes` for `n` windows (the consistency
+    pass's most re-solves, `max_resolve`, at most `n`)."""
+    return max(1, min(config.max_resolve, n))
+
+
+def first_pass_count(n: int, config: KernelConfig) -> int:
+    """The passes of `solve_passes` that solve every window from its start (the later ones
+    are the consistency pass)."""
+    return -(-n // pass_size(n, config))
+
+
+def solve_passes(state: SolveState, passes: range, pre: "Prepared", starts: Float[Array, "n p"],
+                 rule: ConsistencyRule, config: KernelConfig) -> SolveState:
+    """The solves as passes of `pass_size` windows each, through one instance of the solve.
+
+    Pass `i < first_pass_count(N, config)` solves windows `i k .. i k + k - 1` from `starts` (the
+    last pass repeats window `N - 1` where `N` is not a multiple of `k`). A later pass is the
+    consistency pass: the windows furthest from what their good neighbours predict
+    (`neighbour_prediction`, beyond `rule`'s distance, or without a usable solve; only windows
+    with `rule.enough`), at most `k`, are re-solved from that prediction, and a re-solve
+    is kept where it reaches a better contrast (or the window had no solve of its own). One
+    program holds one solve however many passes run: the solve is most of what it costs to
+    compile (docs/results_notes.md, compiler options and program structure).
+    """
+    x, y, s, w = pre.events
+    n = x.shape[0]
+    k = pass_size(n, config)
+    n_first = first_pass_count(n, config)
+    canvases = pre.canvases
+
+    def one_pass(i, state: SolveState) -> SolveState:
+        is_first = i < n_first
+        _, own = own_solves(state, rule.enough)
+        pred = neighbour_prediction(interpolate(state.params, own))
+        dist = jnp.linalg.norm(state.params - pred, axis=-1)
+        tol = rule.tolerance + rule.relative * jnp.linalg.norm(pred, axis=-1)
+        flag = rule.enough & ((dist > tol) | ~own)
+        # A vmapped solve costs the same for every window in it, so a pass gathers its windows.
+        _, pick = jax.lax.top_k(jnp.where(flag, dist / tol, -1.0), k)
+        idx = jnp.where(is_first, jnp.minimum(i * k + jnp.arange(k), n - 1), pick)
+        p0 = jax.lax.stop_gradient(jnp.where(is_first, starts[idx], pred[idx]))
+        events = (x[idx], y[idx], s[idx], w[idx])
+        g_idx, c_idx = pre.g_idx[idx], pre.c_idx[idx]
+
+        def solve(state: SolveState) -> SolveState:
+            fresh = jax.vmap(functools.partial(curvature_scale, canvases=canvases, config=config))(
+                p0, events, g_idx)
+            # A re-solve keeps its window's first scale (the same loss as the solve it competes with).
+            scale = jax.lax.stop_gradient(jnp.where(is_first, fresh, state.scale[idx]))
+            u2, ok2, oos2, st2, imp2, f2 = jax.vmap(
+                functools.partial(solve_window, canvases=canvases, config=config))(
+                p0, scale, *events, g_idx, c_idx)
+            finite2 = jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1)
+            picked = flag[idx]
+            better = picked & finite2 & (ok2 | oos2) & ((f2 < state.loss[idx]) | ~own[idx])
+            take = is_first | better
+
+            def put(old, new):
+                keep = take.reshape(take.shape + (1,) * (new.ndim - 1))
+                return old.at[idx].set(jnp.where(keep, new, old[idx]))
+
+            return SolveState(
+                params=put(state.params, u2), ok=put(state.ok, ok2),
+                out_of_steps=put(state.out_of_steps, oos2),
+                steps=state.steps.at[idx].set(
+                    jnp.where(is_first, st2, state.steps[idx] + jnp.where(picked, st2, 0))),
+                improvement=state.improvement.at[idx].set(
+                    jnp.where(is_first, imp2, state.improvement[idx])),
+                scale=state.scale.at[idx].set(scale), loss=put(state.loss, f2),
+                re_solved=state.re_solved.at[idx].set(state.re_solved[idx] | (~is_first & better)),
+            )
+
+        return jax.lax.cond(is_first | jnp.any(flag), solve, lambda st: st, state)
+
+    return jax.lax.fori_loop(passes.start, passes.stop, one_pass, state)
 
 
 def window_curvature(params, x, y, s, w, c_idx, *, canvases: Canvases, config: KernelConfig):
@@ -505,19 +540,6 @@ def prepare(windows: Windows, config: KernelConfig, key: Array) -> Prepared:
     )
 
 
-class FirstSolve(typing.NamedTuple):
-    """Each window's solve from its start, before the consistency pass (`[N, P]` params,
-    `[N]` the rest; `scale` is the loss's divisor, `loss` the ranking loss)."""
-
-    params: Array
-    ok: Array
-    out_of_steps: Array
-    steps: Array
-    improvement: Array
-    scale: Array
-    loss: Array
-
-
 # The core in three stages, so that a sweep computes each once per distinct input
 # (`jaxdeblur.sweep`: a swept field a stage does not read leaves its output unchanged).
 # `STAGE_FIELDS` names the continuous config fields each stage reads (a test checks it
@@ -538,50 +560,77 @@ def window_starts(windows: Windows, config: KernelConfig, key: Array) -> Float[A
 
 
 def first_solves(windows: Windows, config: KernelConfig, key: Array,
-                 starts: Float[Array, "n p"]) -> FirstSolve:
-    """Stage 2: every window's solve from `starts` (`solve_window`, one `vmap`)."""
+                 starts: Float[Array, "n p"]) -> SolveState:
+    """Stage 2: every window's solve from `starts` (the first passes of `solve_passes`)."""
     pre = prepare(windows, config, key)
-    solve = functools.partial(solve_window, canvases=pre.canvases, config=config)
-    return FirstSolve(*jax.vmap(solve)(starts, *pre.events, pre.g_idx, pre.c_idx))
+    n = starts.shape[0]
+    # First passes do not read the consistency rule: a neutral one keeps the stage's inputs
+    # to what it uses (`STAGE_FIELDS`).
+    neutral = ConsistencyRule(jnp.ones(n, bool), jnp.float32(0.0), jnp.float32(0.0))
+    return solve_passes(no_solves(starts), range(first_pass_count(n, config)), pre, starts,
+                        neutral, config)
 
 
 def finish_solves(windows: Windows, config: KernelConfig, key: Array,
-                  first: FirstSolve) -> WindowSolution:
+                  first: SolveState) -> WindowSolution:
     """Stage 3: the consistency pass, the curvatures, the result codes and the fill of the
     windows without a usable solve of their own."""
-    model = config.motion_model
     pre = prepare(windows, config, key)
-    x, y, s, w = pre.events
-    n = x.shape[0]
-    u, ok, out_of_steps, steps, improvement, scale, f = first
-    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(u), axis=-1)
-    enough = pre.count.astype(jnp.float32) >= config.min_events
-    own = enough & finite & (ok | out_of_steps)
-    state = SolveState(u, ok, out_of_steps, steps, f, finite, own)
-    re_solved = jnp.zeros(n, bool)
-    if config.consistency and n >= 3:
-        state, re_solved = consistency_pass(state, pre.events, pre.g_idx, pre.c_idx, scale, enough,
-                                            pre.canvases, config)
-    u, ok, out_of_steps, steps, f, finite, own = state
+    n = first.params.shape[0]
+    state = solve_passes(first, consistency_passes(n, config), pre, first.params,
+                         consistency_rule(pre, config), config)
+    return finish(state, pre, windows.sensor_size, config)
 
+
+def no_solves(starts: Float[Array, "n p"]) -> SolveState:
+    """The state before the first pass (every window unsolved)."""
+    n = starts.shape[0]
+    false = jnp.zeros(n, bool)
+    return SolveState(params=jnp.zeros_like(starts), ok=false, out_of_steps=false,
+                      steps=jnp.zeros(n, jnp.int32), improvement=jnp.zeros(n, jnp.float32),
+                      scale=jnp.ones(n, jnp.float32), loss=jnp.zeros(n, jnp.float32),
+                      re_solved=false)
+
+
+def consistency_rule(pre: Prepared, config: KernelConfig) -> ConsistencyRule:
+    """The consistency pass's rule from the config (windows with `min_events` and more)."""
+    return ConsistencyRule(pre.count.astype(jnp.float32) >= config.min_events,
+                           config.consistency_tolerance, config.consistency_relative)
+
+
+def consistency_passes(n: int, config: KernelConfig) -> range:
+    """The pass numbers of the consistency pass (none when off or with fewer than 3 windows)."""
+    first = first_pass_count(n, config)
+    return range(first, first + int(config.consistency and n >= 3))
+
+
+def finish(state: SolveState, pre: Prepared, sensor_size, config: KernelConfig) -> WindowSolution:
+    """The curvatures, the result codes and the fill of the windows without a usable solve of
+    their own."""
+    model = config.motion_model
+    x, y, s, w = pre.events
+    enough = pre.count.astype(jnp.float32) >= config.min_events
+    finite, own = own_solves(state, enough)
+    u = state.params
     curv = functools.partial(window_curvature, canvases=pre.canvases, config=config)
     curvature = jax.vmap(curv)(jax.lax.stop_gradient(u), x, y, s, w, pre.c_idx)
 
-    result = jax.vmap(result_code)(out_of_steps, re_solved, ok | out_of_steps, finite, enough)
+    result = jax.vmap(result_code)(state.out_of_steps, state.re_solved, state.ok | state.out_of_steps,
+                                   finite, enough)
     u = interpolate(jnp.where(own[:, None], u, 0.0), own)
-    f = jnp.where(own, f, jnp.nan)
-    centre = frame_centre(windows.sensor_size)
+    f = jnp.where(own, state.loss, jnp.nan)
+    centre = frame_centre(sensor_size)
     displacement = jax.vmap(lambda q: model.displacement(q, centre))(u)
     centre_curvature = jax.vmap(lambda q, c: model.displacement_curvature(q, c, centre))(
         u, curvature)
     return WindowSolution(
-        params=u, displacement=displacement, loss=f, improvement=improvement, result=result,
-        steps=steps, curvature=centre_curvature, param_curvature=curvature,
+        params=u, displacement=displacement, loss=f, improvement=state.improvement, result=result,
+        steps=state.steps, curvature=centre_curvature, param_curvature=curvature,
     )
 
 
 def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> WindowSolution:
-    """Per-window motion by contrast maximisation, all windows in one `vmap`.
+    """Per-window motion by contrast maximisation, every window of the exposure in one program.
 
     Pure function of arrays: works under the caller's `jax.jit` and `jax.vmap` (e.g. over a
     config whose `sigma` is batched; tested). The objective itself (`_contrast.loss`) is
@@ -591,7 +640,8 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
     provided (the implicit-function adjoint would need forward mode through the hand-written
     reverse-mode adjoint). Use `estimate_windows_jit` for the compiled entry point (it passes
     the project's compiler options, `jaxdeblur.compiler_options()`; pass them to your own `jax.jit` too).
-    It is `finish_solves(first_solves(window_starts(...)))`, the three stages in one program.
+    It computes `finish_solves(first_solves(window_starts(...)))`, the three stages, with the
+    first solves and the consistency pass in one loop (`solve_passes`).
 
     Arguments:
         windows: padded windows (`make_windows`): `[N, L]` positions px, normalised times,
@@ -603,7 +653,12 @@ def estimate_windows(windows: Windows, config: KernelConfig, key: Array) -> Wind
         A `WindowSolution` (displacement per window in px; divide by `T` for px/s).
     """
     starts = window_starts(windows, config, key)
-    return finish_solves(windows, config, key, first_solves(windows, config, key, starts))
+    pre = prepare(windows, config, key)
+    n = starts.shape[0]
+    passes = range(consistency_passes(n, config).stop)  # the first passes and the consistency pass
+    state = solve_passes(no_solves(starts), passes, pre, starts, consistency_rule(pre, config),
+                         config)
+    return finish(state, pre, windows.sensor_size, config)
 
 
 # Counted (`num_traces`), so that tests can guard retracing across the frames of a recording.
