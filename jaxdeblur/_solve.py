@@ -448,9 +448,11 @@ def window_curvature(params, x, y, s, w, c_idx, *, canvases: Canvases, config: K
     sub, f = coarse_subset((x, y, s, w), c_idx)
     args = (*sub, config.sigma, 1.0)
     g = jax.grad(functools.partial(window_loss, canvas=canvases.coarse, config=config))
-    cols = [(g(params + h * e, args) - g(params - h * e, args)) / (2 * h)
-            for e in jnp.eye(params.shape[0])]
-    hm = jnp.stack(cols, axis=1) / jnp.maximum(f, 1e-12)
+    n = params.shape[0]
+    step = h * jnp.eye(n)
+    # One vmapped gradient (one instance in the program) at params + h e_i, then - h e_i.
+    grads = jax.vmap(lambda q: g(q, args))(jnp.concatenate([params + step, params - step]))
+    hm = ((grads[:n] - grads[n:]) / (2 * h)).T / jnp.maximum(f, 1e-12)
     return 0.5 * (hm + hm.T)
 
 
