@@ -3,7 +3,8 @@ sharded over 4 forced host devices (a subprocess).
 
 References: the per-frame functions (`estimate_kernel`, `deconvolve`) and the simulator's ground
 truth. Frames are 96x72 simulations; a light estimator config (no consistency pass, no
-full-resolution refinement) and a short Cho config keep compiles few and cheap. Every batched
+full-resolution refinement: fewer and cheaper solves, one solver instance fewer to compile) and
+a short Cho config keep compiles few and cheap. Every batched
 estimate in this module runs at `[B, N, L] = [4, 8, 12288]` (the equality frames' own bucket,
 and `min_length` elsewhere), so the batched estimator compiles once for the module.
 """

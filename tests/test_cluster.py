@@ -15,7 +15,7 @@ from jaxdeblur.io import read_frames, read_image
 from jaxdeblur.pipeline import DeblurConfig
 from helpers.checks import read_rows
 
-# One bucket for every frame (a cap), no consistency pass (a smaller program): one quick
+# One bucket for every frame (a cap), no consistency pass (fewer solves): one quick
 # compile per worker. The frames are still, so the cluster plumbing is what is under test.
 CONFIG = DeblurConfig(kernel=KernelConfig(max_events=512, consistency=False))
 LAB = "davis346_lab_static.aedat4"  # 3 frames, a still camera

@@ -30,7 +30,7 @@ from jaxdeblur._trajectory import dense_trajectory, point_velocities, samples_fo
 
 SIZE = 21  # kernel size of the tests (12 px of blur)
 # The consistency pass off: the transformations compose with the core alike without it (the
-# sweep tests vmap the default core), and each program compiles in two thirds of the time.
+# sweep tests vmap the default core), and each call does fewer solves.
 CONFIG = KernelConfig(n_windows=6, consistency=False)
 LENGTH = 16384  # one padded window length for both frames (make_windows's min_length)
 

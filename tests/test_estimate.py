@@ -193,7 +193,7 @@ def test_other_solvers_objectives_and_images(kw):
     # per window, whichever estimator settings); here the errors are 0.4 to 2.1 %.
     ev, v = _dots(n=40000, size=(120, 90))
     # The consistency pass is off: it is the same for every solver (tested on the default solver),
-    # and without it these programs compile in two thirds of the time.
+    # and each call does fewer solves.
     cfg = KernelConfig(n_windows=4, max_displacement=12.0, window_length=1.0, taper="none", consistency=False, **kw)
     est = estimate_kernel(ev, 0.0, 0.04, config=cfg)
     err = np.linalg.norm(est.velocities - v, axis=1) / np.linalg.norm(v)

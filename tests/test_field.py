@@ -147,8 +147,8 @@ def test_field_deconvolution_beats_one_kernel_and_matches_uniform(roll_scene):
     assert np.abs(a - ref).max() < 1e-3
 
 
-# A cheap rotation estimator (no consistency pass, no full-resolution refinement: fewer solver
-# instances to compile), shared by the API and the command-line test below.
+# A cheap rotation estimator (no consistency pass, no full-resolution refinement: fewer solves
+# and one solver instance fewer to compile), shared by the API and the command-line test below.
 ROTATION_CONFIG = dict(n_windows=4, consistency=False, refine_steps=0)
 
 

@@ -20,8 +20,8 @@ from jaxdeblur.pipeline import DeblurConfig, deblur
 from helpers.checks import read_rows
 
 SIGMAS = [1.0, 1.5]
-# Without the consistency pass the estimator's programs compile in about 3/4 of the time; the
-# staged sweep with it is tested in-process below.
+# The consistency pass off (fewer solves per point): the command line is under test here; the
+# staged sweep with the pass is tested in-process below.
 FIXED = {"consistency": False}
 GRID = {
     "grid": {"sigma": SIGMAS, "deconv": ["wiener"]},
@@ -249,6 +249,47 @@ def test_stage_fields_are_the_fields_each_stage_reads(tiny_exposure):
     staged = stages["finish_solves"](windows, config, key, first)
     np.testing.assert_allclose(staged.params, whole.params, rtol=0, atol=1e-5)
     assert _solve.result_names(whole.result) == _solve.result_names(staged.result)
+
+
+def test_consistency_pass_re_solves_a_window_far_from_its_neighbours(tiny_exposure):
+    """A first solve moved 7 px off what its neighbours predict (and ranked worst) is re-solved
+    from their prediction back to the window's own solution; the windows that keep their own
+    solve keep it exactly."""
+    import jax.numpy as jnp
+
+    from jaxdeblur import _solve
+
+    _, windows, key = tiny_exposure
+    config = KernelConfig()
+    stages = _solve.STAGES_JIT
+    first = stages["first_solves"](windows, config, key, stages["window_starts"](windows, config, key))
+    whole = stages["finish_solves"](windows, config, key, first)
+    i = 3
+    moved = first._replace(params=first.params.at[i].add(jnp.array([5.0, -5.0])),
+                           loss=first.loss.at[i].set(0.0))
+    fixed = stages["finish_solves"](windows, config, key, moved)
+    names = _solve.result_names(fixed.result)
+    assert names[i] == "re_solved", names
+    np.testing.assert_allclose(fixed.params[i], whole.params[i], atol=0.1)
+    kept = [j for j, name in enumerate(names) if name in ("successful", "max_steps_reached")]
+    assert len(kept) >= len(names) - 2, names
+    np.testing.assert_array_equal(np.asarray(fixed.params)[kept], np.asarray(first.params)[kept])
+
+
+def test_passes_of_some_windows_equal_one_pass_of_all(tiny_exposure):
+    """Five windows solved in passes of two (the last pass repeats window 4) get the solve of
+    one pass of all five, window by window (consistency pass off: the first solves alone)."""
+    from jaxdeblur import _solve
+    from jaxdeblur._estimate import frame_key, prepare_exposure
+
+    sim = tiny_exposure[0]
+    configs = [KernelConfig(n_windows=5, max_resolve=k, consistency=False) for k in (2, 5)]
+    windows = prepare_exposure(sim.events, sim.t_begin, sim.t_end, configs[0]).windows
+    key = frame_key(configs[0])
+    passes, one = (_solve.estimate_windows_jit(windows, c, key) for c in configs)
+    np.testing.assert_allclose(passes.params, one.params, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(passes.steps, one.steps)
+    assert _solve.result_names(passes.result) == _solve.result_names(one.result)
 
 
 def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
