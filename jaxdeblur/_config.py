@@ -81,6 +81,12 @@ class KernelConfig(eqx.Module):
             centre before the quadratic fit (`_trajectory.point_velocities`) (static).
         max_resolve: most windows re-solved by the consistency pass (static; the furthest
             from their neighbours' prediction first).
+        window_batch: windows solved together, in one `vmap`, in each pass of the solve
+            (static; `_solve.solve_passes`). Each window's solution is the same whatever the
+            batch, to the solver's tolerance; only the time differs. `None`: 2 on a CPU (a
+            vmapped solve runs as many steps as its slowest window, so small batches waste
+            less; with 1, a frame solved alone and in a batch of frames differ in float
+            rounding), every window on an accelerator (docs/calibration.md#window_batch).
         consistency_tolerance: a window is re-solved when it is further than
             `consistency_tolerance + consistency_relative * |prediction|` px from the
             interpolation of its neighbours.
@@ -150,6 +156,7 @@ class KernelConfig(eqx.Module):
     midpoint_correction: bool = eqx.field(static=True, default=True)
     taper: str = eqx.field(static=True, default="hann")
     max_resolve: int = eqx.field(static=True, default=2)
+    window_batch: int | None = eqx.field(static=True, default=None)
     trajectory_stiffness: Float[Array, ""] = eqx.field(default=0.05, converter=_f32)
     consistency_tolerance: Float[Array, ""] = eqx.field(default=1.0, converter=_f32)
     consistency_relative: Float[Array, ""] = eqx.field(default=0.25, converter=_f32)
@@ -163,6 +170,8 @@ class KernelConfig(eqx.Module):
     def __check_init__(self):
         if self.n_windows < 1:
             raise ValueError(f"n_windows must be at least 1, got {self.n_windows}")
+        if self.window_batch is not None and self.window_batch < 1:
+            raise ValueError(f"window_batch must be at least 1 or None, got {self.window_batch}")
         if self.image not in IMAGES:
             raise ValueError(f"image must be one of {IMAGES}, got {self.image!r}")
         if self.objective not in _contrast.OBJECTIVES:

@@ -6,7 +6,7 @@ caller's `jit`, `vmap` and `grad`). For the `N` padded windows of an exposure:
 1. `jitter_coordinates`: seeded sub-pixel jitter of the integer event coordinates (without it
    the variance has a cusp at zero motion along either axis; docs/algorithms.md), and
    `event_weights`: the votes, tapered in time (Hann by default: long windows, centre-weighted);
-2. `solve_window` per window, vmapped over passes of `max_resolve` windows: a robust start
+2. `solve_window` per window, vmapped over passes of `window_batch` windows: a robust start
    (`initial_params`: the FFT cross-correlation of the window's two halves scores every
    displacement on a coarse canvas at once, or `init="grid"`: the contrast on a grid; from zero
    a local solver lands in the wrong basin), the loss divided by its curvature at the start
@@ -362,81 +362,126 @@ def own_solves(state: SolveState, enough: Array) -> tuple[Array, Array]:
 
 
 def pass_size(n: int, config: KernelConfig) -> int:
-    """Windows solved together in one pass of `solve_passes` for `n` windows (the consistency
-    pass's most re-solves, `max_resolve`, at most `n`)."""
-    return max(1, min(config.max_resolve, n))
+    """Windows solved together (vmapped) in one pass of `solve_passes`, for `n` windows:
+    `config.window_batch`, at most `n`; by default 2 on a CPU and every window on an
+    accelerator (`KernelConfig.window_batch`)."""
+    batch = config.window_batch
+    if batch is None:
+        batch = 2 if jax.default_backend() == "cpu" else n
+    return max(1, min(batch, n))
+
+
+def resolve_count(n: int, config: KernelConfig) -> int:
+    """Most windows the consistency pass re-solves (`max_resolve`, at most `n`)."""
+    return max(0, min(config.max_resolve, n))
 
 
 def first_pass_count(n: int, config: KernelConfig) -> int:
-    """The passes of `solve_passes` that solve every window from its start (the later ones
-    are the consistency pass)."""
+    """The passes of `solve_passes` that solve every window from its start."""
     return -(-n // pass_size(n, config))
+
+
+def consistency_passes(n: int, config: KernelConfig) -> range:
+    """The pass numbers of the consistency pass (none when off or with fewer than 3 windows)."""
+    first = first_pass_count(n, config)
+    count = -(-resolve_count(n, config) // pass_size(n, config))
+    return range(first, first + (count if config.consistency and n >= 3 else 0))
+
+
+class _Picks(typing.NamedTuple):
+    """The consistency pass's choice, made once from the first solves: `windows` `[R]` (the
+    furthest from their neighbours' prediction first), `starts` `[R, P]` (the prediction),
+    `flagged` `[R]` (beyond the rule's distance, or without a usable solve)."""
+
+    windows: Array
+    starts: Array
+    flagged: Array
+
+
+def consistency_picks(state: SolveState, rule: ConsistencyRule, count: int) -> _Picks:
+    """The `count` windows furthest from what their good neighbours predict (`[N]` state)."""
+    _, own = own_solves(state, rule.enough)
+    pred = neighbour_prediction(interpolate(state.params, own))
+    dist = jnp.linalg.norm(state.params - pred, axis=-1)
+    tol = rule.tolerance + rule.relative * jnp.linalg.norm(pred, axis=-1)
+    flag = rule.enough & ((dist > tol) | ~own)
+    _, pick = jax.lax.top_k(jnp.where(flag, dist / tol, -1.0), count)
+    return _Picks(pick, jax.lax.stop_gradient(pred[pick]), flag[pick])
 
 
 def solve_passes(state: SolveState, passes: range, pre: "Prepared", starts: Float[Array, "n p"],
                  rule: ConsistencyRule, config: KernelConfig) -> SolveState:
-    """The solves as passes of `pass_size` windows each, through one instance of the solve.
+    """The solves as passes of `pass_size` windows each (`k`), through one instance of the solve.
 
-    Pass `i < first_pass_count(N, config)` solves windows `i k .. i k + k - 1` from `starts` (the
-    last pass repeats window `N - 1` where `N` is not a multiple of `k`). A later pass is the
-    consistency pass: the windows furthest from what their good neighbours predict
-    (`neighbour_prediction`, beyond `rule`'s distance, or without a usable solve; only windows
-    with `rule.enough`), at most `k`, are re-solved from that prediction, and a re-solve
-    is kept where it reaches a better contrast (or the window had no solve of its own). One
-    program holds one solve however many passes run: the solve is most of what it costs to
-    compile (docs/results_notes.md, compiler options and program structure).
+    Pass `i < first_pass_count(N, config)` solves windows `i k .. i k + k - 1` (those below `N`)
+    from `starts`. The later passes are the consistency pass: the `max_resolve` windows furthest
+    from what their good neighbours predict (`neighbour_prediction`, chosen once, from the first
+    solves) are re-solved from that prediction, `k` per pass, where they are beyond `rule`'s
+    distance or have no usable solve (and `rule.enough`); a re-solve is kept where it reaches a
+    better contrast (or the window had no solve of its own). Each window's solve is the same
+    whatever `k` (tested). One program holds one solve however many passes run: the solve is
+    most of what it costs to compile (docs/results_notes.md, compiler options and program
+    structure).
     """
     x, y, s, w = pre.events
-    n = x.shape[0]
+    n, n_params = starts.shape
     k = pass_size(n, config)
     n_first = first_pass_count(n, config)
+    n_resolve = resolve_count(n, config)
+    n_picks = max(n_resolve, 1)  # the picks' array size (no consistency pass: one, unused)
     canvases = pre.canvases
+    lanes = jnp.arange(k)
 
-    def one_pass(i, state: SolveState) -> SolveState:
+    def one_pass(i, carry: tuple[SolveState, _Picks]) -> tuple[SolveState, _Picks]:
+        state, picks = carry
         is_first = i < n_first
-        _, own = own_solves(state, rule.enough)
-        pred = neighbour_prediction(interpolate(state.params, own))
-        dist = jnp.linalg.norm(state.params - pred, axis=-1)
-        tol = rule.tolerance + rule.relative * jnp.linalg.norm(pred, axis=-1)
-        flag = rule.enough & ((dist > tol) | ~own)
-        # A vmapped solve costs the same for every window in it, so a pass gathers its windows.
-        _, pick = jax.lax.top_k(jnp.where(flag, dist / tol, -1.0), k)
-        idx = jnp.where(is_first, jnp.minimum(i * k + jnp.arange(k), n - 1), pick)
-        p0 = jax.lax.stop_gradient(jnp.where(is_first, starts[idx], pred[idx]))
-        events = (x[idx], y[idx], s[idx], w[idx])
-        g_idx, c_idx = pre.g_idx[idx], pre.c_idx[idx]
+        picks = jax.tree.map(lambda new, old: jnp.where(i == n_first, new, old),
+                             consistency_picks(state, rule, n_picks), picks)
+        # Each lane's window (N: none, where the passes run past the windows or the picks).
+        slot = (i - n_first) * k + lanes
+        in_picks = (slot >= 0) & (slot < n_resolve)
+        slot = jnp.clip(slot, 0, n_picks - 1)
+        first_idx = i * k + lanes
+        idx = jnp.where(is_first, jnp.where(first_idx < n, first_idx, n),
+                        jnp.where(in_picks, picks.windows[slot], n))
+        active = (idx < n) & (is_first | picks.flagged[slot])
+        at = jnp.minimum(idx, n - 1)
+        p0 = jax.lax.stop_gradient(jnp.where(is_first, starts[at], picks.starts[slot]))
+        events = (x[at], y[at], s[at], w[at])
+        g_idx, c_idx = pre.g_idx[at], pre.c_idx[at]
 
         def solve(state: SolveState) -> SolveState:
             fresh = jax.vmap(functools.partial(curvature_scale, canvases=canvases, config=config))(
                 p0, events, g_idx)
             # A re-solve keeps its window's first scale (the same loss as the solve it competes with).
-            scale = jax.lax.stop_gradient(jnp.where(is_first, fresh, state.scale[idx]))
+            scale = jax.lax.stop_gradient(jnp.where(is_first, fresh, state.scale[at]))
             u2, ok2, oos2, st2, imp2, f2 = jax.vmap(
                 functools.partial(solve_window, canvases=canvases, config=config))(
                 p0, scale, *events, g_idx, c_idx)
+            _, own = own_solves(state, rule.enough)
             finite2 = jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1)
-            picked = flag[idx]
-            better = picked & finite2 & (ok2 | oos2) & ((f2 < state.loss[idx]) | ~own[idx])
-            take = is_first | better
+            better = finite2 & (ok2 | oos2) & ((f2 < state.loss[at]) | ~own[at])
+            # Writes go to the windows solved (steps, first scale) or kept; the rest are dropped.
+            solved = jnp.where(active, idx, n)
+            kept = jnp.where(active & (is_first | better), idx, n)
 
-            def put(old, new):
-                keep = take.reshape(take.shape + (1,) * (new.ndim - 1))
-                return old.at[idx].set(jnp.where(keep, new, old[idx]))
+            def put(field, idx, new):
+                return field.at[idx].set(new, mode="drop")
 
             return SolveState(
-                params=put(state.params, u2), ok=put(state.ok, ok2),
-                out_of_steps=put(state.out_of_steps, oos2),
-                steps=state.steps.at[idx].set(
-                    jnp.where(is_first, st2, state.steps[idx] + jnp.where(picked, st2, 0))),
-                improvement=state.improvement.at[idx].set(
-                    jnp.where(is_first, imp2, state.improvement[idx])),
-                scale=state.scale.at[idx].set(scale), loss=put(state.loss, f2),
-                re_solved=state.re_solved.at[idx].set(state.re_solved[idx] | (~is_first & better)),
+                params=put(state.params, kept, u2), ok=put(state.ok, kept, ok2),
+                out_of_steps=put(state.out_of_steps, kept, oos2),
+                steps=put(state.steps, solved, jnp.where(is_first, 0, state.steps[at]) + st2),
+                improvement=put(state.improvement, jnp.where(is_first, solved, n), imp2),
+                scale=put(state.scale, solved, scale), loss=put(state.loss, kept, f2),
+                re_solved=put(state.re_solved, jnp.where(is_first, n, kept), True),
             )
 
-        return jax.lax.cond(is_first | jnp.any(flag), solve, lambda st: st, state)
+        return jax.lax.cond(jnp.any(active), solve, lambda st: st, state), picks
 
-    return jax.lax.fori_loop(passes.start, passes.stop, one_pass, state)
+    no_picks = _Picks(jnp.zeros(n_picks, jnp.int32), jnp.zeros((n_picks, n_params), starts.dtype),
+                      jnp.zeros(n_picks, bool))
+    return jax.lax.fori_loop(passes.start, passes.stop, one_pass, (state, no_picks))[0]
 
 
 def window_curvature(params, x, y, s, w, c_idx, *, canvases: Canvases, config: KernelConfig):
@@ -598,12 +643,6 @@ def consistency_rule(pre: Prepared, config: KernelConfig) -> ConsistencyRule:
     """The consistency pass's rule from the config (windows with `min_events` and more)."""
     return ConsistencyRule(pre.count.astype(jnp.float32) >= config.min_events,
                            config.consistency_tolerance, config.consistency_relative)
-
-
-def consistency_passes(n: int, config: KernelConfig) -> range:
-    """The pass numbers of the consistency pass (none when off or with fewer than 3 windows)."""
-    first = first_pass_count(n, config)
-    return range(first, first + int(config.consistency and n >= 3))
 
 
 def finish(state: SolveState, pre: Prepared, sensor_size, config: KernelConfig) -> WindowSolution:

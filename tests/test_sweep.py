@@ -276,20 +276,25 @@ def test_consistency_pass_re_solves_a_window_far_from_its_neighbours(tiny_exposu
     np.testing.assert_array_equal(np.asarray(fixed.params)[kept], np.asarray(first.params)[kept])
 
 
-def test_passes_of_some_windows_equal_one_pass_of_all(tiny_exposure):
-    """Five windows solved in passes of two (the last pass repeats window 4) get the solve of
-    one pass of all five, window by window (consistency pass off: the first solves alone)."""
+@pytest.mark.parametrize("consistency", [False, True])
+def test_window_batches_give_every_window_the_same_solve(tiny_exposure, consistency):
+    """Five windows solved one at a time, two at a time (the last pass has one) or all at once
+    get the same solve, window by window; with the consistency pass (2 re-solves, the picks
+    chosen once) too, within the solver's tolerance (0.01 px: a re-solve's step count can
+    differ by one with the float order of the batch)."""
     from jaxdeblur import _solve
     from jaxdeblur._estimate import frame_key, prepare_exposure
 
     sim = tiny_exposure[0]
-    configs = [KernelConfig(n_windows=5, max_resolve=k, consistency=False) for k in (2, 5)]
+    configs = [KernelConfig(n_windows=5, window_batch=b, consistency=consistency) for b in (1, 2, 5)]
     windows = prepare_exposure(sim.events, sim.t_begin, sim.t_end, configs[0]).windows
     key = frame_key(configs[0])
-    passes, one = (_solve.estimate_windows_jit(windows, c, key) for c in configs)
-    np.testing.assert_allclose(passes.params, one.params, rtol=0, atol=1e-5)
-    np.testing.assert_array_equal(passes.steps, one.steps)
-    assert _solve.result_names(passes.result) == _solve.result_names(one.result)
+    *batches, whole = (_solve.estimate_windows_jit(windows, c, key) for c in configs)
+    for got in batches:
+        np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2 if consistency else 1e-5)
+        assert _solve.result_names(got.result) == _solve.result_names(whole.result)
+        if not consistency:
+            np.testing.assert_array_equal(got.steps, whole.steps)
 
 
 def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
