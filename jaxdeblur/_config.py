@@ -83,7 +83,8 @@ class KernelConfig(eqx.Module):
             from their neighbours' prediction first).
         window_batch: windows solved together, in one `vmap`, in each pass of the solve
             (static; `_solve.solve_passes`). Each window's solution is the same whatever the
-            batch, to the solver's tolerance; only the time differs. `None`: 2 on a CPU (a
+            batch, to the solver's tolerance (a solve at its step limit can change its result
+            code); the time differs. `None`: 2 on a CPU (a
             vmapped solve runs as many steps as its slowest window, so small batches waste
             less; with 1, a frame solved alone and in a batch of frames differ in float
             rounding), every window on an accelerator (docs/calibration.md#window_batch).
