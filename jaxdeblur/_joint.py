@@ -279,7 +279,7 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
                   objective: str = "variance", sigmas: tuple[float, ...] = JOINT_SIGMAS,
                   max_steps: int = JOINT_STEPS, model: LinearFlow | None = None):
     """The joint fit from `control0` `[K, 2]` px (or `[K, P]` of a linear-flow `model`'s
-    parameters, `spline_loss`): one `scaled_bfgs` per smoothing of `sigmas`.
+    parameters, `spline_loss`): one `scaled_bfgs` per smoothing of `sigmas`, in turn.
 
     Returns `(control, loss_start, loss_fit, steps)`: the fitted control points (offset to 0 at
     mid-exposure), the loss of the start and of the fit at the finest smoothing, and the
@@ -287,16 +287,19 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
     k = control0.shape[0]
     # Probe: the middle control point along x (moves the events near mid-exposure by ~1 px).
     probe = jnp.zeros_like(control0).at[k // 2, 0].set(1.0)
-    c = control0
-    steps = jnp.array(0)
-    for sigma in sigmas:
-        sg = jnp.float32(sigma)
 
-        def loss(v, _, sg=sg):
+    # The stages are one scan over the smoothings: one instance of the solve in the program.
+    def stage(carry, sg):
+        c, steps = carry
+
+        def loss(v, _):
             return spline_loss(v, ev, sg, canvas, fov_taper=fov_taper, objective=objective, model=model)
 
         c, n = scaled_bfgs(loss, c, probe, max_steps=max_steps, rtol=1e-5, atol=1e-3)
-        steps = steps + n
+        return (c, steps + n), None
+
+    (c, steps), _ = jax.lax.scan(stage, (control0, jnp.zeros((), jnp.int32)),
+                                 jnp.asarray(sigmas, jnp.float32))
     last = jnp.float32(sigmas[-1])
     f0 = spline_loss(control0, ev, last, canvas, fov_taper=fov_taper, objective=objective, model=model)
     f1 = spline_loss(c, ev, last, canvas, fov_taper=fov_taper, objective=objective, model=model)
