@@ -36,11 +36,7 @@ QUICK = {"tuning": ("camera/circle", "brick/spiral", "coffee/shake"),
 
 
 def run_scene(scene: suites.Scene) -> list[dict]:
-    sim, events = heldout.build(scene)
-    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
-    edges = jd.event_edge_map(events, est.trajectory.times, est.trajectory.displacements,
-                              sim.t_begin, sim.t_end)
-    sharp, clean = heldout.grey(sim.sharp), heldout.grey(sim.blurred)
+    sim, events, est, edges, sharp, clean = heldout.estimated_scene(scene)
     rng = np.random.default_rng(scene.seed)
     noisy = heldout.noisy_8bit(clean, NOISE, rng)
     rows = []

@@ -140,6 +140,17 @@ def build(scene: suites.Scene, **pixel):
     return sim, events
 
 
+def estimated_scene(scene: suites.Scene):
+    """`(sim, events, est, edges, sharp, blurred)`: `build`'s simulation and events, the default
+    estimate from them, its event edge map (`jd.event_edge_map`) and the sharp and blurred
+    frames in grey: what the deconvolution benchmarks start from."""
+    sim, events = build(scene)
+    est = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
+    edges = jd.event_edge_map(events, est.trajectory.times, est.trajectory.displacements,
+                              sim.t_begin, sim.t_end)
+    return sim, events, est, edges, grey(sim.sharp), grey(sim.blurred)
+
+
 def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "translation") -> dict:
     from jaxdeblur._select import estimate_with_motion
 

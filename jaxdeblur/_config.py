@@ -84,10 +84,10 @@ class KernelConfig(eqx.Module):
         window_batch: windows solved together, in one `vmap`, in each pass of the solve
             (static; `_solve.solve_passes`). Each window's solution is the same whatever the
             batch, to the solver's tolerance (a solve at its step limit can change its result
-            code); the time differs. `None`: 2 on a CPU (a
-            vmapped solve runs as many steps as its slowest window, so small batches waste
-            less; with 1, a frame solved alone and in a batch of frames differ in float
-            rounding), every window on an accelerator (docs/calibration.md#window_batch).
+            code); the time differs. `None`: 2 on a CPU (a vmapped solve runs as many steps as
+            its slowest window, so small batches waste less; with 1, a frame solved alone and
+            in a batch of frames differ in float rounding), every window on an accelerator
+            (docs/calibration.md#window_batch).
         consistency_tolerance: a window is re-solved when it is further than
             `consistency_tolerance + consistency_relative * |prediction|` px from the
             interpolation of its neighbours.

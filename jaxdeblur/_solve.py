@@ -388,7 +388,7 @@ def consistency_passes(n: int, config: KernelConfig) -> range:
     return range(first, first + (count if config.consistency and n >= 3 else 0))
 
 
-class _Picks(typing.NamedTuple):
+class ConsistencyPicks(typing.NamedTuple):
     """The consistency pass's choice, made once from the first solves: `windows` `[R]` (the
     furthest from their neighbours' prediction first), `starts` `[R, P]` (the prediction),
     `flagged` `[R]` (beyond the rule's distance, or without a usable solve)."""
@@ -398,7 +398,7 @@ class _Picks(typing.NamedTuple):
     flagged: Array
 
 
-def consistency_picks(state: SolveState, rule: ConsistencyRule, count: int) -> _Picks:
+def consistency_picks(state: SolveState, rule: ConsistencyRule, count: int) -> ConsistencyPicks:
     """The `count` windows furthest from what their good neighbours predict (`[N]` state)."""
     _, own = own_solves(state, rule.enough)
     pred = neighbour_prediction(interpolate(state.params, own))
@@ -406,7 +406,7 @@ def consistency_picks(state: SolveState, rule: ConsistencyRule, count: int) -> _
     tol = rule.tolerance + rule.relative * jnp.linalg.norm(pred, axis=-1)
     flag = rule.enough & ((dist > tol) | ~own)
     _, pick = jax.lax.top_k(jnp.where(flag, dist / tol, -1.0), count)
-    return _Picks(pick, jax.lax.stop_gradient(pred[pick]), flag[pick])
+    return ConsistencyPicks(pick, jax.lax.stop_gradient(pred[pick]), flag[pick])
 
 
 def solve_passes(state: SolveState, passes: range, pre: "Prepared", starts: Float[Array, "n p"],
@@ -432,7 +432,7 @@ def solve_passes(state: SolveState, passes: range, pre: "Prepared", starts: Floa
     canvases = pre.canvases
     lanes = jnp.arange(k)
 
-    def one_pass(i, carry: tuple[SolveState, _Picks]) -> tuple[SolveState, _Picks]:
+    def one_pass(i, carry: tuple[SolveState, ConsistencyPicks]) -> tuple[SolveState, ConsistencyPicks]:
         state, picks = carry
         is_first = i < n_first
         picks = jax.tree.map(lambda new, old: jnp.where(i == n_first, new, old),
@@ -479,7 +479,7 @@ def solve_passes(state: SolveState, passes: range, pre: "Prepared", starts: Floa
 
         return jax.lax.cond(jnp.any(active), solve, lambda st: st, state), picks
 
-    no_picks = _Picks(jnp.zeros(n_picks, jnp.int32), jnp.zeros((n_picks, n_params), starts.dtype),
+    no_picks = ConsistencyPicks(jnp.zeros(n_picks, jnp.int32), jnp.zeros((n_picks, n_params), starts.dtype),
                       jnp.zeros(n_picks, bool))
     return jax.lax.fori_loop(passes.start, passes.stop, one_pass, (state, no_picks))[0]
 
