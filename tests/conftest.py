@@ -18,12 +18,15 @@ SHARED_DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "d
 
 
 @pytest.fixture(scope="session")
-def shared_data() -> pathlib.Path:
-    """The real DAVIS346 recordings in the `shared/data` folder beside the checkout (CI has it; a
-    plain clone does not, and these tests then skip)."""
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"real recordings not present ({SHARED_DATA} is absent in this clone)")
-    return SHARED_DATA
+def shared_data(tmp_path_factory) -> pathlib.Path:
+    """The two still DAVIS346 recordings: the real ones in the `shared/data` folder beside the
+    checkout where it exists, else stand-ins with the same names, counts and exposures written
+    for the run (`helpers/davis.py`; also with `JAXDEBLUR_TEST_STAND_INS=1`)."""
+    if SHARED_DATA.is_dir() and not os.environ.get("JAXDEBLUR_TEST_STAND_INS"):
+        return SHARED_DATA
+    from helpers.davis import write_stand_ins
+
+    return write_stand_ins(tmp_path_factory.mktemp("davis346"))
 
 
 # One persistent compilation cache for the whole test run, in a fresh temporary folder: the two
