@@ -650,7 +650,7 @@ def finish(state: SolveState, pre: Prepared, sensor_size, config: KernelConfig) 
     their own."""
     model = config.motion_model
     x, y, s, w = pre.events
-    enough = pre.count.astype(jnp.float32) >= config.min_events
+    enough = consistency_rule(pre, config).enough
     finite, own = own_solves(state, enough)
     u = state.params
     curv = functools.partial(window_curvature, canvases=pre.canvases, config=config)
