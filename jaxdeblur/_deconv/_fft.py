@@ -16,7 +16,6 @@ frame pixel.
 """
 
 import functools
-import math
 from typing import NamedTuple
 
 import jax
