@@ -615,7 +615,7 @@ def test_flat_prior_solve_is_the_dense_least_squares_solution():
         rhs += 0.2 * dm.T @ (f.ravel() * (dm @ y_lat))
     dense = np.linalg.solve(a, rhs).reshape(geom.latent)
     got = np.asarray(eqx.filter_jit(_cho.cho)(jnp.asarray(y), jnp.asarray(k), cfg))
-    np.testing.assert_allclose(got, np.clip(_fft.crop(dense, geom), 0, 1), atol=2e-4)
+    np.testing.assert_allclose(got, np.clip(_fft.crop(dense, geom), 0, 1), atol=2e-4)  # measured 2.6e-5
 
 
 def test_flat_prior_suppresses_ringing_where_the_frame_is_flat(moving_scene):
@@ -642,7 +642,7 @@ def test_flat_prior_suppresses_ringing_where_the_frame_is_flat(moving_scene):
     _, _, true_prior = run(sim.kernel, 0.1)
     assert true_prior > true_plain - 0.2, (true_plain, true_prior)  # measured 33.58 -> 33.47 dB
     gated, _, _ = run(long_kernel, 0.1, np.ones(sim.blurred.shape[:2], np.float32))
-    np.testing.assert_allclose(gated, plain, atol=1e-4)
+    np.testing.assert_allclose(gated, plain, atol=1e-4)  # measured 1.3e-5
 
 
 def test_flat_threshold_resolves_from_the_noise_only_when_the_prior_is_on():

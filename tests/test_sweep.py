@@ -253,8 +253,8 @@ def test_stage_fields_are_the_fields_each_stage_reads(tiny_exposure):
 
 def test_consistency_pass_re_solves_a_window_far_from_its_neighbours(tiny_exposure):
     """A first solve moved 7 px off what its neighbours predict (and ranked worst) is re-solved
-    from their prediction back to the window's own solution; the windows that keep their own
-    solve keep it exactly."""
+    from their prediction back to the window's own solution; every other window keeps its own
+    solve exactly."""
     import jax.numpy as jnp
 
     from jaxdeblur import _solve
@@ -270,9 +270,10 @@ def test_consistency_pass_re_solves_a_window_far_from_its_neighbours(tiny_exposu
     fixed = stages["finish_solves"](windows, config, key, moved)
     names = _solve.result_names(fixed.result)
     assert names[i] == "re_solved", names
-    np.testing.assert_allclose(fixed.params[i], whole.params[i], atol=0.1)
+    # Two solves of one window from different starts: within twice the solver's atol (1e-2 px).
+    np.testing.assert_allclose(fixed.params[i], whole.params[i], atol=0.02)  # measured 0.0052 px
     kept = [j for j, name in enumerate(names) if name in ("successful", "max_steps_reached")]
-    assert len(kept) >= len(names) - 2, names
+    assert len(kept) == len(names) - 1, names  # only the moved window is re-solved
     np.testing.assert_array_equal(np.asarray(fixed.params)[kept], np.asarray(first.params)[kept])
 
 
@@ -291,6 +292,7 @@ def test_window_batches_give_every_window_the_same_solve(tiny_exposure, consiste
     key = frame_key(configs[0])
     *batches, whole = (_solve.estimate_windows_jit(windows, c, key) for c in configs)
     for got in batches:
+        # measured: 0.0043 px with the consistency pass, 8.9e-7 px without
         np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2 if consistency else 1e-5)
         assert _solve.result_names(got.result) == _solve.result_names(whole.result)
         if not consistency:
