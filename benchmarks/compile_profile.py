@@ -10,7 +10,8 @@ kernel) is called once. JAX's own monitoring events split the first call's time 
 (Python: building the jaxpr), lowering (jaxpr to StableHLO) and XLA's backend compile, summed
 over every program the call compiles. The estimator variants switch stages off one at a time,
 so the difference to the default is what that stage adds to the compile (its results differ:
-this is a profile, not a setting).
+this is a profile, not a setting); the joint trajectory route's row is what its spline fit
+adds.
 
 Writes `benchmarks/results/compile_profile.json` and `.md`.
 """
@@ -38,6 +39,7 @@ ESTIMATOR = {  # name -> KernelConfig settings
     "no refinement": {"refine_steps": 0},
     "one full-resolution solve": {"solve_scale": 1},
     "one solve, no consistency pass": {"solve_scale": 1, "consistency": False},
+    "joint trajectory route": {"trajectory": "joint"},
 }
 DECONVOLUTION = {"cho": "jd.Cho()", "cho fast": "jd.Cho.fast()", "wiener": "jd.Wiener()"}
 
