@@ -233,16 +233,18 @@ def initial_params(events: WindowEvents, g_idx, canvases: Canvases, config: Kern
 
 
 def curvature_scale(p0, events: WindowEvents, g_idx, canvases: Canvases, config: KernelConfig):
-    """The loss's mean curvature at the start `p0` (central differences of 1 px along each
-    parameter, on the start's subset, scaled to the full event set): dividing the loss by it
-    makes the solver's unit initial Hessian about right (quasi-Newton steps in px)."""
+    """`(scale, at_zero)`: the loss's mean curvature at the start `p0` (central differences of
+    1 px along each parameter, on the start's subset, scaled to the full event set), and the
+    `quick_loss` of no motion. Dividing the loss by `scale` makes the solver's unit initial
+    Hessian about right (quasi-Newton steps in px); `at_zero` is the reference of the motion
+    evidence (`solve_window`), evaluated with the probes (one instance of the loss)."""
     h = 1.0
     n_params = p0.shape[0]
-    # Rows: 0, +h e_0, -h e_0, +h e_1, -h e_1, ...
+    # Rows: p0, p0 + h e_0, p0 - h e_0, p0 + h e_1, p0 - h e_1, ..., then no motion.
     steps = np.zeros((2 * n_params + 1, n_params), np.float32)
     for i in range(n_params):
         steps[2 * i + 1, i], steps[2 * i + 2, i] = h, -h
-    probes = p0 + jnp.asarray(steps)
+    probes = jnp.concatenate([p0 + jnp.asarray(steps), jnp.zeros((1, n_params), p0.dtype)])
     pv = jax.vmap(lambda q: quick_loss(q, events, g_idx, canvases, config))(probes)
     total = pv[1]
     for i in range(2, 2 * n_params + 1):
@@ -253,7 +255,7 @@ def curvature_scale(p0, events: WindowEvents, g_idx, canvases: Canvases, config:
     # part (event pairs, ~f^2, over the normalisation, ~f) is f times the full loss's.
     wg = subset(events, g_idx)[3]
     ww = events[3]
-    return curv * jnp.sum(ww * ww) / jnp.maximum(jnp.sum(wg * wg), 1e-12)
+    return curv * jnp.sum(ww * ww) / jnp.maximum(jnp.sum(wg * wg), 1e-12), pv[-1]
 
 
 def _make_solver(config: KernelConfig):
@@ -315,16 +317,14 @@ def local_solve(p0, events: WindowEvents, c_idx, scale, canvases: Canvases, conf
     return u, ok, oos, steps
 
 
-def solve_window(p0, scale, x, y, s, w, g_idx, c_idx, *, canvases: Canvases,
+def solve_window(p0, scale, at_zero, x, y, s, w, g_idx, c_idx, *, canvases: Canvases,
                  config: KernelConfig):
     """One window, from its start `p0` `[P]` with the loss divided by `scale`, to its solution:
     `(params, ok, out_of_steps, steps, improvement, loss)`; `improvement` is the relative
-    contrast gain of the solution over zero motion (the motion evidence), `loss` the solution's
-    `quick_loss` (it ranks solutions)."""
+    contrast gain of the solution over zero motion (the motion evidence: `at_zero` is the
+    `quick_loss` of no motion), `loss` the solution's `quick_loss` (it ranks solutions)."""
     events = (x, y, s, w)
     u, ok, out_of_steps, steps = local_solve(p0, events, c_idx, scale, canvases, config)
-    zero = jnp.zeros(config.motion_model.n_params, jnp.float32)
-    at_zero = quick_loss(zero, events, g_idx, canvases, config)
     f = quick_loss(jax.lax.stop_gradient(u), events, g_idx, canvases, config)
     improvement = f / jnp.minimum(at_zero, -1e-12) - 1.0
     return u, ok, out_of_steps, steps, improvement, f
@@ -451,13 +451,13 @@ def solve_passes(state: SolveState, passes: range, pre: "Prepared", starts: Floa
         g_idx, c_idx = pre.g_idx[at], pre.c_idx[at]
 
         def solve(state: SolveState) -> SolveState:
-            fresh = jax.vmap(functools.partial(curvature_scale, canvases=canvases, config=config))(
+            fresh, at_zero = jax.vmap(functools.partial(curvature_scale, canvases=canvases, config=config))(
                 p0, events, g_idx)
             # A re-solve keeps its window's first scale (the same loss as the solve it competes with).
             scale = jax.lax.stop_gradient(jnp.where(is_first, fresh, state.scale[at]))
             u2, ok2, oos2, st2, imp2, f2 = jax.vmap(
                 functools.partial(solve_window, canvases=canvases, config=config))(
-                p0, scale, *events, g_idx, c_idx)
+                p0, scale, at_zero, *events, g_idx, c_idx)
             _, own = own_solves(state, rule.enough)
             finite2 = jnp.isfinite(f2) & jnp.all(jnp.isfinite(u2), axis=-1)
             better = finite2 & (ok2 | oos2) & ((f2 < state.loss[at]) | ~own[at])
