@@ -33,10 +33,13 @@ class FieldBlur(typing.NamedTuple):
     """The filter-flow blur `sum_r K_r * (w_r x)` on a latent grid (`_cho.em_solve`'s operator).
 
     Attributes:
-        otfs: `[R, Ly, Lx//2+1]` each region's kernel on its patch grid.
+        otfs: `[R, Ly, Lx//2+1]` each region's kernel on its patch grid (`R = gy gx` regions,
+            row by row).
         weights: `[R, Ly, Lx]` each region's blending weight over its patch.
-        rows, cols: `[R, Ly]`, `[R, Lx]` latent-grid rows and columns of each patch, offset by
-            `pad` (patches may reach past the grid: those parts carry zero weight).
+        rows: `[gy Ly]` the latent-grid rows of the patches of each row of regions, one row of
+            regions after the other, offset by `pad` (patches may reach past the grid: those
+            parts carry zero weight).
+        cols: `[gx Lx]` the same for the columns of each column of regions.
         pad: px of zeros around the latent grid that the patches index into (static).
         h2: `[H, W//2+1]` the regions' mean `|H_r|^2` on the latent grid (preconditioner).
     """
@@ -48,13 +51,26 @@ class FieldBlur(typing.NamedTuple):
     pad: int
     h2: Float[Array, "H W2"]
 
+    # A region's patch is the product of its row of regions' rows and its column of regions'
+    # columns, so the patches are cut (and added back) one axis at a time: two gathers (and
+    # scatters) of whole rows and columns instead of one of single pixels, a fraction of
+    # the time on a CPU (docs/calibration.md#implementation-choices).
+
     def _gather(self, x):
-        xp = jnp.pad(x, self.pad)
-        return xp[self.rows[:, :, None], self.cols[:, None, :]]
+        (gy_ly, gx_lx), (r, ly, lx) = (self.rows.shape[0], self.cols.shape[0]), self.weights.shape
+        strips = jnp.pad(x, self.pad)[self.rows][:, self.cols]  # [gy Ly, gx Lx]
+        gy, gx = gy_ly // ly, gx_lx // lx
+        return strips.reshape(gy, ly, gx, lx).transpose(0, 2, 1, 3).reshape(r, ly, lx)
 
     def _scatter(self, patches, shape):
-        big = (shape[0] + 2 * self.pad, shape[1] + 2 * self.pad)
-        out = jnp.zeros(big, patches.dtype).at[self.rows[:, :, None], self.cols[:, None, :]].add(patches)
+        r, ly, lx = patches.shape
+        gy, gx = self.rows.shape[0] // ly, self.cols.shape[0] // lx
+        big_h, big_w = shape[0] + 2 * self.pad, shape[1] + 2 * self.pad
+        # Along the columns first (the scattered axis leading, so each update is contiguous).
+        by_col = patches.reshape(gy, gx, ly, lx).transpose(1, 3, 0, 2).reshape(gx * lx, gy, ly)
+        strips = jnp.zeros((big_w, gy, ly), patches.dtype).at[self.cols].add(by_col)
+        strips = strips.transpose(1, 2, 0).reshape(gy * ly, big_w)
+        out = jnp.zeros((big_h, big_w), patches.dtype).at[self.rows].add(strips)
         return out[self.pad:self.pad + shape[0], self.pad:self.pad + shape[1]]
 
     def forward(self, p, pf):
@@ -77,22 +93,26 @@ class FieldBlur(typing.NamedTuple):
 
 def field_geometry(frame_shape: tuple[int, int], field: KernelField, side: int):
     """Host side: the latent geometry for kernels of side `side`, and each region's patch on
-    it: `(geom, (ly, lx), rows [R, ly], cols [R, lx], weights [R, ly, lx], pad)`."""
+    it: `(geom, (ly, lx), rows [gy ly], cols [gx lx], weights [R, ly, lx], pad)` (`FieldBlur`)."""
     geom = _fft.geometry(frame_shape, side)
     c, q = geom.offset, side // 2
     (big_h, big_w), (gx, gy) = geom.latent, field.grid
     axes = []
-    for n_lat, centres in ((big_h, field.centres[:, 0, 1]), (big_w, field.centres[0, :, 0])):
-        # Weights on the latent grid in frame coordinates (constant beyond the outer centres).
+    for n_lat, n_frame, centres in ((big_h, frame_shape[0], field.centres[:, 0, 1]),
+                                    (big_w, frame_shape[1], field.centres[0, :, 0])):
+        # Weights on the latent grid in frame coordinates (constant beyond the outer centres),
+        # and none past the frame's border band: the FFT grid's padding there blurs into no
+        # frame pixel, so no region's patch needs to reach it.
         w = hat_weights(np.arange(n_lat) - c, centres)
+        w[:, n_frame + 2 * c:] = 0.0
         supports = [np.nonzero(wi)[0] for wi in w]
         length = _fft.fft_size(max(s[-1] - s[0] + 1 for s in supports) + 2 * q + 1)
         starts = np.array([s[0] - q for s in supports])
         axes.append((w, length, starts))
     (wy, ly, y0), (wx, lx, x0) = axes
     pad = max(ly, lx)
-    rows = np.stack([y0[j] + np.arange(ly) for j in range(gy) for i in range(gx)]) + pad
-    cols = np.stack([x0[i] + np.arange(lx) for j in range(gy) for i in range(gx)]) + pad
+    rows = np.concatenate([y0[j] + np.arange(ly) for j in range(gy)]) + pad
+    cols = np.concatenate([x0[i] + np.arange(lx) for i in range(gx)]) + pad
 
     def window(w, start, length):
         padded = np.pad(w, pad)
