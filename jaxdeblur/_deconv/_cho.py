@@ -171,18 +171,20 @@ def inlier_weights(
     return jnp.where(in_range, w, 0.0) * mask
 
 
-def _prior_terms(x, cfg: Cho, gaussian: Array, scale=1.0):
-    """(filter, adjoint, weight map) for each derivative filter at the current latent `x`:
-    IRLS's weights of the hyper-Laplacian prior, or where `gaussian` (a bool scalar) the
-    Gaussian prior's constant ones; every map times `scale` (the edge prior's `[H, W]` map, or 1)."""
+def _prior_terms(x, cfg: Cho, gaussian: bool, scale=1.0):
+    """(filter, adjoint, weight map) for each derivative filter at the current latent `x`,
+    every map times `scale` (the edge prior's `[H, W]` map, or 1)."""
     terms = []
     for order, filters in ((0, _linalg.FIRST), (1, _linalg.SECOND)):
         rho = 1.0 if order == 0 else cfg.second_order_weight
         for d, d_t in filters:
-            # exp/log rather than `**`: faster on CPU, same values
-            # (docs/calibration.md#implementation-choices).
-            log_mag = jnp.log(jnp.maximum(jnp.abs(d(x)), cfg.irls_floor))
-            wmap = jnp.where(gaussian, cfg.w0 * rho, rho * cfg.w0 * jnp.exp((cfg.alpha - 2.0) * log_mag))
+            if gaussian:
+                wmap = cfg.w0 * rho
+            else:
+                # exp/log rather than `**`: faster on CPU, same values
+                # (docs/calibration.md#implementation-choices).
+                log_mag = jnp.log(jnp.maximum(jnp.abs(d(x)), cfg.irls_floor))
+                wmap = rho * cfg.w0 * jnp.exp((cfg.alpha - 2.0) * log_mag)
             terms.append((d, d_t, wmap * scale))
     return terms
 
@@ -356,18 +358,17 @@ def em_solve(y: Float[Array, "h w"], geom: _fft.Geometry, mask: Float[Array, "H 
         return jnp.fft.irfft2(xf, s=shape)
 
     scale = 1.0 if cfg.edges is None else edge_scale(cfg.edges, cfg.edge_prior, geom)
+    x = _fft.periodic_fill(y, geom)
+    x = solve(x, mask, _prior_terms(x, cfg, True, scale), cfg.init_cg_iterations)
 
-    def outer(i, x):
-        # Round 0 is the Gaussian-prior start (every frame pixel an inlier), the others EM
-        # rounds: one loop body, so the program holds one instance of the M-step.
-        start = i == 0
-        w = mask
+    def outer(_, x):
         if cfg.outliers:
-            w = jnp.where(start, mask, inlier_weights(y_lat, op.blur(x), mask, cfg.sigma, cfg.outlier_prob))
-        iterations = jnp.where(start, cfg.init_cg_iterations, cfg.cg_iterations)
-        return solve(x, w, _prior_terms(x, cfg, start, scale), iterations)
+            w = inlier_weights(y_lat, op.blur(x), mask, cfg.sigma, cfg.outlier_prob)
+        else:
+            w = mask
+        return solve(x, w, _prior_terms(x, cfg, False, scale), cfg.cg_iterations)
 
-    return jax.lax.fori_loop(0, cfg.outer_iterations + 1, outer, _fft.periodic_fill(y, geom))
+    return jax.lax.fori_loop(0, cfg.outer_iterations, outer, x)
 
 
 def cho(y: Float[Array, "h w"], kernel: Float[Array, "k k"], cfg: Cho) -> Float[Array, "h w"]:
