@@ -4,6 +4,7 @@
     python benchmarks/heldout.py --suite tuning        # Table 1's 9 + the refit's 18
     python benchmarks/heldout.py --quick               # a few scenes of the suite
     python benchmarks/heldout.py --trajectory joint    # KernelConfig(trajectory="joint")
+    python benchmarks/heldout.py --pixel-lag auto      # KernelConfig(pixel_lag="auto")
 
 Per scene, through the public API (`jaxdeblur.estimate_kernel` with the default `KernelConfig`,
 then `jaxdeblur.deconvolve(..., method="cho")`): the input's PSNR, ours (PSNR dB / SSIM), the
@@ -12,8 +13,8 @@ kernel NCC against the true kernel and the median per-window velocity error. Sum
 (ours minus oracle, dB: negative when ours is worse), fraction of scenes within 1 dB of the
 oracle, worst gap, median NCC. Grey frames, full frame.
 
-Writes `benchmarks/results/heldout_<suite>[_<trajectory>][_quick].json` and `.md` (no
-trajectory suffix for the default route, "paper").
+Writes `benchmarks/results/heldout_<suite>[_<trajectory>][_lag_<mode>][_quick].json` and `.md`
+(no trajectory suffix for the default route, "paper"; no lag suffix for `pixel_lag="off"`).
 """
 
 import argparse
@@ -151,7 +152,8 @@ def estimated_scene(scene: suites.Scene):
     return sim, events, est, edges, grey(sim.sharp), grey(sim.blurred)
 
 
-def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "translation") -> dict:
+def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "translation",
+              pixel_lag: str = "off") -> dict:
     from jaxdeblur._select import estimate_with_motion
 
     start = time.perf_counter()
@@ -159,7 +161,7 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "tra
     t_sim = time.perf_counter() - start
     start = time.perf_counter()
     est, selection = estimate_with_motion(events, sim.t_begin, sim.t_end, motion=motion,
-                                          config=jd.KernelConfig(trajectory=trajectory))
+                                          config=jd.KernelConfig(trajectory=trajectory, pixel_lag=pixel_lag))
     t_est = time.perf_counter() - start
     sharp, blurred = grey(sim.sharp), grey(sim.blurred)
     if est.field is not None:  # a spatially varying model was chosen
@@ -181,6 +183,7 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "tra
         "velocity_error_median": float(np.median(err)),
         "results": sorted(set(est.result_names)),
         "simulate_s": t_sim, "estimate_s": t_est, "trajectory": trajectory, "motion": motion,
+        "pixel_lag": est.to_report().get("pixel_lag"),
     }
     if selection is not None:
         row["motion_selection"] = selection.to_report()
@@ -214,7 +217,8 @@ def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
     lines = [
         f"# {title}: kernel estimation against the true kernel",
         "Scenes: `benchmarks/suites.py` (`" + suite.upper() + "`). `KernelConfig(trajectory="
-        + repr(rows[0].get("trajectory", "paper") if rows else "paper") + ")`, Cho "
+        + repr(rows[0].get("trajectory", "paper") if rows else "paper")
+        + (f", pixel_lag={lag['mode']!r}" if (lag := rows and rows[0].get("pixel_lag")) else "") + ")`, Cho "
         "deconvolution; oracle = the same deconvolution with the true kernel; gap = ours minus "
         "oracle (negative: ours is worse). Grey, full frame.",
         "",
@@ -232,6 +236,12 @@ def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
             f"{r['events']:,} | {r['input_psnr']:.2f} | {r['ours_psnr']:.2f} / {r['ours_ssim']:.3f} | "
             f"{r['oracle_psnr']:.2f} | {r['gap_db']:+.2f} | {r['kernel_ncc']:.3f} | "
             f"{100 * r['velocity_error_median']:.1f} % |")
+    lagged = [r for r in rows if r.get("pixel_lag")]
+    if lagged:
+        lines += ["", "Pixel lag (`_lag.interval_growth` of the exposure's events; corrected: the "
+                  "run-start times were used):", "", "| scene | interval growth | corrected |", "|---|---|---|"]
+        lines += [f"| {r['scene']} | {r['pixel_lag']['interval_growth']:.3f} | {r['pixel_lag']['corrected']} |"
+                  for r in lagged]
     return lines
 
 
@@ -244,6 +254,8 @@ def main() -> None:
                     help="KernelConfig(trajectory=...) (default paper)")
     ap.add_argument("--motion", choices=("translation", "rotation", "affine", "auto"), default="translation",
                     help="DeblurConfig(motion=...) (default translation); a field is deconvolved by filter flow")
+    ap.add_argument("--pixel-lag", choices=("off", "correct", "auto"), default="off",
+                    help="KernelConfig(pixel_lag=...) (default off)")
     args = ap.parse_args()
     suites._check()
     rec = _common.record()
@@ -254,7 +266,7 @@ def main() -> None:
     start = time.perf_counter()
     rows = []
     for scene in chosen:
-        row = run_scene(scene, args.trajectory, args.motion)
+        row = run_scene(scene, args.trajectory, args.motion, args.pixel_lag)
         rows.append(row)
         print(f"{row['scene']:34s} {row['events']:>9,} ev  input {row['input_psnr']:5.2f}  ours "
               f"{row['ours_psnr']:5.2f}  oracle {row['oracle_psnr']:5.2f}  gap {row['gap_db']:+6.2f}  "
@@ -266,6 +278,7 @@ def main() -> None:
     summary = summarise(rows)
     stem = (f"heldout_{args.suite}" + ("" if args.trajectory == "paper" else f"_{args.trajectory}")
             + ("" if args.motion == "translation" else f"_{args.motion}")
+            + ("" if args.pixel_lag == "off" else f"_lag_{args.pixel_lag}")
             + ("_quick" if args.quick or args.scene else ""))
     paths = _common.write_results(stem, {"suite": args.suite, "summary": summary, "scenes": rows},
                                   markdown(args.suite, rows, summary), rec, time.perf_counter() - start)

@@ -7,6 +7,7 @@ import equinox as eqx
 
 from . import _contrast
 from ._custom_types import Array, Float, float32_scalar
+from ._lag import LAG_MODES
 from ._motion import AbstractMotionModel, Translation
 from ._trajectory import TAPERS
 
@@ -122,6 +123,12 @@ class KernelConfig(eqx.Module):
             docs/algorithms.md, section 4).
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
+        pixel_lag: the photoreceptor's lag in the event times (`_lag.py`, host side, static):
+            `"off"` (the times as recorded), `"correct"` (every event of a pixel's run of
+            events takes the run's first event's time, less `_lag.RUN_SHIFT`: for band-limited
+            pixels, whose late events of a run lag the edge that fired them) or `"auto"`
+            (corrected when the runs' intervals grow like a low-pass pixel's,
+            `_lag.interval_growth > _lag.LAG_GROWTH`); docs/algorithms.md#pixel-lag.
         field_grid: `(gx, gy)` regions the kernel field of a spatially varying model
             (`Rotation`, `Affine`; `KernelEstimate.field`) starts from; an axis is refined while
             neighbouring kernels differ by more than `_estimate.MAX_NEIGHBOUR_SHIFT` (host
@@ -167,6 +174,7 @@ class KernelConfig(eqx.Module):
     motion_model: AbstractMotionModel = eqx.field(static=True, default=Translation())
     trajectory: str = eqx.field(static=True, default="paper")
     field_grid: tuple[int, int] = eqx.field(static=True, default=(6, 4))
+    pixel_lag: str = eqx.field(static=True, default="off")
 
     def __check_init__(self):
         if self.n_windows < 1:
@@ -185,6 +193,8 @@ class KernelConfig(eqx.Module):
             raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
         if self.trajectory not in TRAJECTORIES:
             raise ValueError(f"trajectory must be one of {TRAJECTORIES}, got {self.trajectory!r}")
+        if self.pixel_lag not in LAG_MODES:
+            raise ValueError(f"pixel_lag must be one of {LAG_MODES}, got {self.pixel_lag!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.grid_scale < 1 or self.grid_step <= 0 or self.max_displacement <= 0:
@@ -201,7 +211,8 @@ class KernelConfig(eqx.Module):
 
 #: Static fields of `KernelConfig` that only the host-side stages read (window slicing, the
 #: refit, the joint route, the kernel field): the jitted per-window core never sees them.
-HOST_ONLY_FIELDS = ("max_events", "round_down", "midpoint_correction", "trajectory", "field_grid")
+HOST_ONLY_FIELDS = ("max_events", "round_down", "midpoint_correction", "trajectory", "field_grid",
+                    "pixel_lag")
 _HOST_DEFAULTS = {name: KernelConfig.__dataclass_fields__[name].default for name in HOST_ONLY_FIELDS}
 
 

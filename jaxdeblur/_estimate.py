@@ -41,6 +41,7 @@ from ._events import Events
 from ._field import KernelField, pad_kernels, refine_paths, region_centres
 from ._joint import JointEvents, JointFit, joint_events, joint_refinement
 from ._kernel import rasterise_kernel
+from ._lag import lag_corrected
 from ._motion import LinearFlow, frame_centre
 from ._refit import curvature_weighted_fit as curvature_weighted_fit
 from ._refit import turning_differences as turning_differences
@@ -97,6 +98,8 @@ class KernelEstimate:
         field: the kernel of each region (`_field.KernelField`) for a motion model whose blur
             varies over the frame (`Rotation`, `Affine`); None for `Translation`. `kernel` is
             then the frame centre's.
+        pixel_lag: with `KernelConfig.pixel_lag` other than `"off"`, `{"mode",
+            "interval_growth", "corrected"}` (`_lag.lag_corrected`); else None.
     """
 
     kernel: np.ndarray
@@ -122,6 +125,7 @@ class KernelEstimate:
     timings: dict[str, float]
     joint: JointFit | None = None
     field: KernelField | None = None
+    pixel_lag: dict[str, Any] | None = None
 
     @property
     def messages(self) -> tuple[str, ...]:
@@ -161,6 +165,9 @@ class KernelEstimate:
         }
         if self.joint is not None:
             out["joint"] = self.joint.to_report()
+        if self.pixel_lag is not None:
+            growth = self.pixel_lag["interval_growth"]
+            out["pixel_lag"] = dict(self.pixel_lag, interval_growth=float(growth) if np.isfinite(growth) else None)
         if self.field is not None:
             out["kernel_field"] = {
                 "model": self.field.model,
@@ -204,6 +211,8 @@ class Exposure(typing.NamedTuple):
         timings: seconds of the preparation (`windows`).
         joint: the exposure's events for the joint refinement (`trajectory="joint"`), else
             None.
+        pixel_lag: `_lag.lag_corrected`'s report (`KernelConfig.pixel_lag` not `"off"`), else
+            None.
     """
 
     windows: Windows
@@ -212,6 +221,7 @@ class Exposure(typing.NamedTuple):
     t_end: float
     timings: dict[str, float]
     joint: JointEvents | None = None
+    pixel_lag: dict[str, Any] | None = None
 
 
 def frame_key(config: KernelConfig) -> Array:
@@ -240,6 +250,9 @@ def prepare_exposure(events: Events, t_begin: float, t_end: float, config: Kerne
             f"[{events.t[0]}, {events.t[-1]}] s"
         )
     t0 = time.perf_counter()
+    lag = None
+    if config.pixel_lag != "off":
+        events, lag = lag_corrected(events, t_begin, t_end, config.pixel_lag)
     windows, info = make_windows(
         events, t_begin, t_end, n_windows=config.n_windows,
         window_length=float(config.window_length), max_events=config.max_events,
@@ -251,7 +264,7 @@ def prepare_exposure(events: Events, t_begin: float, t_end: float, config: Kerne
     joint = None
     if config.trajectory == "joint":
         joint = joint_events(events, t_begin, t_end, seed=config.seed)
-    return Exposure(windows, info, t_begin, t_end, {"windows": time.perf_counter() - t0}, joint)
+    return Exposure(windows, info, t_begin, t_end, {"windows": time.perf_counter() - t0}, joint, lag)
 
 
 def padded_window_length(events: Events, t_begin: float, t_end: float, config: KernelConfig) -> int:
@@ -387,6 +400,7 @@ def finish_estimate(
         timings=timings,
         joint=joint,
         field=field,
+        pixel_lag=exposure.pixel_lag,
     )
 
 

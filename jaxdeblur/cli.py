@@ -19,6 +19,7 @@ PATTERNS = ("circle", "wave", "spiral", "line")
 DECONV_METHODS = ("cho", "wiener", "hyperlaplacian", "rl")
 TIME_UNITS = ("s", "ms", "us", "ns")
 MOTIONS = ("translation", "rotation", "affine", "auto")  # _select.MOTIONS (kept light: no JAX import)
+LAG_MODES = ("off", "correct", "auto")  # _lag.LAG_MODES
 DEFAULT_FOV_DEG = 70.0  # _simulate_rotation.DEFAULT_FOV_DEG
 
 
@@ -42,6 +43,10 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory", choices=("paper", "joint"), default="paper",
                    help="paper: per-window velocities, quadratic fit, eq. 5 (default); joint: that "
                         "trajectory refined as one B-spline fitted to all the exposure's events")
+    p.add_argument("--pixel-lag", choices=LAG_MODES, default="off",
+                   help="the photoreceptor's lag in the event times: off (as recorded, default), correct "
+                        "(each pixel's run of events at the run's first event), auto (corrected where the "
+                        "runs' intervals grow like a band-limited pixel's)")
     p.add_argument("--motion", choices=MOTIONS, default="translation",
                    help="motion model: translation (one kernel, default), rotation (the camera turning: "
                         "a kernel per region, deconvolved patch-wise), affine (a first-order image-plane "
@@ -283,12 +288,12 @@ def _events_and_exposure(args: argparse.Namespace):
 def _kernel_config(args: argparse.Namespace):
     from ._estimate import KernelConfig
 
-    trajectory = getattr(args, "trajectory", "paper")
+    options = dict(trajectory=getattr(args, "trajectory", "paper"), pixel_lag=getattr(args, "pixel_lag", "off"))
     if args.windows is None:
-        return KernelConfig(trajectory=trajectory)
+        return KernelConfig(**options)
     if args.windows < 1:
         raise InputError(f"--windows must be at least 1, got {args.windows}")
-    return KernelConfig(n_windows=args.windows, trajectory=trajectory)
+    return KernelConfig(n_windows=args.windows, **options)
 
 
 def _motion_options(args: argparse.Namespace) -> dict:

@@ -1,0 +1,79 @@
+"""The photoreceptor's lag: what a band-limited pixel does to event times, and its correction.
+
+A DVS pixel low-pass filters its log intensity (a first-order photoreceptor whose cut-off falls
+in darker pixels). When an edge passes, the filtered value approaches the new level
+exponentially and the pixel fires a run of events as it crosses one threshold after another:
+the first soon after the edge, each later one later still (the `k`-th at `-tau ln(1 - k C /
+step)` after it). Warped as if it had fired when the edge passed, every late event of a run
+lands behind the edge along the motion, by an amount that grows with the speed; on a path that
+turns, the windows' velocities then belong to earlier times and the kernel has the wrong shape
+(docs/algorithms.md#pixel-lag).
+
+Two host-side pieces, both on one exposure's events:
+
+- `interval_growth`: the fraction of successive intervals inside runs that grow. An ideal
+  pixel's runs follow the edge's own profile, about half growing; a low-pass pixel's intervals
+  grow (logarithmically in the step that remains), so the fraction is well above a half.
+- `run_start_events`: every event of a run takes its run's first event's time, moved earlier by
+  `RUN_SHIFT` (the first crossing's own lag): the times of the edges that fired the runs.
+
+`KernelConfig.pixel_lag` chooses: `"off"` (the times as recorded), `"correct"` (always
+`run_start_events`), `"auto"` (when `interval_growth` exceeds `LAG_GROWTH`).
+"""
+
+import numpy as np
+
+from ._events import Events
+
+RUN_GAP = 1e-3  # s: longest interval between two events of one pixel and polarity in one run
+RUN_SHIFT = 0.4e-3  # s: the first event of a run after the edge that fired it
+LAG_GROWTH = 0.58  # `interval_growth` above which `"auto"` corrects (docs/calibration.md#pixel-lag)
+LAG_MODES = ("off", "correct", "auto")
+
+
+def _runs(events: Events, gap: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(order, times, starts)`: the events in pixel-polarity-time order (`order` indexes the
+    packet), their times (s, float64) and whether each starts a run (its pixel and polarity's
+    previous event more than `gap` s before it, or none)."""
+    key = (events.y.astype(np.int64) * int(events.sensor_size[0]) + events.x) * 2 + (events.p > 0)
+    order = np.lexsort((events.t, key))
+    keys, times = key[order], np.asarray(events.t, np.float64)[order]
+    starts = np.r_[True, (keys[1:] != keys[:-1]) | (np.diff(times) > gap)]
+    return order, times, starts
+
+
+def interval_growth(events: Events, gap: float = RUN_GAP) -> float:
+    """The fraction of successive intervals inside runs (`gap`) of `events` that grow: about
+    0.5 for an ideal pixel, more for a low-pass one; NaN without two intervals in one run."""
+    _, times, starts = _runs(events, gap)
+    dt = np.diff(times)
+    in_run = ~starts[1:]  # interval i joins events i and i + 1 of one run
+    both = in_run[:-1] & in_run[1:]
+    if not np.any(both):
+        return float("nan")
+    return float(np.mean(dt[1:][both] > dt[:-1][both]))
+
+
+def run_start_events(events: Events, gap: float = RUN_GAP, shift: float = RUN_SHIFT) -> Events:
+    """`events` with every event's time replaced by its run's first event's time minus
+    `shift` s (runs: `gap`), re-sorted by time (stable)."""
+    order, times, starts = _runs(events, gap)
+    first = np.maximum.accumulate(np.where(starts, np.arange(len(times)), 0))
+    t = np.empty_like(times)
+    t[order] = times[first] - shift
+    by_time = np.argsort(t, kind="stable")
+    return Events(events.x[by_time], events.y[by_time], t[by_time], events.p[by_time],
+                  events.sensor_size, sort=False)
+
+
+def lag_corrected(events: Events, t_begin: float, t_end: float, mode: str) -> tuple[Events, dict]:
+    """`(events, report)` for the exposure `[t_begin, t_end]` (s) under `KernelConfig.pixel_lag`
+    `mode`: with a correction, the events within one exposure of it (all the windows read)
+    through `run_start_events`, else `events` as given; `report` holds the mode, the exposure's
+    `interval_growth` and whether the times were corrected."""
+    span = t_end - t_begin
+    near = events.time_slice(t_begin - span, t_end + span)
+    growth = interval_growth(near.time_slice(t_begin, t_end))
+    corrected = mode == "correct" or (mode == "auto" and growth > LAG_GROWTH)
+    report = {"mode": mode, "interval_growth": growth, "corrected": bool(corrected)}
+    return (run_start_events(near) if corrected else events), report

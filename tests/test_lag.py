@@ -1,0 +1,102 @@
+"""The photoreceptor-lag correction (`KernelConfig.pixel_lag`): its statistic, its time remap,
+and its effect on events lagged the way a first-order low-pass pixel lags them."""
+
+import json
+
+import numpy as np
+import pytest
+
+import jaxdeblur as jd
+from jaxdeblur import cli
+from jaxdeblur._lag import LAG_MODES, LAG_GROWTH, RUN_GAP, RUN_SHIFT, interval_growth, run_start_events
+
+
+def packet(rows, size=(4, 4)):
+    """`Events` from `(x, y, t, p)` rows (any order)."""
+    x, y, t, p = (np.array(c) for c in zip(*rows))
+    order = np.argsort(t, kind="stable")
+    return jd.Events(x[order], y[order], t[order], p[order], size)
+
+
+def test_run_start_events_moves_each_run_to_its_first_event():
+    ev = packet([(1, 1, 0.0, 1), (1, 1, 0.2e-3, 1), (1, 1, 0.5e-3, 1), (1, 1, 5e-3, 1),
+                 (1, 1, 0.3e-3, -1), (2, 0, 0.1e-3, 1), (2, 0, 0.9e-3, 1)])
+    out = run_start_events(ev)
+    got = sorted(zip(out.x.tolist(), out.y.tolist(), out.p.tolist(), np.round((out.t + RUN_SHIFT) * 1e6).tolist()))
+    # Pixel (1, 1) ON: one run of three (0 to 0.5 ms) and one alone at 5 ms; its OFF event and
+    # pixel (2, 0)'s run are runs of their own.
+    want = sorted([(1, 1, 1, 0.0)] * 3 + [(1, 1, 1, 5000.0), (1, 1, -1, 300.0), (2, 0, 1, 100.0), (2, 0, 1, 100.0)])
+    assert got == want
+    assert np.all(np.diff(out.t) >= 0)
+
+
+def test_interval_growth_tells_a_low_pass_run_from_an_even_one():
+    tau, n = 0.8e-3, 8
+    lagged = -tau * np.log(1.0 - np.arange(1, n) / n)  # threshold crossings of a step response
+    shrinking = lagged[-1] - lagged[::-1]  # the same intervals in the reverse order
+    rows = lambda times: [(0, 0, float(t), 1) for t in times] + [(2, 3, float(t) + 0.01, -1) for t in times]
+    assert interval_growth(packet(rows(lagged))) == 1.0
+    assert interval_growth(packet(rows(shrinking))) == 0.0
+    assert np.isnan(interval_growth(packet([(0, 0, 0.0, 1), (1, 0, 0.0, 1)])))
+
+
+def eventcv_events(sim, cutoff_hz: float) -> jd.Events:
+    """Events of an independent pixel model (`eventcv.simulate`: a first-order photoreceptor
+    with the cut-off `cutoff_hz` for a white pixel, its default noise) watching the
+    simulation's own sub-frames, at most 0.25 px of motion apart."""
+    import eventcv
+
+    t0, t1 = sim.t_begin - 0.25 * (sim.t_end - sim.t_begin), sim.t_end + 0.25 * (sim.t_end - sim.t_begin)
+    grid = np.linspace(t0, t1, 2001)
+    length = np.linalg.norm(np.diff(sim.displacement(grid), axis=0), axis=1).sum()
+    times = np.linspace(t0 + 1e-9, t1 - 1e-9, max(int(np.ceil(length / 0.25)) + 1, 16))
+    frames = np.stack([np.clip(sim.frame_at(float(t)), 0, 1) for t in times]).astype(np.float32)
+    a = eventcv.simulate(frames, fps=1.0 / (times[1] - times[0]), seed=0, cutoff_hz=cutoff_hz).numpy()
+    return jd.Events(a[:, 0].astype(np.int32), a[:, 1].astype(np.int32), times[0] + a[:, 2] * 1e-6,
+                     np.where(a[:, 3] > 0, 1, -1).astype(np.int8), sim.events.sensor_size)
+
+
+@pytest.fixture(scope="module")
+def wave():
+    """A turning path on a small sensor (few ESIM events: eventcv makes the events)."""
+    return jd.simulate("camera", "wave", sensor_size=(160, 120), blur_length=30.0, seed=4,
+                       contrast_threshold=2.0)
+
+
+@pytest.fixture(scope="module")
+def band_limited(wave):
+    """eventcv's events of `wave` at its default 200 Hz."""
+    return eventcv_events(wave, 200.0)
+
+
+@pytest.mark.parametrize("cutoff_hz", [200.0, 1e5])
+def test_auto_corrects_a_band_limited_pixel_and_leaves_a_fast_one_alone(wave, band_limited, cutoff_hz):
+    """eventcv's pixel at its default 200 Hz lags; at 1e5 Hz it does not."""
+    sim = wave
+    events = band_limited if cutoff_hz == 200.0 else eventcv_events(sim, cutoff_hz)
+    off = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
+    auto = jd.estimate_kernel(events, sim.t_begin, sim.t_end, config=jd.KernelConfig(pixel_lag="auto"))
+    ncc_off, ncc_auto = jd.kernel_ncc(off.kernel, sim.kernel), jd.kernel_ncc(auto.kernel, sim.kernel)
+    assert auto.to_report()["pixel_lag"]["corrected"] is (cutoff_hz < 1e3)
+    if cutoff_hz < 1e3:
+        assert ncc_auto > ncc_off + 0.1, (ncc_off, ncc_auto)
+    else:
+        np.testing.assert_array_equal(auto.kernel, off.kernel)
+
+
+def test_pixel_lag_rejects_an_unknown_mode():
+    with pytest.raises(ValueError, match="pixel_lag"):
+        jd.KernelConfig(pixel_lag="on")
+    assert cli.LAG_MODES == LAG_MODES
+
+
+def test_command_line_reports_the_pixel_lag(tmp_path, wave, band_limited):
+    """`jaxdeblur kernel --pixel-lag auto` writes the decision into its report."""
+    sim, ev = wave, band_limited
+    path = tmp_path / "events.txt"  # ECD text: t (s) x y p
+    np.savetxt(path, np.c_[ev.t, ev.x, ev.y, (ev.p > 0).astype(int)], fmt=["%.9f", "%d", "%d", "%d"])
+    report = tmp_path / "report.json"
+    assert cli.main(["kernel", "--events", str(path), "--exposure", repr(sim.t_begin), repr(sim.t_end),
+                     "--pixel-lag", "auto", "--out", str(tmp_path / "k.npy"), "--report", str(report)]) == 0
+    lag = json.loads(report.read_text())["pixel_lag"]
+    assert lag["mode"] == "auto" and lag["corrected"] is True and lag["interval_growth"] > LAG_GROWTH
