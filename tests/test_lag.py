@@ -8,7 +8,7 @@ import pytest
 
 import jaxdeblur as jd
 from jaxdeblur import cli
-from jaxdeblur._lag import LAG_MODES, LAG_GROWTH, RUN_GAP, RUN_SHIFT, interval_growth, run_start_events
+from jaxdeblur._lag import LAG_GROWTH, LAG_MODES, RUN_SHIFT, interval_growth, run_start_events
 
 
 def packet(rows, size=(4, 4)):
