@@ -27,7 +27,7 @@ from ._events import Events
 
 RUN_GAP = 1e-3  # s: longest interval between two events of one pixel and polarity in one run
 RUN_SHIFT = 0.4e-3  # s: the first event of a run after the edge that fired it
-LAG_GROWTH = 0.58  # `interval_growth` above which `"auto"` corrects (docs/calibration.md#pixel-lag)
+LAG_GROWTH = 0.6  # `interval_growth` above which `"auto"` corrects (docs/calibration.md#pixel-lag)
 LAG_MODES = ("off", "correct", "auto")
 
 
