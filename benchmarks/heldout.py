@@ -195,6 +195,17 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "tra
         row["joint"]["start_gap_db"] = jd.psnr(sharp, start) - row["oracle_psnr"]
         row["joint"]["start_ncc"] = jd.kernel_ncc(est.joint.start_kernel, sim.kernel)
     row["gap_db"] = row["ours_psnr"] - row["oracle_psnr"]
+    if row["pixel_lag"] and row["pixel_lag"]["corrected"]:
+        # The same scene without the correction (an uncorrected scene's estimate is the same
+        # either way).
+        plain, _ = estimate_with_motion(events, sim.t_begin, sim.t_end, motion=motion,
+                                        config=jd.KernelConfig(trajectory=trajectory))
+        if plain.field is not None:
+            image = jd.deconvolve_field(blurred, plain.field)
+        else:
+            image = np.asarray(jd.deconvolve(blurred, plain.kernel, method="cho"))
+        row["pixel_lag"]["gap_off_db"] = jd.psnr(sharp, image) - row["oracle_psnr"]
+        row["pixel_lag"]["ncc_off"] = jd.kernel_ncc(plain.kernel, sim.kernel)
     return row
 
 
@@ -238,9 +249,16 @@ def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
             f"{100 * r['velocity_error_median']:.1f} % |")
     lagged = [r for r in rows if r.get("pixel_lag")]
     if lagged:
-        lines += ["", "Pixel lag (`_lag.interval_growth` of the exposure's events; corrected: the "
-                  "run-start times were used):", "", "| scene | interval growth | corrected |", "|---|---|---|"]
-        lines += [f"| {r['scene']} | {r['pixel_lag']['interval_growth']:.3f} | {r['pixel_lag']['corrected']} |"
+        fixed = [r for r in lagged if r["pixel_lag"]["corrected"]]
+        change = [r["gap_db"] - r["pixel_lag"]["gap_off_db"] for r in fixed]
+        lines += ["", f"Pixel lag (`_lag.interval_growth` of the exposure's events; corrected: the "
+                  f"run-start times were used, on {len(fixed)} of {len(lagged)} scenes"
+                  + (f"; gap change there mean {np.mean(change):+.2f} dB, worst {min(change):+.2f}" if fixed else "")
+                  + "; off: the same scene estimated without the correction):", "",
+                  "| scene | interval growth | corrected | gap off / on, dB | NCC off / on |", "|---|---|---|---|---|"]
+        lines += [f"| {r['scene']} | {r['pixel_lag']['interval_growth']:.3f} | {r['pixel_lag']['corrected']} | "
+                  + (f"{r['pixel_lag']['gap_off_db']:+.2f} / {r['gap_db']:+.2f} | {r['pixel_lag']['ncc_off']:.3f} / "
+                     f"{r['kernel_ncc']:.3f} |" if r["pixel_lag"]["corrected"] else "(same) | (same) |")
                   for r in lagged]
     return lines
 
