@@ -16,8 +16,8 @@ solves (raw) and after the refit, next to speed x tau, the white pixel's lag in 
 (tau = 1 / (2 pi cutoff)), and the kernel NCC against the true kernel. Then the delay test: the
 wave scenes at 200 Hz estimated again with every event time moved earlier by `d` (0 to 2.4 ms),
 to see whether the pixel's delay explains the error. Last, every scene with the pixel-lag
-correction (`KernelConfig(pixel_lag="auto")`) against without, in kernel NCC and in the PSNR gap
-of Cho to the true kernel: the tuning set of `_lag.py`'s constants. Writes
+correction (`KernelConfig(pixel_lag="correct")`) against without, in kernel NCC and in the PSNR
+gap of Cho to the true kernel: the tuning set of `_lag.py`'s constants. Writes
 `benchmarks/results/bandwidth{,_quick}.{json,md}`.
 """
 
@@ -34,7 +34,6 @@ import heldout  # noqa: E402
 import suites  # noqa: E402
 
 import jaxdeblur as jd  # noqa: E402
-from jaxdeblur._lag import LAG_GROWTH  # noqa: E402
 
 EXPOSURE = 0.04  # s
 SENSOR = (240, 180)
@@ -76,24 +75,23 @@ def main() -> None:
     # 8 frames per compiled call: all 52 at once pad to the longest window (3.5 M events in the
     # fastest gravel scene) and need more memory than the machine has.
     estimates = jd.estimate_kernels(items, config=jd.KernelConfig(), batch_size=8)
-    # The pixel-lag correction (`KernelConfig(pixel_lag="auto")`) on every unshifted scene.
-    lagged = jd.estimate_kernels(items[:len(grid)], config=jd.KernelConfig(pixel_lag="auto"), batch_size=8)
+    # The pixel-lag correction (`KernelConfig(pixel_lag="correct")`) on every unshifted scene.
+    lagged = jd.estimate_kernels(items[:len(grid)], config=jd.KernelConfig(pixel_lag="correct"), batch_size=8)
     lag_rows = []
-    for k, (off, auto) in enumerate(zip(estimates[:len(grid)], lagged)):
+    for k, (off, fixed) in enumerate(zip(estimates[:len(grid)], lagged)):
         (image, path, cutoff, speed), sim = grid[k], sims[k]
         blurred, sharp = heldout.grey(sim.blurred), heldout.grey(sim.sharp)
         oracle = jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, sim.kernel, method="cho")))
         gap = {name: jd.psnr(sharp, np.asarray(jd.deconvolve(blurred, e.kernel, method="cho"))) - oracle
-               for name, e in (("off", off), ("auto", auto))}
+               for name, e in (("off", off), ("correct", fixed))}
         lag_rows.append({"image": image, "path": path, "cutoff_hz": cutoff, "speed_px_per_s": speed,
-                         "interval_growth": auto.pixel_lag["interval_growth"],
-                         "corrected": auto.pixel_lag["corrected"],
+                         "interval_growth": fixed.pixel_lag["interval_growth"],
                          "ncc_off": float(jd.kernel_ncc(off.kernel, sim.kernel)),
-                         "ncc_auto": float(jd.kernel_ncc(auto.kernel, sim.kernel)),
-                         "gap_off_db": gap["off"], "gap_auto_db": gap["auto"]})
-        print(f"lag {image:7s} {path:5s} {cutoff:8g} Hz {speed:6g} px/s growth {lag_rows[-1]['interval_growth']:.3f} "
-              f"corrected {auto.pixel_lag['corrected']}  NCC {lag_rows[-1]['ncc_off']:.3f} -> {lag_rows[-1]['ncc_auto']:.3f}  "
-              f"gap {gap['off']:+.2f} -> {gap['auto']:+.2f} dB", flush=True)
+                         "ncc_correct": float(jd.kernel_ncc(fixed.kernel, sim.kernel)),
+                         "gap_off_db": gap["off"], "gap_correct_db": gap["correct"]})
+        print(f"lag {image:7s} {path:5s} {cutoff:8g} Hz {speed:6g} px/s growth {lag_rows[-1]['interval_growth']:.3f}  "
+              f"NCC {lag_rows[-1]['ncc_off']:.3f} -> {lag_rows[-1]['ncc_correct']:.3f}  "
+              f"gap {gap['off']:+.2f} -> {gap['correct']:+.2f} dB", flush=True)
     measured = []
     for (k, d), est, (events, t0, t1) in zip(cases, estimates, items):
         (image, path, cutoff, speed), sim = grid[k], sims[k]
@@ -129,17 +127,20 @@ def main() -> None:
            "| image | speed, px/s | shift, ms | ratio, refit | kernel NCC |", "|---|---|---|---|---|"]
     md += [f"| {r['image']} | {r['speed_px_per_s']:g} | {1e3 * r['shift_s']:.1f} | {r['ratio_refit']:.3f} | "
            f"{r['kernel_ncc']:.3f} |" for r in delays]
-    gain = np.array([r["gap_auto_db"] - r["gap_off_db"] for r in lag_rows])
-    fixed = [r for r in lag_rows if r["corrected"]]
-    md += ["", "Pixel-lag correction (`KernelConfig(pixel_lag=\"auto\")`, `jaxdeblur/_lag.py`): every "
-           "scene above estimated again; interval growth: the fraction of growing intervals inside runs "
-           f"(corrected above {LAG_GROWTH:g}); gap: Cho with the estimated kernel minus Cho with the true one, dB. "
-           f"Corrected {len(fixed)} of {len(lag_rows)}; PSNR change with auto: mean {gain.mean():+.2f} dB, "
-           f"worst {gain.min():+.2f}, best {gain.max():+.2f}.", "",
-           "| image | path | cut-off, Hz | speed, px/s | interval growth | corrected | NCC off / auto | gap off / auto, dB |",
-           "|---|---|---|---|---|---|---|---|"]
+    md += ["", "Pixel-lag correction (`KernelConfig(pixel_lag=\"correct\")`, `jaxdeblur/_lag.py`): every "
+           "scene above estimated again with each run of a pixel's events moved to its first event; "
+           "interval growth: the fraction of growing intervals inside runs, as recorded; gap: Cho with the "
+           "estimated kernel minus Cho with the true one, dB."]
+    for label, group in (("band-limited pixels (30 to 200 Hz)", [r for r in lag_rows if r["cutoff_hz"] < 1e3]),
+                         ("fast pixels (1e5 Hz)", [r for r in lag_rows if r["cutoff_hz"] >= 1e3])):
+        gain = np.array([r["gap_correct_db"] - r["gap_off_db"] for r in group])
+        if len(gain):
+            md.append(f"- {label}: PSNR change {gain.mean():+.2f} dB on average, worst {gain.min():+.2f}, "
+                      f"best {gain.max():+.2f} ({len(gain)} scenes).")
+    md += ["", "| image | path | cut-off, Hz | speed, px/s | interval growth | NCC off / correct | gap off / correct, dB |",
+           "|---|---|---|---|---|---|---|"]
     md += [f"| {r['image']} | {r['path']} | {r['cutoff_hz']:g} | {r['speed_px_per_s']:g} | {r['interval_growth']:.3f} | "
-           f"{r['corrected']} | {r['ncc_off']:.3f} / {r['ncc_auto']:.3f} | {r['gap_off_db']:+.2f} / {r['gap_auto_db']:+.2f} |"
+           f"{r['ncc_off']:.3f} / {r['ncc_correct']:.3f} | {r['gap_off_db']:+.2f} / {r['gap_correct_db']:+.2f} |"
            for r in lag_rows]
     stem = "bandwidth_quick" if args.quick else "bandwidth"
     js, mdp = _common.write_results(stem, {"rows": rows, "delays": delays, "pixel_lag": lag_rows}, md, rec, wall)

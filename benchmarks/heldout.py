@@ -4,7 +4,7 @@
     python benchmarks/heldout.py --suite tuning        # Table 1's 9 + the refit's 18
     python benchmarks/heldout.py --quick               # a few scenes of the suite
     python benchmarks/heldout.py --trajectory joint    # KernelConfig(trajectory="joint")
-    python benchmarks/heldout.py --pixel-lag auto      # KernelConfig(pixel_lag="auto")
+    python benchmarks/heldout.py --pixel-lag correct   # KernelConfig(pixel_lag="correct")
 
 Per scene, through the public API (`jaxdeblur.estimate_kernel` with the default `KernelConfig`,
 then `jaxdeblur.deconvolve(..., method="cho")`): the input's PSNR, ours (PSNR dB / SSIM), the
@@ -195,9 +195,8 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "tra
         row["joint"]["start_gap_db"] = jd.psnr(sharp, start) - row["oracle_psnr"]
         row["joint"]["start_ncc"] = jd.kernel_ncc(est.joint.start_kernel, sim.kernel)
     row["gap_db"] = row["ours_psnr"] - row["oracle_psnr"]
-    if row["pixel_lag"] and row["pixel_lag"]["corrected"]:
-        # The same scene without the correction (an uncorrected scene's estimate is the same
-        # either way).
+    if row["pixel_lag"]:
+        # The same scene without the correction.
         plain, _ = estimate_with_motion(events, sim.t_begin, sim.t_end, motion=motion,
                                         config=jd.KernelConfig(trajectory=trajectory))
         if plain.field is not None:
@@ -249,17 +248,13 @@ def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
             f"{100 * r['velocity_error_median']:.1f} % |")
     lagged = [r for r in rows if r.get("pixel_lag")]
     if lagged:
-        fixed = [r for r in lagged if r["pixel_lag"]["corrected"]]
-        change = [r["gap_db"] - r["pixel_lag"]["gap_off_db"] for r in fixed]
-        lines += ["", f"Pixel lag (`_lag.interval_growth` of the exposure's events; corrected: the "
-                  f"run-start times were used, on {len(fixed)} of {len(lagged)} scenes"
-                  + (f"; gap change there mean {np.mean(change):+.2f} dB, worst {min(change):+.2f}" if fixed else "")
-                  + "; off: the same scene estimated without the correction):", "",
-                  "| scene | interval growth | corrected | gap off / on, dB | NCC off / on |", "|---|---|---|---|---|"]
-        lines += [f"| {r['scene']} | {r['pixel_lag']['interval_growth']:.3f} | {r['pixel_lag']['corrected']} | "
-                  + (f"{r['pixel_lag']['gap_off_db']:+.2f} / {r['gap_db']:+.2f} | {r['pixel_lag']['ncc_off']:.3f} / "
-                     f"{r['kernel_ncc']:.3f} |" if r["pixel_lag"]["corrected"] else "(same) | (same) |")
-                  for r in lagged]
+        change = [r["gap_db"] - r["pixel_lag"]["gap_off_db"] for r in lagged]
+        lines += ["", f"Pixel lag: every scene also without the correction (off); gap change with it mean "
+                  f"{np.mean(change):+.2f} dB, worst {min(change):+.2f}, best {max(change):+.2f}; interval growth: "
+                  "`_lag.interval_growth` of the exposure's events as recorded.", "",
+                  "| scene | interval growth | gap off / on, dB | NCC off / on |", "|---|---|---|---|"]
+        lines += [f"| {r['scene']} | {r['pixel_lag']['interval_growth']:.3f} | {r['pixel_lag']['gap_off_db']:+.2f} / "
+                  f"{r['gap_db']:+.2f} | {r['pixel_lag']['ncc_off']:.3f} / {r['kernel_ncc']:.3f} |" for r in lagged]
     return lines
 
 
@@ -272,7 +267,7 @@ def main() -> None:
                     help="KernelConfig(trajectory=...) (default paper)")
     ap.add_argument("--motion", choices=("translation", "rotation", "affine", "auto"), default="translation",
                     help="DeblurConfig(motion=...) (default translation); a field is deconvolved by filter flow")
-    ap.add_argument("--pixel-lag", choices=("off", "correct", "auto"), default="off",
+    ap.add_argument("--pixel-lag", choices=("off", "correct"), default="off",
                     help="KernelConfig(pixel_lag=...) (default off)")
     args = ap.parse_args()
     suites._check()

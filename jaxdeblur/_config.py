@@ -124,11 +124,10 @@ class KernelConfig(eqx.Module):
         motion_model: the warp of each window (`_motion.AbstractMotionModel`; default
             `Translation()`, the paper's eq. 1) (static: it sets the parameter count).
         pixel_lag: the photoreceptor's lag in the event times (`_lag.py`, host side, static):
-            `"off"` (the times as recorded), `"correct"` (every event of a pixel's run of
+            `"off"` (the times as recorded) or `"correct"` (every event of a pixel's run of
             events takes the run's first event's time, less `_lag.RUN_SHIFT`: for band-limited
-            pixels, whose late events of a run lag the edge that fired them) or `"auto"`
-            (corrected when the runs' intervals grow like a low-pass pixel's,
-            `_lag.interval_growth > _lag.LAG_GROWTH`); docs/algorithms.md#pixel-lag.
+            pixels, whose late events of a run lag the edge that fired them; it harms an ideal
+            pixel's events); docs/algorithms.md#pixel-lag.
         field_grid: `(gx, gy)` regions the kernel field of a spatially varying model
             (`Rotation`, `Affine`; `KernelEstimate.field`) starts from; an axis is refined while
             neighbouring kernels differ by more than `_estimate.MAX_NEIGHBOUR_SHIFT` (host

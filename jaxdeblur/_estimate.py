@@ -98,8 +98,9 @@ class KernelEstimate:
         field: the kernel of each region (`_field.KernelField`) for a motion model whose blur
             varies over the frame (`Rotation`, `Affine`); None for `Translation`. `kernel` is
             then the frame centre's.
-        pixel_lag: with `KernelConfig.pixel_lag` other than `"off"`, `{"mode",
-            "interval_growth", "corrected"}` (`_lag.lag_corrected`); else None.
+        pixel_lag: with `KernelConfig(pixel_lag="correct")`, `{"mode", "interval_growth"}`
+            (`_lag.lag_corrected`: the exposure's runs' growing intervals as recorded, a hint of
+            a lagging pixel); else None.
     """
 
     kernel: np.ndarray
@@ -211,8 +212,7 @@ class Exposure(typing.NamedTuple):
         timings: seconds of the preparation (`windows`).
         joint: the exposure's events for the joint refinement (`trajectory="joint"`), else
             None.
-        pixel_lag: `_lag.lag_corrected`'s report (`KernelConfig.pixel_lag` not `"off"`), else
-            None.
+        pixel_lag: `_lag.lag_corrected`'s report (`KernelConfig.pixel_lag="correct"`), else None.
     """
 
     windows: Windows
@@ -251,8 +251,8 @@ def prepare_exposure(events: Events, t_begin: float, t_end: float, config: Kerne
         )
     t0 = time.perf_counter()
     lag = None
-    if config.pixel_lag != "off":
-        events, lag = lag_corrected(events, t_begin, t_end, config.pixel_lag)
+    if config.pixel_lag == "correct":
+        events, lag = lag_corrected(events, t_begin, t_end)
     windows, info = make_windows(
         events, t_begin, t_end, n_windows=config.n_windows,
         window_length=float(config.window_length), max_events=config.max_events,

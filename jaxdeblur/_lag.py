@@ -9,16 +9,14 @@ lands behind the edge along the motion, by an amount that grows with the speed; 
 turns, the windows' velocities then belong to earlier times and the kernel has the wrong shape
 (docs/algorithms.md#pixel-lag).
 
-Two host-side pieces, both on one exposure's events:
-
-- `interval_growth`: the fraction of successive intervals inside runs that grow. An ideal
-  pixel's runs follow the edge's own profile, about half growing; a low-pass pixel's intervals
-  grow (logarithmically in the step that remains), so the fraction is well above a half.
 - `run_start_events`: every event of a run takes its run's first event's time, moved earlier by
-  `RUN_SHIFT` (the first crossing's own lag): the times of the edges that fired the runs.
-
-`KernelConfig.pixel_lag` chooses: `"off"` (the times as recorded), `"correct"` (always
-`run_start_events`), `"auto"` (when `interval_growth` exceeds `LAG_GROWTH`).
+  `RUN_SHIFT` (the first crossing's own lag): the times of the edges that fired the runs. For
+  pixels that lag (`KernelConfig(pixel_lag="correct")`); on an ideal pixel's events it does harm,
+  since their runs are the passing edge's own profile.
+- `interval_growth`: the fraction of successive intervals inside runs that grow, reported as a
+  hint: a low-pass pixel's intervals grow (0.6 to 0.74 from eventcv's pixel at 30 to 200 Hz), an
+  ideal pixel's about half of the time, but more where edges slow down (up to 0.71 on shakes
+  that reverse): it cannot tell the two apart on its own (docs/calibration.md#pixel-lag).
 """
 
 import numpy as np
@@ -27,8 +25,7 @@ from ._events import Events
 
 RUN_GAP = 1e-3  # s: longest interval between two events of one pixel and polarity in one run
 RUN_SHIFT = 0.4e-3  # s: the first event of a run after the edge that fired it
-LAG_GROWTH = 0.6  # `interval_growth` above which `"auto"` corrects (docs/calibration.md#pixel-lag)
-LAG_MODES = ("off", "correct", "auto")
+LAG_MODES = ("off", "correct")
 
 
 def _runs(events: Events, gap: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -43,8 +40,8 @@ def _runs(events: Events, gap: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def interval_growth(events: Events, gap: float = RUN_GAP) -> float:
-    """The fraction of successive intervals inside runs (`gap`) of `events` that grow: about
-    0.5 for an ideal pixel, more for a low-pass one; NaN without two intervals in one run."""
+    """The fraction of successive intervals inside runs (`gap`) of `events` that grow; NaN
+    without two intervals in one run."""
     _, times, starts = _runs(events, gap)
     dt = np.diff(times)
     in_run = ~starts[1:]  # interval i joins events i and i + 1 of one run
@@ -66,14 +63,11 @@ def run_start_events(events: Events, gap: float = RUN_GAP, shift: float = RUN_SH
                   events.sensor_size, sort=False)
 
 
-def lag_corrected(events: Events, t_begin: float, t_end: float, mode: str) -> tuple[Events, dict]:
-    """`(events, report)` for the exposure `[t_begin, t_end]` (s) under `KernelConfig.pixel_lag`
-    `mode`: with a correction, the events within one exposure of it (all the windows read)
-    through `run_start_events`, else `events` as given; `report` holds the mode, the exposure's
-    `interval_growth` and whether the times were corrected."""
+def lag_corrected(events: Events, t_begin: float, t_end: float) -> tuple[Events, dict]:
+    """`(events, report)` for the exposure `[t_begin, t_end]` (s): the events within one
+    exposure of it (all the windows read) through `run_start_events`, and `report` with the
+    mode and the exposure's `interval_growth` as recorded."""
     span = t_end - t_begin
     near = events.time_slice(t_begin - span, t_end + span)
     growth = interval_growth(near.time_slice(t_begin, t_end))
-    corrected = mode == "correct" or (mode == "auto" and growth > LAG_GROWTH)
-    report = {"mode": mode, "interval_growth": growth, "corrected": bool(corrected)}
-    return (run_start_events(near) if corrected else events), report
+    return run_start_events(near), {"mode": "correct", "interval_growth": growth}

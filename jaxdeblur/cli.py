@@ -19,7 +19,7 @@ PATTERNS = ("circle", "wave", "spiral", "line")
 DECONV_METHODS = ("cho", "wiener", "hyperlaplacian", "rl")
 TIME_UNITS = ("s", "ms", "us", "ns")
 MOTIONS = ("translation", "rotation", "affine", "auto")  # _select.MOTIONS (kept light: no JAX import)
-LAG_MODES = ("off", "correct", "auto")  # _lag.LAG_MODES
+LAG_MODES = ("off", "correct")  # _lag.LAG_MODES
 DEFAULT_FOV_DEG = 70.0  # _simulate_rotation.DEFAULT_FOV_DEG
 
 
@@ -44,9 +44,9 @@ def _add_event_options(p: argparse.ArgumentParser) -> None:
                    help="paper: per-window velocities, quadratic fit, eq. 5 (default); joint: that "
                         "trajectory refined as one B-spline fitted to all the exposure's events")
     p.add_argument("--pixel-lag", choices=LAG_MODES, default="off",
-                   help="the photoreceptor's lag in the event times: off (as recorded, default), correct "
-                        "(each pixel's run of events at the run's first event), auto (corrected where the "
-                        "runs' intervals grow like a band-limited pixel's)")
+                   help="the photoreceptor's lag in the event times: off (as recorded, default) or correct "
+                        "(each pixel's run of events moved to the run's first event: for band-limited pixels "
+                        "only, it harms ideal ones)")
     p.add_argument("--motion", choices=MOTIONS, default="translation",
                    help="motion model: translation (one kernel, default), rotation (the camera turning: "
                         "a kernel per region, deconvolved patch-wise), affine (a first-order image-plane "

@@ -46,6 +46,7 @@ BENCHMARKS = {
     "tuning_joint": (["benchmarks/heldout.py", "--suite", "tuning", "--trajectory", "joint"],
                      ["benchmarks/heldout.py", "--suite", "tuning", "--trajectory", "joint", "--quick"],
                      ["heldout_tuning_joint.json"]),
+    "bandwidth": (["benchmarks/bandwidth.py"], ["benchmarks/bandwidth.py", "--quick"], ["bandwidth.json"]),
     "joint_bias": (["benchmarks/joint_bias.py"], ["benchmarks/joint_bias.py", "--quick"], ["joint_bias.json"]),
     "joint_speed": (["benchmarks/joint_speed.py"], ["benchmarks/joint_speed.py", "--quick"], ["joint_speed.json"]),
     "edge_agreement": (["benchmarks/edge_agreement.py"], ["benchmarks/edge_agreement.py", "--quick"],
@@ -223,6 +224,29 @@ def row_heldout(quick):
             parts.append(f"{label}: {suite_text(d)}")
             prov.append(provenance(d))
     return ("kernel estimation against the true kernel, held-out and tuning suites (`heldout_*.md`)",
+            "; ".join(parts), prov)
+
+
+def row_pixel_lag(quick):
+    tuning, held = load("bandwidth.json", quick), load("heldout_held_out_lag_auto.json", quick)
+    if not tuning or "pixel_lag" not in tuning:
+        return None
+    parts = []
+    for label, group in (("band-limited (eventcv, 30 to 200 Hz)", [r for r in tuning["pixel_lag"] if r["cutoff_hz"] < 1e3]),
+                         ("fast pixels (1e5 Hz)", [r for r in tuning["pixel_lag"] if r["cutoff_hz"] >= 1e3])):
+        gain = [r["gap_correct_db"] - r["gap_off_db"] for r in group]
+        parts.append(f"{label}, {len(group)} scenes: Cho's PSNR {statistics.mean(gain):+.2f} dB on average "
+                     f"(worst {min(gain):+.2f}, best {max(gain):+.2f})")
+    prov = [provenance(tuning)]
+    if held:  # the detector `pixel_lag="auto"`, dropped after this run
+        lagged = [r for r in held["scenes"] if r.get("pixel_lag") and r["pixel_lag"].get("corrected")]
+        change = [r["gap_db"] - r["pixel_lag"]["gap_off_db"] for r in lagged]
+        ideal = sum(r["simulator"] == "jaxdeblur" for r in lagged)
+        parts.append(f"held out, the dropped detector (`auto`): corrected {len(lagged)} of {len(held['scenes'])} "
+                     f"({ideal} of them ideal pixels)" + (f", gap change there {statistics.mean(change):+.2f} dB on "
+                                                         f"average (worst {min(change):+.2f})" if lagged else ""))
+        prov.append(provenance(held))
+    return ("pixel lag: `--pixel-lag correct` (opt-in, for band-limited pixels; `bandwidth.md`)",
             "; ".join(parts), prov)
 
 
@@ -615,7 +639,7 @@ def row_rotation(quick):
             "`rotation_*_joint.md`, `heldout_held_out_auto.md`)", "; ".join(parts), prov)
 
 
-ROWS = (row_table1, row_heldout, row_deconvolution, row_kernel, row_streaming, row_scale,
+ROWS = (row_table1, row_heldout, row_pixel_lag, row_deconvolution, row_kernel, row_streaming, row_scale,
         row_sensitivity, row_fusion, row_joint, row_edge_agreement, row_edge_prior, row_aps_noise,
         row_do_no_harm, row_flat_prior, row_recording,
         row_rotation)

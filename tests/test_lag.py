@@ -1,5 +1,5 @@
-"""The photoreceptor-lag correction (`KernelConfig.pixel_lag`): its statistic, its time remap,
-and its effect on events lagged the way a first-order low-pass pixel lags them."""
+"""The photoreceptor-lag correction (`KernelConfig.pixel_lag`): its time remap, its statistic,
+and its effect on the events of an independent band-limited pixel model (eventcv)."""
 
 import json
 
@@ -8,7 +8,7 @@ import pytest
 
 import jaxdeblur as jd
 from jaxdeblur import cli
-from jaxdeblur._lag import LAG_GROWTH, LAG_MODES, RUN_SHIFT, interval_growth, run_start_events
+from jaxdeblur._lag import LAG_MODES, RUN_SHIFT, interval_growth, run_start_events
 
 
 def packet(rows, size=(4, 4)):
@@ -69,34 +69,35 @@ def band_limited(wave):
     return eventcv_events(wave, 200.0)
 
 
-@pytest.mark.parametrize("cutoff_hz", [200.0, 1e5])
-def test_auto_corrects_a_band_limited_pixel_and_leaves_a_fast_one_alone(wave, band_limited, cutoff_hz):
-    """eventcv's pixel at its default 200 Hz lags; at 1e5 Hz it does not."""
+def test_correct_restores_a_band_limited_pixels_kernel(wave, band_limited):
+    """eventcv's pixel at its default 200 Hz lags: the run-start times give the turning path's
+    kernel back; and its runs' intervals grow, where a fast (1e5 Hz) pixel's grow about half of
+    the time."""
     sim = wave
-    events = band_limited if cutoff_hz == 200.0 else eventcv_events(sim, cutoff_hz)
-    off = jd.estimate_kernel(events, sim.t_begin, sim.t_end)
-    auto = jd.estimate_kernel(events, sim.t_begin, sim.t_end, config=jd.KernelConfig(pixel_lag="auto"))
-    ncc_off, ncc_auto = jd.kernel_ncc(off.kernel, sim.kernel), jd.kernel_ncc(auto.kernel, sim.kernel)
-    assert auto.to_report()["pixel_lag"]["corrected"] is (cutoff_hz < 1e3)
-    if cutoff_hz < 1e3:
-        assert ncc_auto > ncc_off + 0.1, (ncc_off, ncc_auto)
-    else:
-        np.testing.assert_array_equal(auto.kernel, off.kernel)
+    off = jd.estimate_kernel(band_limited, sim.t_begin, sim.t_end)
+    fixed = jd.estimate_kernel(band_limited, sim.t_begin, sim.t_end, config=jd.KernelConfig(pixel_lag="correct"))
+    ncc_off, ncc_fixed = jd.kernel_ncc(off.kernel, sim.kernel), jd.kernel_ncc(fixed.kernel, sim.kernel)
+    assert off.pixel_lag is None and fixed.pixel_lag["mode"] == "correct"
+    assert ncc_fixed > ncc_off + 0.2, (ncc_off, ncc_fixed)  # measured 0.63 -> 0.96
+    fast = eventcv_events(sim, 1e5)
+    lagging = interval_growth(band_limited.time_slice(sim.t_begin, sim.t_end))
+    assert fixed.pixel_lag["interval_growth"] == lagging
+    assert lagging > interval_growth(fast.time_slice(sim.t_begin, sim.t_end)) + 0.05  # measured 0.62, 0.52
 
 
 def test_pixel_lag_rejects_an_unknown_mode():
     with pytest.raises(ValueError, match="pixel_lag"):
-        jd.KernelConfig(pixel_lag="on")
+        jd.KernelConfig(pixel_lag="auto")
     assert cli.LAG_MODES == LAG_MODES
 
 
 def test_command_line_reports_the_pixel_lag(tmp_path, wave, band_limited):
-    """`jaxdeblur kernel --pixel-lag auto` writes the decision into its report."""
+    """`jaxdeblur kernel --pixel-lag correct` says so in its report."""
     sim, ev = wave, band_limited
     path = tmp_path / "events.txt"  # ECD text: t (s) x y p
     np.savetxt(path, np.c_[ev.t, ev.x, ev.y, (ev.p > 0).astype(int)], fmt=["%.9f", "%d", "%d", "%d"])
     report = tmp_path / "report.json"
     assert cli.main(["kernel", "--events", str(path), "--exposure", repr(sim.t_begin), repr(sim.t_end),
-                     "--pixel-lag", "auto", "--out", str(tmp_path / "k.npy"), "--report", str(report)]) == 0
+                     "--pixel-lag", "correct", "--out", str(tmp_path / "k.npy"), "--report", str(report)]) == 0
     lag = json.loads(report.read_text())["pixel_lag"]
-    assert lag["mode"] == "auto" and lag["corrected"] is True and lag["interval_growth"] > LAG_GROWTH
+    assert lag["mode"] == "correct" and lag["interval_growth"] > 0.55
