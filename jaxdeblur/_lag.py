@@ -14,9 +14,9 @@ turns, the windows' velocities then belong to earlier times and the kernel has t
   pixels that lag (`KernelConfig(pixel_lag="correct")`); on an ideal pixel's events it does harm,
   since their runs are the passing edge's own profile.
 - `interval_growth`: the fraction of successive intervals inside runs that grow, reported as a
-  hint: a low-pass pixel's intervals grow (0.6 to 0.74 from eventcv's pixel at 30 to 200 Hz), an
-  ideal pixel's about half of the time, but more where edges slow down (up to 0.71 on shakes
-  that reverse): it cannot tell the two apart on its own (docs/calibration.md#pixel-lag).
+  hint: a low-pass pixel's intervals grow (0.60 to 0.74 from eventcv's pixel at 30 to 200 Hz),
+  an ideal pixel's about half of the time on some scenes and up to 0.71 on others, so it cannot
+  tell the two apart on its own (docs/calibration.md#pixel-lag).
 """
 
 import numpy as np

@@ -238,6 +238,12 @@ def row_pixel_lag(quick):
         parts.append(f"{label}, {len(group)} scenes: Cho's PSNR {statistics.mean(gain):+.2f} dB on average "
                      f"(worst {min(gain):+.2f}, best {max(gain):+.2f})")
     prov = [provenance(tuning)]
+    band = load("heldout_held_out_lag_correct_quick.json")  # the held-out suite's eventcv scenes
+    if band:
+        change = {r["scene"]: r["gap_db"] - r["pixel_lag"]["gap_off_db"] for r in band["scenes"]}
+        parts.append(f"held out, its {len(change)} eventcv scenes (200 Hz; never tuned on): "
+                     + ", ".join(f"{k} {v:+.2f}" for k, v in change.items()) + " dB")
+        prov.append(provenance(band))
     if held:  # the detector `pixel_lag="auto"`, dropped after this run
         lagged = [r for r in held["scenes"] if r.get("pixel_lag") and r["pixel_lag"].get("corrected")]
         change = [r["gap_db"] - r["pixel_lag"]["gap_off_db"] for r in lagged]
