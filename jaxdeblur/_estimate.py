@@ -269,7 +269,10 @@ def prepare_exposure(events: Events, t_begin: float, t_end: float, config: Kerne
 
 def padded_window_length(events: Events, t_begin: float, t_end: float, config: KernelConfig) -> int:
     """The window length `L` `prepare_exposure` pads this exposure to, from the window counts
-    alone (nothing is gathered or validated)."""
+    alone (nothing is gathered or validated; with `pixel_lag="correct"`, of the corrected
+    events, whose windows it counts)."""
+    if config.pixel_lag == "correct":
+        events = lag_corrected(events, t_begin, t_end)[0]
     return padded_length(events, t_begin, t_end, n_windows=config.n_windows,
                          window_length=float(config.window_length), max_events=config.max_events,
                          round_down=config.round_down)
