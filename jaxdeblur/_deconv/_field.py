@@ -57,9 +57,9 @@ class FieldBlur(typing.NamedTuple):
     # the time on a CPU (docs/calibration.md#implementation-choices).
 
     def _gather(self, x):
-        (gy_ly, gx_lx), (r, ly, lx) = (self.rows.shape[0], self.cols.shape[0]), self.weights.shape
+        r, ly, lx = self.weights.shape
+        gy, gx = self.rows.shape[0] // ly, self.cols.shape[0] // lx
         strips = jnp.pad(x, self.pad)[self.rows][:, self.cols]  # [gy Ly, gx Lx]
-        gy, gx = gy_ly // ly, gx_lx // lx
         return strips.reshape(gy, ly, gx, lx).transpose(0, 2, 1, 3).reshape(r, ly, lx)
 
     def _scatter(self, patches, shape):
