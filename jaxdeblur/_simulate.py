@@ -30,6 +30,12 @@ Events follow ESIM (Rebecq et al. 2018): per pixel `L = log(I + eps)` with `eps 
 the linearly interpolated `L` between consecutive sub-frames, every crossing of the levels
 `ref + j C+` (rising) or `ref - j C-` (falling), at its linearly interpolated time; the
 reference moves by one threshold per crossing.
+
+Optionally (`photoreceptor_hz`) the pixel is band-limited, as a DVS pixel is: `L` first passes
+a first-order low-pass whose cut-off is `photoreceptor_hz` for a white pixel and falls with the
+intensity `I` of the sub-frame, `f = photoreceptor_hz (255 I + 20) / 275` (v2e's law, Hu et al.
+2021, which eventcv also follows), updated exactly between sub-frames (`1 - exp(-2 pi f dt)`)
+(docs/algorithms.md#pixel-lag).
 """
 
 import dataclasses
@@ -362,7 +368,8 @@ class Esim:
     `[L1, L0)` (falling), `j = 1, 2, ...`.
     """
 
-    def __init__(self, log0: np.ndarray, t0: float, c_pos, c_neg, refractory: float):
+    def __init__(self, log0: np.ndarray, t0: float, c_pos, c_neg, refractory: float,
+                 photoreceptor_hz: float | None = None):
         self.log = log0.ravel().astype(np.float64)
         self.ref = self.log.copy()
         self.t = float(t0)
@@ -374,6 +381,7 @@ class Esim:
         self.c_pos, self.c_neg = per_pixel(c_pos), per_pixel(c_neg)
         self.refractory = float(refractory)
         self.last = np.full(n, -np.inf)  # last emitted event per pixel, s
+        self.photoreceptor_hz = photoreceptor_hz  # None: an ideal pixel (`self.log` is L itself)
 
     @staticmethod
     def _at(c, idx):
@@ -386,6 +394,11 @@ class Esim:
         """
         log0, log1 = self.log, log1.ravel().astype(np.float64)
         t0, dt = self.t, float(t1) - self.t
+        if self.photoreceptor_hz is not None:
+            # The low-pass state moves towards the new sub-frame's L at the pixel's cut-off.
+            intensity = np.maximum(np.exp(log1) - LOG_EPS, 0.0)
+            cutoff = self.photoreceptor_hz * (255.0 * intensity + 20.0) / 275.0
+            log1 = log0 + (1.0 - np.exp(-2.0 * np.pi * cutoff * dt)) * (log1 - log0)
         ref = self.ref
         # By the invariant, a pixel fires iff its end value reaches ref + C+ or ref - C-, and
         # then it moved that way in this interval: only the (few) firing pixels need more work.
@@ -539,7 +552,7 @@ def _events_and_params(
     cp, cn = mismatched_thresholds(rng_mismatch, o["threshold_sigma"], c_pos, c_neg, w * h)
     events, n_signal = _events(
         renderer, grey, tl_k, times, w, h, cp, cn, o["refractory"], o["background_rate"],
-        hot_pixels, rng_bg, rng_hot, timings,
+        hot_pixels, rng_bg, rng_hot, timings, o["photoreceptor_hz"],
     )
     return events, {
         "source": setup.src_desc,
@@ -555,6 +568,7 @@ def _events_and_params(
         "contrast_threshold": [c_pos, c_neg],
         "threshold_sigma": float(o["threshold_sigma"]),
         "refractory": float(o["refractory"]),
+        "photoreceptor_hz": None if o["photoreceptor_hz"] is None else float(o["photoreceptor_hz"]),
         "background_rate": float(o["background_rate"]),
         "hot_pixels": hot_pixels,
         "hot_pixel_rate": HOT_PIXEL_RATE,
@@ -591,6 +605,7 @@ def simulate(
     frame_noise: float | ApsNoise = 0.0,
     render: str = RENDER,
     optical_blur: float = OPTICAL_BLUR,
+    photoreceptor_hz: float | None = None,
     seed: int = 0,
 ) -> Simulation:
     """Simulate one blurred exposure with its events and ground truth.
@@ -633,6 +648,8 @@ def simulate(
         optical_blur: Gaussian optical PSF sigma, px (0 = none; 0.5 is what
             benchmarks/table1.py uses with "bandlimited"). The sharp reference is the camera's
             image too (it includes the optics).
+        photoreceptor_hz: the photoreceptor's cut-off for a white pixel, Hz (lower in darker
+            pixels; see the module docstring), or None for an ideal pixel (default).
         seed: seeds every random choice; each noise source draws from its own stream, so
             turning one on does not change another's draws.
 
@@ -652,6 +669,7 @@ def simulate(
         threshold_sigma=threshold_sigma,
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
         frame_noise=frame_noise, render=render, optical_blur=optical_blur,
+        photoreceptor_hz=photoreceptor_hz,
     )
     src, w, h, renderer, rng_frame = setup.src, setup.w, setup.h, setup.renderer, setup.rngs[3]
     t_begin, exposure = float(t_begin), float(exposure)
@@ -732,6 +750,7 @@ def simulate(
 def _check_options(
     name: str, sensor_size, contrast_threshold, *, exposure, blur_length, margin, subframe_step,
     threshold_sigma, refractory, background_rate, hot_pixels, frame_noise, render, optical_blur,
+    photoreceptor_hz,
 ) -> tuple[int, int, float, float]:
     """Validate the options `simulate` and `simulate_sequence` share; `(w, h, C+, C-)`."""
     try:
@@ -753,6 +772,8 @@ def _check_options(
         (c_pos > 0 and c_neg > 0, "contrast thresholds must be > 0"),
         (threshold_sigma >= 0, "threshold_sigma must be >= 0"),
         (refractory >= 0, "refractory must be >= 0 s"),
+        (photoreceptor_hz is None or (math.isfinite(photoreceptor_hz) and photoreceptor_hz > 0),
+         f"photoreceptor_hz must be None or > 0 Hz, got {photoreceptor_hz!r}"),
         (background_rate >= 0, "background_rate must be >= 0 Hz"),
         (0 <= int(hot_pixels) <= w * h, "hot_pixels must be in [0, width * height]"),
         (isinstance(frame_noise, ApsNoise) or frame_noise >= 0, "frame_noise must be >= 0 or an ApsNoise"),
@@ -871,7 +892,7 @@ def mismatched_thresholds(rng, threshold_sigma: float, c_pos: float, c_neg: floa
 
 def _events(
     renderer, grey, tl_k, times, w, h, cp, cn, refractory, background_rate, hot_pixels, rng_bg, rng_hot,
-    timings,
+    timings, photoreceptor_hz=None,
 ) -> tuple[Events, int]:
     """One continuous ESIM run over the sub-frames at `tl_k` `[K, 2]`, `times` `[K]` s, then
     background activity and hot pixels over `[times[0], times[-1]]`.
@@ -883,7 +904,7 @@ def _events(
     t0 = clock()
     log_first = np.log(renderer(grey, tl_k[0], h, w) + LOG_EPS)
     t_render, t_events = clock() - t0, 0.0
-    esim = Esim(log_first, times[0], cp, cn, refractory)
+    esim = Esim(log_first, times[0], cp, cn, refractory, photoreceptor_hz)
     parts = []
     for i in range(1, len(times)):
         t1 = clock()
@@ -1119,6 +1140,7 @@ def simulate_sequence(
     frame_noise: float | ApsNoise = 0.0,
     render: str = RENDER,
     optical_blur: float = OPTICAL_BLUR,
+    photoreceptor_hz: float | None = None,
     seed: int = 0,
 ) -> SimulatedSequence:
     """Simulate consecutive blurred exposures with gaps, events throughout, and ground truth.
@@ -1132,7 +1154,8 @@ def simulate_sequence(
 
     Args:
         image, sensor_size, margin, subframe_step, contrast_threshold, threshold_sigma,
-            refractory, background_rate, hot_pixels, frame_noise, render, optical_blur, seed:
+            refractory, background_rate, hot_pixels, frame_noise, render, optical_blur,
+            photoreceptor_hz, seed:
             as `simulate` (`frame_noise` is drawn independently per frame; every frame, the
             events and `frame_at` use the same renderer).
         pattern: as `simulate`, with `s = (t - t_begin) / exposure` counted from the first
@@ -1162,6 +1185,7 @@ def simulate_sequence(
         threshold_sigma=threshold_sigma,
         refractory=refractory, background_rate=background_rate, hot_pixels=hot_pixels,
         frame_noise=frame_noise, render=render, optical_blur=optical_blur,
+        photoreceptor_hz=photoreceptor_hz,
     )
     src0, w, h, renderer, rng_frame = setup.src, setup.w, setup.h, setup.renderer, setup.rngs[3]
     if int(n_frames) != n_frames or n_frames < 1:

@@ -9,6 +9,7 @@ import pytest
 import jaxdeblur as jd
 from jaxdeblur import cli
 from jaxdeblur._lag import LAG_MODES, RUN_SHIFT, interval_growth, run_start_events
+from jaxdeblur._simulate import LOG_EPS, Esim
 
 
 def packet(rows, size=(4, 4)):
@@ -83,6 +84,36 @@ def test_correct_restores_a_band_limited_pixels_kernel(wave, band_limited):
     lagging = interval_growth(band_limited.time_slice(sim.t_begin, sim.t_end))
     assert fixed.pixel_lag["interval_growth"] == lagging
     assert lagging > interval_growth(fast.time_slice(sim.t_begin, sim.t_end)) + 0.05  # measured 0.62, 0.52
+
+
+def test_simulated_photoreceptor_follows_the_first_order_step_response():
+    """`Esim` with a photoreceptor: after a step of intensity, the k-th event of the run comes
+    at `-tau ln(1 - k C / step)`, `tau = 1 / (2 pi f)` at the new intensity's cut-off."""
+    c, i0, i1, hz, dt = 0.1, 0.2, 0.8, 200.0, 10e-6
+    log = lambda i: np.full((1, 1), np.log(i + LOG_EPS))  # noqa: E731
+    esim = Esim(log(i0), 0.0, c, c, 0.0, photoreceptor_hz=hz)
+    times = np.concatenate([esim.step(log(i1), (k + 1) * dt)[1] for k in range(2000)])
+    tau = 1.0 / (2 * np.pi * hz * (255 * i1 + 20) / 275)
+    step = np.log(i1 + LOG_EPS) - np.log(i0 + LOG_EPS)
+    k = np.arange(1, int(step / c) + 1)
+    np.testing.assert_allclose(times, -tau * np.log(1 - k * c / step), atol=2 * dt)
+
+
+def test_simulator_photoreceptor_lags_and_correct_undoes_it():
+    """jaxdeblur's own simulator with a 200 Hz photoreceptor: the turning path's kernel is
+    lost as eventcv's pixel loses it, and the run-start times give it back; without the
+    photoreceptor, the same scene's events are the ideal ones."""
+    kw = dict(sensor_size=(160, 120), blur_length=30.0, seed=4)
+    ideal, lagging = jd.simulate("camera", "wave", **kw), jd.simulate("camera", "wave", photoreceptor_hz=200.0, **kw)
+    assert lagging.params["photoreceptor_hz"] == 200.0 and ideal.params["photoreceptor_hz"] is None
+    off = jd.estimate_kernel(lagging.events, lagging.t_begin, lagging.t_end)
+    fixed = jd.estimate_kernel(lagging.events, lagging.t_begin, lagging.t_end, config=jd.KernelConfig(pixel_lag="correct"))
+    ncc_ideal = jd.kernel_ncc(jd.estimate_kernel(ideal.events, ideal.t_begin, ideal.t_end).kernel, ideal.kernel)
+    ncc_off, ncc_fixed = jd.kernel_ncc(off.kernel, lagging.kernel), jd.kernel_ncc(fixed.kernel, lagging.kernel)
+    assert ncc_ideal > 0.95 and ncc_off < ncc_ideal - 0.2 and ncc_fixed > ncc_off + 0.2, (ncc_ideal, ncc_off, ncc_fixed)
+    # measured 0.986, 0.639, 0.914
+    with pytest.raises(jd.InputError, match="photoreceptor_hz"):
+        jd.simulate("camera", "wave", photoreceptor_hz=0.0, **kw)
 
 
 def test_pixel_lag_rejects_an_unknown_mode():
