@@ -441,6 +441,7 @@ def report(result: DeblurResult, *, t_begin: float, t_end: float, config: Deblur
             "n_windows": config.kernel.n_windows,
             "window_length_fraction": float(config.kernel.window_length),
             "trajectory": config.kernel.trajectory,
+            "pixel_lag": config.kernel.pixel_lag,
             "motion": config.motion,
             "motion_model": (result.kernel_estimate.field.model
                              if result.kernel_estimate is not None and result.kernel_estimate.field is not None
