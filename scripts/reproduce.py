@@ -47,6 +47,7 @@ BENCHMARKS = {
                      ["benchmarks/heldout.py", "--suite", "tuning", "--trajectory", "joint", "--quick"],
                      ["heldout_tuning_joint.json"]),
     "bandwidth": (["benchmarks/bandwidth.py"], ["benchmarks/bandwidth.py", "--quick"], ["bandwidth.json"]),
+    "pixel_lag": (["benchmarks/pixel_lag.py"], ["benchmarks/pixel_lag.py", "--quick"], ["pixel_lag.json"]),
     "joint_bias": (["benchmarks/joint_bias.py"], ["benchmarks/joint_bias.py", "--quick"], ["joint_bias.json"]),
     "joint_speed": (["benchmarks/joint_speed.py"], ["benchmarks/joint_speed.py", "--quick"], ["joint_speed.json"]),
     "edge_agreement": (["benchmarks/edge_agreement.py"], ["benchmarks/edge_agreement.py", "--quick"],
@@ -238,6 +239,13 @@ def row_pixel_lag(quick):
         parts.append(f"{label}, {len(group)} scenes: Cho's PSNR {statistics.mean(gain):+.2f} dB on average "
                      f"(worst {min(gain):+.2f}, best {max(gain):+.2f})")
     prov = [provenance(tuning)]
+    grid = load("pixel_lag.json", quick)
+    if grid:
+        lagging = [r for r in grid["rows"] if r["cutoff_hz"] is not None]
+        w = grid["within_1pct"]
+        parts.append(f"speed ratio within 1 % of 1 on {w['off']} of {len(lagging)} band-limited scenes as recorded, "
+                     f"{w['correct']} corrected (`pixel_lag.md`: 30 to 1000 Hz, 100 to 3000 px/s, two pixel models)")
+        prov.append(provenance(grid))
     band = load("heldout_held_out_lag_correct_quick.json")  # the held-out suite's eventcv scenes
     if band:
         change = {r["scene"]: r["gap_db"] - r["pixel_lag"]["gap_off_db"] for r in band["scenes"]}
