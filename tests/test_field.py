@@ -115,6 +115,41 @@ def test_blur_field_of_one_kernel_is_a_convolution():
     np.testing.assert_allclose(blur_field(sharp, field), convolve2d(sharp, k, "same"), atol=1e-6)
 
 
+def test_filter_flow_operator_is_the_filter_flow_on_the_frame_and_its_adjoint():
+    """`FieldBlur` (the patches cut and added back one axis at a time, none reaching past the
+    frame's border band) against the filter flow `sum_r K_r * (w_r x)` computed directly over
+    the frame and its border band, on every frame pixel, for kernels that differ per region and
+    a latent grid whose FFT padding holds values too (they blur into no frame pixel); and its
+    adjoint against the inner product."""
+    import jax.numpy as jnp
+    from scipy.signal import fftconvolve
+
+    from jaxdeblur._deconv import _fft
+    from jaxdeblur._deconv._field import FieldBlur, field_geometry
+
+    rng = np.random.default_rng(5)
+    h, w, grid, k = 40, 50, (4, 3), 7
+    kernels = rng.uniform(size=(grid[1], grid[0], k, k)).astype(np.float32)
+    kernels /= kernels.sum(axis=(2, 3), keepdims=True)
+    field = KernelField(kernels, region_centres((w, h), grid), (w, h), model="true")
+    geom, patch, rows, cols, weights, pad = field_geometry((h, w), field, k)
+    otfs = jnp.stack([_fft.psf_to_otf(jnp.asarray(q), patch) for q in kernels.reshape(-1, k, k)])
+    op = FieldBlur(otfs, jnp.asarray(weights), jnp.asarray(rows), jnp.asarray(cols), pad, None)
+    c = geom.offset
+    latent = rng.uniform(size=geom.latent)  # the frame at offset c, its band, the FFT padding
+    band = latent[:h + 2 * c, :w + 2 * c]
+    wy = hat_weights(np.arange(-c, h + c), field.centres[:, 0, 1])
+    wx = hat_weights(np.arange(-c, w + c), field.centres[0, :, 0])
+    want = sum(fftconvolve(band * wy[j][:, None] * wx[i][None, :], kernels[j, i], "same")
+               for j in range(grid[1]) for i in range(grid[0]))[c:c + h, c:c + w]
+    got = np.asarray(op.blur(jnp.asarray(latent, jnp.float32)))[c:c + h, c:c + w]
+    np.testing.assert_allclose(got, want, atol=1e-6)  # measured 1.5e-7
+    a, b = (jnp.asarray(rng.standard_normal(geom.latent), jnp.float32) for _ in range(2))
+    back = jnp.fft.irfft2(op.adjoint_spectrum(b), s=geom.latent)
+    lhs, rhs = float(jnp.vdot(op.blur(a), b)), float(jnp.vdot(a, back))
+    assert abs(lhs - rhs) <= 1e-5 * abs(lhs), (lhs, rhs)  # measured 8e-8 relative
+
+
 def test_simulated_rotation_obeys_its_kernel_field(roll_scene):
     """The exact model (a sum of rotated sharp frames) against the field's filter flow with the
     true kernels on a fine grid, and against the centre kernel alone: the field explains the
