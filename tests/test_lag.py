@@ -106,9 +106,13 @@ def test_simulator_photoreceptor_lags_and_correct_undoes_it():
     kw = dict(sensor_size=(160, 120), blur_length=30.0, seed=4)
     ideal, lagging = jd.simulate("camera", "wave", **kw), jd.simulate("camera", "wave", photoreceptor_hz=200.0, **kw)
     assert lagging.params["photoreceptor_hz"] == 200.0 and ideal.params["photoreceptor_hz"] is None
-    off = jd.estimate_kernel(lagging.events, lagging.t_begin, lagging.t_end)
-    fixed = jd.estimate_kernel(lagging.events, lagging.t_begin, lagging.t_end, config=jd.KernelConfig(pixel_lag="correct"))
-    ncc_ideal = jd.kernel_ncc(jd.estimate_kernel(ideal.events, ideal.t_begin, ideal.t_end).kernel, ideal.kernel)
+    # One window length for every estimate of this file (the ideal scene's and eventcv's
+    # bucket): one compiled program; padding changes no result.
+    pad = dict(min_length=49152)
+    off = jd.estimate_kernel(lagging.events, lagging.t_begin, lagging.t_end, **pad)
+    fixed = jd.estimate_kernel(lagging.events, lagging.t_begin, lagging.t_end,
+                               config=jd.KernelConfig(pixel_lag="correct"), **pad)
+    ncc_ideal = jd.kernel_ncc(jd.estimate_kernel(ideal.events, ideal.t_begin, ideal.t_end, **pad).kernel, ideal.kernel)
     ncc_off, ncc_fixed = jd.kernel_ncc(off.kernel, lagging.kernel), jd.kernel_ncc(fixed.kernel, lagging.kernel)
     assert ncc_ideal > 0.95 and ncc_off < ncc_ideal - 0.2 and ncc_fixed > ncc_off + 0.2, (ncc_ideal, ncc_off, ncc_fixed)
     # measured 0.986, 0.639, 0.914
