@@ -122,9 +122,10 @@ def eventcv_events(sim, scene: suites.Scene, **pixel) -> jd.Events:
                      np.where(a[:, 3] > 0, 1, -1).astype(np.int8), scene.sensor_size, source="eventcv")
 
 
-def build(scene: suites.Scene, **pixel):
+def build(scene: suites.Scene, photoreceptor_hz: float | None = None, **pixel):
     """`(sim, events)`: the jaxdeblur simulation (frames and truth) and the events to estimate from
-    (`pixel`: `eventcv.simulate` settings for an eventcv scene)."""
+    (`photoreceptor_hz`: jaxdeblur's photoreceptor, `jd.simulate`'s; `pixel`: `eventcv.simulate`
+    settings for an eventcv scene)."""
     img, path = source(scene.image), scene.path  # a built-in path scales and centres itself
     if isinstance(path, suites.Shake):
         img = fit_source(img, scene)
@@ -133,7 +134,7 @@ def build(scene: suites.Scene, **pixel):
     sim = jd.simulate(img, path, sensor_size=scene.sensor_size, exposure=scene.exposure,
                       blur_length=scene.blur_length, margin=MARGIN, contrast_threshold=threshold,
                       threshold_sigma=scene.threshold_sigma, background_rate=scene.background_rate,
-                      seed=scene.seed, **CAMERA)
+                      photoreceptor_hz=photoreceptor_hz, seed=scene.seed, **CAMERA)
     events = eventcv_events(sim, scene, **pixel) if scene.simulator == "eventcv" else sim.events
     if scene.events:  # the count is per exposure: scale it to the simulated span
         n_exp = max(len(events.time_slice(sim.t_begin, sim.t_end)), 1)
@@ -164,10 +165,13 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "tra
                                           config=jd.KernelConfig(trajectory=trajectory, pixel_lag=pixel_lag))
     t_est = time.perf_counter() - start
     sharp, blurred = grey(sim.sharp), grey(sim.blurred)
-    if est.field is not None:  # a spatially varying model was chosen
-        ours = jd.deconvolve_field(blurred, est.field)
-    else:
-        ours = np.asarray(jd.deconvolve(blurred, est.kernel, method="cho"))
+
+    def restored(estimate):  # with a kernel field where a spatially varying model was chosen
+        if estimate.field is not None:
+            return jd.deconvolve_field(blurred, estimate.field)
+        return np.asarray(jd.deconvolve(blurred, estimate.kernel, method="cho"))
+
+    ours = restored(est)
     oracle = np.asarray(jd.deconvolve(blurred, sim.kernel, method="cho"))
     truth = sim.velocity(est.window_times)
     err = np.linalg.norm(est.velocities - truth, axis=1) / np.maximum(np.linalg.norm(truth, axis=1), 1e-9)
@@ -199,11 +203,7 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "tra
         # The same scene without the correction.
         plain, _ = estimate_with_motion(events, sim.t_begin, sim.t_end, motion=motion,
                                         config=jd.KernelConfig(trajectory=trajectory))
-        if plain.field is not None:
-            image = jd.deconvolve_field(blurred, plain.field)
-        else:
-            image = np.asarray(jd.deconvolve(blurred, plain.kernel, method="cho"))
-        row["pixel_lag"]["gap_off_db"] = jd.psnr(sharp, image) - row["oracle_psnr"]
+        row["pixel_lag"]["gap_off_db"] = jd.psnr(sharp, restored(plain)) - row["oracle_psnr"]
         row["pixel_lag"]["ncc_off"] = jd.kernel_ncc(plain.kernel, sim.kernel)
     return row
 

@@ -19,12 +19,11 @@ import pathlib
 import sys
 import time
 
-import numpy as np
-
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import _common  # noqa: E402
 import heldout  # noqa: E402
 import suites  # noqa: E402
+from bandwidth import speed_ratio  # noqa: E402
 
 import jaxdeblur as jd  # noqa: E402
 
@@ -41,10 +40,7 @@ def scene_events(simulator: str, path: str, cutoff: float | None, speed: float, 
                          simulator=simulator)
     if simulator == "eventcv":
         return heldout.build(scene, cutoff_hz=IDEAL if cutoff is None else cutoff)
-    sim = jd.simulate(heldout.source("camera"), path, sensor_size=SENSOR, exposure=EXPOSURE,
-                      blur_length=speed * EXPOSURE, margin=heldout.MARGIN, seed=seed,
-                      photoreceptor_hz=cutoff, **heldout.CAMERA)
-    return sim, sim.events
+    return heldout.build(scene, photoreceptor_hz=cutoff)
 
 
 def pixel(cutoff: float | None) -> str:
@@ -52,8 +48,7 @@ def pixel(cutoff: float | None) -> str:
 
 
 def ratio(est, sim) -> float:
-    truth = sim.velocity(est.window_times)
-    return float(np.median(np.linalg.norm(est.velocities, axis=1) / np.linalg.norm(truth, axis=1)))
+    return speed_ratio(est.velocities, sim.velocity(est.window_times))
 
 
 def main() -> None:

@@ -136,6 +136,21 @@ class Events(eqx.Module):
         mask = np.asarray(mask, bool)
         return _unchecked(self.x[mask], self.y[mask], self.t[mask], self.p[mask], self.sensor_size)
 
+    def retimed(self, t: np.ndarray) -> "Events":
+        """The same events at the times `t` `[n]` (s, finite), re-sorted by them (stable)."""
+        order = np.argsort(t, kind="stable")
+        return _unchecked(self.x[order], self.y[order], np.asarray(t, np.float64)[order], self.p[order],
+                          self.sensor_size)
+
+
+def pixel_order(x, y, t, p, sensor_width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(order, keys, times)`: the events `x, y, t, p` `[n]` (any order) grouped by pixel and
+    polarity, in time order within each group: `order` indexes the inputs, `keys` `[n]` are the
+    groups' ids in that order (equal neighbours: one pixel and polarity), `times` (s, float64)."""
+    key = (np.asarray(y, np.int64) * int(sensor_width) + np.asarray(x, np.int64)) * 2 + (np.asarray(p) > 0)
+    order = np.lexsort((t, key))
+    return order, key[order], np.asarray(t, np.float64)[order]
+
 
 def _unchecked(x, y, t, p, sensor_size) -> Events:
     """Build an `Events` from arrays already known to be valid (slices of a valid packet)."""

@@ -56,7 +56,7 @@ import optimistix as optx
 from . import _contrast
 from ._compile import jit
 from ._custom_types import Array, Float
-from ._events import Events
+from ._events import Events, pixel_order
 from ._kernel import rasterise_kernel
 from ._motion import LinearFlow
 from ._windows import bucket_length
@@ -120,9 +120,7 @@ def step_centre_times(x, y, t, p, sensor_width: int, gap: float) -> np.ndarray:
     the first event of a run (no such event within `gap` s: the intensity has just turned, or
     the pixel was quiet) the next interval of the run stands in for it, and an isolated event
     keeps its time. `x, y, t, p` `[n]` in any order; returns times in the same order."""
-    key = (np.asarray(y, np.int64) * int(sensor_width) + np.asarray(x, np.int64)) * 2 + (np.asarray(p) > 0)
-    order = np.lexsort((t, key))
-    ks, ts = key[order], np.asarray(t, np.float64)[order]
+    order, ks, ts = pixel_order(x, y, t, p, sensor_width)
     same = ks[1:] == ks[:-1]
     dt = np.diff(ts)
     before = np.r_[np.inf, np.where(same, dt, np.inf)]

@@ -21,7 +21,7 @@ turns, the windows' velocities then belong to earlier times and the kernel has t
 
 import numpy as np
 
-from ._events import Events
+from ._events import Events, pixel_order
 
 RUN_GAP = 1e-3  # s: longest interval between two events of one pixel and polarity in one run
 RUN_SHIFT = 0.4e-3  # s: the first event of a run after the edge that fired it
@@ -32,9 +32,7 @@ def _runs(events: Events, gap: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """`(order, times, starts)`: the events in pixel-polarity-time order (`order` indexes the
     packet), their times (s, float64) and whether each starts a run (its pixel and polarity's
     previous event more than `gap` s before it, or none)."""
-    key = (events.y.astype(np.int64) * int(events.sensor_size[0]) + events.x) * 2 + (events.p > 0)
-    order = np.lexsort((events.t, key))
-    keys, times = key[order], np.asarray(events.t, np.float64)[order]
+    order, keys, times = pixel_order(events.x, events.y, events.t, events.p, events.sensor_size[0])
     starts = np.r_[True, (keys[1:] != keys[:-1]) | (np.diff(times) > gap)]
     return order, times, starts
 
@@ -58,9 +56,7 @@ def run_start_events(events: Events, gap: float = RUN_GAP, shift: float = RUN_SH
     first = np.maximum.accumulate(np.where(starts, np.arange(len(times)), 0))
     t = np.empty_like(times)
     t[order] = times[first] - shift
-    by_time = np.argsort(t, kind="stable")
-    return Events(events.x[by_time], events.y[by_time], t[by_time], events.p[by_time],
-                  events.sensor_size, sort=False)
+    return events.retimed(t)
 
 
 def lag_corrected(events: Events, t_begin: float, t_end: float) -> tuple[Events, dict]:
