@@ -72,6 +72,9 @@ JOINT_SIGMAS = (2.0, 1.0, 0.5)
 JOINT_MIN_GAIN = 0.03
 #: BFGS step budget per smoothing stage.
 JOINT_STEPS = 64
+#: BFGS tolerances of each stage (`atol` in px of the preconditioned control points): the
+#: per-window solve's, below which the float32 contrast is noise.
+JOINT_RTOL, JOINT_ATOL = 1e-4, 1e-2
 #: Smoothing kernel half-width, px (2 sigma at the coarse stage).
 JOINT_RADIUS = 4
 #: Control-point rule (`choose_control_points`): bounds, turning per extra control point
@@ -273,17 +276,43 @@ def scaled_bfgs(loss, u0, probe, *, max_steps: int, rtol: float, atol: float):
     return jnp.where(ok, sol.value, u0), sol.stats["num_steps"]
 
 
+def control_preconditioner(ev: JointEvents, n_control: int) -> Float[Array, "K K"]:
+    """`P` `[K, K]` with `P P^T = G^-1` up to a scalar, `G = sum_i w_i b_i b_i^T` the Gram matrix
+    of the events' spline weights `b_i = B(s_i) - B(1/2)` (the basis as the warp sees it).
+
+    A control point moves the events of its four knot intervals only, by its basis weight, so
+    near a solution the loss's Hessian in the control points is about `G` (one axis) times a
+    per-event curvature: control points near the ends of the exposure move few events, and
+    neighbours overlap. In `v` with `c = P v` that Hessian is about the identity, which is what
+    BFGS's unit initial Hessian assumes. `P` is scaled so that every unit change of `v` moves
+    the events by 1 px rms (`P^T G P = sum_i w_i I`), so the solver's `atol` is in px. The
+    common offset of all control points moves no event (`G 1 = 0`); it is given the mean
+    curvature, so `G` stays invertible without disturbing the rest. A ridge of `1e-4` of the
+    mean curvature bounds `G`'s condition number for the float32 factorisation (an end control
+    point moves about 1 % of a middle one's event weight; one with no events at all would
+    make `G` singular)."""
+    b = spline_basis(ev.s, n_control) - spline_basis(jnp.float32(0.5), n_control)
+    g = (b * ev.w[:, None]).T @ b
+    mean = jnp.maximum(jnp.trace(g) / n_control, 1e-12)
+    g = g + mean * (jnp.ones((n_control, n_control)) / n_control + 1e-5 * jnp.eye(n_control))
+    chol = jnp.linalg.cholesky(g)  # g = L L^T, so P = L^-T
+    events = jnp.maximum(jnp.sum(ev.w), 1.0)
+    return jax.scipy.linalg.solve_triangular(chol, jnp.eye(n_control), lower=True).T * jnp.sqrt(events)
+
+
 def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_taper: float,
                   objective: str = "variance", sigmas: tuple[float, ...] = JOINT_SIGMAS,
                   max_steps: int = JOINT_STEPS, model: LinearFlow | None = None):
     """The joint fit from `control0` `[K, 2]` px (or `[K, P]` of a linear-flow `model`'s
-    parameters, `spline_loss`): one `scaled_bfgs` per smoothing of `sigmas`, in turn.
+    parameters, `spline_loss`): one `scaled_bfgs` per smoothing of `sigmas`, in turn, over the
+    control points' change `c - c_stage = P v` (`control_preconditioner`).
 
     Returns `(control, loss_start, loss_fit, steps)`: the fitted control points (offset to 0 at
     mid-exposure), the loss of the start and of the fit at the finest smoothing, and the
     summed solver steps. Pure: `jax.vmap` over frames (stacked `control0` and `ev`) works."""
     k = control0.shape[0]
-    # Probe: the middle control point along x (moves the events near mid-exposure by ~1 px).
+    precond = control_preconditioner(ev, k)
+    # Probe: along the first axis (after preconditioning every direction is alike).
     probe = jnp.zeros_like(control0).at[k // 2, 0].set(1.0)
 
     # The stages are one scan over the smoothings: one instance of the solve in the program.
@@ -291,10 +320,12 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
         c, steps = carry
 
         def loss(v, _):
-            return spline_loss(v, ev, sg, canvas, fov_taper=fov_taper, objective=objective, model=model)
+            return spline_loss(c + precond @ v, ev, sg, canvas, fov_taper=fov_taper,
+                               objective=objective, model=model)
 
-        c, n = scaled_bfgs(loss, c, probe, max_steps=max_steps, rtol=1e-5, atol=1e-3)
-        return (c, steps + n), None
+        v, n = scaled_bfgs(loss, jnp.zeros_like(c), probe, max_steps=max_steps, rtol=JOINT_RTOL,
+                           atol=JOINT_ATOL)
+        return (c + precond @ v, steps + n), None
 
     (c, steps), _ = jax.lax.scan(stage, (control0, jnp.zeros((), jnp.int32)),
                                  jnp.asarray(sigmas, jnp.float32))

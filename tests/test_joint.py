@@ -10,8 +10,8 @@ import pytest
 
 import jaxdeblur as jd
 from jaxdeblur._joint import (
-    K_MAX, K_MIN, choose_control_points, fit_spline, joint_canvas, knot_times, refine_spline,
-    refine_spline_jit, spline_basis, spline_loss, spline_positions, step_centre_times,
+    K_MAX, K_MIN, JointEvents, choose_control_points, control_preconditioner, fit_spline,
+    joint_canvas, knot_times, refine_spline, refine_spline_jit, spline_basis, spline_loss, spline_positions, step_centre_times,
 )
 from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
 
@@ -108,6 +108,32 @@ def test_loss_gradient_matches_finite_differences(shake):
     fd_s = (f(c, sigma + h) - f(c, sigma - h)) / (2 * h)
     np.testing.assert_allclose(float(gs), float(fd_s), rtol=0.02)
     assert abs(float(gs)) > 0.1 * abs(float(f(c, sigma)))
+
+
+def test_preconditioned_steps_move_the_events_one_px_rms():
+    """`c = P v`: on steps of `v` whose control-point change has zero mean, the curvature of the
+    events' squared displacement (the Gram matrix of the warp's spline weights, computed here
+    in float64 numpy from the real events only) is `N I` to about 1 %, where it spans a factor
+    of 300 to 10,000 in the control points; the common offset moves no event."""
+    rng = np.random.default_rng(0)
+    n = 3000
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    for k in (5, 16):
+        for s in (rng.uniform(0.0, 1.0, n), rng.uniform(0.0, 1.0, n) ** 1.5):  # even, uneven
+            w = np.ones(n)
+            w[rng.choice(n, 200, replace=False)] = 0.0  # padding: counts for nothing
+            ev = JointEvents(f32(np.zeros(n)), f32(np.zeros(n)), f32(s), f32(w),
+                             available=np.int32(n - 200))
+            P = np.asarray(control_preconditioner(ev, k), np.float64)
+            b = spline_basis(s[w > 0], k) - spline_basis(0.5, k)
+            gram = b.T @ b
+            normal = P.T @ np.ones(k)  # of the zero-mean steps, 1^T P v = 0
+            steps = np.linalg.svd(np.eye(k) - np.outer(normal, normal) / (normal @ normal))[0][:, :k - 1]
+            curv = np.linalg.eigvalsh(steps.T @ P.T @ gram @ P @ steps / (n - 200))
+            assert 0.97 < curv.min() and curv.max() < 1.001, curv  # measured 0.987 to 1.000
+            spread = np.linalg.eigvalsh(gram)[1:]  # without the common offset's zero
+            assert spread.max() / spread.min() > 300
+            np.testing.assert_allclose(b @ (P @ np.linalg.solve(P, np.ones(k))), 0.0, atol=1e-4)
 
 
 def test_refine_under_vmap_matches_single(shake):
