@@ -11,6 +11,9 @@ chosen):
   times and at their step-centre times (`_joint.step_centre_times`, what the joint route uses).
   An unbiased objective leaves the truth where it is: reported are the fit's contrast gain over
   the truth and its distance from it (px rms over the exposure).
+- **Basin**: `refine_spline` started from the truth plus random control-point offsets (seeded
+  per scene, scaled to `PERTURBATIONS` px rms of path over the exposure): the distance from the
+  truth where it ends.
 - **Gate**: the joint route with every fit kept (`JOINT_MIN_GAIN` set to -1 in this process):
   ours minus the oracle (the same Cho deconvolution with the true kernel), dB, for the
   per-window start and for the fit, and the fit's contrast gain over the start, the quantity
@@ -37,6 +40,7 @@ from jaxdeblur import _joint  # noqa: E402
 from jaxdeblur._kernel import rasterise_kernel  # noqa: E402
 
 QUICK = ("camera/circle", "brick/circle", "brick/shake")
+PERTURBATIONS = (2.0, 4.0, 8.0)  # px rms of the basin's starts
 
 
 def run_scene(scene: suites.Scene) -> dict:
@@ -72,6 +76,16 @@ def run_scene(scene: suites.Scene) -> dict:
         row[f"{name}_gain_over_truth"] = float(f_fit) / float(f_true) - 1.0
         row[f"{name}_rms_px"] = float(np.sqrt(np.mean(np.sum((d - truth) ** 2, axis=1))))
         row[f"{name}_gap_db"] = psnr(rasterise_kernel(d)) - oracle
+    rng = np.random.default_rng(scene.seed)
+    for amp in PERTURBATIONS:
+        offsets = rng.normal(size=c_true.shape)
+        d0 = _joint.spline_positions(c_true + offsets, (t - sim.t_begin) / T)
+        c0 = c_true + offsets * amp / np.sqrt(np.mean(np.sum((d0 - truth) ** 2, axis=1)))
+        wide = _joint.joint_canvas(events.sensor_size, float(np.max(np.abs(truth))) + 2 * amp)
+        c = _joint.refine_spline_jit(jnp.asarray(c0, jnp.float32), ev, wide, fov_taper=8.0,
+                                     objective="variance")[0]
+        d = _joint.spline_positions(np.asarray(c, np.float64), (t - sim.t_begin) / T)
+        row[f"basin_{amp:g}px_rms_px"] = float(np.sqrt(np.mean(np.sum((d - truth) ** 2, axis=1))))
     return row
 
 
@@ -94,16 +108,26 @@ def markdown(rows: list[dict]) -> list[str]:
         f"median distance {np.median([r['raw_rms_px'] for r in rows]):.3f} and "
         f"{np.median([r['step_centre_rms_px'] for r in rows]):.3f} px rms.",
         "",
+        "Basin (from the truth plus random control-point offsets): "
+        + "; ".join(
+            f"{amp:g} px rms off, end distance median "
+            f"{np.median([r[f'basin_{amp:g}px_rms_px'] for r in rows]):.3f} px, below 0.5 px on "
+            f"{sum(r[f'basin_{amp:g}px_rms_px'] < 0.5 for r in rows)} of {len(rows)}, worst "
+            f"{max(r[f'basin_{amp:g}px_rms_px'] for r in rows):.2f}" for amp in PERTURBATIONS) + ".",
+        "",
         "| scene | K | from truth, raw: gain / rms px / gap dB | from truth, step-centre: gain / rms px / gap dB "
+        "| basin: end rms px from " + " / ".join(f"{a:g}" for a in PERTURBATIONS) + " px "
         "| from start: start gap dB | fit gap dB | fit gain |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['scene']} | {r['n_control']} | {100 * r['raw_gain_over_truth']:+.2f} % / "
             f"{r['raw_rms_px']:.3f} / {r['raw_gap_db']:+.2f} | "
             f"{100 * r['step_centre_gain_over_truth']:+.2f} % / {r['step_centre_rms_px']:.3f} / "
-            f"{r['step_centre_gap_db']:+.2f} | {r['start_gap_db']:+.2f} | {r['fit_gap_db']:+.2f} | "
+            f"{r['step_centre_gap_db']:+.2f} | "
+            + " / ".join(f"{r[f'basin_{a:g}px_rms_px']:.2f}" for a in PERTURBATIONS)
+            + f" | {r['start_gap_db']:+.2f} | {r['fit_gap_db']:+.2f} | "
             f"{100 * r['fit_gain_over_start']:.2f} % |")
     return lines
 

@@ -64,9 +64,9 @@ from ._windows import bucket_length
 #: Most events of the exposure the joint fit uses: a seeded, evenly spread subset (one event
 #: drawn at random from each of `JOINT_EVENTS` equal runs of the time-ordered events).
 JOINT_EVENTS = 65536
-#: Smoothing of the joint fit's IWE, px, coarse to fine (a wide first stage widens the basin,
-#: the narrow last one lowers the smoothing's bias).
-JOINT_SIGMAS = (2.0, 1.0, 0.5)
+#: Smoothing of the joint fit's IWE, px, coarse to fine (the first stage widens the basin, the
+#: narrow last one lowers the smoothing's bias).
+JOINT_SIGMAS = (1.0, 0.5)
 #: Smallest relative contrast gain of the fit over its start for the fit to be kept (above the
 #: whole-exposure image's bias, see the module docstring).
 JOINT_MIN_GAIN = 0.03
@@ -76,7 +76,7 @@ JOINT_STEPS = 64
 #: per-window solve's, below which the float32 contrast is noise.
 JOINT_RTOL, JOINT_ATOL = 1e-4, 1e-2
 #: Smoothing kernel half-width, px (2 sigma at the coarse stage).
-JOINT_RADIUS = 4
+JOINT_RADIUS = 2
 #: Control-point rule (`choose_control_points`): bounds, turning per extra control point
 #: (degrees) and events per control point.
 K_MIN, K_MAX = 5, 16

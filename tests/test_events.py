@@ -67,3 +67,24 @@ def test_events_is_a_pytree_with_static_sensor_size():
     rebuilt = jax.tree_util.tree_unflatten(treedef, leaves)
     assert rebuilt.sensor_size == (2, 2)
     np.testing.assert_array_equal(rebuilt.t, ev.t)
+
+
+@pytest.mark.parametrize("time_sorted", [True, False])
+def test_pixel_order_groups_by_pixel_and_polarity_in_time_order(time_sorted):
+    """`pixel_order` against numpy's lexsort by (pixel and polarity, time), with tied times and
+    keys needing two and three 16-bit digits (a DAVIS346 and a 40k x 40k sensor)."""
+    from jaxdeblur._events import pixel_order
+
+    rng = np.random.default_rng(0)
+    for n, (w, h) in ((20_000, (346, 260)), (3_000, (40_000, 40_000))):
+        x, y = rng.integers(0, w, n), rng.integers(0, h, n)
+        p = rng.choice([-1, 1], n)
+        t = np.round(rng.uniform(0.0, 0.01, n), 5)  # 10 us steps: many ties
+        if time_sorted:
+            t = np.sort(t)
+        order, keys, times = pixel_order(x, y, t, p, w)
+        key = (y.astype(np.int64) * w + x) * 2 + (p > 0)
+        ref = np.lexsort((t, key))
+        np.testing.assert_array_equal(order, ref)
+        np.testing.assert_array_equal(keys, key[ref])
+        np.testing.assert_array_equal(times, t[ref])
