@@ -16,8 +16,11 @@ solver never moves along it). The objective is the windows' family: the variance
 smoothed IWE with the field-of-view taper and seeded sub-pixel jitter, on a count image (on a
 path that reverses, an edge fires with both polarities, which cancel in a polarity image once
 the warp brings them together: a polarity image's maximum leaves the truth by about 2 px). BFGS
-(optimistix) over all control points at once, with a coarse-to-fine smoothing schedule
-(`JOINT_SIGMAS`), as the inter-frame span refinement does (`scaled_bfgs` is shared with it).
+(optimistix) over all control points at once, in coordinates where every step moves the events
+by its length in px rms (`control_preconditioner`: the spline's control points overlap and those
+near the exposure's ends move few events, so their curvatures spread over three to four orders
+of magnitude), with a coarse-to-fine smoothing schedule (`JOINT_SIGMAS`), as the inter-frame
+span refinement does (`scaled_bfgs` is shared with it).
 The start is the least-squares fit of the spline to the per-window route's dense trajectory
 (`fit_spline`).
 
@@ -64,9 +67,11 @@ from ._windows import bucket_length
 #: Most events of the exposure the joint fit uses: a seeded, evenly spread subset (one event
 #: drawn at random from each of `JOINT_EVENTS` equal runs of the time-ordered events).
 JOINT_EVENTS = 65536
-#: Smoothing of the joint fit's IWE, px, coarse to fine (the first stage widens the basin, the
-#: narrow last one lowers the smoothing's bias).
-JOINT_SIGMAS = (1.0, 0.5)
+#: Smoothing of the joint fit's IWE, px, coarse to fine (a wide first stage widens the basin,
+#: the narrow last one lowers the smoothing's bias).
+JOINT_SIGMAS = (2.0, 1.0, 0.5)
+#: Sensor px per canvas px of the first (widest) stage; the others run at full resolution.
+JOINT_COARSE_SCALE = 2
 #: Smallest relative contrast gain of the fit over its start for the fit to be kept (above the
 #: whole-exposure image's bias, see the module docstring).
 JOINT_MIN_GAIN = 0.03
@@ -75,7 +80,8 @@ JOINT_STEPS = 64
 #: BFGS tolerances of each stage (`atol` in px of the preconditioned control points): the
 #: per-window solve's, below which the float32 contrast is noise.
 JOINT_RTOL, JOINT_ATOL = 1e-4, 1e-2
-#: Smoothing kernel half-width, px (2 sigma at the coarse stage).
+#: Smoothing kernel half-width, canvas px (2 sigma at the first stage, on its coarse canvas,
+#: and at the second).
 JOINT_RADIUS = 2
 #: Control-point rule (`choose_control_points`): bounds, turning per extra control point
 #: (degrees) and events per control point.
@@ -305,7 +311,9 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
                   max_steps: int = JOINT_STEPS, model: LinearFlow | None = None):
     """The joint fit from `control0` `[K, 2]` px (or `[K, P]` of a linear-flow `model`'s
     parameters, `spline_loss`): one `scaled_bfgs` per smoothing of `sigmas`, in turn, over the
-    control points' change `c - c_stage = P v` (`control_preconditioner`).
+    control points' change `c - c_stage = P v` (`control_preconditioner`); with two or more
+    smoothings the first runs on a canvas of `JOINT_COARSE_SCALE` sensor px per canvas px (a
+    wide smoothing needs no finer grid), the others on `canvas`.
 
     Returns `(control, loss_start, loss_fit, steps)`: the fitted control points (offset to 0 at
     mid-exposure), the loss of the start and of the fit at the finest smoothing, and the
@@ -315,20 +323,27 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
     # Probe: along the first axis (after preconditioning every direction is alike).
     probe = jnp.zeros_like(control0).at[k // 2, 0].set(1.0)
 
-    # The stages are one scan over the smoothings: one instance of the solve in the program.
-    def stage(carry, sg):
+    def stage(carry, sg, on):
         c, steps = carry
 
         def loss(v, _):
-            return spline_loss(c + precond @ v, ev, sg, canvas, fov_taper=fov_taper,
+            return spline_loss(c + precond @ v, ev, sg, on, fov_taper=fov_taper,
                                objective=objective, model=model)
 
         v, n = scaled_bfgs(loss, jnp.zeros_like(c), probe, max_steps=max_steps, rtol=JOINT_RTOL,
                            atol=JOINT_ATOL)
         return (c + precond @ v, steps + n), None
 
-    (c, steps), _ = jax.lax.scan(stage, (control0, jnp.zeros((), jnp.int32)),
-                                 jnp.asarray(sigmas, jnp.float32))
+    carry = (control0, jnp.zeros((), jnp.int32))
+    fine = sigmas
+    if len(sigmas) > 1:
+        coarse = _contrast.make_canvas(canvas.sensor_size, margin=(canvas.pad - 4) * canvas.scale,
+                                       scale=JOINT_COARSE_SCALE * canvas.scale)
+        carry, _ = stage(carry, jnp.float32(sigmas[0]), coarse)
+        fine = sigmas[1:]
+    # The full-resolution stages are one scan: one instance of their solve in the program.
+    (c, steps), _ = jax.lax.scan(lambda cr, sg: stage(cr, sg, canvas), carry,
+                                 jnp.asarray(fine, jnp.float32))
     last = jnp.float32(sigmas[-1])
     f0 = spline_loss(control0, ev, last, canvas, fov_taper=fov_taper, objective=objective, model=model)
     f1 = spline_loss(c, ev, last, canvas, fov_taper=fov_taper, objective=objective, model=model)
