@@ -6,7 +6,8 @@
 The scene of `jaxdeblur bench` (camera, spiral path, 346x260, 40 px, events thinned seeded to
 each count). Per count and route (`KernelConfig(trajectory="paper" | "joint")`): accuracy first
 (kernel NCC against the true kernel), then the first call (compile included) and the steady
-state (median of repeats after a warm-up), with the joint route's share spent in the refinement.
+state: the two routes' calls alternate after a warm-up, median of the repeats and of each
+stage's time, so that both see the same machine load.
 
 Writes `benchmarks/results/joint_speed[_quick].json` and `.md`.
 """
@@ -19,15 +20,17 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 import jaxdeblur as jd  # noqa: E402
-from jaxdeblur._bench import _thin, _timed  # noqa: E402  (the command's own thinning and timer)
+from jaxdeblur._bench import _thin  # noqa: E402  (the command's own thinning)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
-    counts, repeats = ((100_000,), 2) if args.quick else ((100_000, 250_000), 5)
+    counts, repeats = ((100_000,), 3) if args.quick else ((100_000, 250_000), 9)
     rec = _common.record()
     start = time.perf_counter()
     sim = jd.simulate("camera", "spiral", sensor_size=(346, 260), blur_length=40.0,
@@ -35,16 +38,32 @@ def main() -> None:
     rows = []
     for n in counts:
         events = _thin(sim.events, n, 0)
-        for route in ("paper", "joint"):
-            config = jd.KernelConfig(trajectory=route)
-            est, t = _timed(lambda: jd.estimate_kernel(events, sim.t_begin, sim.t_end, config=config), repeats)
+        calls = {route: (lambda c=jd.KernelConfig(trajectory=route):
+                         jd.estimate_kernel(events, sim.t_begin, sim.t_end, config=c))
+                 for route in ("paper", "joint")}
+        first = {}
+        for route, call in calls.items():
+            t0 = time.perf_counter()
+            first[route] = (call(), time.perf_counter() - t0)
+            call()  # warm-up
+        times, stages = {r: [] for r in calls}, {r: [] for r in calls}
+        for _ in range(repeats):
+            for route, call in calls.items():
+                t0 = time.perf_counter()
+                est = call()
+                times[route].append(time.perf_counter() - t0)
+                stages[route].append(est.timings)
+        for route in calls:
+            est, first_s = first[route]
+            steady = float(np.median(times[route]))
             rows.append({"events": n, "trajectory": route, "kernel_ncc": jd.kernel_ncc(est.kernel, sim.kernel),
-                         "joint_kept": None if est.joint is None else est.joint.kept, **t,
-                         "stages_s": {k: float(v) for k, v in est.timings.items()}})
+                         "joint_kept": None if est.joint is None else est.joint.kept,
+                         "first_call_s": first_s, "compile_s": max(first_s - steady, 0.0), "steady_s": steady,
+                         "stages_s": {k: float(np.median([s[k] for s in stages[route]])) for k in est.timings}})
             print(rows[-1], flush=True)
     lines = ["# Joint trajectory route against the paper route: kernel estimation time",
              "camera, spiral, 346x260, 40 px, events thinned (seeded); steady = median of "
-             f"{repeats} after a warm-up; stages of the last call.", "",
+             f"{repeats} after a warm-up, the two routes' calls alternating; stages: medians of the same calls.", "",
              "| events | route | kernel NCC | steady ms | compile s | joint / paper (steady) | stages ms |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
