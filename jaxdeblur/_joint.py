@@ -77,9 +77,9 @@ JOINT_COARSE_SCALE = 2
 JOINT_MIN_GAIN = 0.03
 #: BFGS step budget per smoothing stage.
 JOINT_STEPS = 64
-#: BFGS tolerances of each stage (`atol` in px of the preconditioned control points): the
-#: per-window solve's, below which the float32 contrast is noise.
-JOINT_RTOL, JOINT_ATOL = 1e-4, 1e-2
+#: BFGS tolerances of each stage (`atol` in px of event motion, the preconditioned
+#: coordinates' unit).
+JOINT_RTOL, JOINT_ATOL = 1e-5, 3e-3
 #: Smoothing kernel half-width, canvas px (2 sigma at the first stage, on its coarse canvas,
 #: and at the second).
 JOINT_RADIUS = 2

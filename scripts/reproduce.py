@@ -424,6 +424,12 @@ def row_joint(quick):
                      f"the step centres (what the route uses); every fit from the per-window start gains "
                      f"{100 * min(r['fit_gain_over_start'] for r in rows):.2f} to "
                      f"{100 * max(r['fit_gain_over_start'] for r in rows):.2f} % (gate: 3 %)")
+        basins = sorted(k for k in rows[0] if k.startswith("basin_"))
+        if basins:
+            amps = [k[len("basin_"):-len("px_rms_px")] for k in basins]
+            held = [sum(r[k] < 0.5 for r in rows) for k in basins]
+            parts.append(f"started {', '.join(sorted(amps, key=float))} px rms off the true path, it ends within 0.5 px "
+                         f"of it on {min(held)} to {max(held)} of {len(rows)}")
         prov.append(provenance(bias))
     if speed:
         for r in speed["rows"]:
