@@ -279,24 +279,21 @@ def test_consistency_pass_re_solves_a_window_far_from_its_neighbours(tiny_exposu
 
 @pytest.mark.parametrize("consistency", [False, True])
 def test_window_batches_give_every_window_the_same_solve(tiny_exposure, consistency):
-    """Five windows solved one at a time, two at a time (the last pass has one) or all at once
-    get the same solve, window by window; with the consistency pass (2 re-solves, the picks
-    chosen once) too, within the solver's tolerance (0.01 px: a re-solve's step count can
-    differ by one with the float order of the batch)."""
+    """Eight windows solved three at a time (the last pass has two) or all at once get the same
+    solve, window by window; with the consistency pass (2 re-solves, the picks chosen once) too,
+    within the solver's tolerance (0.01 px: a re-solve's step count can differ by one with the
+    float order of the batch). (All at once with the pass is the default program, compiled by
+    the stage-fields test.)"""
     from jaxdeblur import _solve
-    from jaxdeblur._estimate import frame_key, prepare_exposure
 
-    sim = tiny_exposure[0]
-    configs = [KernelConfig(n_windows=5, window_batch=b, consistency=consistency) for b in (1, 2, 5)]
-    windows = prepare_exposure(sim.events, sim.t_begin, sim.t_end, configs[0]).windows
-    key = frame_key(configs[0])
-    *batches, whole = (_solve.estimate_windows_jit(windows, c, key) for c in configs)
-    for got in batches:
-        # measured: 0.0043 px with the consistency pass, 8.9e-7 px without
-        np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2 if consistency else 1e-5)
-        assert _solve.result_names(got.result) == _solve.result_names(whole.result)
-        if not consistency:
-            np.testing.assert_array_equal(got.steps, whole.steps)
+    _, windows, key = tiny_exposure
+    got, whole = (_solve.estimate_windows_jit(windows, KernelConfig(window_batch=b, consistency=consistency), key)
+                  for b in (3, None))
+    # measured: equal bits both ways on this CPU (the consistency pass re-solved windows 0 and 7)
+    np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2 if consistency else 1e-5)
+    assert _solve.result_names(got.result) == _solve.result_names(whole.result)
+    if not consistency:
+        np.testing.assert_array_equal(got.steps, whole.steps)
 
 
 def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
