@@ -293,7 +293,7 @@ def control_preconditioner(ev: JointEvents, n_control: int) -> Float[Array, "K K
     BFGS's unit initial Hessian assumes. `P` is scaled so that every unit change of `v` moves
     the events by 1 px rms (`P^T G P = sum_i w_i I`), so the solver's `atol` is in px. The
     common offset of all control points moves no event (`G 1 = 0`); it is given the mean
-    curvature, so `G` stays invertible without disturbing the rest. A ridge of `1e-4` of the
+    curvature, so `G` stays invertible without disturbing the rest. A ridge of `1e-5` of the
     mean curvature bounds `G`'s condition number for the float32 factorisation (an end control
     point moves about 1 % of a middle one's event weight; one with no events at all would
     make `G` singular)."""
@@ -337,6 +337,7 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
     carry = (control0, jnp.zeros((), jnp.int32))
     fine = sigmas
     if len(sigmas) > 1:
+        # The same warp margin (`make_canvas` pads 4 canvas px beyond it), at a coarser scale.
         coarse = _contrast.make_canvas(canvas.sensor_size, margin=(canvas.pad - 4) * canvas.scale,
                                        scale=JOINT_COARSE_SCALE * canvas.scale)
         carry, _ = stage(carry, jnp.float32(sigmas[0]), coarse)
