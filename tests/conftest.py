@@ -62,9 +62,22 @@ def pytest_unconfigure(config):
 SLOW_FIXTURES = {"shared_data", "sharded_run"}
 
 
+# The files that take longest (compiles and subprocesses; measured with `--durations`), longest
+# first: the two workers take files in collection order, so starting these first keeps one
+# long file from running alone at the end.
+LONGEST_FIRST = ("test_sweep.py", "test_core_api.py", "test_estimate.py", "test_pipeline.py",
+                 "test_batch.py", "test_field.py", "test_demo.py", "test_deconv.py",
+                 "test_aedat4_write.py", "test_joint.py", "test_cluster.py", "test_contrast.py",
+                 "test_cli.py", "test_fusion.py", "test_recording.py")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Mark `slow` every test that reads the real recordings (through any fixture) or starts a
-    Python subprocess, so `pytest -m "not slow"` is the quick in-process run."""
+    """Run the longest files first (`LONGEST_FIRST`, the rest in their order; tests keep their
+    order within a file). Mark `slow` every test that reads the real recordings (through any
+    fixture) or starts a Python subprocess, so `pytest -m "not slow"` is the quick in-process
+    run."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FIRST)))  # stable
     for item in items:
         fn = getattr(item, "function", None)
         source = inspect.getsource(fn) if fn is not None else ""
