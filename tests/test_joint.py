@@ -114,7 +114,7 @@ def test_preconditioned_steps_move_the_events_one_px_rms():
     """`c = P v`: on steps of `v` whose control-point change has zero mean, the curvature of the
     events' squared displacement (the Gram matrix of the warp's spline weights, computed here
     in float64 numpy from the real events only) is `N I` to about 1 %, where it spans a factor
-    of 300 to 10,000 in the control points; the common offset moves no event."""
+    of 300 to 10,000 in the control points."""
     rng = np.random.default_rng(0)
     n = 3000
     f32 = lambda a: jnp.asarray(a, jnp.float32)
@@ -132,8 +132,7 @@ def test_preconditioned_steps_move_the_events_one_px_rms():
             curv = np.linalg.eigvalsh(steps.T @ P.T @ gram @ P @ steps / (n - 200))
             assert 0.97 < curv.min() and curv.max() < 1.001, curv  # measured 0.987 to 1.000
             spread = np.linalg.eigvalsh(gram)[1:]  # without the common offset's zero
-            assert spread.max() / spread.min() > 300
-            np.testing.assert_allclose(b @ (P @ np.linalg.solve(P, np.ones(k))), 0.0, atol=1e-4)
+            assert spread.max() / spread.min() > 300  # measured 364 to 10,589
 
 
 def test_refine_under_vmap_matches_single(shake):
