@@ -147,10 +147,14 @@ def test_refine_under_vmap_matches_single(shake):
     kw = dict(fov_taper=8.0, sigmas=(1.0,), max_steps=8)
     evs = jax.tree.map(lambda a: jnp.stack([a, a]), ex.joint)
     batched = jax.jit(jax.vmap(lambda c, e: refine_spline(c, e, canvas, **kw)))(starts, evs)
+    # The trajectory where the events are: an end control point moves only the exposure's last
+    # few events, so float32 sums in another order under vmap move it by up to 0.02 px while
+    # the events move by about 1e-3 px.
+    s = np.asarray(ex.joint.s, np.float64)[np.asarray(ex.joint.w) > 0]
     for i in range(2):
         single = refine_spline_jit(starts[i], ex.joint, canvas, **kw)
-        # float32 sums run in another order under vmap: equal to about 1e-4 relative.
-        np.testing.assert_allclose(np.asarray(batched[0][i]), np.asarray(single[0]), atol=1e-2)
+        moved = [spline_positions(np.asarray(c, np.float64), s) for c in (batched[0][i], single[0])]
+        np.testing.assert_allclose(moved[0], moved[1], rtol=0, atol=5e-3)  # measured 1.2e-3 px
         np.testing.assert_allclose(float(batched[2][i]), float(single[2]), rtol=1e-4)
         assert float(single[2]) <= float(single[1])  # the fit never loses contrast
 
