@@ -277,23 +277,22 @@ def test_consistency_pass_re_solves_a_window_far_from_its_neighbours(tiny_exposu
     np.testing.assert_array_equal(np.asarray(fixed.params)[kept], np.asarray(first.params)[kept])
 
 
-@pytest.mark.parametrize("consistency", [False, True])
-def test_window_batches_give_every_window_the_same_solve(tiny_exposure, consistency):
-    """Eight windows solved three at a time (the last pass has two) or all at once get the same
-    solve, window by window; with the consistency pass (2 re-solves, the picks chosen once) too,
+def test_window_batches_give_every_window_the_same_solve(tiny_exposure):
+    """Eight windows solved three at a time (the last pass has two) or all at once (the
+    default program, compiled by the stage-fields test) get the same solve, window by window:
+    the first solves bit for bit, and the consistency pass's re-solves (the picks chosen once)
     within the solver's tolerance (0.01 px: a re-solve's step count can differ by one with the
-    float order of the batch). (All at once with the pass is the default program, compiled by
-    the stage-fields test.)"""
+    float order of the batch)."""
     from jaxdeblur import _solve
 
     _, windows, key = tiny_exposure
-    got, whole = (_solve.estimate_windows_jit(windows, KernelConfig(window_batch=b, consistency=consistency), key)
-                  for b in (3, None))
-    # measured: equal bits both ways on this CPU (the consistency pass re-solved windows 0 and 7)
-    np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2 if consistency else 1e-5)
-    assert _solve.result_names(got.result) == _solve.result_names(whole.result)
-    if not consistency:
-        np.testing.assert_array_equal(got.steps, whole.steps)
+    got, whole = (_solve.estimate_windows_jit(windows, KernelConfig(window_batch=b), key) for b in (3, None))
+    names = _solve.result_names(whole.result)
+    assert _solve.result_names(got.result) == names
+    first = np.array([n != "re_solved" for n in names])  # measured: all 8 kept their first solve
+    np.testing.assert_array_equal(np.asarray(got.params)[first], np.asarray(whole.params)[first])
+    np.testing.assert_array_equal(np.asarray(got.steps)[first], np.asarray(whole.steps)[first])
+    np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2)
 
 
 def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
