@@ -141,7 +141,30 @@ HELD_OUT: tuple[Scene, ...] = (
     Scene("page/shake/eventcv", "page", Shake(seed=308), seed=231, simulator="eventcv", blur_length=30.0),
 )
 
-SUITES = {"tuning": TUNING, "held_out": HELD_OUT}
+# Events from eventcv's band-limited pixel on the TUNING images (seeds 40 and up, shake path
+# seeds 120 and up): where a rule for the joint route's band-limited pixels is chosen, so that
+# HELD_OUT's eventcv scenes stay out of sample.
+TUNING_EVENTCV: tuple[Scene, ...] = (
+    Scene("camera/circle/eventcv", "camera", "circle", seed=40, simulator="eventcv"),
+    Scene("astronaut/spiral/eventcv", "astronaut", "spiral", seed=41, simulator="eventcv"),
+    Scene("brick/wave/eventcv", "brick", "wave", seed=42, simulator="eventcv"),
+    Scene("coffee/line/eventcv", "coffee", "line", seed=43, simulator="eventcv", sensor_size=DAVIS),
+    Scene("gravel/spiral/eventcv", "gravel", "spiral", seed=44, simulator="eventcv", sensor_size=DAVIS),
+    Scene("camera/shake/eventcv", "camera", Shake(seed=120), seed=45, simulator="eventcv", blur_length=30.0),
+    Scene("chelsea/shake/eventcv", "chelsea", Shake(seed=121), seed=46, simulator="eventcv", blur_length=35.0),
+    Scene("astronaut/shake/eventcv", "astronaut", Shake(seed=122, cycles=(1.0, 2.0)), seed=47,
+          simulator="eventcv", blur_length=30.0),
+)
+
+# Violent shake (0.2 to 2 cycles per exposure, as HELD_OUT's) on the TUNING images, seeds 50 and
+# up, path seeds 130 and up: the per-window route's failures, where the joint route must win.
+TUNING_SHAKE: tuple[Scene, ...] = tuple(
+    Scene(f"{image}/shake2", image, Shake(seed=130 + k, cycles=((0.2, 2.0), (1.0, 2.0))[k % 2]), seed=50 + k,
+          blur_length=(25.0, 30.0, 35.0, 40.0, 45.0, 30.0)[k])
+    for k, image in enumerate(("camera", "coffee", "chelsea", "astronaut", "brick", "gravel")))
+
+SUITES = {"tuning": TUNING, "held_out": HELD_OUT, "tuning_eventcv": TUNING_EVENTCV,
+          "tuning_shake": TUNING_SHAKE}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -217,3 +240,6 @@ def _check() -> None:
     assert not tuned & {s.image for s in HELD_OUT}, "a held-out scene uses a tuning image"
     assert len({s.name for s in HELD_OUT}) == len(HELD_OUT) >= 30
     assert len({s.name for s in TUNING}) == len(TUNING) == 27
+    extra = TUNING_EVENTCV + TUNING_SHAKE
+    assert {s.image for s in extra} <= tuned and len({s.name for s in extra}) == len(extra)
+    assert not {s.seed for s in extra} & {s.seed for s in TUNING + HELD_OUT}
