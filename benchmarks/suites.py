@@ -231,7 +231,8 @@ ROTATION_SUITES = {"tuning": ROTATION_TUNING, "held_out": ROTATION_HELD_OUT}
 
 # The few scenes `--quick` runs (one per simulator, one shake, one sparse), by name.
 QUICK = {"tuning": ("camera/circle",),
-         "held_out": ("coins/line", "coins/shake", "coins/circle/sparse", "coins/line/eventcv")}
+         "held_out": ("coins/line", "coins/shake", "coins/circle/sparse", "coins/line/eventcv"),
+         "tuning_shake": ("coffee/shake2",), "tuning_eventcv": ("coffee/line/eventcv",)}
 
 
 def _check() -> None:
