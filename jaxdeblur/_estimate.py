@@ -25,6 +25,7 @@ import dataclasses
 import functools
 import time
 import typing
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -39,7 +40,7 @@ from ._custom_types import Array
 from ._errors import InputError
 from ._events import Events
 from ._field import KernelField, pad_kernels, refine_paths, region_centres
-from ._joint import JointEvents, JointFit, joint_events, joint_refinement
+from ._joint import JointEvents, JointFit, joint_events, joint_refinement, lag_check_events
 from ._kernel import rasterise_kernel
 from ._lag import lag_corrected
 from ._motion import LinearFlow, frame_centre
@@ -213,6 +214,8 @@ class Exposure(typing.NamedTuple):
         joint: the exposure's events for the joint refinement (`trajectory="joint"`), else
             None.
         pixel_lag: `_lag.lag_corrected`'s report (`KernelConfig.pixel_lag="correct"`), else None.
+        lag_check: the exposure's events for the joint fit's second test
+            (`_joint.lag_check_events`; `trajectory="joint"` on uncorrected events), else None.
     """
 
     windows: Windows
@@ -222,6 +225,7 @@ class Exposure(typing.NamedTuple):
     timings: dict[str, float]
     joint: JointEvents | None = None
     pixel_lag: dict[str, Any] | None = None
+    lag_check: Callable[[], JointEvents] | None = None
 
 
 def frame_key(config: KernelConfig) -> Array:
@@ -261,10 +265,12 @@ def prepare_exposure(events: Events, t_begin: float, t_end: float, config: Kerne
     inside = np.searchsorted(events.t, [t_begin, t_end])
     if inside[1] - inside[0] == 0:
         raise InputError(f"no events inside the exposure [{t_begin}, {t_end}] s")
-    joint = None
+    joint = check = None
     if config.trajectory == "joint":
         joint = joint_events(events, t_begin, t_end, seed=config.seed)
-    return Exposure(windows, info, t_begin, t_end, {"windows": time.perf_counter() - t0}, joint, lag)
+        if lag is None:  # made only if a fit passes the first test
+            check = functools.partial(lag_check_events, events, t_begin, t_end, seed=config.seed)
+    return Exposure(windows, info, t_begin, t_end, {"windows": time.perf_counter() - t0}, joint, lag, check)
 
 
 def padded_window_length(events: Events, t_begin: float, t_end: float, config: KernelConfig) -> int:
@@ -375,6 +381,7 @@ def finish_estimate(
         joint, times, disp = joint_refinement(
             exposure.joint, times, disp, v, exposure.t_begin, exposure.t_end,
             exposure.windows.sensor_size, fov_taper=config.fov_taper, objective=config.objective,
+            lag_check=exposure.lag_check,
         )
     kernel = rasterise_kernel(disp)
     d = interval_displacements(v, float(info.spacing))
@@ -497,7 +504,7 @@ def joint_field_paths(
     fit, times, theta = joint_refinement(
         exposure.joint, times, parameter_trajectory(paths, jac), rates, exposure.t_begin, exposure.t_end,
         exposure.windows.sensor_size, fov_taper=config.fov_taper, objective=config.objective,
-        model=model, reach=float(np.max(np.abs(paths))) if paths.size else 0.0,
+        model=model, reach=float(np.max(np.abs(paths))) if paths.size else 0.0, lag_check=exposure.lag_check,
     )
     if not fit.kept:
         return fit, times, paths

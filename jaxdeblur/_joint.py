@@ -32,7 +32,10 @@ image is then sharpest on a path off the truth. The fit therefore warps each eve
 of its step (`step_centre_times`). What bias remains (the pixel's bandwidth, weakly textured
 directions) still lets the fit wander from a start that was already right, so it is kept only
 where its contrast at the finest smoothing beats the start's by more than `JOINT_MIN_GAIN`
-(relative), as where the windows could not follow the motion (docs/algorithms.md, section 4).
+(relative), as where the windows could not follow the motion (docs/algorithms.md, section 4),
+and where it also beats the start on the same events read as a band-limited pixel's
+(`lag_check_events`): a lagging pixel's events make a whole-exposure image sharpest on a path
+off the truth, which that reading of their times does not reward.
 The kernel is `rasterise_kernel` of the kept spline sampled densely over the
 exposure (`spline_positions`), nothing in between.
 
@@ -48,6 +51,7 @@ fit and the acceptance (`joint_refinement`).
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
@@ -61,6 +65,7 @@ from ._compile import jit
 from ._custom_types import Array, Float
 from ._events import Events, pixel_order
 from ._kernel import rasterise_kernel
+from ._lag import lag_corrected
 from ._motion import LinearFlow
 from ._windows import bucket_length
 
@@ -355,6 +360,16 @@ def refine_spline(control0, ev: JointEvents, canvas: _contrast.Canvas, *, fov_ta
 refine_spline_jit = jit(refine_spline)
 
 
+def _start_and_fit_losses(controls, ev: JointEvents, canvas: _contrast.Canvas, *, fov_taper: float,
+                          objective: str, model: LinearFlow | None):
+    """`[2]` `spline_loss` of two stacked control-point sets `[2, K, P]` at the finest smoothing."""
+    return jax.vmap(lambda c: spline_loss(c, ev, jnp.float32(JOINT_SIGMAS[-1]), canvas, fov_taper=fov_taper,
+                                          objective=objective, model=model))(controls)
+
+
+start_and_fit_losses_jit = jit(_start_and_fit_losses)
+
+
 # --------------------------------------------------------------------------------------------
 # Host side.
 
@@ -370,8 +385,13 @@ class JointFit:
         start_control_points: `[K, 2]` px, the least-squares fit to the per-window route.
         contrast_start, contrast_fit: normalised contrast (minus the loss, finest smoothing) of
             the start and of the fit.
-        kept: whether the fit beat the start by more than `JOINT_MIN_GAIN` (then its spline
+        kept: whether the fit beat the start by more than `JOINT_MIN_GAIN`, and on the
+            lag-corrected events (`lag_check_gain > 0`) where that was checked (then its spline
             is the kernel's; else the start's, the per-window route's curve as a spline).
+        lag_check_gain: relative contrast gain of the fit over the start on the exposure's
+            events with every run at its first event's time (`lag_check_events`, finest
+            smoothing); None where not checked (the fit failed the first test, or the events
+            were lag-corrected already).
         n_control: `K`; `reason`: the rule's inputs (`choose_control_points`).
         events_used: events in the fit (after `JOINT_EVENTS`); `steps`: BFGS steps, all stages.
         start_kernel: `[k, k]` the per-window route's kernel (`rasterise_kernel` of its dense
@@ -389,6 +409,7 @@ class JointFit:
     events_used: int
     steps: int
     start_kernel: np.ndarray | None
+    lag_check_gain: float | None = None
 
     def positions(self, times: np.ndarray) -> np.ndarray:
         """`[M, 2]` displacement px at `times` s (0 at mid-exposure); `[M, P]` parameters on a
@@ -408,7 +429,19 @@ class JointFit:
             "kept": self.kept,
             "events_used": self.events_used,
             "steps": self.steps,
+            "lag_check_gain": self.lag_check_gain,
         }
+
+
+def lag_check_events(events: Events, t_begin: float, t_end: float, *, seed: int) -> JointEvents:
+    """`joint_events` of the exposure `[t_begin, t_end]` (s) read as a band-limited pixel's:
+    every run of a pixel's events at its first event's time (`_lag.lag_corrected`, raw times,
+    no step centres). A lagging pixel fires a run late and spread out after the edge that
+    caused it; a whole-exposure image of its raw times is then sharpest on a path off the
+    truth, and on this reading of them it is not. On an ideal pixel's events the reading blurs
+    every path alike, and a fit that follows the motion better still wins on it
+    (docs/algorithms.md, section 4)."""
+    return joint_events(lag_corrected(events, t_begin, t_end)[0], t_begin, t_end, seed=seed, step_gap=0.0)
 
 
 def joint_canvas(sensor_size: tuple[int, int], reach: float) -> _contrast.Canvas:
@@ -423,13 +456,16 @@ def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarr
                      velocities: np.ndarray, t_begin: float, t_end: float,
                      sensor_size: tuple[int, int], *, fov_taper: float, objective: str,
                      model: LinearFlow | None = None, reach: float | None = None,
+                     lag_check: Callable[[], JointEvents] | None = None,
                      ) -> tuple[JointFit, np.ndarray, np.ndarray]:
     """The joint route from the per-window route's dense trajectory (`times` `[M]` s absolute,
     `displacements` `[M, 2]` px; with a linear-flow `model`, `[M, P]` of its parameters) and
     velocities `[N, 2]` px/s (`[N, P]`; for `K`). `reach`: the largest displacement anywhere
-    in the frame, px (default: the largest of `displacements`). Returns `(fit, times,
-    displacements)`: the fitted spline sampled densely over the exposure when kept, else the
-    per-window route's curve unchanged."""
+    in the frame, px (default: the largest of `displacements`). `lag_check`: the exposure's
+    `lag_check_events`, made only when asked for (a fit that passes the contrast gain must also
+    beat its start on them); None skips that test. Returns `(fit, times, displacements)`: the
+    fitted spline sampled densely over the exposure when kept, else the per-window route's
+    curve unchanged."""
     k, reason = choose_control_points(velocities, int(ev.available))
     c0 = fit_spline(times, displacements, k, t_begin, t_end)
     if reach is None:
@@ -442,11 +478,19 @@ def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarr
 
     kept = bool(np.all(np.isfinite(c)) and np.isfinite(f1) and f0 < 0
                 and f1 < f0 * (1.0 + JOINT_MIN_GAIN))
+    lag_gain = None
+    if kept and lag_check is not None:
+        g0, g1 = np.asarray(start_and_fit_losses_jit(
+            jnp.asarray(np.stack([c0, c]), jnp.float32), lag_check(), canvas, fov_taper=float(fov_taper),
+            objective=objective, model=model), np.float64)
+        lag_gain = float(g1 / g0 - 1.0) if g0 < 0 else float("nan")
+        kept = bool(lag_gain > 0.0)
     fit = JointFit(
         control_points=c if kept else c0, knot_times=knot_times(k, t_begin, t_end),
         start_control_points=c0, contrast_start=-f0, contrast_fit=-f1, kept=kept, n_control=k,
         reason=reason, events_used=ev.used, steps=int(steps),
         start_kernel=rasterise_kernel(np.asarray(displacements, np.float64)) if model is None else None,
+        lag_check_gain=lag_gain,
     )
     if not kept:
         # The per-window route's own curve and kernel.
