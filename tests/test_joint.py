@@ -10,7 +10,7 @@ import pytest
 
 import jaxdeblur as jd
 from jaxdeblur._joint import (
-    K_MAX, K_MIN, JointEvents, choose_control_points, control_preconditioner, fit_spline,
+    JOINT_MIN_GAIN, K_MAX, K_MIN, JointEvents, choose_control_points, control_preconditioner, fit_spline,
     joint_canvas, knot_times, refine_spline, refine_spline_jit, spline_basis, spline_loss, spline_positions, step_centre_times,
 )
 from jaxdeblur._estimate import KernelConfig, estimate_kernel, prepare_exposure
@@ -181,6 +181,25 @@ def test_joint_beats_paper_on_shake(shake, joint_estimate):
     assert rep["n_control"] == fit.n_control and len(rep["control_points_px"]) == fit.n_control
     assert len(rep["knot_times_s"]) == fit.n_control + 4
     assert rep["contrast_fit"] > rep["contrast_start"]
+    # The ideal pixel's fit also wins on its events read as a lagging pixel's.
+    assert rep["lag_check_gain"] == fit.lag_check_gain > 0  # measured +0.0096
+
+
+def test_a_lagging_pixels_fit_is_refused_on_the_lag_corrected_reading(shake, joint_estimate):
+    """The same shake seen through a 200 Hz photoreceptor: the whole-exposure image of the raw
+    times is sharpest on a path off the truth (the fit gains 20 % of contrast there), on the
+    run-start reading of the same events the fit loses to its start: the per-window route's
+    kernel is kept."""
+    lagging = jd.simulate("camera", _shake, sensor_size=SENSOR, seed=3, photoreceptor_hz=200.0)
+    # Padded to the ideal scene's window length: the same compiled estimator.
+    pad = prepare_exposure(shake.events, shake.t_begin, shake.t_end, KernelConfig()).windows.x.shape[1]
+    est = estimate_kernel(lagging.events, lagging.t_begin, lagging.t_end,
+                          config=KernelConfig(trajectory="joint"), min_length=pad)
+    fit = est.joint
+    assert fit.contrast_fit > fit.contrast_start * (1 + JOINT_MIN_GAIN)  # measured +20 %
+    assert fit.lag_check_gain < 0 and not fit.kept  # measured -0.068
+    np.testing.assert_array_equal(est.kernel, fit.start_kernel)
+    np.testing.assert_array_equal(fit.control_points, fit.start_control_points)
 
 
 def test_config_and_cli_route():
