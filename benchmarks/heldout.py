@@ -195,7 +195,7 @@ def run_scene(scene: suites.Scene, trajectory: str = "paper", motion: str = "tra
         row["motion_selection"] = selection.to_report()
     if est.joint is not None:
         row["joint"] = {k: est.joint.to_report()[k] for k in
-                        ("n_control", "control_reason", "contrast_start", "contrast_fit", "kept")}
+                        ("n_control", "control_reason", "contrast_start", "contrast_fit", "kept", "lag_check_gain")}
         # The per-window route's kernel of the same run (the joint fit's start).
         start = np.asarray(jd.deconvolve(blurred, est.joint.start_kernel, method="cho"))
         row["joint"]["start_gap_db"] = jd.psnr(sharp, start) - row["oracle_psnr"]
