@@ -4,6 +4,7 @@
     python benchmarks/heldout.py --suite tuning        # Table 1's 9 + the refit's 18
     python benchmarks/heldout.py --suite tuning_shake  # violent shake on the tuning images (6)
     python benchmarks/heldout.py --suite tuning_eventcv  # eventcv's pixel, tuning images (8)
+    python benchmarks/heldout.py --suite tuning_edges  # violent shake of sharp-edged images (4)
     python benchmarks/heldout.py --quick               # a few scenes of the suite
     python benchmarks/heldout.py --trajectory joint    # KernelConfig(trajectory="joint")
     python benchmarks/heldout.py --pixel-lag correct   # KernelConfig(pixel_lag="correct")
@@ -226,7 +227,7 @@ def summarise(rows: list[dict]) -> dict:
 
 def markdown(suite: str, rows: list[dict], summary: dict) -> list[str]:
     title = {"held_out": "Held-out suite", "tuning": "Tuning suite", "tuning_eventcv": "Band-limited tuning suite",
-             "tuning_shake": "Shake tuning suite"}[suite]
+             "tuning_shake": "Shake tuning suite", "tuning_edges": "Sharp-edge shake tuning suite"}[suite]
     lines = [
         f"# {title}: kernel estimation against the true kernel",
         "Scenes: `benchmarks/suites.py` (`" + suite.upper() + "`). `KernelConfig(trajectory="

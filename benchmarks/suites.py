@@ -163,8 +163,16 @@ TUNING_SHAKE: tuple[Scene, ...] = tuple(
           blur_length=(25.0, 30.0, 35.0, 40.0, 45.0, 30.0)[k])
     for k, image in enumerate(("camera", "coffee", "chelsea", "astronaut", "brick", "gravel")))
 
+# Violent shake of high-contrast, sharp-edged images that no suite uses (binary shapes, a
+# checkerboard, a phantom), seeds 60 and up, path seeds 140 and up: ideal pixels whose edges
+# fire long runs of events, for the joint route's lag-corrected check.
+TUNING_EDGES: tuple[Scene, ...] = tuple(
+    Scene(f"{image}/shake2", image, Shake(seed=140 + k, cycles=((0.2, 2.0), (1.0, 2.0))[k % 2]), seed=60 + k,
+          blur_length=(30.0, 40.0, 25.0, 35.0)[k])
+    for k, image in enumerate(("horse", "checkerboard", "shepp_logan_phantom", "binary_blobs")))
+
 SUITES = {"tuning": TUNING, "held_out": HELD_OUT, "tuning_eventcv": TUNING_EVENTCV,
-          "tuning_shake": TUNING_SHAKE}
+          "tuning_shake": TUNING_SHAKE, "tuning_edges": TUNING_EDGES}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,7 +240,8 @@ ROTATION_SUITES = {"tuning": ROTATION_TUNING, "held_out": ROTATION_HELD_OUT}
 # The few scenes `--quick` runs (one per simulator, one shake, one sparse), by name.
 QUICK = {"tuning": ("camera/circle",),
          "held_out": ("coins/line", "coins/shake", "coins/circle/sparse", "coins/line/eventcv"),
-         "tuning_shake": ("coffee/shake2",), "tuning_eventcv": ("coffee/line/eventcv",)}
+         "tuning_shake": ("coffee/shake2",), "tuning_eventcv": ("coffee/line/eventcv",),
+         "tuning_edges": ("horse/shake2",)}
 
 
 def _check() -> None:
@@ -241,6 +250,8 @@ def _check() -> None:
     assert not tuned & {s.image for s in HELD_OUT}, "a held-out scene uses a tuning image"
     assert len({s.name for s in HELD_OUT}) == len(HELD_OUT) >= 30
     assert len({s.name for s in TUNING}) == len(TUNING) == 27
-    extra = TUNING_EVENTCV + TUNING_SHAKE
-    assert {s.image for s in extra} <= tuned and len({s.name for s in extra}) == len(extra)
+    extra = TUNING_EVENTCV + TUNING_SHAKE + TUNING_EDGES
+    assert {s.image for s in TUNING_EVENTCV + TUNING_SHAKE} <= tuned
+    assert not {s.image for s in TUNING_EDGES} & ({s.image for s in HELD_OUT} | tuned)
+    assert len({s.name for s in extra}) == len(extra)
     assert not {s.seed for s in extra} & {s.seed for s in TUNING + HELD_OUT}
