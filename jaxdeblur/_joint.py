@@ -391,7 +391,7 @@ class JointFit:
         lag_check_gain: relative contrast gain of the fit over the start on the exposure's
             events with every run at its first event's time (`lag_check_events`, finest
             smoothing); None where not checked (the fit failed the first test, or the events
-            were lag-corrected already).
+            were lag-corrected already) or where the start has no contrast there.
         n_control: `K`; `reason`: the rule's inputs (`choose_control_points`).
         events_used: events in the fit (after `JOINT_EVENTS`); `steps`: BFGS steps, all stages.
         start_kernel: `[k, k]` the per-window route's kernel (`rasterise_kernel` of its dense
@@ -439,8 +439,8 @@ def lag_check_events(events: Events, t_begin: float, t_end: float, *, seed: int)
     no step centres). A lagging pixel fires a run late and spread out after the edge that
     caused it; a whole-exposure image of its raw times is then sharpest on a path off the
     truth, and on this reading of them it is not. On an ideal pixel's events the reading blurs
-    every path alike, and a fit that follows the motion better still wins on it
-    (docs/algorithms.md, section 4)."""
+    every path, and a fit that follows the motion better mostly still wins on it; it can
+    refuse a right fit (docs/calibration.md#the-lag-corrected-check-lag_check_events)."""
     return joint_events(lag_corrected(events, t_begin, t_end)[0], t_begin, t_end, seed=seed, step_gap=0.0)
 
 
@@ -483,8 +483,8 @@ def joint_refinement(ev: JointEvents, times: np.ndarray, displacements: np.ndarr
         g0, g1 = np.asarray(start_and_fit_losses_jit(
             jnp.asarray(np.stack([c0, c]), jnp.float32), lag_check(), canvas, fov_taper=float(fov_taper),
             objective=objective, model=model), np.float64)
-        lag_gain = float(g1 / g0 - 1.0) if g0 < 0 else float("nan")
-        kept = bool(lag_gain > 0.0)
+        lag_gain = float(g1 / g0 - 1.0) if g0 < 0 else None
+        kept = lag_gain is not None and lag_gain > 0.0
     fit = JointFit(
         control_points=c if kept else c0, knot_times=knot_times(k, t_begin, t_end),
         start_control_points=c0, contrast_start=-f0, contrast_fit=-f1, kept=kept, n_control=k,
