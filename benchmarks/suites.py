@@ -23,6 +23,11 @@ velocity reversals, line, spiral, circle, wave), DAVIS346 (346x260) and 320x240 
 frames (50 k to 150 k events, threshold mismatch 0.05 to 0.15, background activity), long
 exposures (100 ms, 20 px), dense fine texture, and events from an independent pixel model
 (`eventcv.simulate`, its default noise) for several scenes.
+
+TUNING_SHAKE, TUNING_EVENTCV and TUNING_EDGES are tuning sets too (the joint route's keep rule
+was chosen on them): violent shake and eventcv's band-limited pixel on the tuning images, and
+violent shake of sharp-edged images that no other suite uses; their seeds are 40 and up, apart
+from both suites'.
 """
 
 import dataclasses
