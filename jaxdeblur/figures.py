@@ -121,8 +121,9 @@ def deblur_figure(path, frame: np.ndarray, result, events: Events) -> None:
             j = est.joint
             for tk in j.knot_times[3:-3]:
                 ax.axvline(ms(tk), color="0.8", lw=0.8, zorder=0)
+            check = "" if j.lag_check_gain is None else f", lag-corrected {100 * j.lag_check_gain:+.1f} %"
             ax.set_title(f"joint spline K={j.n_control} ({j.reason['limited_by']}); contrast "
-                         f"{j.contrast_start:.3f} -> {j.contrast_fit:.3f}"
+                         f"{j.contrast_start:.3f} -> {j.contrast_fit:.3f}{check}"
                          + ("" if j.kept else " (start kept)"), fontsize=9)
         i = len(est.window_times) // 2
         ti, half = est.window_times[i], 0.5 * est.window_length

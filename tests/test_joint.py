@@ -234,7 +234,7 @@ def test_cli_deblur_joint_writes_the_spline_into_the_report(shake, tmp_path, cap
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["parameters"]["trajectory"] == "joint"
     joint = report["kernel"]["joint"]
-    assert joint["kept"] and joint["contrast_fit"] > 1.1 * joint["contrast_start"]
+    assert joint["kept"] and joint["contrast_fit"] > 1.1 * joint["contrast_start"] and joint["lag_check_gain"] > 0
     assert K_MIN <= joint["n_control"] <= K_MAX
     assert len(joint["control_points_px"]) == joint["n_control"]
     assert joint["control_reason"]["limited_by"] in ("turning", "events", "bound")
