@@ -42,7 +42,7 @@ from ._events import Events
 from ._field import KernelField, pad_kernels, refine_paths, region_centres
 from ._joint import JointEvents, JointFit, joint_events, joint_refinement, lag_check_events
 from ._kernel import rasterise_kernel
-from ._lag import lag_corrected
+from ._lag import exposure_run_starts, lag_corrected
 from ._motion import LinearFlow, frame_centre
 from ._refit import curvature_weighted_fit as curvature_weighted_fit
 from ._refit import turning_differences as turning_differences
@@ -278,7 +278,7 @@ def padded_window_length(events: Events, t_begin: float, t_end: float, config: K
     alone (nothing is gathered or validated; with `pixel_lag="correct"`, of the corrected
     events, whose windows it counts)."""
     if config.pixel_lag == "correct":
-        events = lag_corrected(events, t_begin, t_end)[0]
+        events = exposure_run_starts(events, t_begin, t_end)
     return padded_length(events, t_begin, t_end, n_windows=config.n_windows,
                          window_length=float(config.window_length), max_events=config.max_events,
                          round_down=config.round_down)

@@ -65,7 +65,7 @@ from ._compile import jit
 from ._custom_types import Array, Float
 from ._events import Events, pixel_order
 from ._kernel import rasterise_kernel
-from ._lag import lag_corrected
+from ._lag import exposure_run_starts
 from ._motion import LinearFlow
 from ._windows import bucket_length
 
@@ -155,8 +155,11 @@ def joint_events(events: Events, t_begin: float, t_end: float, *, seed: int,
     gap = step_gap * (t_end - t_begin)
     # The pixels' previous events up to `gap` before the exposure count as neighbours.
     j0, i0, i1 = np.searchsorted(events.t, [t_begin - gap, t_begin, t_end])
-    t_step = step_centre_times(events.x[j0:i1], events.y[j0:i1], events.t[j0:i1],
-                               events.p[j0:i1], events.sensor_size[0], gap)[i0 - j0:]
+    if gap > 0:
+        t_step = step_centre_times(events.x[j0:i1], events.y[j0:i1], events.t[j0:i1],
+                                   events.p[j0:i1], events.sensor_size[0], gap)[i0 - j0:]
+    else:  # no step is longer than 0 s: the raw times, without the pixel sort
+        t_step = events.t[i0:i1]
     n = int(i1 - i0)
     rng = np.random.default_rng(seed)
     if n > cap:
@@ -435,13 +438,13 @@ class JointFit:
 
 def lag_check_events(events: Events, t_begin: float, t_end: float, *, seed: int) -> JointEvents:
     """`joint_events` of the exposure `[t_begin, t_end]` (s) read as a band-limited pixel's:
-    every run of a pixel's events at its first event's time (`_lag.lag_corrected`, raw times,
+    every run of a pixel's events at its first event's time (`_lag.exposure_run_starts`, raw times,
     no step centres). A lagging pixel fires a run late and spread out after the edge that
     caused it; a whole-exposure image of its raw times is then sharpest on a path off the
     truth, and on this reading of them it is not. On an ideal pixel's events the reading blurs
     every path, and a fit that follows the motion better mostly still wins on it; it can
     refuse a right fit (docs/calibration.md#the-lag-corrected-check-lag_check_events)."""
-    return joint_events(lag_corrected(events, t_begin, t_end)[0], t_begin, t_end, seed=seed, step_gap=0.0)
+    return joint_events(exposure_run_starts(events, t_begin, t_end), t_begin, t_end, seed=seed, step_gap=0.0)
 
 
 def joint_canvas(sensor_size: tuple[int, int], reach: float) -> _contrast.Canvas:

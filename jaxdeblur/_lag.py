@@ -59,11 +59,15 @@ def run_start_events(events: Events, gap: float = RUN_GAP, shift: float = RUN_SH
     return events.retimed(t)
 
 
-def lag_corrected(events: Events, t_begin: float, t_end: float) -> tuple[Events, dict]:
-    """`(events, report)` for the exposure `[t_begin, t_end]` (s): the events within one
-    exposure of it (all the windows read) through `run_start_events`, and `report` with the
-    mode and the exposure's `interval_growth` as recorded."""
+def exposure_run_starts(events: Events, t_begin: float, t_end: float) -> Events:
+    """The events within one exposure of `[t_begin, t_end]` (s; all the windows read) through
+    `run_start_events`."""
     span = t_end - t_begin
-    near = events.time_slice(t_begin - span, t_end + span)
-    growth = interval_growth(near.time_slice(t_begin, t_end))
-    return run_start_events(near), {"mode": "correct", "interval_growth": growth}
+    return run_start_events(events.time_slice(t_begin - span, t_end + span))
+
+
+def lag_corrected(events: Events, t_begin: float, t_end: float) -> tuple[Events, dict]:
+    """`(events, report)` for the exposure `[t_begin, t_end]` (s): `exposure_run_starts`, and
+    `report` with the mode and the exposure's `interval_growth` as recorded."""
+    growth = interval_growth(events.time_slice(t_begin, t_end))
+    return exposure_run_starts(events, t_begin, t_end), {"mode": "correct", "interval_growth": growth}

@@ -292,7 +292,7 @@ def test_window_batches_give_every_window_the_same_solve(tiny_exposure):
     first = np.array([n != "re_solved" for n in names])  # measured: all 8 kept their first solve
     np.testing.assert_array_equal(np.asarray(got.params)[first], np.asarray(whole.params)[first])
     np.testing.assert_array_equal(np.asarray(got.steps)[first], np.asarray(whole.steps)[first])
-    np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2)
+    np.testing.assert_allclose(got.params, whole.params, rtol=0, atol=1e-2)  # re-solves; measured: none here
 
 
 def test_staged_sweep_shares_stages_and_equals_separate_calls(tiny_exposure):
